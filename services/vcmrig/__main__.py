@@ -1,0 +1,3 @@
+from vcmrig.cli import main
+
+raise SystemExit(main())

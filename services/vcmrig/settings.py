@@ -1,0 +1,276 @@
+"""Typed settings: ``config/vcmrig.toml`` defaults, a user file, and environment overrides.
+
+Precedence (highest first): explicit keyword overrides, environment variables
+``VCMRIG_<SECTION>__<KEY>`` (e.g. ``VCMRIG_PLANT__M=0.8``), the TOML file given by ``--config`` or
+``VCMRIG_CONFIG``, then the shipped ``config/vcmrig.toml``.
+
+Bad values fail with :class:`ConfigError` whose message names the offending key, e.g.
+``plant.m: Input should be greater than 0``.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_CONFIG_DIR = REPO_ROOT / "config"
+DEFAULT_CONFIG_FILE = DEFAULT_CONFIG_DIR / "vcmrig.toml"
+ENV_PREFIX = "VCMRIG_"
+
+
+class ConfigError(ValueError):
+    """A configuration file or environment override is invalid; the message names the key."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RigSettings(_Section):
+    id: str = Field("rig1", pattern=r"^[A-Za-z0-9_\-]{1,64}$")
+    rate_hz: float = Field(1000.0, gt=0, le=20000)
+    mode: Literal["realtime", "lockstep"] = "realtime"
+    seed: int = 1
+    hardware: bool = False
+
+    @property
+    def T(self) -> float:
+        """Sample period [s]."""
+        return 1.0 / self.rate_hz
+
+
+class PlantSettings(_Section):
+    m: float = Field(0.5, gt=0)
+    b: float = Field(5.0, ge=0)
+    ka: float = Field(1.0, gt=0)
+    kf: float = Field(10.0, gt=0)
+    kbemf: float = Field(10.0, ge=0)
+    coulomb_pos: float = Field(0.3, ge=0)
+    coulomb_neg: float = Field(0.3, ge=0)
+    breakaway: float = Field(0.36, ge=0)
+    u_max: float = Field(10.0, gt=0)
+    travel: float = Field(0.025, gt=0)
+    encoder_resolution: float = Field(1e-6, ge=0)
+    substeps: int = Field(10, ge=1, le=1000)
+
+    @model_validator(mode="after")
+    def _breakaway_ge_coulomb(self) -> PlantSettings:
+        if self.breakaway < max(self.coulomb_pos, self.coulomb_neg):
+            raise ValueError("breakaway must be >= coulomb_pos and coulomb_neg")
+        return self
+
+
+class NoiseSettings(_Section):
+    kind: Literal["none", "white", "ar1"] = "white"
+    sigma: float = Field(1e-6, ge=0)
+    ar1_pole: float = Field(0.9, ge=0, lt=1)
+
+
+class ControllerSettings(_Section):
+    kp: float = Field(2500.0, ge=0)
+    ki: float = Field(50000.0, ge=0)
+    kd: float = Field(12.0, ge=0)
+    d_filter_tau: float = Field(0.0005, ge=0)
+    anti_windup: Literal["clamp", "backcalc", "none"] = "backcalc"
+    kaw: float = Field(200.0, ge=0)
+    soft_limit: float = Field(0.024, gt=0)
+    following_error_limit: float = Field(0.001, ge=0)
+    settle_band: float = Field(5e-6, gt=0)
+    settle_time: float = Field(0.02, ge=0)
+    settle_timeout: float = Field(0.5, gt=0)
+    max_queue: int = Field(16, ge=0, le=10000)
+
+
+class CompensationSettings(_Section):
+    inertia: bool = True
+    viscous: bool = True
+    coulomb: bool = True
+    adaptive: bool = True
+
+
+class ProfileSettings(_Section):
+    kind: Literal["cubic", "quintic", "trapezoid", "scurve"] = "cubic"
+    duration: float = Field(0.05, gt=0)
+
+
+class EstimatorSettings(BaseModel):
+    """One estimator: a named preset plus field overrides checked by the core's config."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    name: str = Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")
+    preset: str = "default"
+
+    def overrides(self) -> dict[str, Any]:
+        """Fields given in addition to ``name`` and ``preset``."""
+        return dict(self.model_extra or {})
+
+
+class RuntimeSettings(_Section):
+    watchdog_ms: float = Field(20.0, gt=0)
+    params_rate_hz: float = Field(50.0, gt=0)
+    status_decimation: int = Field(1, ge=1)
+    pin_cores: bool = True
+
+
+class ZenohSettings(_Section):
+    mode: Literal["peer", "client"] = "peer"
+    host: str = "127.0.0.1"
+    port: int = Field(7447, ge=1, le=65535)
+    router: str = "tcp/127.0.0.1:7446"
+
+
+class ApiSettings(_Section):
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    token: str = ""
+
+
+class RecorderSettings(_Section):
+    data_dir: str = "data"
+    pre_trigger: float = Field(0.02, ge=0)
+    post_settle: float = Field(0.05, ge=0)
+
+
+class RerunSettings(_Section):
+    enabled: bool = False
+    address: str = "127.0.0.1:9876"
+
+
+def _default_estimators() -> list[EstimatorSettings]:
+    return [
+        EstimatorSettings(name="default", preset="default"),
+        EstimatorSettings(name="rls", preset="rls"),
+        EstimatorSettings(name="rive_paper", preset="rive_paper"),
+    ]
+
+
+class Settings(_Section):
+    """All of vcmrig's settings."""
+
+    rig: RigSettings = RigSettings()
+    plant: PlantSettings = PlantSettings()
+    noise: NoiseSettings = NoiseSettings()
+    controller: ControllerSettings = ControllerSettings()
+    compensation: CompensationSettings = CompensationSettings()
+    profile: ProfileSettings = ProfileSettings()
+    estimators: list[EstimatorSettings] = Field(default_factory=_default_estimators)
+    runtime: RuntimeSettings = RuntimeSettings()
+    zenoh: ZenohSettings = ZenohSettings()
+    api: ApiSettings = ApiSettings()
+    recorder: RecorderSettings = RecorderSettings()
+    rerun: RerunSettings = RerunSettings()
+
+    @model_validator(mode="after")
+    def _unique_estimators(self) -> Settings:
+        names = [e.name for e in self.estimators]
+        if len(set(names)) != len(names):
+            raise ValueError(f"estimator names must be unique, got {names}")
+        if self.controller.soft_limit > self.plant.travel:
+            raise ValueError("controller.soft_limit must not exceed plant.travel")
+        return self
+
+    def data_dir(self) -> Path:
+        """Recorder data directory, relative paths resolved against the working directory."""
+        return Path(self.recorder.data_dir).expanduser().resolve()
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _parse_env_value(raw: str) -> Any:
+    """Interpret an environment value as a TOML scalar (number, bool, string)."""
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
+def _env_overrides(environ: dict[str, str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, raw in environ.items():
+        if not key.startswith(ENV_PREFIX) or "__" not in key:
+            continue
+        path = key[len(ENV_PREFIX) :].lower().split("__")
+        if not all(path):
+            raise ConfigError(f"environment variable {key}: empty key component")
+        node = out
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"environment variable {key} conflicts with another override")
+        node[path[-1]] = _parse_env_value(raw)
+    return out
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"config file not found: {path}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+
+
+def _format_error(exc: ValidationError, source: str) -> str:
+    lines = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        lines.append(f"{loc}: {err['msg']}")
+    return f"invalid configuration ({source}):\n  " + "\n  ".join(lines)
+
+
+def load_settings(
+    path: str | Path | None = None,
+    environ: dict[str, str] | None = None,
+    **overrides: Any,
+) -> Settings:
+    """Load settings from the default file, an optional user file, the environment and overrides.
+
+    Parameters
+    ----------
+    path
+        A TOML file layered over the shipped defaults. ``None`` uses ``$VCMRIG_CONFIG`` if set.
+    environ
+        Environment mapping (default :data:`os.environ`).
+    **overrides
+        Section dictionaries, e.g. ``plant={"m": 0.8}``, applied last.
+
+    Raises
+    ------
+    ConfigError
+        With a message naming the offending key.
+    """
+    env = dict(os.environ if environ is None else environ)
+    data = _read_toml(DEFAULT_CONFIG_FILE) if DEFAULT_CONFIG_FILE.exists() else {}
+    sources = [str(DEFAULT_CONFIG_FILE)]
+    user = path if path is not None else env.get("VCMRIG_CONFIG") or None
+    if user is not None:
+        user_data = _read_toml(Path(user))
+        if "estimators" in user_data:
+            data.pop("estimators", None)
+        data = _deep_merge(data, user_data)
+        sources.append(str(user))
+    env_over = _env_overrides(env)
+    if env_over:
+        data = _deep_merge(data, env_over)
+        sources.append("environment")
+    if overrides:
+        data = _deep_merge(data, overrides)
+        sources.append("overrides")
+    try:
+        return Settings.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_error(exc, " + ".join(sources))) from exc
