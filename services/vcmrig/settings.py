@@ -65,6 +65,18 @@ class PlantSettings(_Section):
         return self
 
 
+class ModelSettings(_Section):
+    """The controller's nominal model (what the operator believes before identification).
+
+    Drive constants (Ka, Kf, Kbemf) are taken from ``[plant]``; on a hardware rig that section holds
+    the datasheet values.
+    """
+
+    m: float = Field(0.5, gt=0)
+    b: float = Field(5.0, ge=0)
+    coulomb: float = Field(0.3, ge=0)
+
+
 class NoiseSettings(_Section):
     kind: Literal["none", "white", "ar1"] = "white"
     sigma: float = Field(1e-6, ge=0)
@@ -72,17 +84,17 @@ class NoiseSettings(_Section):
 
 
 class ControllerSettings(_Section):
-    kp: float = Field(2500.0, ge=0)
-    ki: float = Field(50000.0, ge=0)
-    kd: float = Field(12.0, ge=0)
-    d_filter_tau: float = Field(0.0005, ge=0)
+    kp: float = Field(2577.3, ge=0)
+    ki: float = Field(131213.0, ge=0)
+    kd: float = Field(7.5918, ge=0)
+    d_filter_tau: float = Field(0.00025, ge=0)
     anti_windup: Literal["clamp", "backcalc", "none"] = "backcalc"
-    kaw: float = Field(200.0, ge=0)
+    kaw: float = Field(131.47, ge=0)
     soft_limit: float = Field(0.024, gt=0)
     following_error_limit: float = Field(0.001, ge=0)
-    settle_band: float = Field(5e-6, gt=0)
-    settle_time: float = Field(0.02, ge=0)
-    settle_timeout: float = Field(0.5, gt=0)
+    settle_band: float = Field(1e-5, gt=0)
+    settle_time: float = Field(0.005, ge=0)
+    settle_timeout: float = Field(0.25, gt=0)
     max_queue: int = Field(16, ge=0, le=10000)
 
 
@@ -91,6 +103,7 @@ class CompensationSettings(_Section):
     viscous: bool = True
     coulomb: bool = True
     adaptive: bool = True
+    source: str = "default"  # which estimator feeds the compensation
 
 
 class ProfileSettings(_Section):
@@ -115,6 +128,17 @@ class RuntimeSettings(_Section):
     params_rate_hz: float = Field(50.0, gt=0)
     status_decimation: int = Field(1, ge=1)
     pin_cores: bool = True
+    # --- added by the runtime (services/vcmrig/runtime) ---
+    loop_cpus: list[int] = Field(default_factory=list)  # rig+controller CPUs; [] = auto (last CPU)
+    aux_cpus: list[int] = Field(default_factory=list)  # estimator/tap/API CPUs; [] = the others
+    timer_slack_ns: int = Field(1, ge=1)
+    spin_us: float = Field(150.0, ge=0, le=100000)
+    realtime_priority: int = Field(0, ge=0, le=99)
+    truth_rate_hz: float = Field(50.0, gt=0)
+    rig_status_rate_hz: float = Field(10.0, gt=0)
+    lockstep_params_delay: int = Field(0, ge=0)
+    request_timeout_s: float = Field(2.0, gt=0)
+    malformed_log_interval_s: float = Field(5.0, gt=0)
 
 
 class ZenohSettings(_Section):
@@ -122,23 +146,45 @@ class ZenohSettings(_Section):
     host: str = "127.0.0.1"
     port: int = Field(7447, ge=1, le=65535)
     router: str = "tcp/127.0.0.1:7446"
+    # --- added by the runtime (services/vcmrig/runtime) ---
+    config_dir: str = ""  # directory of peer/client/router .json5 files; "" = config/zenoh
+    connect: list[str] = Field(default_factory=list)  # extra endpoints every process connects to
+    connect_timeout_ms: int = Field(10000, ge=-1)
+    lowlatency: bool = False
 
 
 class ApiSettings(_Section):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     token: str = ""
+    allow_remote: bool = False
+    busy_policy: Literal["queue", "refuse"] = "queue"
+    max_body_bytes: int = Field(65536, ge=1024, le=16 * 1024 * 1024)
+    query_timeout: float = Field(2.0, gt=0, le=60)
+    ws_rate_hz: float = Field(30.0, ge=1, le=50)
+    ws_max_rate_hz: float = Field(50.0, ge=1, le=200)
+    ws_queue_frames: int = Field(4, ge=1, le=1000)
+    live_buffer_s: float = Field(10.0, gt=0, le=600)
+    static_dir: str = ""
+    experiments_max: int = Field(32, ge=1, le=10000)
 
 
 class RecorderSettings(_Section):
     data_dir: str = "data"
     pre_trigger: float = Field(0.02, ge=0)
     post_settle: float = Field(0.05, ge=0)
+    db_file: str = "vcmrig.sqlite"
+    flush_interval: float = Field(0.1, gt=0, le=10)
+    max_move_duration: float = Field(120.0, gt=0)
+    params_history_rate_hz: float = Field(5.0, ge=0, le=1000)
 
 
 class RerunSettings(_Section):
     enabled: bool = False
     address: str = "127.0.0.1:9876"
+    rate_hz: float = Field(25.0, ge=1, le=100)
+    save_path: str = ""
+    spawn_server: bool = False
 
 
 def _default_estimators() -> list[EstimatorSettings]:
@@ -154,6 +200,7 @@ class Settings(_Section):
 
     rig: RigSettings = RigSettings()
     plant: PlantSettings = PlantSettings()
+    model: ModelSettings = ModelSettings()
     noise: NoiseSettings = NoiseSettings()
     controller: ControllerSettings = ControllerSettings()
     compensation: CompensationSettings = CompensationSettings()
@@ -173,6 +220,13 @@ class Settings(_Section):
         if self.controller.soft_limit > self.plant.travel:
             raise ValueError("controller.soft_limit must not exceed plant.travel")
         return self
+
+    def compensation_source(self) -> str | None:
+        """Name of the estimator whose estimates feed the compensation (None: none configured)."""
+        names = [e.name for e in self.estimators]
+        if self.compensation.source in names:
+            return self.compensation.source
+        return names[0] if names else None
 
     def data_dir(self) -> Path:
         """Recorder data directory, relative paths resolved against the working directory."""

@@ -1,0 +1,1043 @@
+r"""On-line identification of the voice-coil model: RLS and RIVE (paper eqs. 6-12).
+
+The plant :math:`G(s) = K / (s (T_m s + 1))` sampled with a zero-order hold (see
+:mod:`vcmrig.core.model`) is the ARX-type difference equation
+
+.. math::
+
+    y(k) = \phi^T(k)\,\theta + v(k), \qquad
+    \phi(k) = [-y(k-1),\ -y(k-2),\ u(k-1),\ u(k-2)]^T, \qquad
+    \theta = [a_1,\ a_2,\ b_1,\ b_2]^T,
+
+with ``y`` the measured position [m] and ``u`` the applied command [V] (timing per
+``docs/CONTRACTS.md``: ``u(k)`` acts over :math:`[t_k, t_{k+1})`).
+
+Recursion (standard form)
+-------------------------
+Both estimators use, with instrument ``z`` (``z = phi`` for RLS), forgetting factor
+:math:`0 < \lambda \le 1` and :math:`P(0) = p_0 I`:
+
+.. math::
+
+    \varepsilon(k) = y(k) - \phi^T(k)\hat\theta(k-1), \qquad
+    d(k) = \lambda + \phi^T(k) P(k-1) z(k),
+
+    \hat\theta(k) = \hat\theta(k-1) + P(k-1) z(k)\,\varepsilon(k) / d(k), \qquad
+    P(k) = \bigl(P(k-1) - P(k-1) z(k)\phi^T(k) P(k-1) / d(k)\bigr) / \lambda .
+
+This is the matrix-inversion-lemma update of
+:math:`P(k)^{-1} = \lambda P(k-1)^{-1} + z(k)\phi^T(k)`, so after ``N`` samples
+:math:`\hat\theta = (\lambda^N P_0^{-1} + \sum \lambda^{N-k} z\phi^T)^{-1}
+(\lambda^N P_0^{-1}\theta_0 + \sum \lambda^{N-k} z\,y)` -- exactly the batch normal-equation
+(LS or IV) solution, which the test-suite checks to ~1e-9.
+
+**The paper's eq. 8 is misprinted.**  It divides the *whole* numerator by
+:math:`1 + \phi^T P z`: :math:`P(k) = (P - P z \phi^T P) / (1 + \phi^T P z)`.  That is not the
+inversion-lemma update (the correction term must be divided, not the whole matrix): it shrinks
+``P`` by an extra factor :math:`1/(1 + s)` per sample, :math:`s = \phi^T P z`, and for RLS the
+quadratic form in the regressor direction becomes :math:`\phi^T P(k) \phi = (s - s^2)/(1 + s)`,
+which is *negative* as soon as ``s > 1`` -- ``P`` goes indefinite on the very first samples of a
+large ``p0``.  The correct form gives :math:`s - s^2/(1+s) = s/(1+s) > 0`.
+
+Scaling
+-------
+Inside the estimator positions are multiplied by ``scale`` (default 1e6, i.e. micrometres) so
+that ``a`` and ``b`` have similar magnitudes (``b`` ~ 10 um/V instead of 1e-5 m/V); with metres and
+``p0 = 1e6`` even noise-free RLS fails.  :attr:`RecursiveEstimator.theta` is always SI; ``P`` is in
+the internal (scaled) units.
+
+Instruments and consistency
+---------------------------
+Measurement noise ``n`` makes the equation error :math:`A(q) n` coloured, so RLS is biased.  RIVE
+replaces ``z`` by noise-free instruments (paper eqs. 9-10):
+``z(k) = [-x(k-1), -x(k-2), u(k-1), u(k-2)]`` with the auxiliary model output
+``x(k) = z(k)^T theta`` (here with the a-priori estimate :math:`\hat\theta(k-1)`).
+
+* ``instrument="aux"``: the paper's u-driven auxiliary model.  Consistent in **open loop**.  In
+  closed loop the PID feeds the noise into ``u``, so ``u``-based instruments correlate with the
+  equation error and the estimate is biased.
+* ``instrument="reference"``: the instruments are generated from the reference ``r`` by simulating
+  the current model in closed loop with a *copy of the controller* (:class:`InstrumentController`,
+  built-in :class:`PIDInstrumentController`).  They depend on ``r`` only, hence are uncorrelated
+  with the noise: consistent in closed loop whatever the noise colour.  Without ``r``
+  (``update(y, u)``) the loop is taken to be open and the measured ``u`` drives the model.
+* ``integrator_preserving``: the auxiliary/instrument model uses :math:`a_1 = -(1 + a_2)` so its
+  integrator pole stays exactly at ``z = 1``; otherwise a root slightly above 1 makes ``x`` drift.
+* ``prefilter_tau``: the first-order low-pass :math:`L(q) = (1-\alpha)/(1 - \alpha q^{-1})`,
+  :math:`\alpha = e^{-T/T_f}`, applied identically to ``y``, ``u`` (and the instruments).  Since
+  :math:`A (L y) = B (L u) + A L n`, the input-output model is unchanged while the noise above the
+  band of interest is attenuated.
+* ``coulomb``: the plant's Coulomb force ``Fc sign(v)`` is an input disturbance
+  :math:`-F_{cv} \operatorname{sign}(v)` in volts (:math:`F_{cv} = F_c/(K_a K_f)`).  It is
+  strongly correlated with ``u`` (both follow the velocity), so symmetric moves do **not** cancel
+  it: unmodelled it biases ``K`` by ~1 % and therefore ``b`` by ~20 %.  With ``coulomb=True`` a
+  fifth regressor :math:`-\tfrac12(s(k-1) + s(k-2))`, :math:`s = \operatorname{sign}(v)` with a
+  dead band, and parameter :math:`\theta_5 = (b_1 + b_2) F_{cv}` are added; ``s`` is taken from the
+  reference velocity when ``r`` is given (noise free), else from the auxiliary model (IV) or from
+  ``y`` (RLS).  :attr:`RecursiveEstimator.coulomb_volts` returns :math:`F_{cv}`.
+
+Dual rate
+---------
+``decimation = N > 1`` runs the regression every ``N``-th sample (period ``Ts = N T``).
+``dual_rate_mode="mean"`` uses the block mean of ``u`` (small built-in bias, -0.4 % at
+``Ts/Tm = 0.21``, -11 % at ~1); ``"lifted"`` uses the exact lifted regression
+
+.. math::
+
+    y(k) - y(k-N) = E\,(y(k-N) - y(k-2N)) + \sum_{i=1}^{2N} h_i u(k-i), \qquad E = e^{-N T/T_m},
+
+whose :math:`\sum h_i = K N T (1 - E)` gives ``K`` and ``Tm = -N T / ln E``.
+
+Health
+------
+A step that produces a non-finite ``theta``/``P``, a trace above ``trace_limit`` or a non-positive
+diagonal of ``P`` is rejected: ``P`` is reset to ``p0 I`` keeping the last good ``theta``, and the
+event is counted in :attr:`RecursiveEstimator.health`.  Non-finite input samples are skipped.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, Final, Literal, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from vcmrig.core.model import ModelEstimate, theta_to_model, zoh_theta
+
+__all__ = [
+    "DEFAULT_ESTIMATOR",
+    "PRESETS",
+    "EstimatorConfig",
+    "EstimatorHealth",
+    "InstrumentController",
+    "PIDInstrumentController",
+    "RecursiveEstimator",
+    "lifted_theta",
+    "make_estimator",
+    "preset_config",
+    "regression_step",
+]
+
+FloatArray = npt.NDArray[np.float64]
+Method = Literal["rls", "rive"]
+Instrument = Literal["aux", "reference"]
+DualRateMode = Literal["mean", "lifted"]
+
+_METHODS: Final = ("rls", "rive")
+_INSTRUMENTS: Final = ("aux", "reference")
+_DUAL: Final = ("mean", "lifted")
+
+
+def _finite(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _positive(name: str, value: object) -> float:
+    v = _finite(name, value)
+    if v <= 0.0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return v
+
+
+def _nonneg(name: str, value: object) -> float:
+    v = _finite(name, value)
+    if v < 0.0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return v
+
+
+def _integer(name: str, value: object, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Configuration of one recursive estimator (immutable, validated on construction).
+
+    Attributes
+    ----------
+    name : str
+        Identifier used in telemetry and logs.
+    method : {"rls", "rive"}
+        Least squares (``z = phi``) or instrumental variables.
+    lam : float
+        Forgetting factor :math:`\\lambda \\in (0, 1]` [-]; memory ~ ``1/(1-lam)`` estimator samples.
+    p0 : float
+        Initial covariance ``P(0) = p0 I`` in scaled units (> 0).
+    prefilter_tau : float or None
+        Low-pass prefilter time constant ``Tf`` [s] applied to ``y``, ``u`` and the instruments;
+        ``None`` switches it off.
+    decimation : int
+        ``N >= 1``: regress on every ``N``-th sample, ``Ts = N T``.
+    dual_rate_mode : {"mean", "lifted"}
+        Use of the fast-rate input when ``N > 1`` (block mean or exact lifted regression).
+    integrator_preserving : bool
+        Auxiliary/instrument model with :math:`a_1 = -(1 + a_2)` (integrator pole exactly at 1).
+    instrument : {"aux", "reference"}
+        RIVE instrument: u-driven auxiliary model, or reference-driven closed-loop copy.
+    coulomb : bool
+        Estimate a Coulomb-friction input term as a fifth parameter.
+    coulomb_deadband : float
+        Velocity [m/s] below which ``sign(v)`` counts as 0 for the Coulomb regressor.
+    scale : float
+        Internal position scale (1e6: micrometres).
+    theta0 : tuple of 4 float or None
+        Initial ``[a1, a2, b1, b2]`` (SI, at ``Ts``); ``None`` = zeros (the paper's advice).
+    warmup : int
+        Number of initial regression steps run as RLS to bootstrap the instrument model (RIVE);
+        at the switch ``P`` is reset to ``p0 I`` keeping ``theta``.
+    trace_limit : float or None
+        Covariance blow-up limit on ``trace(P)``; ``None`` = ``100 * n * p0``.
+    ref_kp, ref_ki, ref_kd : float
+        Gains of the built-in controller copy [V/m, V/(m s), V s/m] (``instrument="reference"``);
+        set them to the servo's gains.
+    ref_d_tau : float
+        Derivative filter time constant of the controller copy [s].
+    ref_feedforward : bool
+        The controller copy adds the model feedforward :math:`(T_m/K) a_r + v_r / K`.
+    ref_u_max : float
+        Saturation of the controller copy [V].
+    fast : bool
+        Allow the hand-unrolled fast path (:mod:`vcmrig.core.estimators_fast`) when the
+        configuration is supported by it.
+    """
+
+    name: str = "default"
+    method: Method = "rive"
+    lam: float = 1.0
+    p0: float = 1e6
+    prefilter_tau: float | None = None
+    decimation: int = 1
+    dual_rate_mode: DualRateMode = "lifted"
+    integrator_preserving: bool = True
+    known_integrator: bool = False
+    instrument: Instrument = "aux"
+    coulomb: bool = False
+    coulomb_deadband: float = 1e-3
+    motion_gate: int = 0
+    scale: float = 1e6
+    theta0: tuple[float, float, float, float] | None = None
+    warmup: int = 50
+    trace_limit: float | None = None
+    ref_kp: float = 2500.0
+    ref_ki: float = 50000.0
+    ref_kd: float = 12.0
+    ref_d_tau: float = 5e-4
+    ref_feedforward: bool = True
+    ref_u_max: float = 10.0
+    fast: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+        if self.method not in _METHODS:
+            raise ValueError(f"method must be one of {_METHODS}, got {self.method!r}")
+        lam = _positive("lam", self.lam)
+        if lam > 1.0:
+            raise ValueError(f"lam must be in (0, 1], got {self.lam!r}")
+        _positive("p0", self.p0)
+        if self.prefilter_tau is not None:
+            _positive("prefilter_tau", self.prefilter_tau)
+        _integer("decimation", self.decimation, 1)
+        if self.dual_rate_mode not in _DUAL:
+            raise ValueError(f"dual_rate_mode must be one of {_DUAL}, got {self.dual_rate_mode!r}")
+        if self.instrument not in _INSTRUMENTS:
+            raise ValueError(f"instrument must be one of {_INSTRUMENTS}, got {self.instrument!r}")
+        for flag in (
+            "integrator_preserving",
+            "known_integrator",
+            "coulomb",
+            "ref_feedforward",
+            "fast",
+        ):
+            if not isinstance(getattr(self, flag), bool):
+                raise ValueError(f"{flag} must be a bool, got {getattr(self, flag)!r}")
+        _nonneg("coulomb_deadband", self.coulomb_deadband)
+        _integer("motion_gate", self.motion_gate, 0)
+        _positive("scale", self.scale)
+        if self.theta0 is not None:
+            if len(self.theta0) != 4:
+                raise ValueError(f"theta0 must have 4 elements, got {self.theta0!r}")
+            for i, v in enumerate(self.theta0):
+                _finite(f"theta0[{i}]", v)
+        _integer("warmup", self.warmup, 0)
+        if self.trace_limit is not None:
+            _positive("trace_limit", self.trace_limit)
+        for g in ("ref_kp", "ref_ki", "ref_kd", "ref_d_tau"):
+            _nonneg(g, getattr(self, g))
+        _positive("ref_u_max", self.ref_u_max)
+
+    @property
+    def n_params(self) -> int:
+        """Number of regression parameters (4, +1 with Coulomb; ``2N + 1`` (+1) when lifted)."""
+        if self.lifted:
+            n = 2 * self.decimation + 1
+        else:
+            n = 3 if self.known_integrator else 4
+        return n + (1 if self.coulomb else 0)
+
+    @property
+    def lifted(self) -> bool:
+        """True when the exact lifted dual-rate regression is used."""
+        return self.decimation > 1 and self.dual_rate_mode == "lifted"
+
+
+#: The chosen default: reference-driven RIVE with prefilter, integrator-preserving instrument model
+#: and a Coulomb regressor -- consistent in closed loop (see the module docstring and
+#: ``tests/test_estimator_accuracy.py``).
+DEFAULT_ESTIMATOR: Final = EstimatorConfig(
+    name="default",
+    method="rive",
+    instrument="reference",
+    prefilter_tau=0.02,
+    integrator_preserving=True,
+    coulomb=True,
+)
+
+#: Named presets (``config/vcmrig.toml`` ``[[estimators]] preset = ...``).
+PRESETS: Final[dict[str, EstimatorConfig]] = {
+    "default": DEFAULT_ESTIMATOR,
+    "rls": EstimatorConfig(name="rls", method="rls"),
+    "rive_paper": EstimatorConfig(
+        name="rive_paper", method="rive", instrument="aux", integrator_preserving=False
+    ),
+}
+
+
+def preset_config(preset: str, name: str | None = None, **overrides: Any) -> EstimatorConfig:
+    """Build a configuration from a named preset plus field overrides.
+
+    Parameters
+    ----------
+    preset : str
+        Key of :data:`PRESETS`.
+    name : str, optional
+        Estimator name (default: the preset's).
+    **overrides
+        Any :class:`EstimatorConfig` field.
+
+    Raises
+    ------
+    ValueError
+        Unknown preset or field, or an invalid value (the message names the field).
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    known = set(EstimatorConfig.__dataclass_fields__)
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"unknown estimator field(s): {', '.join(unknown)}")
+    if "theta0" in overrides and overrides["theta0"] is not None:
+        overrides["theta0"] = tuple(overrides["theta0"])
+    cfg = replace(PRESETS[preset], **overrides)
+    return cfg if name is None else replace(cfg, name=name)
+
+
+@dataclass(frozen=True)
+class EstimatorHealth:
+    """Snapshot of an estimator's health counters.
+
+    Attributes
+    ----------
+    ok : bool
+        The last regression step was accepted (no reset).
+    warming_up : bool
+        Still in the RLS bootstrap phase of a RIVE estimator.
+    resets : int
+        Covariance resets to ``p0 I`` (sum of the event counters below).
+    nan_events, blowup_events, indefinite_events, singular_events : int
+        Non-finite ``theta``/``P``; ``trace(P) > trace_limit``; non-positive diagonal of ``P``;
+        ``|d| = |lam + phi^T P z|`` vanishing.
+    rejected_samples : int
+        Input samples skipped because ``y``, ``u`` or ``r`` was not finite.
+    last_event : str
+        Description of the last event ("" if none).
+    """
+
+    ok: bool
+    warming_up: bool
+    resets: int
+    nan_events: int
+    blowup_events: int
+    indefinite_events: int
+    singular_events: int
+    rejected_samples: int
+    last_event: str
+
+
+class InstrumentController(Protocol):
+    """Copy of the servo controller used to generate reference-driven instruments.
+
+    ``step(r, y)`` returns the command [V] computed at tick ``k`` from ``r(k)`` and ``y(k)`` [m];
+    the estimator applies it one sample later (``u(k+1)``), as the real servo does.
+    """
+
+    def reset(self) -> None:
+        """Clear the controller state (integrator, derivative, reference history)."""
+
+    def step(self, r: float, y: float) -> float:
+        """Command [V] from reference ``r`` and (simulated) position ``y`` [m]."""
+
+    def set_model(self, K: float, Tm: float) -> None:
+        """Latest model estimate for the feedforward (may be a no-op)."""
+
+
+class PIDInstrumentController:
+    r"""Built-in controller copy: PID with filtered derivative and optional model feedforward.
+
+    .. math::
+
+        e = r - y, \quad I \mathrel{+}= k_i T e, \quad
+        D = \beta D + (1-\beta)(e - e_{prev})/T,\ \beta = \tau_d/(\tau_d + T),
+
+        u = \operatorname{sat}(k_p e + I + k_d D + (T_m/K) a_r + v_r/K),
+
+    with :math:`v_r, a_r` the backward differences of ``r``.  The integrator is frozen while the
+    output saturates (conditional integration).
+
+    Parameters
+    ----------
+    kp, ki, kd : float
+        Gains [V/m], [V/(m s)], [V s/m].
+    d_tau : float
+        Derivative filter time constant [s].
+    T : float
+        Sample period [s].
+    u_max : float
+        Output saturation [V].
+    feedforward : bool
+        Add the model feedforward once :meth:`set_model` has been called.
+    """
+
+    def __init__(
+        self,
+        kp: float,
+        ki: float,
+        kd: float,
+        d_tau: float,
+        T: float,
+        u_max: float,
+        feedforward: bool = True,
+    ) -> None:
+        self.kp, self.ki, self.kd, self.T, self.u_max = kp, ki, kd, T, u_max
+        self._beta = d_tau / (d_tau + T)
+        self.feedforward = feedforward
+        self._kv = 0.0
+        self._ka = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the integrator and derivative; forget the reference history."""
+        self._i = 0.0
+        self._d = 0.0
+        self._e1: float | None = None
+        self._r1: float | None = None
+        self._r2: float | None = None
+
+    def set_model(self, K: float, Tm: float) -> None:
+        """Feedforward gains :math:`1/K` [V s/m] and :math:`T_m/K` [V s^2/m]."""
+        if K > 0.0 and Tm > 0.0 and math.isfinite(K) and math.isfinite(Tm):
+            self._kv = 1.0 / K
+            self._ka = Tm / K
+
+    def step(self, r: float, y: float) -> float:
+        """Command [V] computed from ``r(k)``, ``y(k)`` [m] (applied at ``k+1``)."""
+        T = self.T
+        e = r - y
+        e1 = e if self._e1 is None else self._e1
+        r1 = r if self._r1 is None else self._r1
+        r2 = r1 if self._r2 is None else self._r2
+        self._d = self._beta * self._d + (1.0 - self._beta) * (e - e1) / T
+        u_ff = 0.0
+        if self.feedforward:
+            u_ff = self._ka * (r - 2.0 * r1 + r2) / (T * T) + self._kv * (r - r1) / T
+        i_new = self._i + self.ki * T * e
+        u = self.kp * e + i_new + self.kd * self._d + u_ff
+        if u > self.u_max:
+            u = self.u_max
+        elif u < -self.u_max:
+            u = -self.u_max
+        else:
+            self._i = i_new
+        self._e1, self._r2, self._r1 = e, r1, r
+        return u
+
+
+def regression_step(
+    theta: FloatArray,
+    P: FloatArray,
+    phi: FloatArray,
+    z: FloatArray,
+    y: float,
+    lam: float,
+) -> tuple[FloatArray, FloatArray, float]:
+    r"""One standard RLS/IV step (no health checks), returning new arrays.
+
+    Parameters
+    ----------
+    theta : ndarray, shape (n,)
+        :math:`\hat\theta(k-1)`.
+    P : ndarray, shape (n, n)
+        :math:`P(k-1)`.
+    phi, z : ndarray, shape (n,)
+        Regressor and instrument (``z = phi`` for RLS).
+    y : float
+        Target :math:`y(k)`.
+    lam : float
+        Forgetting factor.
+
+    Returns
+    -------
+    theta, P, d
+        :math:`\hat\theta(k) = \hat\theta + P z \varepsilon / d`,
+        :math:`P(k) = (P - P z \phi^T P / d) / \lambda`, :math:`d = \lambda + \phi^T P z`.
+    """
+    Pz = P @ z
+    d = lam + float(phi @ Pz)
+    eps = y - float(phi @ theta)
+    theta_new = theta + Pz * (eps / d)
+    P_new = (P - np.outer(Pz, phi @ P) / d) / lam
+    return theta_new, P_new, d
+
+
+def _lifted_coeffs(K: float, Tm: float, T: float, N: int) -> tuple[float, FloatArray]:
+    """``(E, h)`` of the lifted regression for model ``(K, Tm)`` at fast period ``T``."""
+    a1, a2, b1, b2 = (float(v) for v in zoh_theta(K, Tm, T))
+    e = a2
+    s1 = np.ones(N)
+    se = e ** np.arange(N)
+    h = np.convolve(np.convolve([b1, b2], s1), se)  # coefficients of q^-1 .. q^-2N
+    return e**N, h[: 2 * N]
+
+
+def lifted_theta(K: float, Tm: float, T: float, N: int) -> FloatArray:
+    r"""Exact lifted dual-rate parameter vector ``[E, h_1, ..., h_2N]`` (SI).
+
+    :math:`h(q) = B(q) \sum_{i<N} q^{-i} \sum_{i<N} e^i q^{-i}` and :math:`E = e^N`,
+    :math:`e = \exp(-T/T_m)`, so that :math:`y(k) - (1+E) y(k-N) + E y(k-2N) = \sum h_i u(k-i)`.
+
+    Parameters
+    ----------
+    K : float
+        Velocity gain [m/(V s)].
+    Tm : float
+        Time constant [s].
+    T : float
+        Fast sample period [s].
+    N : int
+        Decimation factor (>= 1).
+    """
+    E, h = _lifted_coeffs(K, Tm, T, N)
+    return np.concatenate(([E], h))
+
+
+def _sgn(v: float, db: float) -> float:
+    return 1.0 if v > db else (-1.0 if v < -db else 0.0)
+
+
+class _Hist:
+    """Fixed-length history, newest first."""
+
+    __slots__ = ("v",)
+
+    def __init__(self, n: int) -> None:
+        self.v = [0.0] * n
+
+    def push(self, x: float) -> None:
+        v = self.v
+        v.insert(0, x)
+        v.pop()
+
+    def fill(self, values: Sequence[float]) -> None:
+        self.v = list(values)[: len(self.v)] + self.v[len(values) :]
+
+
+@dataclass
+class _Counters:
+    resets: int = 0
+    nan: int = 0
+    blowup: int = 0
+    indefinite: int = 0
+    singular: int = 0
+    rejected: int = 0
+    gated: int = 0
+    last_event: str = ""
+    ok: bool = True
+    extra: dict[str, int] = field(default_factory=dict)
+
+
+class RecursiveEstimator:
+    """RLS / RIVE estimator of ``theta = [a1, a2, b1, b2]`` (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : EstimatorConfig
+        Configuration.
+    T : float
+        Fast (input) sample period [s].
+    controller : InstrumentController, optional
+        Controller copy for ``instrument="reference"``; default a :class:`PIDInstrumentController`
+        with the ``ref_*`` gains of ``cfg``.
+
+    Notes
+    -----
+    Call :meth:`update` once per sample with ``y(k)`` [m], ``u(k)`` [V] (applied over
+    :math:`[t_k, t_{k+1})`) and optionally ``r(k)`` [m].  Each instance has its own state, so any
+    number of estimators can run side by side on the same stream.
+    """
+
+    def __init__(
+        self, cfg: EstimatorConfig, T: float, controller: InstrumentController | None = None
+    ) -> None:
+        self.cfg = cfg
+        self.T = _positive("T", T)
+        self.N = cfg.decimation
+        self.Ts = self.T * self.N
+        self.name = cfg.name
+        self.n_params = cfg.n_params
+        self._alpha = 0.0 if cfg.prefilter_tau is None else math.exp(-self.T / cfg.prefilter_tau)
+        self._trace_limit = (
+            cfg.trace_limit if cfg.trace_limit is not None else 100.0 * self.n_params * cfg.p0
+        )
+        self._iv = cfg.method == "rive"
+        self._gate = cfg.motion_gate > 0
+        self._need_sign = cfg.coulomb or self._gate
+        self._ref = self._iv and cfg.instrument == "reference"
+        self.controller: InstrumentController | None = None
+        if self._ref:
+            self.controller = controller or PIDInstrumentController(
+                cfg.ref_kp,
+                cfg.ref_ki,
+                cfg.ref_kd,
+                cfg.ref_d_tau,
+                self.T,
+                cfg.ref_u_max,
+                cfg.ref_feedforward,
+            )
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Return to the initial state (``theta0``, ``P = p0 I``, empty histories, zero counts)."""
+        cfg, N = self.cfg, self.N
+        n = self.n_params
+        self._theta = np.zeros(n)
+        if cfg.theta0 is not None:
+            self._theta[:] = self._theta_from_si4(np.asarray(cfg.theta0, dtype=float))
+        self._P = np.eye(n) * cfg.p0
+        self._theta_fast = np.zeros(5)
+        self._update_theta_fast()
+        L = 2 * N + 1
+        self._yf, self._uf, self._sf = _Hist(L), _Hist(L), _Hist(L)
+        self._sraw = _Hist(max(cfg.motion_gate, L))
+        self._xf, self._ufh = _Hist(L), _Hist(L)
+        self._y1 = self._y2 = self._u1 = self._u2 = 0.0
+        self._xr1 = self._xr2 = self._ur1 = self._ur2 = 0.0
+        self._xr1f = self._ur1f = 0.0
+        self._pending = 0.0
+        self._sf_raw1 = 0.0
+        self._r1: float | None = None
+        self._filled = 0
+        self._dec = 0
+        self._gen_on = False
+        self._n_updates = 0
+        self._since_reset = 0
+        self._grace = 10 * self.n_params
+        self._c = _Counters()
+        if self.controller is not None:
+            self.controller.reset()
+
+    def _theta_from_si4(self, th4: FloatArray) -> FloatArray:
+        s = self.cfg.scale
+        if self.cfg.lifted:
+            me = theta_to_model(th4, self.Ts, 1.0, 1.0, 0.0)
+            if not me.valid:
+                return np.zeros(self.n_params)
+            out = np.zeros(self.n_params)
+            lt = lifted_theta(me.K, me.Tm, self.T, self.N)
+            lt[1:] *= s
+            out[: lt.size] = lt
+            return out
+        out = np.zeros(self.n_params)
+        if self.cfg.known_integrator:
+            out[:3] = [th4[1], th4[2] * s, th4[3] * s]
+        else:
+            out[:4] = [th4[0], th4[1], th4[2] * s, th4[3] * s]
+        return out
+
+    def _theta4s(self) -> list[float]:
+        """``[a1, a2, b1, b2]`` in scaled units (single-rate / block-mean layouts)."""
+        th = self._theta
+        if self.cfg.known_integrator:
+            a2 = float(th[0])
+            return [-(1.0 + a2), a2, float(th[1]), float(th[2])]
+        return [float(th[0]), float(th[1]), float(th[2]), float(th[3])]
+
+    # --------------------------------------------------------------- readout
+    @property
+    def theta(self) -> FloatArray:
+        """``[a1, a2, b1, b2]`` in SI (``b`` in m/V) at the estimator period ``Ts``."""
+        if self.cfg.lifted:
+            K, Tm = self._lifted_KTm()
+            if K is None or Tm is None:
+                return np.full(4, np.nan)
+            return zoh_theta(K, Tm, self.Ts)
+        a1, a2, b1, b2 = self._theta4s()
+        s = self.cfg.scale
+        return np.array([a1, a2, b1 / s, b2 / s])
+
+    @property
+    def theta_internal(self) -> FloatArray:
+        """The raw regression parameters (scaled units; lifted: ``[E, h..]``, Coulomb last)."""
+        return self._theta.copy()
+
+    @property
+    def P(self) -> FloatArray:
+        """Covariance matrix of :attr:`theta_internal` (scaled units, copy)."""
+        return self._P.copy()
+
+    @property
+    def covariance_diag(self) -> FloatArray:
+        """Diagonal of :attr:`P`."""
+        return np.diag(self._P).copy()
+
+    @property
+    def coulomb_volts(self) -> float:
+        r"""Estimated Coulomb level :math:`F_{cv} = F_c/(K_a K_f)` [V] (NaN without ``coulomb``)."""
+        if not self.cfg.coulomb:
+            return math.nan
+        th = self._theta
+        if self.cfg.lifted:
+            bsum = float(np.sum(th[1:-1]))
+        else:
+            t4 = self._theta4s()
+            bsum = t4[2] + t4[3]
+        return float(th[-1]) / bsum if bsum > 0.0 else math.nan
+
+    @property
+    def n_updates(self) -> int:
+        """Accepted regression steps so far."""
+        return self._n_updates
+
+    @property
+    def health(self) -> EstimatorHealth:
+        """Health counters (see :class:`EstimatorHealth`)."""
+        c = self._c
+        return EstimatorHealth(
+            ok=c.ok,
+            warming_up=self._iv and self._n_updates < self.cfg.warmup,
+            resets=c.resets,
+            nan_events=c.nan,
+            blowup_events=c.blowup,
+            indefinite_events=c.indefinite,
+            singular_events=c.singular,
+            rejected_samples=c.rejected,
+            last_event=c.last_event,
+        )
+
+    def _lifted_KTm(self) -> tuple[float | None, float | None]:
+        th = self._theta
+        E = float(th[0])
+        hsum = float(np.sum(th[1 : 2 * self.N + 1])) / self.cfg.scale
+        if not (0.0 < E < 1.0) or not hsum > 0.0 or not math.isfinite(hsum):
+            return None, None
+        return hsum / (self.T * self.N * (1.0 - E)), -self.Ts / math.log(E)
+
+    def estimate(self, Ka: float, Kf: float, Kbemf: float) -> ModelEstimate:
+        """Physical interpretation (``K``, ``Tm``, ``m``, ``b``) via :func:`~model.theta_to_model`.
+
+        Parameters
+        ----------
+        Ka : float
+            Amplifier gain [A/V].
+        Kf : float
+            Force constant [N/A].
+        Kbemf : float
+            Back-emf constant [V s/m].
+        """
+        if self.cfg.lifted:
+            K, Tm = self._lifted_KTm()
+            if K is None or Tm is None:
+                E = float(self._theta[0])
+                nan = math.nan
+                return ModelEstimate(
+                    nan, nan, nan, nan, False, f"lifted E = {E:.6g} or sum(h) invalid", nan, nan, 0
+                )
+            return theta_to_model(zoh_theta(K, Tm, self.Ts), self.Ts, Ka, Kf, Kbemf)
+        return theta_to_model(self.theta, self.Ts, Ka, Kf, Kbemf)
+
+    # ----------------------------------------------------------------- update
+    def update(self, y: float, u: float, r: float | None = None) -> bool:
+        """Process one sample; return True when a regression step was taken.
+
+        Parameters
+        ----------
+        y : float
+            Measured position ``y(k)`` [m].
+        u : float
+            Command ``u(k)`` applied over :math:`[t_k, t_{k+1})` [V].
+        r : float, optional
+            Reference ``r(k)`` [m] (closed loop); ``None`` = open loop.
+        """
+        return self._update_generic(y, u, r)
+
+    def update_many(
+        self, y: npt.ArrayLike, u: npt.ArrayLike, r: npt.ArrayLike | None = None
+    ) -> int:
+        """Process arrays of samples (same semantics as repeated :meth:`update`).
+
+        Returns
+        -------
+        int
+            Number of regression steps taken.
+        """
+        ya = np.asarray(y, dtype=float).tolist()
+        ua = np.asarray(u, dtype=float).tolist()
+        if len(ya) != len(ua):
+            raise ValueError("y and u must have the same length")
+        n = 0
+        if r is None:
+            for yk, uk in zip(ya, ua, strict=True):
+                n += self._update_generic(yk, uk, None)
+        else:
+            ra = np.asarray(r, dtype=float).tolist()
+            if len(ra) != len(ya):
+                raise ValueError("r must have the same length as y")
+            for yk, uk, rk in zip(ya, ua, ra, strict=True):
+                n += self._update_generic(yk, uk, rk)
+        return n
+
+    def _event(self, kind: str, msg: str) -> None:
+        c = self._c
+        setattr(c, kind, getattr(c, kind) + 1)
+        c.resets += 1
+        c.ok = False
+        c.last_event = f"update {self._n_updates}: {msg}"
+        self._P = np.eye(self.n_params) * self.cfg.p0
+        self._since_reset = 0
+
+    def _step(self, phi: FloatArray, z: FloatArray, target: float) -> bool:
+        cfg = self.cfg
+        th, P = self._theta, self._P
+        Pz = P @ z
+        d = cfg.lam + float(phi @ Pz)
+        if not (math.isfinite(d) and abs(d) > 1e-300):
+            self._event("singular", f"d = {d!r}")
+            return False
+        eps = target - float(phi @ th)
+        th_new = th + Pz * (eps / d)
+        P_new = (P - np.outer(Pz, phi @ P) / d) / cfg.lam
+        if not (np.isfinite(th_new).all() and np.isfinite(P_new).all()):
+            self._event("nan", "non-finite theta or P")
+            return False
+        diag = np.diag(P_new)
+        if float(np.sum(diag)) > self._trace_limit:
+            self._event("blowup", f"trace(P) = {float(np.sum(diag)):.3g} > limit")
+            return False
+        if not (diag > 0.0).all() and (not self._gen_on or self._since_reset > self._grace):
+            self._event("indefinite", "non-positive diagonal of P")
+            return False
+        self._theta, self._P = th_new, P_new
+        self._since_reset += 1
+        self._c.ok = True
+        return True
+
+    def _update_theta_fast(self) -> None:
+        """Fast-rate instrument model ``[a1, a2, b1, b2, c]`` (scaled) from the estimate."""
+        cfg, th = self.cfg, self._theta
+        if self.N == 1:
+            tf = [*self._theta4s(), 0.0]
+            if cfg.coulomb:
+                tf[4] = float(th[-1])
+            if cfg.integrator_preserving:
+                tf[0] = -(1.0 + tf[1])
+                if not (0.0 < tf[1] < 1.0 and tf[2] + tf[3] > 0.0):
+                    return  # keep the last physically valid instrument model
+            self._theta_fast[:] = tf
+            return
+        if cfg.lifted:
+            K, Tm = self._lifted_KTm()
+            bsum = float(np.sum(th[1 : 2 * self.N + 1]))
+        else:
+            me = theta_to_model(self.theta, self.Ts, 1.0, 1.0, 0.0)
+            K, Tm = (me.K, me.Tm) if me.valid else (None, None)
+            t4 = self._theta4s()
+            bsum = t4[2] + t4[3]
+        if K is None or Tm is None:
+            return
+        fast = zoh_theta(K * cfg.scale, Tm, self.T)
+        c = 0.0
+        if cfg.coulomb and bsum > 0.0:
+            c = float(fast[2] + fast[3]) * float(th[-1]) / bsum
+        self._theta_fast[:] = [*fast.tolist(), c]
+
+    def _update_generic(self, y: float, u: float, r: float | None) -> bool:
+        cfg = self.cfg
+        if not (math.isfinite(y) and math.isfinite(u) and (r is None or math.isfinite(r))):
+            self._c.rejected += 1
+            self._filled = 0
+            self._r1 = None
+            return False
+        s = cfg.scale
+        ys = y * s
+        a = self._alpha
+        first = self._filled == 0
+        if first:
+            yf, uf = ys, u
+            self._y1 = self._y2 = ys
+            self._u1 = self._u2 = u
+        else:
+            yf = a * self._yf.v[0] + (1.0 - a) * ys
+            uf = a * self._uf.v[0] + (1.0 - a) * u
+        # Coulomb sign s(k-1) over [t_{k-1}, t_k]
+        sk = 0.0
+        if self._need_sign and not first:
+            db = cfg.coulomb_deadband * s * self.T
+            if r is not None and self._r1 is not None:
+                sk = _sgn((r - self._r1) * s, db)
+            elif self._gen_on:
+                sk = _sgn(self._xr1 - self._xr2, db)
+            else:
+                sk = _sgn(ys - self._y1, db)
+        sf = sk if first else a * self._sf.v[0] + (1.0 - a) * sk
+        # instrument generator (fast rate, a-priori model)
+        xf = ufh = 0.0
+        if self._gen_on and not first:
+            fa1, fa2, fb1, fb2, fc = self._theta_fast.tolist()
+            if self._ref and r is not None:
+                fc = 0.0  # closed-loop copy: linear model, no Coulomb compensation either
+            xr = (
+                -fa1 * self._xr1
+                - fa2 * self._xr2
+                + fb1 * self._ur1
+                + fb2 * self._ur2
+                - fc * 0.5 * (sk + self._sf_raw1)
+            )
+            if self._ref and r is not None and self.controller is not None:
+                ur = self._pending
+                self._pending = self.controller.step(r, xr / s)
+            else:
+                ur = u
+            xf = a * self._xf.v[0] + (1.0 - a) * xr
+            ufh = a * self._ufh.v[0] + (1.0 - a) * ur
+            self._xr2, self._xr1 = self._xr1, xr
+            self._ur2, self._ur1 = self._ur1, ur
+        self._sf_raw1 = sk
+        if self._gate:
+            self._sraw.push(sk)
+        self._yf.push(yf)
+        self._uf.push(uf)
+        self._sf.push(sf)
+        self._xf.push(xf)
+        self._ufh.push(ufh)
+        self._y2, self._y1 = self._y1, ys
+        self._u2, self._u1 = self._u1, u
+        self._r1 = r
+        self._filled += 1
+        took = False
+        N = self.N
+        if self._filled > 2 * N:
+            self._dec += 1
+            if self._dec >= N:
+                self._dec = 0
+                if self._gate:
+                    sv = self._sraw.v
+                    s0 = sv[0]
+                    if s0 == 0.0 or any(x != s0 for x in sv):
+                        self._c.gated += 1
+                        return False
+                took = self._regress()
+        return took
+
+    def _vectors(self, yh: list[float], uh: list[float], sh: list[float]) -> FloatArray:
+        """Regressor-like vector from (filtered) y, u, s histories (newest first)."""
+        cfg, N = self.cfg, self.N
+        out = np.empty(self.n_params)
+        if cfg.lifted:
+            out[0] = yh[N] - yh[2 * N]
+            out[1 : 2 * N + 1] = uh[1 : 2 * N + 1]
+            if cfg.coulomb:
+                out[-1] = -sum(sh[: 2 * N]) / (2 * N)
+            return out
+        if cfg.known_integrator:
+            out[0] = yh[N] - yh[2 * N]
+            i = 1
+        else:
+            out[0] = -yh[N]
+            out[1] = -yh[2 * N]
+            i = 2
+        out[i] = sum(uh[1 : N + 1]) / N
+        out[i + 1] = sum(uh[N + 1 : 2 * N + 1]) / N
+        if cfg.coulomb:
+            out[i + 2] = -0.5 * (sum(sh[:N]) + sum(sh[N : 2 * N])) / N
+        return out
+
+    def _regress(self) -> bool:
+        cfg, N = self.cfg, self.N
+        yh = self._yf.v
+        phi = self._vectors(yh, self._uf.v, self._sf.v)
+        target = yh[0] - yh[N] if (cfg.lifted or cfg.known_integrator) else yh[0]
+        if self._gen_on:
+            z = self._vectors(self._xf.v, self._ufh.v, self._sf.v)
+        else:
+            z = phi
+        ok = self._step(phi, z, target)
+        if ok:
+            self._n_updates += 1
+        self._update_theta_fast()
+        if self._iv:
+            if not self._gen_on and self._n_updates >= cfg.warmup:
+                self._start_generator()
+            if self._ref and self.controller is not None and ok:
+                self._push_model_to_controller()
+        return ok
+
+    def _push_model_to_controller(self) -> None:
+        if self.controller is None:
+            return
+        fa2 = float(self._theta_fast[1])
+        bsum = float(self._theta_fast[2] + self._theta_fast[3]) / self.cfg.scale
+        if 0.0 < fa2 < 1.0 and bsum > 0.0:
+            self.controller.set_model(bsum / (self.T * (1.0 - fa2)), -self.T / math.log(fa2))
+
+    def _start_generator(self) -> None:
+        """Switch from the RLS bootstrap to IV: anchor the instrument model on the data."""
+        self._gen_on = True
+        self._xr1, self._xr2 = self._y1, self._y2
+        self._ur1, self._ur2 = self._u1, self._u2
+        self._xf.fill(self._yf.v)
+        self._ufh.fill(self._uf.v)
+        if self.controller is not None:
+            self.controller.reset()
+            self._push_model_to_controller()
+            r = self._r1 if self._r1 is not None else self._y1 / self.cfg.scale
+            self._pending = self.controller.step(r, self._y1 / self.cfg.scale)
+
+
+def make_estimator(
+    cfg: EstimatorConfig, T: float, controller: InstrumentController | None = None
+) -> RecursiveEstimator:
+    """Create an estimator for sample period ``T`` [s] (fast path when supported).
+
+    Parameters
+    ----------
+    cfg : EstimatorConfig
+        Configuration.
+    T : float
+        Fast sample period [s].
+    controller : InstrumentController, optional
+        Controller copy for reference-driven instruments.
+    """
+    return RecursiveEstimator(cfg, T, controller)

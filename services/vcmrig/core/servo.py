@@ -1,0 +1,865 @@
+r"""Servo controller: move queue + PID + feedforward + parameter guard + safety.
+
+A pure state machine, used identically by the in-process simulation and by the real-time
+controller process. Time enters only as the sample index ``k`` (period ``T``).
+
+Timing (docs/CONTRACTS.md)
+--------------------------
+``step(k, y)`` receives :math:`y(k)` and returns the command that the amplifier applies over
+:math:`[t_{k+1}, t_{k+2})` (one sample of computational delay). A move activated at step
+:math:`k_0` therefore has profile time :math:`\tau(k) = (k - k_0 - 1)T` for the position
+reference :math:`r(k) = p(\tau(k))` — the reference starts to move one sample after activation,
+exactly when the first command computed for the move reaches the plant — while the feedforward
+is evaluated at :math:`\tau(k) + L T` with lead :math:`L` = ``ff_lead_samples`` (default 1.5 =
+one sample of delay plus half a sample for the zero-order hold, i.e. the mid-point of the
+interval the command will be applied in). ``v_ref``/``a_ref`` in :class:`ServoOutput` are
+:math:`\dot p(\tau(k))`, :math:`\ddot p(\tau(k))`, aligned with ``r``.
+
+Per-sample cost
+---------------
+Profiles are sampled once, vectorised, when a move is accepted; ``step`` only indexes Python
+lists and does float arithmetic (no numpy), so a step costs ~2 µs.
+
+States
+------
+``'idle'`` (holding the last target), ``'moving'`` (a profile or an abort stop ramp is running),
+``'settling'`` (profile ended; waiting for ``|e| <= settle_band`` for ``settle_hold_time``, or
+``settle_timeout``), ``'fault'`` (following error, travel, non-finite measurement) and
+``'estop'``. In ``'fault'``/``'estop'`` the command is 0, the PID is reset, the queue is
+cleared and moves are refused until :meth:`ServoController.reset_fault`.
+
+Queued moves start when the previous move is done (settled or timed out), from the previous
+target.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from vcmrig.core.control import (
+    PID,
+    Feedforward,
+    FeedforwardParams,
+    GuardSettings,
+    ParameterGuard,
+    PIDGains,
+)
+from vcmrig.core.profiles import make_profile
+
+IDLE = "idle"
+MOVING = "moving"
+SETTLING = "settling"
+FAULT = "fault"
+ESTOP = "estop"
+STATES = (IDLE, MOVING, SETTLING, FAULT, ESTOP)
+
+Event = dict[str, Any]
+
+#: Default PID gains for the default plant (m=0.5 kg, b=5 N·s/m, Ka=1 A/V, Kf=10 N/A,
+#: Kbemf=10 V·s/m → K=0.09524 m/s/V, Tm=4.762 ms) at T=1 ms:
+#: ``propose_pid_gains(K, Tm, 30.0, 1e-3, d_filter_tau=2.5e-4)`` — discrete triple closed-loop pole
+#: at 30 Hz including the one-sample delay; −3 dB bandwidth 48 Hz, phase margin 46°, Ms 1.56.
+DEFAULT_GAINS = PIDGains(
+    kp=2577.3, ki=131213.0, kd=7.5918, d_filter_tau=2.5e-4, anti_windup="backcalc", kaw=131.47
+)
+
+#: Nominal feedforward parameters of the default plant (Fc = 0.3 N → 0.03 V).
+DEFAULT_FF_PARAMS = FeedforwardParams.from_physical(0.5, 5.0, 1.0, 10.0, 10.0, Fc=0.3)
+
+
+@dataclass(frozen=True, slots=True)
+class ServoConfig:
+    """Configuration of :class:`ServoController`.
+
+    Parameters
+    ----------
+    gains : PIDGains
+        PID gains.
+    u_max : float
+        Command limit [V]; the total command is saturated to ``[-u_max, u_max]``.
+    soft_limits : tuple of float
+        Allowed target range ``(lo, hi)`` [m].
+    following_error_limit : float
+        Trip level [m] of ``|r - y|``; 0 disables the check.
+    travel_trip_margin : float or None
+        Fault when ``y`` leaves ``[lo - margin, hi + margin]`` [m]; None disables.
+    ff_inertia, ff_viscous, ff_coulomb : bool
+        Feedforward terms enabled.
+    adaptive : bool
+        Use the guard-accepted on-line parameters (else the nominal ones).
+    nominal : FeedforwardParams
+        Nominal model parameters (K [m/s/V], Tm [s], Coulomb command [V]).
+    coulomb_velocity_eps : float
+        Smooth-sign velocity scale [m/s] of the Coulomb term (0 = hard sign).
+    ff_lead_samples : float
+        Feedforward lead over the position reference [samples] (module docstring).
+    guard : GuardSettings
+        Plausibility limits for on-line parameters.
+    settle_band : float
+        ``|e|`` band [m] for "settled".
+    settle_hold_time : float
+        Time [s] the error must stay in the band.
+    settle_timeout : float
+        Time [s] after the profile end after which the move is done with ``settled=False``.
+    max_queue : int
+        Largest number of waiting moves (the active one not counted).
+    abort_decel : float
+        Deceleration [m/s²] of the stop ramp on :meth:`ServoController.abort`
+        (``inf`` = hold the current reference at once).
+    max_move_duration : float
+        Longest accepted move [s] (bounds the precomputed reference).
+    """
+
+    gains: PIDGains = DEFAULT_GAINS
+    u_max: float = 10.0
+    soft_limits: tuple[float, float] = (-0.024, 0.024)
+    following_error_limit: float = 1e-3
+    travel_trip_margin: float | None = 2e-3
+    ff_inertia: bool = True
+    ff_viscous: bool = True
+    ff_coulomb: bool = True
+    adaptive: bool = False
+    nominal: FeedforwardParams = DEFAULT_FF_PARAMS
+    coulomb_velocity_eps: float = 1e-3
+    ff_lead_samples: float = 1.5
+    guard: GuardSettings = field(default_factory=GuardSettings)
+    settle_band: float = 10e-6
+    settle_hold_time: float = 5e-3
+    settle_timeout: float = 0.25
+    max_queue: int = 16
+    abort_decel: float = 50.0
+    max_move_duration: float = 60.0
+
+    def __post_init__(self) -> None:
+        lo, hi = self.soft_limits
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"soft_limits must be finite with lo < hi, got {self.soft_limits}")
+        checks: tuple[tuple[str, float, bool], ...] = (
+            ("u_max", self.u_max, self.u_max > 0.0),
+            ("following_error_limit", self.following_error_limit, self.following_error_limit >= 0),
+            ("coulomb_velocity_eps", self.coulomb_velocity_eps, self.coulomb_velocity_eps >= 0),
+            ("ff_lead_samples", self.ff_lead_samples, self.ff_lead_samples >= 0.0),
+            ("settle_band", self.settle_band, self.settle_band > 0.0),
+            ("settle_hold_time", self.settle_hold_time, self.settle_hold_time >= 0.0),
+            ("settle_timeout", self.settle_timeout, self.settle_timeout > 0.0),
+            ("max_move_duration", self.max_move_duration, self.max_move_duration > 0.0),
+        )
+        for name, value, ok in checks:
+            if not (math.isfinite(value) and ok):
+                raise ValueError(f"invalid {name}: {value!r}")
+        if self.travel_trip_margin is not None and not (
+            math.isfinite(self.travel_trip_margin) and self.travel_trip_margin >= 0.0
+        ):
+            raise ValueError(f"invalid travel_trip_margin: {self.travel_trip_margin!r}")
+        if not (self.abort_decel > 0.0):
+            raise ValueError(f"abort_decel must be > 0, got {self.abort_decel!r}")
+        if self.max_queue < 0:
+            raise ValueError(f"max_queue must be >= 0, got {self.max_queue}")
+
+
+@dataclass(frozen=True, slots=True)
+class MoveRequest:
+    """A point-to-point move request (see :func:`vcmrig.core.profiles.make_profile`).
+
+    Parameters
+    ----------
+    target : float
+        End position [m].
+    kind : str
+        Profile kind: 'cubic', 'quintic', 'trapezoid' or 'scurve'.
+    duration : float, optional
+        Move time [s] (or give the limits).
+    v_max, a_max, j_max : float, optional
+        Limits [m/s], [m/s²], [m/s³].
+    move_id : str, optional
+        Caller's id; generated (``'m1'``, ``'m2'``, ...) when None.
+    """
+
+    target: float
+    kind: str = "cubic"
+    duration: float | None = None
+    v_max: float | None = None
+    a_max: float | None = None
+    j_max: float | None = None
+    move_id: str | None = None
+
+
+class MoveDecision(NamedTuple):
+    """Answer to :meth:`ServoController.request_move`.
+
+    Attributes
+    ----------
+    accepted : bool
+        True if the move was queued.
+    reason : str
+        "accepted" / "queued" or why it was refused.
+    move_id : str or None
+        Id of the move (generated if the request had none).
+    queued_position : int
+        Number of moves that run before this one (0 = starts next); -1 when refused.
+    """
+
+    accepted: bool
+    reason: str
+    move_id: str | None
+    queued_position: int
+
+
+class ServoOutput(NamedTuple):
+    """Result of one :meth:`ServoController.step` (CONTRACTS.md).
+
+    Attributes
+    ----------
+    u : float
+        Command [V] (applied over :math:`[t_{k+1}, t_{k+2})`).
+    r, v_ref, a_ref : float
+        Reference position [m], velocity [m/s], acceleration [m/s²] at :math:`t_k`.
+    error : float
+        :math:`r - y` [m].
+    u_pid, u_p, u_i, u_d : float
+        PID total and parts [V].
+    u_ff_inertia, u_ff_viscous, u_ff_coulomb : float
+        Feedforward parts [V].
+    saturated : bool
+        Command limit active.
+    move_id : str or None
+        Active move.
+    state : str
+        Controller state after this step.
+    events : tuple of dict
+        Events of this step (each has ``'type'`` and ``'k'``).
+    """
+
+    u: float
+    r: float
+    v_ref: float
+    a_ref: float
+    error: float
+    u_pid: float
+    u_p: float
+    u_i: float
+    u_d: float
+    u_ff_inertia: float
+    u_ff_viscous: float
+    u_ff_coulomb: float
+    saturated: bool
+    move_id: str | None
+    state: str
+    events: tuple[Event, ...]
+
+
+_NO_EVENTS: tuple[Event, ...] = ()
+
+
+class _Trajectory:
+    """Precomputed reference: lists indexed by ``k - k0`` (position at ``(i - 1) T``)."""
+
+    __slots__ = ("a", "aff", "n", "p", "target", "v", "vff")
+
+    def __init__(
+        self, p: list[float], v: list[float], a: list[float], vff: list[float], aff: list[float],
+        target: float,
+    ) -> None:  # fmt: skip
+        self.p = p
+        self.v = v
+        self.a = a
+        self.vff = vff
+        self.aff = aff
+        self.n = len(p)
+        self.target = target
+
+
+class _Move:
+    __slots__ = ("duration", "kind", "k_requested", "move_id", "start", "target", "traj")
+
+    def __init__(
+        self, move_id: str, kind: str, start: float, target: float, duration: float,
+        traj: _Trajectory, k_requested: int,
+    ) -> None:  # fmt: skip
+        self.move_id = move_id
+        self.kind = kind
+        self.start = start
+        self.target = target
+        self.duration = duration
+        self.traj = traj
+        self.k_requested = k_requested
+
+
+class ServoController:
+    """Servo state machine: queue of moves, PID + feedforward, guard, following-error safety.
+
+    Parameters
+    ----------
+    cfg : ServoConfig
+        Configuration.
+    T : float
+        Sample period [s].
+    initial_position : float
+        Initial reference [m] (normally the first measured position).
+    """
+
+    def __init__(self, cfg: ServoConfig, T: float, initial_position: float = 0.0) -> None:
+        if not (math.isfinite(T) and T > 0.0):
+            raise ValueError(f"T must be > 0, got {T!r}")
+        self.cfg = cfg
+        self.T = float(T)
+        self._inv_T = 1.0 / self.T
+        self._pid = PID(cfg.gains, self.T, -cfg.u_max, cfg.u_max)
+        self._guard = ParameterGuard(cfg.nominal, cfg.guard)
+        self._ff = Feedforward(
+            cfg.nominal, cfg.ff_inertia, cfg.ff_viscous, cfg.ff_coulomb, cfg.coulomb_velocity_eps
+        )
+        self._adaptive = bool(cfg.adaptive)
+        self._lo, self._hi = cfg.soft_limits
+        m = cfg.travel_trip_margin
+        self._trip_lo = -math.inf if m is None else self._lo - m
+        self._trip_hi = math.inf if m is None else self._hi + m
+        self._ferr = cfg.following_error_limit
+        self._band = cfg.settle_band
+        self._hold_n = max(1, math.ceil(cfg.settle_hold_time / self.T - 1e-9))
+        self._timeout_n = max(1, math.ceil(cfg.settle_timeout / self.T - 1e-9))
+        self._state = IDLE
+        self._queue: deque[_Move] = deque()
+        self._move: _Move | None = None
+        self._traj: _Trajectory | None = None
+        self._k0 = 0
+        self._k_end = 0
+        self._in_band = 0
+        self._r_hold = float(initial_position)
+        self._r = self._r_hold
+        self._v_ref = 0.0
+        self._y_last = float(initial_position)
+        self._pid.reset(self._y_last)
+        self._pending: list[Event] = []
+        self._last_k = -1
+        self._fault_reason = ""
+        self._next_id = 1
+        self._err_max = 0.0
+        self._err_sq = 0.0
+        self._err_n = 0
+        self._sat_move = 0
+        self._counters: dict[str, int] = {
+            "steps": 0,
+            "moves_accepted": 0,
+            "moves_refused": 0,
+            "moves_started": 0,
+            "moves_done": 0,
+            "moves_settled": 0,
+            "moves_aborted": 0,
+            "faults": 0,
+            "estops": 0,
+            "saturated_samples": 0,
+        }
+
+    # ---------------------------------------------------------------------------------------
+    # properties
+    # ---------------------------------------------------------------------------------------
+    @property
+    def state(self) -> str:
+        """Current state."""
+        return self._state
+
+    @property
+    def reference(self) -> float:
+        """Reference position [m] of the last step."""
+        return self._r
+
+    @property
+    def params_in_use(self) -> FeedforwardParams:
+        """Feedforward parameters in use."""
+        return self._ff.params
+
+    @property
+    def guard(self) -> ParameterGuard:
+        """The parameter guard (read its counters; offer through :meth:`offer_params`)."""
+        return self._guard
+
+    @property
+    def gains(self) -> PIDGains:
+        """PID gains in use."""
+        return self._pid.gains
+
+    # ---------------------------------------------------------------------------------------
+    # commands
+    # ---------------------------------------------------------------------------------------
+    def _tail_position(self) -> float:
+        if self._queue:
+            return self._queue[-1].target
+        if self._traj is not None:
+            return self._traj.target
+        return self._r_hold
+
+    def _busy(self) -> bool:
+        return bool(self._queue) or self._traj is not None or self._state != IDLE
+
+    def _refuse(self, reason: str, move_id: str | None) -> MoveDecision:
+        self._counters["moves_refused"] += 1
+        return MoveDecision(False, reason, move_id, -1)
+
+    def request_move(self, req: MoveRequest, k: int) -> MoveDecision:
+        """Validate and queue a move.
+
+        The move starts from the end position of the previous queued/active move (or the
+        current held reference) and becomes active at the first :meth:`step` after the
+        previous move is done.
+
+        Parameters
+        ----------
+        req : MoveRequest
+            The move.
+        k : int
+            Sample index at which the request arrived (kept for latency bookkeeping).
+
+        Returns
+        -------
+        MoveDecision
+            Refused (with the reason) when faulted/e-stopped, the target is not finite or
+            outside the soft limits, the profile parameters are invalid (the profile's
+            ``ValueError`` message), the move is longer than ``max_move_duration``, or the
+            queue is full.
+        """
+        mid = req.move_id
+        if self._state == ESTOP:
+            return self._refuse("e-stop active: call reset_fault() first", mid)
+        if self._state == FAULT:
+            return self._refuse(f"faulted ({self._fault_reason}): call reset_fault() first", mid)
+        try:
+            target = float(req.target)
+        except (TypeError, ValueError):
+            return self._refuse(f"target is not a number: {req.target!r}", mid)
+        if not math.isfinite(target):
+            return self._refuse(f"target must be finite, got {target!r}", mid)
+        if target > self._hi:
+            return self._refuse(
+                f"target {target:.6g} m above the upper soft limit {self._hi:.6g} m", mid
+            )
+        if target < self._lo:
+            return self._refuse(
+                f"target {target:.6g} m below the lower soft limit {self._lo:.6g} m", mid
+            )
+        if self._busy() and len(self._queue) >= self.cfg.max_queue:
+            return self._refuse(f"queue full ({self.cfg.max_queue} moves waiting)", mid)
+        start = self._tail_position()
+        try:
+            prof = make_profile(
+                req.kind, start, target, req.duration, req.v_max, req.a_max, req.j_max
+            )
+        except ValueError as exc:
+            return self._refuse(f"invalid profile: {exc}", mid)
+        if prof.duration > self.cfg.max_move_duration:
+            return self._refuse(
+                f"move takes {prof.duration:.6g} s > max_move_duration "
+                f"{self.cfg.max_move_duration:.6g} s",
+                mid,
+            )
+        if mid is None:
+            mid = f"m{self._next_id}"
+            self._next_id += 1
+        T = self.T
+        n = math.ceil(prof.duration / T - 1e-9) + 1
+        t_pos = (np.arange(n, dtype=np.float64) - 1.0) * T
+        p, v, a = prof.sample(t_pos)
+        _, vff, aff = prof.sample(t_pos + self.cfg.ff_lead_samples * T)
+        traj = _Trajectory(p.tolist(), v.tolist(), a.tolist(), vff.tolist(), aff.tolist(), target)
+        pos = len(self._queue) + (1 if self._traj is not None or self._state != IDLE else 0)
+        self._queue.append(_Move(mid, req.kind, start, target, prof.duration, traj, int(k)))
+        self._counters["moves_accepted"] += 1
+        return MoveDecision(True, "queued" if pos else "accepted", mid, pos)
+
+    def _stop_trajectory(self, p0: float, v0: float) -> _Trajectory:
+        """Constant-deceleration stop from (p0, v0), first sample one period after p0."""
+        T = self.T
+        dec = self.cfg.abort_decel
+        if v0 == 0.0 or math.isinf(dec):
+            return _Trajectory([], [], [], [], [], p0)
+        s = 1.0 if v0 > 0.0 else -1.0
+        dist = v0 * v0 / (2.0 * dec)
+        room = (self._hi - p0) if s > 0.0 else (p0 - self._lo)
+        if dist > room:
+            if room <= 0.0:
+                return _Trajectory([], [], [], [], [], p0)
+            dec = v0 * v0 / (2.0 * room)
+        t_stop = abs(v0) / dec
+        target = p0 + s * v0 * v0 / (2.0 * dec)
+        n = math.ceil(t_stop / T - 1e-9)
+        lead = self.cfg.ff_lead_samples * T
+
+        def ref(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            tc = np.minimum(t, t_stop)
+            pp = p0 + v0 * tc - 0.5 * s * dec * tc * tc
+            vv = np.where(t < t_stop, v0 - s * dec * tc, 0.0)
+            aa = np.where(t < t_stop, -s * dec, 0.0)
+            return pp, vv, aa
+
+        t = (np.arange(n, dtype=np.float64) + 1.0) * T
+        p, v, a = ref(t)
+        _, vff, aff = ref(t + lead)
+        return _Trajectory(p.tolist(), v.tolist(), a.tolist(), vff.tolist(), aff.tolist(), target)
+
+    def abort(self, k: int | None = None) -> bool:
+        """Stop the active move and clear the queue.
+
+        The reference decelerates from its current velocity to rest at ``cfg.abort_decel``
+        (constant deceleration, increased if needed to stop inside the soft limits) and then
+        holds; a move that is already settling just holds its target. Emits ``move_aborted``
+        (with the cleared queue ids) in the next :meth:`step` output.
+
+        Returns
+        -------
+        bool
+            True if anything was aborted or cleared.
+        """
+        if self._state in (FAULT, ESTOP):
+            return False
+        cleared = [m.move_id for m in self._queue]
+        self._queue.clear()
+        move = self._move
+        if move is None and not cleared:
+            return False
+        if move is not None:
+            self._counters["moves_aborted"] += 1
+            if self._state == MOVING:
+                self._traj = self._stop_trajectory(self._r, self._v_ref)
+                self._k0 = self._last_k + 1
+                self._state = MOVING if self._traj.n else IDLE
+                if not self._traj.n:
+                    self._r_hold = self._traj.target
+                    self._traj = None
+            else:
+                self._traj = None
+                self._r_hold = move.target
+                self._state = IDLE
+            self._move = None
+        self._pending.append(
+            {
+                "type": "move_aborted",
+                "k": k,
+                "move_id": None if move is None else move.move_id,
+                "cleared": cleared,
+                "reason": "abort",
+            }
+        )
+        return True
+
+    def estop(self, k: int | None = None) -> None:
+        """Emergency stop: command 0 from the next step, queue cleared, moves refused."""
+        if self._state == ESTOP:
+            return
+        self._enter_safe(ESTOP, "e-stop", k)
+
+    def reset_fault(self, k: int | None = None) -> bool:
+        """Leave 'fault'/'estop': reference := last measured position, PID reset (bumpless).
+
+        Returns
+        -------
+        bool
+            True if the controller was faulted or e-stopped.
+        """
+        if self._state not in (FAULT, ESTOP):
+            return False
+        prev = self._state
+        y = self._y_last
+        self._r_hold = self._r = y if math.isfinite(y) else self._r_hold
+        self._v_ref = 0.0
+        self._pid.reset(self._r)
+        self._state = IDLE
+        self._fault_reason = ""
+        self._pending.append({"type": "reset", "k": k, "from": prev, "position": self._r})
+        return True
+
+    def offer_params(
+        self, K: float, Tm: float, coulomb_volts: float | None = None, k: int | None = None
+    ) -> bool:
+        """Offer on-line estimates through the guard; used by the feedforward if adaptive.
+
+        Parameters
+        ----------
+        K : float
+            Velocity gain [m/s/V].
+        Tm : float
+            Time constant [s].
+        coulomb_volts : float or None
+            Coulomb command [V]; None keeps the current value.
+        k : int, optional
+            Sample index (unused by the logic; for symmetry with the other commands).
+
+        Returns
+        -------
+        bool
+            True if the guard accepted the set (see ``guard.last_decision`` for the reason).
+        """
+        d = self._guard.offer(K, Tm, coulomb_volts)
+        if d.accepted and self._adaptive:
+            self._ff.set_params(self._guard.current)
+        return d.accepted
+
+    def set_gains(self, gains: PIDGains) -> None:
+        """Replace the PID gains (bumpless for the integrator, see :meth:`PID.set_gains`)."""
+        self._pid.set_gains(gains)
+        self.cfg = replace(self.cfg, gains=gains)
+
+    def set_compensation(
+        self,
+        inertia: bool | None = None,
+        viscous: bool | None = None,
+        coulomb: bool | None = None,
+        adaptive: bool | None = None,
+    ) -> None:
+        """Switch feedforward terms and adaptation (None = unchanged)."""
+        ff = self._ff
+        if inertia is not None:
+            ff.enable_inertia = bool(inertia)
+        if viscous is not None:
+            ff.enable_viscous = bool(viscous)
+        if coulomb is not None:
+            ff.enable_coulomb = bool(coulomb)
+        if adaptive is not None:
+            self._adaptive = bool(adaptive)
+            ff.set_params(self._guard.current if self._adaptive else self.cfg.nominal)
+
+    # ---------------------------------------------------------------------------------------
+    # safety helpers
+    # ---------------------------------------------------------------------------------------
+    def _enter_safe(self, state: str, reason: str, k: int | None) -> None:
+        cleared = [m.move_id for m in self._queue]
+        self._queue.clear()
+        move = self._move
+        if move is not None:
+            self._counters["moves_aborted"] += 1
+        self._move = None
+        self._traj = None
+        self._r_hold = self._r
+        self._v_ref = 0.0
+        self._state = state
+        self._fault_reason = reason
+        self._pid.reset(self._y_last)
+        self._counters["faults" if state == FAULT else "estops"] += 1
+        if move is not None:
+            self._pending.append(
+                {
+                    "type": "move_aborted",
+                    "k": k,
+                    "move_id": move.move_id,
+                    "cleared": cleared,
+                    "reason": reason,
+                }
+            )
+        self._pending.append(
+            {
+                "type": "fault" if state == FAULT else "estop",
+                "k": k,
+                "reason": reason,
+                "move_id": None if move is None else move.move_id,
+                "cleared": cleared,
+            }
+        )
+
+    def _flush_events(self, k: int) -> tuple[Event, ...]:
+        ev = self._pending
+        self._pending = []
+        for e in ev:
+            if e["k"] is None:
+                e["k"] = k
+        return tuple(ev)
+
+    # ---------------------------------------------------------------------------------------
+    # per-sample
+    # ---------------------------------------------------------------------------------------
+    def step(self, k: int, y: float) -> ServoOutput:
+        """One control sample.
+
+        Parameters
+        ----------
+        k : int
+            Sample index of the measurement.
+        y : float
+            Measured position :math:`y(k)` [m].
+
+        Returns
+        -------
+        ServoOutput
+            Command for :math:`[t_{k+1}, t_{k+2})`, reference, parts, state and events.
+        """
+        self._last_k = k
+        self._y_last = y
+        c = self._counters
+        c["steps"] += 1
+        state = self._state
+        if state == FAULT or state == ESTOP:
+            ev = self._flush_events(k) if self._pending else _NO_EVENTS
+            r = self._r
+            return ServoOutput(
+                0.0, r, 0.0, 0.0, r - y, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, None, state, ev
+            )
+        traj = self._traj
+        if traj is None and self._queue and state == IDLE:
+            move = self._queue.popleft()
+            self._move = move
+            traj = self._traj = move.traj
+            self._k0 = k
+            state = self._state = MOVING
+            self._err_max = self._err_sq = 0.0
+            self._err_n = self._sat_move = 0
+            c["moves_started"] += 1
+            self._pending.append(
+                {
+                    "type": "move_started",
+                    "k": k,
+                    "move_id": move.move_id,
+                    "kind": move.kind,
+                    "start": move.start,
+                    "target": move.target,
+                    "duration": move.duration,
+                    "latency": k - move.k_requested,
+                }
+            )
+        if traj is not None:
+            i = k - self._k0
+            if i < traj.n:
+                r = traj.p[i]
+                v = traj.v[i]
+                a = traj.a[i]
+                vff = traj.vff[i]
+                aff = traj.aff[i]
+            else:
+                r = traj.target
+                v = a = vff = aff = 0.0
+                if state == MOVING:
+                    if self._move is None:  # end of an abort stop ramp
+                        self._traj = None
+                        self._r_hold = r
+                        state = self._state = IDLE
+                    else:
+                        state = self._state = SETTLING
+                        self._k_end = k
+                        self._in_band = 0
+        else:
+            r = self._r_hold
+            v = a = vff = aff = 0.0
+        r_prev = self._r
+        self._r = r
+        self._v_ref = v
+        ui, uv, uc = self._ff.compute(vff, aff)
+        pid = self._pid
+        u = pid.step(r, y, ui + uv + uc, (r - r_prev) * self._inv_T)
+        e = r - y
+        ae = e if e >= 0.0 else -e
+        if not (self._trip_lo <= y <= self._trip_hi) or (0.0 < self._ferr < ae):
+            if y != y:
+                why = "non-finite measurement"
+            elif 0.0 < self._ferr < ae:
+                why = f"following error {e * 1e3:.3f} mm > {self._ferr * 1e3:.3f} mm"
+            else:
+                why = f"position {y:.6g} m outside travel [{self._trip_lo:.6g}, {self._trip_hi:.6g}]"
+            self._enter_safe(FAULT, why, k)
+            return ServoOutput(
+                0.0, r, v, a, e, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, None, FAULT,
+                self._flush_events(k),
+            )  # fmt: skip
+        sat = pid.saturated
+        if sat:
+            c["saturated_samples"] += 1
+        move = self._move
+        if move is not None:
+            if ae > self._err_max:
+                self._err_max = ae
+            if state == MOVING:
+                self._err_sq += e * e
+                self._err_n += 1
+                if sat:
+                    self._sat_move += 1
+            else:  # settling
+                if ae <= self._band:
+                    self._in_band += 1
+                else:
+                    self._in_band = 0
+                waited = k - self._k_end + 1
+                settled = self._in_band >= self._hold_n
+                if settled or waited >= self._timeout_n:
+                    self._finish(move, k, settled, waited)
+                    state = IDLE
+        ev = self._flush_events(k) if self._pending else _NO_EVENTS
+        up = pid.u_p
+        ud = pid.u_d
+        uint = pid.u_i
+        return ServoOutput(
+            u, r, v, a, e, up + uint + ud, up, uint, ud, ui, uv, uc, sat,
+            None if move is None else move.move_id, state, ev,
+        )  # fmt: skip
+
+    def _finish(self, move: _Move, k: int, settled: bool, waited: int) -> None:
+        T = self.T
+        c = self._counters
+        c["moves_done"] += 1
+        if settled:
+            c["moves_settled"] += 1
+        n = self._err_n
+        self._pending.append(
+            {
+                "type": "move_done",
+                "k": k,
+                "move_id": move.move_id,
+                "settled": settled,
+                "settle_time": (waited - self._in_band) * T if settled else None,
+                "profile_duration": move.duration,
+                "max_abs_error": self._err_max,
+                "rms_error_moving": math.sqrt(self._err_sq / n) if n else 0.0,
+                "saturated_samples": self._sat_move,
+                "target": move.target,
+            }
+        )
+        self._move = None
+        self._traj = None
+        self._r_hold = move.target
+        self._state = IDLE
+
+    # ---------------------------------------------------------------------------------------
+    # status
+    # ---------------------------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        """Snapshot for operators and APIs (plain JSON-friendly types)."""
+        p = self._ff.params
+        g = self._pid.gains
+        gd = self._guard
+        return {
+            "state": self._state,
+            "move_id": None if self._move is None else self._move.move_id,
+            "stopping": self._state == MOVING and self._move is None,
+            "queue_length": len(self._queue),
+            "queued_ids": [m.move_id for m in self._queue],
+            "reference": self._r,
+            "fault_reason": self._fault_reason,
+            "params": {"K": p.K, "Tm": p.Tm, "coulomb_volts": p.coulomb_volts},
+            "params_source": "adaptive" if self._adaptive else "nominal",
+            "compensation": {
+                "inertia": self._ff.enable_inertia,
+                "viscous": self._ff.enable_viscous,
+                "coulomb": self._ff.enable_coulomb,
+                "adaptive": self._adaptive,
+            },
+            "guard": {
+                "accepted": gd.accepted,
+                "rejections": gd.rejections,
+                "rejections_by_reason": dict(gd.rejections_by_reason),
+                "last_reason": gd.last_decision.reason,
+                "current": {
+                    "K": gd.current.K,
+                    "Tm": gd.current.Tm,
+                    "coulomb_volts": gd.current.coulomb_volts,
+                },
+            },
+            "gains": {
+                "kp": g.kp,
+                "ki": g.ki,
+                "kd": g.kd,
+                "d_filter_tau": g.d_filter_tau,
+                "anti_windup": g.anti_windup,
+                "kaw": g.kaw,
+            },
+            "counters": dict(self._counters),
+        }

@@ -1,0 +1,280 @@
+"""In-process closed loop: plant + servo controller + on-line estimators, sample by sample.
+
+This is the same wiring as the distributed runtime (rig, controller and estimator processes), with
+the same timing convention (``docs/CONTRACTS.md``):
+
+- at tick ``k`` the plant is measured, giving ``y(k)``;
+- the command computed by the controller from ``y(k-1)`` is the one applied over ``[t_k, t_{k+1})``
+  (one-sample computational delay, as on a DSP), so the servo's output at ``k`` becomes ``u(k+1)``;
+- every estimator sees ``(y(k), u(k), r(k))`` and never sits on the control path;
+- every ``params_every`` samples the estimate of the *compensation source* estimator is offered to
+  the servo, which accepts it only through its plausibility guard.
+
+Pure: no clock, no I/O. Randomness lives in the plant (its generator is passed in).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from vcmrig.core.plant import VoiceCoilPlant
+from vcmrig.core.servo import MoveRequest, ServoController
+
+
+class OnlineEstimator(Protocol):
+    """What the loop needs from an estimator (see :mod:`vcmrig.core.estimators`)."""
+
+    name: str
+
+    def update(self, y: float, u: float, r: float | None = None) -> None: ...
+
+    def estimate(self, Ka: float, Kf: float, Kbemf: float) -> Any: ...
+
+
+@dataclass(frozen=True, slots=True)
+class PlannedMove:
+    """A move requested at sample ``k`` (as an operator would over the API)."""
+
+    k: int
+    request: MoveRequest
+
+
+@dataclass(frozen=True, slots=True)
+class ParamTrace:
+    """Estimates of one estimator, sampled every ``params_every`` samples."""
+
+    name: str
+    k: np.ndarray
+    K: np.ndarray
+    Tm: np.ndarray
+    m: np.ndarray
+    b: np.ndarray
+    valid: np.ndarray
+    theta: np.ndarray  # (n, 4)
+
+
+@dataclass(slots=True)
+class SimResult:
+    """Every sample of a closed-loop run (SI units), plus events and parameter traces."""
+
+    T: float
+    k: np.ndarray
+    t: np.ndarray
+    y: np.ndarray  # measured position y(k) [m]
+    u: np.ndarray  # command applied over [t_k, t_{k+1}) [V]
+    r: np.ndarray  # reference position at k [m]
+    v_ref: np.ndarray
+    a_ref: np.ndarray
+    error: np.ndarray  # r(k) - y(k) [m]
+    u_cmd: np.ndarray  # command computed at k (applied at k+1) [V]
+    u_p: np.ndarray
+    u_i: np.ndarray
+    u_d: np.ndarray
+    u_ff_inertia: np.ndarray
+    u_ff_viscous: np.ndarray
+    u_ff_coulomb: np.ndarray
+    saturated: np.ndarray  # applied command saturated in the plant
+    x_true: np.ndarray
+    v_true: np.ndarray
+    m_true: np.ndarray
+    b_true: np.ndarray
+    state: list[str]
+    move_id: list[str | None]
+    events: list[dict[str, Any]] = field(default_factory=list)
+    params: dict[str, ParamTrace] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.k.shape[0])
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The per-sample numeric columns, in export order."""
+        return {
+            "k": self.k,
+            "t": self.t,
+            "y": self.y,
+            "u": self.u,
+            "r": self.r,
+            "v_ref": self.v_ref,
+            "a_ref": self.a_ref,
+            "error": self.error,
+            "u_cmd": self.u_cmd,
+            "u_p": self.u_p,
+            "u_i": self.u_i,
+            "u_d": self.u_d,
+            "u_ff_inertia": self.u_ff_inertia,
+            "u_ff_viscous": self.u_ff_viscous,
+            "u_ff_coulomb": self.u_ff_coulomb,
+            "saturated": self.saturated.astype(np.int8),
+            "x_true": self.x_true,
+            "v_true": self.v_true,
+            "m_true": self.m_true,
+            "b_true": self.b_true,
+        }
+
+
+def run_closed_loop(
+    plant: VoiceCoilPlant,
+    servo: ServoController,
+    estimators: Sequence[OnlineEstimator],
+    moves: Sequence[PlannedMove],
+    n_samples: int,
+    *,
+    Ka: float,
+    Kf: float,
+    Kbemf: float,
+    params_every: int = 20,
+    compensation_source: str | None = None,
+    record_truth: bool = True,
+) -> SimResult:
+    """Run ``n_samples`` samples of the closed loop.
+
+    Parameters
+    ----------
+    plant, servo, estimators
+        Core objects, already configured; the estimators are updated with every sample.
+    moves
+        Move requests with the sample index at which each is issued (sorted or not).
+    n_samples
+        Number of samples to run.
+    Ka, Kf, Kbemf
+        Drive constants used to turn ``theta`` into ``K, Tm, m, b``.
+    params_every
+        Every this many samples each estimator's estimate is sampled; the one named
+        ``compensation_source`` is offered to the servo (``None``: no adaptation).
+    record_truth
+        Record the emulator's true state (cheap; off only for benchmarks of the bare loop).
+    """
+    if n_samples < 0:
+        raise ValueError("n_samples must be >= 0")
+    if params_every < 1:
+        raise ValueError("params_every must be >= 1")
+    names = [e.name for e in estimators]
+    if compensation_source is not None and compensation_source not in names:
+        raise ValueError(f"compensation_source {compensation_source!r} is not one of {names}")
+    plan = sorted(moves, key=lambda mv: mv.k)
+    plan_i = 0
+    T = plant.T
+
+    cols: dict[str, list[float]] = {
+        key: []
+        for key in (
+            "y",
+            "u",
+            "r",
+            "v_ref",
+            "a_ref",
+            "error",
+            "u_cmd",
+            "u_p",
+            "u_i",
+            "u_d",
+            "u_ff_inertia",
+            "u_ff_viscous",
+            "u_ff_coulomb",
+            "x_true",
+            "v_true",
+            "m_true",
+            "b_true",
+        )
+    }
+    sat: list[bool] = []
+    states: list[str] = []
+    move_ids: list[str | None] = []
+    events: list[dict[str, Any]] = []
+    ptrace: dict[str, dict[str, list[Any]]] = {
+        n: {"k": [], "K": [], "Tm": [], "m": [], "b": [], "valid": [], "theta": []} for n in names
+    }
+    ap = {key: lst.append for key, lst in cols.items()}
+    sat_ap, st_ap, mid_ap = sat.append, states.append, move_ids.append
+    u_next = 0.0
+    for k in range(n_samples):
+        while plan_i < len(plan) and plan[plan_i].k <= k:
+            decision = servo.request_move(plan[plan_i].request, k)
+            events.append(
+                {
+                    "type": "move_request",
+                    "k": k,
+                    "accepted": decision.accepted,
+                    "reason": decision.reason,
+                    "move_id": decision.move_id,
+                }
+            )
+            plan_i += 1
+        y = plant.measure()
+        u_applied = u_next
+        out = servo.step(k, y)
+        if out.events:
+            events.extend(out.events)
+        for est in estimators:
+            est.update(y, u_applied, out.r)
+        if (k + 1) % params_every == 0:
+            for est in estimators:
+                e = est.estimate(Ka, Kf, Kbemf)
+                tr = ptrace[est.name]
+                tr["k"].append(k)
+                tr["K"].append(e.K)
+                tr["Tm"].append(e.Tm)
+                tr["m"].append(e.m)
+                tr["b"].append(e.b)
+                tr["valid"].append(bool(e.valid))
+                tr["theta"].append(np.asarray(est.theta, dtype=float).copy())
+                if est.name == compensation_source and e.valid:
+                    servo.offer_params(e.K, e.Tm, None, k)
+        if record_truth:
+            ap["x_true"](plant.position)
+            ap["v_true"](plant.velocity)
+            ap["m_true"](plant.mass)
+            ap["b_true"](plant.viscous)
+        plant.advance(u_applied)
+        ap["y"](y)
+        ap["u"](plant.applied_command)
+        ap["r"](out.r)
+        ap["v_ref"](out.v_ref)
+        ap["a_ref"](out.a_ref)
+        ap["error"](out.error)
+        ap["u_cmd"](out.u)
+        ap["u_p"](out.u_p)
+        ap["u_i"](out.u_i)
+        ap["u_d"](out.u_d)
+        ap["u_ff_inertia"](out.u_ff_inertia)
+        ap["u_ff_viscous"](out.u_ff_viscous)
+        ap["u_ff_coulomb"](out.u_ff_coulomb)
+        sat_ap(plant.saturated)
+        st_ap(out.state)
+        mid_ap(out.move_id)
+        u_next = out.u
+
+    kk = np.arange(n_samples, dtype=np.int64)
+    arr = {key: np.asarray(v, dtype=float) for key, v in cols.items()}
+    if not record_truth:
+        for key in ("x_true", "v_true", "m_true", "b_true"):
+            arr[key] = np.full(n_samples, np.nan)
+    params = {
+        n: ParamTrace(
+            name=n,
+            k=np.asarray(d["k"], dtype=np.int64),
+            K=np.asarray(d["K"], dtype=float),
+            Tm=np.asarray(d["Tm"], dtype=float),
+            m=np.asarray(d["m"], dtype=float),
+            b=np.asarray(d["b"], dtype=float),
+            valid=np.asarray(d["valid"], dtype=bool),
+            theta=np.asarray(d["theta"], dtype=float).reshape(-1, 4),
+        )
+        for n, d in ptrace.items()
+    }
+    return SimResult(
+        T=T,
+        k=kk,
+        t=kk * T,
+        saturated=np.asarray(sat, dtype=bool),
+        state=states,
+        move_id=move_ids,
+        events=events,
+        params=params,
+        **arr,
+    )

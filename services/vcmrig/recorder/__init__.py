@@ -1,0 +1,1 @@
+"""Lossless move recorder: a Zenoh subscriber process writing every move sample to SQLite."""

@@ -1,0 +1,550 @@
+"""SQLite storage of recorded moves: schema, the single writer (WAL mode) and read-only readers.
+
+One database file (``<data_dir>/vcmrig.sqlite`` by default) holds
+
+``moves``
+    One row per move: request, state (``queued`` | ``running`` | ``done`` | ``aborted`` |
+    ``failed``), sample indices of its life cycle, recording status (``pending`` |
+    ``recording`` | ``complete`` | ``incomplete``), detected gaps, per-stream sample counts and
+    metrics (JSON).
+``samples``
+    Every sample of every stream recorded for a move, keyed by ``(move_id, stream, k)``. ``data`` is
+    the message as a self-describing msgpack map (field name -> value), so old recordings stay
+    readable when message schemas grow.
+``events``
+    Move life-cycle and rig events (``move_id`` may be NULL for rig-wide events).
+``params_history``
+    Decimated estimator parameter history outside moves (for ``GET /api/params/history``).
+
+Exactly one process (the recorder) writes; the API and exporters open the file read-only
+(``mode=ro`` URI), which WAL mode allows while the writer is active.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+import time
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+SCHEMA_VERSION = 1
+
+MOVE_STATES = ("queued", "running", "done", "aborted", "failed")
+FINAL_STATES = frozenset({"done", "aborted", "failed"})
+RECORDING_STATES = ("pending", "recording", "complete", "incomplete")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (
+    key   TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS moves (
+    seq               INTEGER PRIMARY KEY AUTOINCREMENT,
+    id                TEXT NOT NULL UNIQUE,
+    rig_id            TEXT NOT NULL,
+    created_at        REAL NOT NULL,
+    updated_at        REAL NOT NULL,
+    state             TEXT NOT NULL,
+    request           TEXT NOT NULL DEFAULT '{}',
+    period            REAL,
+    k_queued          INTEGER,
+    k_start           INTEGER,
+    k_end             INTEGER,
+    rec_k_first       INTEGER,
+    rec_k_last        INTEGER,
+    recording         TEXT NOT NULL DEFAULT 'pending',
+    incomplete_reason TEXT,
+    gaps              TEXT NOT NULL DEFAULT '[]',
+    counts            TEXT NOT NULL DEFAULT '{}',
+    metrics           TEXT,
+    reason            TEXT,
+    tags              TEXT NOT NULL DEFAULT '{}'
+);
+CREATE INDEX IF NOT EXISTS moves_state ON moves(state);
+CREATE TABLE IF NOT EXISTS samples (
+    move_id TEXT NOT NULL,
+    stream  TEXT NOT NULL,
+    k       INTEGER NOT NULL,
+    data    BLOB NOT NULL,
+    PRIMARY KEY (move_id, stream, k)
+) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS events (
+    id       INTEGER PRIMARY KEY AUTOINCREMENT,
+    move_id  TEXT,
+    k        INTEGER,
+    wall     REAL NOT NULL,
+    kind     TEXT NOT NULL,
+    data     TEXT NOT NULL DEFAULT '{}'
+);
+CREATE INDEX IF NOT EXISTS events_move ON events(move_id);
+CREATE TABLE IF NOT EXISTS params_history (
+    estimator TEXT NOT NULL,
+    k         INTEGER NOT NULL,
+    wall      REAL NOT NULL,
+    data      BLOB NOT NULL,
+    PRIMARY KEY (estimator, k)
+) WITHOUT ROWID;
+"""
+
+_MOVE_COLUMNS = (
+    "seq",
+    "id",
+    "rig_id",
+    "created_at",
+    "updated_at",
+    "state",
+    "request",
+    "period",
+    "k_queued",
+    "k_start",
+    "k_end",
+    "rec_k_first",
+    "rec_k_last",
+    "recording",
+    "incomplete_reason",
+    "gaps",
+    "counts",
+    "metrics",
+    "reason",
+    "tags",
+)
+_JSON_COLUMNS = frozenset({"request", "gaps", "counts", "metrics", "tags"})
+_UPDATABLE = frozenset(_MOVE_COLUMNS) - {"seq", "id", "created_at"}
+
+_encoder = msgspec.msgpack.Encoder()
+_decoder = msgspec.msgpack.Decoder()
+
+
+class StoreError(RuntimeError):
+    """The database cannot be opened or has an unexpected schema."""
+
+
+def encode_sample(data: Mapping[str, Any]) -> bytes:
+    """Encode one sample (a mapping of builtins) as msgpack."""
+    return _encoder.encode(data)
+
+
+def decode_sample(blob: bytes) -> dict[str, Any]:
+    """Decode a stored sample back to a dict."""
+    out = _decoder.decode(blob)
+    if not isinstance(out, dict):
+        raise StoreError("stored sample is not a map")
+    return out
+
+
+def _json_dump(value: Any) -> str:
+    return json.dumps(value, separators=(",", ":"), allow_nan=False, default=_json_default)
+
+
+def _json_default(value: Any) -> Any:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def sanitize_json(value: Any) -> Any:
+    """Replace non-finite floats by ``None`` recursively (JSON has no NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {str(k): sanitize_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [sanitize_json(v) for v in value]
+    return value
+
+
+@dataclass(frozen=True)
+class Gap:
+    """Missing samples ``k_from .. k_to`` (inclusive) of one stream."""
+
+    stream: str
+    k_from: int
+    k_to: int
+
+    @property
+    def count(self) -> int:
+        return self.k_to - self.k_from + 1
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"stream": self.stream, "k_from": self.k_from, "k_to": self.k_to, "n": self.count}
+
+
+def find_gaps(stream: str, ks: Sequence[int], k_first: int, k_last: int) -> list[Gap]:
+    """Missing indices of a stream that should have one sample per ``k`` in ``[k_first, k_last]``.
+
+    ``ks`` must be sorted and unique (the primary key guarantees uniqueness).
+    """
+    gaps: list[Gap] = []
+    expected = k_first
+    for k in ks:
+        if k < k_first:
+            continue
+        if k > k_last:
+            break
+        if k > expected:
+            gaps.append(Gap(stream, expected, k - 1))
+        expected = k + 1
+    if expected <= k_last:
+        gaps.append(Gap(stream, expected, k_last))
+    return gaps
+
+
+@dataclass
+class MoveRow:
+    """A ``moves`` row with JSON columns decoded."""
+
+    seq: int
+    id: str
+    rig_id: str
+    created_at: float
+    updated_at: float
+    state: str
+    request: dict[str, Any]
+    period: float | None
+    k_queued: int | None
+    k_start: int | None
+    k_end: int | None
+    rec_k_first: int | None
+    rec_k_last: int | None
+    recording: str
+    incomplete_reason: str | None
+    gaps: list[dict[str, Any]]
+    counts: dict[str, int]
+    metrics: dict[str, Any] | None
+    reason: str | None
+    tags: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_sql(cls, row: sqlite3.Row) -> MoveRow:
+        values: dict[str, Any] = {}
+        for name in _MOVE_COLUMNS:
+            value = row[name]
+            if name in _JSON_COLUMNS and value is not None:
+                value = json.loads(value)
+            values[name] = value
+        return cls(**values)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {name: getattr(self, name) for name in _MOVE_COLUMNS}
+
+
+def _connect(path: Path, *, readonly: bool, timeout: float) -> sqlite3.Connection:
+    if readonly:
+        uri = f"{path.resolve().as_uri()}?mode=ro"
+        conn = sqlite3.connect(uri, uri=True, timeout=timeout, check_same_thread=False)
+    else:
+        conn = sqlite3.connect(str(path), timeout=timeout, check_same_thread=False)
+    conn.row_factory = sqlite3.Row
+    return conn
+
+
+class _Base:
+    _conn: sqlite3.Connection
+    path: Path
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self) -> _Base:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- queries shared by reader and writer ----
+    def get_move(self, move_id: str) -> MoveRow | None:
+        row = self._conn.execute("SELECT * FROM moves WHERE id = ?", (move_id,)).fetchone()
+        return None if row is None else MoveRow.from_sql(row)
+
+    def list_moves(
+        self,
+        *,
+        limit: int = 50,
+        before_seq: int | None = None,
+        state: str | None = None,
+    ) -> list[MoveRow]:
+        """Newest first; ``before_seq`` pages backwards (keyset pagination)."""
+        clauses: list[str] = []
+        args: list[Any] = []
+        if before_seq is not None:
+            clauses.append("seq < ?")
+            args.append(before_seq)
+        if state is not None:
+            clauses.append("state = ?")
+            args.append(state)
+        where = f"WHERE {' AND '.join(clauses)}" if clauses else ""
+        args.append(limit)
+        rows = self._conn.execute(
+            f"SELECT * FROM moves {where} ORDER BY seq DESC LIMIT ?", args
+        ).fetchall()
+        return [MoveRow.from_sql(r) for r in rows]
+
+    def count_moves(self, state: str | None = None) -> int:
+        if state is None:
+            row = self._conn.execute("SELECT COUNT(*) FROM moves").fetchone()
+        else:
+            row = self._conn.execute(
+                "SELECT COUNT(*) FROM moves WHERE state = ?", (state,)
+            ).fetchone()
+        return int(row[0])
+
+    def streams(self, move_id: str) -> list[str]:
+        rows = self._conn.execute(
+            "SELECT DISTINCT stream FROM samples WHERE move_id = ? ORDER BY stream", (move_id,)
+        ).fetchall()
+        return [r[0] for r in rows]
+
+    def sample_ks(self, move_id: str, stream: str) -> list[int]:
+        rows = self._conn.execute(
+            "SELECT k FROM samples WHERE move_id = ? AND stream = ? ORDER BY k", (move_id, stream)
+        ).fetchall()
+        return [int(r[0]) for r in rows]
+
+    def iter_samples(self, move_id: str, stream: str) -> Iterator[tuple[int, dict[str, Any]]]:
+        cur = self._conn.execute(
+            "SELECT k, data FROM samples WHERE move_id = ? AND stream = ? ORDER BY k",
+            (move_id, stream),
+        )
+        for k, blob in cur:
+            yield int(k), decode_sample(blob)
+
+    def sample_counts(self, move_id: str) -> dict[str, int]:
+        rows = self._conn.execute(
+            "SELECT stream, COUNT(*) FROM samples WHERE move_id = ? GROUP BY stream", (move_id,)
+        ).fetchall()
+        return {r[0]: int(r[1]) for r in rows}
+
+    def events(self, move_id: str | None = None, limit: int = 1000) -> list[dict[str, Any]]:
+        if move_id is None:
+            rows = self._conn.execute(
+                "SELECT * FROM events ORDER BY id DESC LIMIT ?", (limit,)
+            ).fetchall()
+        else:
+            rows = self._conn.execute(
+                "SELECT * FROM events WHERE move_id = ? ORDER BY id LIMIT ?", (move_id, limit)
+            ).fetchall()
+        return [
+            {
+                "move_id": r["move_id"],
+                "k": r["k"],
+                "wall": r["wall"],
+                "kind": r["kind"],
+                "data": json.loads(r["data"]),
+            }
+            for r in rows
+        ]
+
+    def params_history(
+        self,
+        estimator: str | None = None,
+        *,
+        k_from: int | None = None,
+        limit: int = 1000,
+    ) -> list[tuple[str, int, float, dict[str, Any]]]:
+        """Newest ``limit`` rows (returned oldest first) of the parameter history."""
+        clauses: list[str] = []
+        args: list[Any] = []
+        if estimator is not None:
+            clauses.append("estimator = ?")
+            args.append(estimator)
+        if k_from is not None:
+            clauses.append("k >= ?")
+            args.append(k_from)
+        where = f"WHERE {' AND '.join(clauses)}" if clauses else ""
+        args.append(limit)
+        rows = self._conn.execute(
+            f"SELECT estimator, k, wall, data FROM params_history {where} ORDER BY k DESC LIMIT ?",
+            args,
+        ).fetchall()
+        out = [(r[0], int(r[1]), float(r[2]), decode_sample(r[3])) for r in rows]
+        out.reverse()
+        return out
+
+
+class StoreWriter(_Base):
+    """The recorder's connection: creates the schema, WAL mode, batched writes."""
+
+    def __init__(self, path: str | Path, *, timeout: float = 10.0) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self._conn = _connect(self.path, readonly=False, timeout=timeout)
+            mode = self._conn.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            if str(mode).lower() != "wal":
+                raise StoreError(f"{self.path}: cannot enable WAL mode (got {mode!r})")
+            self._conn.execute("PRAGMA synchronous=NORMAL")
+            self._conn.execute("PRAGMA foreign_keys=ON")
+            self._conn.executescript(_SCHEMA)
+            row = self._conn.execute(
+                "SELECT value FROM meta WHERE key = 'schema_version'"
+            ).fetchone()
+            if row is None:
+                self._conn.execute(
+                    "INSERT INTO meta(key, value) VALUES ('schema_version', ?)",
+                    (str(SCHEMA_VERSION),),
+                )
+            elif int(row[0]) != SCHEMA_VERSION:
+                raise StoreError(
+                    f"{self.path}: schema version {row[0]}, this vcmrig expects {SCHEMA_VERSION}"
+                )
+            self._conn.commit()
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.path}: {exc}") from exc
+
+    @contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """One commit for a batch of writes (rolled back on error)."""
+        try:
+            yield self._conn
+        except BaseException:
+            self._conn.rollback()
+            raise
+        self._conn.commit()
+
+    def create_move(
+        self,
+        move_id: str,
+        *,
+        rig_id: str,
+        state: str = "queued",
+        request: Mapping[str, Any] | None = None,
+        period: float | None = None,
+        k_queued: int | None = None,
+        wall: float | None = None,
+    ) -> bool:
+        """Insert a move row if absent. Returns True when it was created."""
+        if state not in MOVE_STATES:
+            raise ValueError(f"unknown move state {state!r}")
+        now = time.time() if wall is None else wall
+        cur = self._conn.execute(
+            "INSERT OR IGNORE INTO moves(id, rig_id, created_at, updated_at, state, request,"
+            " period, k_queued) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                move_id,
+                rig_id,
+                now,
+                now,
+                state,
+                _json_dump(sanitize_json(dict(request or {}))),
+                period,
+                k_queued,
+            ),
+        )
+        return cur.rowcount == 1
+
+    def update_move(self, move_id: str, **fields: Any) -> None:
+        """Update columns of a move (JSON columns take Python objects)."""
+        bad = set(fields) - _UPDATABLE
+        if bad:
+            raise ValueError(f"cannot update move columns {sorted(bad)}")
+        if "state" in fields and fields["state"] not in MOVE_STATES:
+            raise ValueError(f"unknown move state {fields['state']!r}")
+        if "recording" in fields and fields["recording"] not in RECORDING_STATES:
+            raise ValueError(f"unknown recording state {fields['recording']!r}")
+        fields.setdefault("updated_at", time.time())
+        names = sorted(fields)
+        values = [
+            _json_dump(sanitize_json(fields[n])) if n in _JSON_COLUMNS else fields[n] for n in names
+        ]
+        sets = ", ".join(f"{n} = ?" for n in names)
+        self._conn.execute(f"UPDATE moves SET {sets} WHERE id = ?", [*values, move_id])
+
+    def insert_samples(self, rows: Iterable[tuple[str, str, int, bytes]]) -> int:
+        """Insert ``(move_id, stream, k, data)`` rows; duplicates of a key are ignored."""
+        before = self._conn.total_changes
+        self._conn.executemany(
+            "INSERT OR IGNORE INTO samples(move_id, stream, k, data) VALUES (?, ?, ?, ?)", rows
+        )
+        return self._conn.total_changes - before
+
+    def add_event(
+        self,
+        kind: str,
+        data: Mapping[str, Any] | None = None,
+        *,
+        move_id: str | None = None,
+        k: int | None = None,
+        wall: float | None = None,
+    ) -> None:
+        self._conn.execute(
+            "INSERT INTO events(move_id, k, wall, kind, data) VALUES (?, ?, ?, ?, ?)",
+            (
+                move_id,
+                k,
+                time.time() if wall is None else wall,
+                kind,
+                _json_dump(sanitize_json(dict(data or {}))),
+            ),
+        )
+
+    def add_params(self, rows: Iterable[tuple[str, int, float, bytes]]) -> None:
+        """Insert ``(estimator, k, wall, data)`` parameter-history rows."""
+        self._conn.executemany(
+            "INSERT OR REPLACE INTO params_history(estimator, k, wall, data) VALUES (?, ?, ?, ?)",
+            rows,
+        )
+
+    def mark_interrupted(self, reason: str) -> list[str]:
+        """Mark every move whose recording was still open as incomplete (recorder restart).
+
+        Returns the ids concerned. Their samples stay; the gaps up to the last stored sample are
+        computed as for a normal close.
+        """
+        rows = self._conn.execute(
+            "SELECT id FROM moves WHERE recording = 'recording'"
+            " OR (recording = 'pending' AND state = 'running')"
+        ).fetchall()
+        ids = [r[0] for r in rows]
+        for move_id in ids:
+            self.update_move(move_id, recording="incomplete", incomplete_reason=reason)
+            self.add_event("recording_interrupted", {"reason": reason}, move_id=move_id)
+        self._conn.commit()
+        return ids
+
+    def finalize_counts(
+        self,
+        move_id: str,
+        per_k_streams: Sequence[str],
+        k_first: int,
+        k_last: int,
+    ) -> tuple[dict[str, int], list[Gap]]:
+        """Count samples per stream and find gaps of the per-``k`` streams in the window."""
+        counts = self.sample_counts(move_id)
+        gaps: list[Gap] = []
+        for stream in per_k_streams:
+            gaps.extend(find_gaps(stream, self.sample_ks(move_id, stream), k_first, k_last))
+        return counts, gaps
+
+
+class StoreReader(_Base):
+    """Read-only access for the API and exporters. A missing database reads as empty."""
+
+    def __init__(self, path: str | Path, *, timeout: float = 5.0) -> None:
+        self.path = Path(path)
+        if not self.path.exists():
+            # An in-memory database with the schema: every query answers "nothing recorded yet".
+            self._conn = sqlite3.connect(":memory:", check_same_thread=False)
+            self._conn.row_factory = sqlite3.Row
+            self._conn.executescript(_SCHEMA)
+            self.missing = True
+            return
+        self.missing = False
+        try:
+            self._conn = _connect(self.path, readonly=True, timeout=timeout)
+            self._conn.execute("PRAGMA query_only=ON")
+            self._conn.execute("SELECT 1 FROM moves LIMIT 1").fetchall()
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.path}: {exc}") from exc
+
+
+def default_db_path(data_dir: Path, db_file: str) -> Path:
+    """``db_file`` relative to ``data_dir`` unless absolute."""
+    p = Path(db_file).expanduser()
+    return p if p.is_absolute() else data_dir / p

@@ -1,0 +1,117 @@
+"""The one module that builds Zenoh key expressions (see docs/PROTOCOL.md for the full table).
+
+Everything lives under ``vcmrig/<rig_id>/``::
+
+    vcmrig/<rig>/rig/state                 rig -> all          every sample
+    vcmrig/<rig>/rig/status                rig -> all          runtime.rig_status_rate_hz
+    vcmrig/<rig>/rig/truth                 rig -> evaluation   runtime.truth_rate_hz (emulator only)
+    vcmrig/<rig>/controller/command        controller -> rig   every sample (echoes k)
+    vcmrig/<rig>/controller/status         controller -> all   every status_decimation samples
+    vcmrig/<rig>/estimator/params/<name>   estimator -> all    runtime.params_rate_hz, per estimator
+    vcmrig/<rig>/events                    all -> all          on change
+    vcmrig/<rig>/<role>/request/<op>       queryables (operator requests)
+    vcmrig/<rig>/alive/<role>              liveliness tokens
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Final, Literal
+
+ROOT: Final = "vcmrig"
+ROLES: Final = ("rig", "controller", "estimator", "api")
+Role = Literal["rig", "controller", "estimator", "api"]
+
+CONTROLLER_OPS: Final = (
+    "move",
+    "abort",
+    "estop",
+    "reset",
+    "gains",
+    "compensation",
+    "profile",
+    "status",
+)
+RIG_OPS: Final = ("scenario", "estop", "reset", "status")
+ESTIMATOR_OPS: Final = ("config", "status")
+
+_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+
+def check_id(value: str, what: str = "rig id") -> str:
+    """Return ``value`` if it is a valid key chunk (letters, digits, ``_``, ``-``), else raise."""
+    if not _ID.match(value):
+        raise ValueError(f"invalid {what} {value!r}: use 1-64 letters, digits, '_' or '-'")
+    return value
+
+
+@dataclass(frozen=True, slots=True)
+class Keys:
+    """All key expressions of one rig."""
+
+    rig_id: str
+
+    def __post_init__(self) -> None:
+        check_id(self.rig_id)
+
+    @property
+    def base(self) -> str:
+        return f"{ROOT}/{self.rig_id}"
+
+    @property
+    def all(self) -> str:
+        """Every data key of this rig (what ``vcmrig tap`` subscribes to by default)."""
+        return f"{self.base}/**"
+
+    # -- telemetry -----------------------------------------------------------------------
+    @property
+    def state(self) -> str:
+        return f"{self.base}/rig/state"
+
+    @property
+    def rig_status(self) -> str:
+        return f"{self.base}/rig/status"
+
+    @property
+    def truth(self) -> str:
+        return f"{self.base}/rig/truth"
+
+    @property
+    def command(self) -> str:
+        return f"{self.base}/controller/command"
+
+    @property
+    def controller_status(self) -> str:
+        return f"{self.base}/controller/status"
+
+    def params(self, estimator: str) -> str:
+        return f"{self.base}/estimator/params/{check_id(estimator, 'estimator name')}"
+
+    @property
+    def params_all(self) -> str:
+        return f"{self.base}/estimator/params/*"
+
+    @property
+    def events(self) -> str:
+        return f"{self.base}/events"
+
+    # -- requests (queryables) -------------------------------------------------------------
+    def request(self, role: Role, op: str) -> str:
+        ops = {"controller": CONTROLLER_OPS, "rig": RIG_OPS, "estimator": ESTIMATOR_OPS}.get(role)
+        if ops is not None and op not in ops:
+            raise ValueError(f"unknown {role} request {op!r}; known: {', '.join(ops)}")
+        return f"{self.base}/{role}/request/{check_id(op, 'request')}"
+
+    # -- liveliness ----------------------------------------------------------------------
+    def alive(self, role: Role) -> str:
+        return f"{self.base}/alive/{role}"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.base}/alive/*"
+
+    @staticmethod
+    def role_of_alive(key: str) -> str:
+        """The role named by a liveliness key (its last chunk)."""
+        return key.rsplit("/", 1)[-1]

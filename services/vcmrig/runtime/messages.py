@@ -1,0 +1,369 @@
+"""Wire schemas (one msgspec Struct per message, each with a version field ``v``) and the ONE codec.
+
+Codec: MessagePack maps (self-describing: field names travel with the values), declared in every
+sample's Zenoh encoding as ``application/msgpack;vcmrig=<type>/v<version>``.  Units are SI
+everywhere (m, s, V, N, kg).  docs/PROTOCOL.md documents every field.
+
+A payload that does not decode, has the wrong version or violates a field constraint raises
+:class:`MalformedPayload` (a ``ValueError``); processes count it and drop the sample.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar, Final, Literal, TypeVar
+
+import msgspec
+
+ENCODING_PREFIX: Final = "application/msgpack"
+SCHEMA_VERSION: Final = 1
+
+# rig/state flags (bit mask)
+FLAG_HOLD: Final = 1  # the command for k-1 was not there at tick k: the last one was held
+FLAG_WATCHDOG: Final = 2  # watchdog fault latched: output forced to zero until reset
+FLAG_ESTOP: Final = 4  # rig e-stop latched: output forced to zero until reset
+FLAG_SATURATED: Final = 8  # the applied command was clipped to +-u_max
+FLAG_LOCKSTEP: Final = 16  # the rig runs in lock-step mode
+FLAG_WAITING: Final = 32  # no controller command received yet (output zero, watchdog not armed)
+FLAG_END_STOP: Final = 64  # the mass rests against a hard end stop
+FLAG_HARDWARE: Final = 128  # a real rig (not the emulator) publishes this state
+FLAG_SAFE: Final = FLAG_WATCHDOG | FLAG_ESTOP
+
+FLAG_NAMES: Final = {
+    FLAG_HOLD: "hold",
+    FLAG_WATCHDOG: "watchdog",
+    FLAG_ESTOP: "estop",
+    FLAG_SATURATED: "saturated",
+    FLAG_LOCKSTEP: "lockstep",
+    FLAG_WAITING: "waiting",
+    FLAG_END_STOP: "end_stop",
+    FLAG_HARDWARE: "hardware",
+}
+
+Scalar = float | int | str | bool | None
+
+
+class MalformedPayload(ValueError):
+    """A payload could not be decoded into the expected schema."""
+
+
+class Msg(msgspec.Struct, kw_only=True):
+    """Base of every wire message; ``TYPE`` names it in the Zenoh encoding."""
+
+    TYPE: ClassVar[str] = "msg"
+    v: Literal[1] = 1
+
+
+def _finite(**values: float) -> None:
+    for name, value in values.items():
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+
+
+# ----------------------------------------------------------------------------- telemetry
+class RigState(Msg):
+    """``rig/state``: one per sample, published at tick k after measuring y(k)."""
+
+    TYPE: ClassVar[str] = "rig-state"
+    k: int  # sample index
+    t: float  # sample time k*T since the rig started [s]
+    y: float  # measured position y(k) [m]
+    u: float  # command applied by the amplifier over [t_k, t_k+1) [V]
+    flags: int  # FLAG_* bit mask
+    ck: int = -1  # sample index k of the controller command applied (-1: none)
+    epoch: int = 0  # random id of this rig run; changes when the rig restarts
+    tw: float = 0.0  # wall clock (Unix time) of the tick [s]
+
+
+class Command(Msg):
+    """``controller/command``: the answer to rig/state k, applied by the rig at tick k+1."""
+
+    TYPE: ClassVar[str] = "command"
+    k: int  # echo of the rig/state sample index this command answers
+    u: float  # command [V]
+    epoch: int = 0  # echo of the rig epoch
+
+    def __post_init__(self) -> None:
+        _finite(u=self.u)
+        if self.k < 0:
+            raise ValueError("k must be >= 0")
+
+
+class ControllerStatus(Msg):
+    """``controller/status``: reference, error and the parts of the command for sample k."""
+
+    TYPE: ClassVar[str] = "controller-status"
+    k: int
+    t: float  # [s]
+    y: float  # measured position used [m]
+    r: float  # reference position r(k) [m]
+    v_ref: float  # reference velocity [m/s]
+    a_ref: float  # reference acceleration [m/s^2]
+    error: float  # tracking error r - y [m]
+    u: float  # total command [V]
+    u_pid: float  # PID part [V]
+    u_p: float
+    u_i: float
+    u_d: float
+    u_ff: float  # feedforward total [V]
+    u_ff_inertia: float  # (Tm/K) a_ref [V]
+    u_ff_viscous: float  # (1/K) v_ref [V]
+    u_ff_coulomb: float  # Coulomb term [V]
+    saturated: bool
+    move_id: str  # active move id ("" = none)
+    state: str  # servo state (idle, moving, settling, fault, ...)
+    fault: str = ""  # latched fault reason, "" = none
+    degraded: bool = False  # estimator lost or stale: feedforward runs on the last valid params
+    K: float = 0.0  # feedforward model gain in use [m/(V s)]
+    Tm: float = 0.0  # feedforward model time constant in use [s]
+    coulomb_volts: float = 0.0  # Coulomb compensation level in use [V]
+    params_source: str = ""  # estimator whose params are in use ("" = nominal)
+
+
+class EstimatorParams(Msg):
+    """``estimator/params/<name>``: the current estimate of one estimator."""
+
+    TYPE: ClassVar[str] = "estimator-params"
+    name: str
+    k: int  # last rig sample used
+    t: float  # its time [s]
+    theta: list[float]  # [a1, a2, b1, b2] at the estimator's own period Ts
+    Ts: float  # estimator sample period [s]
+    K: float  # model gain [m/(V s)] (nan if invalid)
+    Tm: float  # model time constant [s] (nan if invalid)
+    m: float  # moving mass [kg] (nan if invalid)
+    b: float  # viscous friction [N s/m] (nan if invalid)
+    coulomb: float  # Coulomb friction level [N] (nan if not estimated)
+    cov_diag: list[float]  # diagonal of the covariance matrix P (estimator units)
+    valid: bool  # the physical parameters are plausible
+    reason: str = ""  # why not valid
+    health: str = "ok"  # ok | reset | nan | blowup | ...
+    updates: int = 0  # estimator updates so far
+    apply_k: int = -1  # lock-step: sample index at which the controller applies it (-1: at once)
+
+
+class RigTruth(Msg):
+    """``rig/truth`` (emulator only): the true parameters, for evaluation. Never used in the loop."""
+
+    TYPE: ClassVar[str] = "rig-truth"
+    k: int
+    t: float
+    m: float  # [kg]
+    b: float  # [N s/m]
+    coulomb: float  # mean Coulomb level [N]
+    coulomb_pos: float
+    coulomb_neg: float
+    K: float  # [m/(V s)]
+    Tm: float  # [s]
+    position: float  # true position [m]
+    velocity: float  # true velocity [m/s]
+    disturbance: float = 0.0  # [N]
+
+
+class RigStatus(Msg):
+    """``rig/status``: loop health, late/missing counters and command round trip."""
+
+    TYPE: ClassVar[str] = "rig-status"
+    k: int
+    t: float
+    mode: str  # realtime | lockstep
+    rate_hz: float
+    hardware: bool
+    state: str  # waiting | running | fault
+    fault: str  # latched fault reason, "" = none
+    epoch: int
+    ticks: int  # samples since start
+    on_time: int  # commands that were there at their tick
+    held: int  # ticks at which the command for k-1 was not there (last command held)
+    late: int  # commands that arrived after their tick
+    missing: int  # commands never received (held - late)
+    stale: int  # commands dropped: wrong epoch or older than the one applied
+    overruns: int  # ticks that started more than one period late
+    max_lag_us: float  # worst tick start lag since the last status [us]
+    rtt_p50_us: float  # command round trip (state published -> command received) [us]
+    rtt_p99_us: float
+    rtt_p999_us: float
+    rtt_max_us: float
+    rtt_n: int  # round trips in the window
+    controller_alive: bool
+    malformed: int  # malformed payloads dropped
+    affinity: str = ""  # what was applied at start-up (cores, timer slack, scheduler)
+
+
+class Event(Msg):
+    """``events``: faults, move start/end (with metrics), config changes, process join/leave."""
+
+    TYPE: ClassVar[str] = "event"
+    kind: str  # e.g. move_start, move_end, fault, watchdog, estop, reset, config, degraded
+    source: str  # rig | controller | estimator | api
+    k: int = -1
+    tw: float = 0.0  # wall clock [s]
+    severity: str = "info"  # info | warning | fault
+    message: str = ""
+    data: dict[str, Any] = msgspec.field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- requests
+class Empty(Msg):
+    """Request without arguments (abort, estop, reset, status)."""
+
+    TYPE: ClassVar[str] = "empty"
+
+
+class MoveRequest(Msg):
+    TYPE: ClassVar[str] = "move-request"
+    target: float  # [m]
+    profile: str | None = None  # cubic | quintic | trapezoid | scurve; None = configured default
+    duration: float | None = None  # [s]
+    vmax: float | None = None  # [m/s]
+    amax: float | None = None  # [m/s^2]
+    jmax: float | None = None  # [m/s^3] (scurve)
+
+    def __post_init__(self) -> None:
+        _finite(target=self.target)
+        for name in ("duration", "vmax", "amax", "jmax"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number")
+
+
+class GainsRequest(Msg):
+    TYPE: ClassVar[str] = "gains-request"
+    kp: float | None = None
+    ki: float | None = None
+    kd: float | None = None
+    d_filter_tau: float | None = None
+    kaw: float | None = None
+
+
+class CompensationRequest(Msg):
+    TYPE: ClassVar[str] = "compensation-request"
+    inertia: bool | None = None
+    viscous: bool | None = None
+    coulomb: bool | None = None
+    adaptive: bool | None = None
+
+
+class ProfileRequest(Msg):
+    TYPE: ClassVar[str] = "profile-request"
+    kind: str | None = None
+    duration: float | None = None
+
+
+class EstimatorConfigRequest(Msg):
+    """Reconfigure (or reset) an estimator: ``fields`` override its EstimatorConfig."""
+
+    TYPE: ClassVar[str] = "estimator-config-request"
+    name: str = ""  # "" = every estimator
+    reset: bool = False
+    preset: str | None = None
+    fields: dict[str, Scalar] = msgspec.field(default_factory=dict)
+    remove: bool = False
+
+
+class ScenarioRequest(Msg):
+    """Emulator scenario controls (refused when rig.hardware is true)."""
+
+    TYPE: ClassVar[str] = "scenario-request"
+    m: float | None = None  # moving mass [kg]
+    b: float | None = None  # viscous friction [N s/m]
+    coulomb: float | None = None  # Coulomb level [N] (both directions unless coulomb_neg)
+    coulomb_neg: float | None = None
+    noise_sigma: float | None = None  # measurement noise std [m]
+    noise_kind: str | None = None  # none | white | ar1
+    disturbance: float | None = None  # constant external force [N]
+
+
+class Reply(Msg):
+    """Every queryable answers with a Reply (``ok`` false: ``reason`` says why)."""
+
+    TYPE: ClassVar[str] = "reply"
+    ok: bool
+    op: str = ""
+    reason: str = ""
+    data: dict[str, Any] = msgspec.field(default_factory=dict)
+
+
+ALL_MESSAGES: Final[tuple[type[Msg], ...]] = (
+    RigState,
+    Command,
+    ControllerStatus,
+    EstimatorParams,
+    RigTruth,
+    RigStatus,
+    Event,
+    Empty,
+    MoveRequest,
+    GainsRequest,
+    CompensationRequest,
+    ProfileRequest,
+    EstimatorConfigRequest,
+    ScenarioRequest,
+    Reply,
+)
+
+M = TypeVar("M", bound=Msg)
+
+
+class Codec:
+    """MessagePack codec: one encoder, one cached decoder per message type."""
+
+    def __init__(self) -> None:
+        self._enc = msgspec.msgpack.Encoder()
+        self._dec: dict[type[Msg], msgspec.msgpack.Decoder[Any]] = {}
+        self._generic = msgspec.msgpack.Decoder()
+
+    @staticmethod
+    def encoding(cls: type[Msg]) -> str:
+        """The Zenoh encoding string declared with every sample of ``cls``."""
+        return f"{ENCODING_PREFIX};vcmrig={cls.TYPE}/v{SCHEMA_VERSION}"
+
+    def encode(self, msg: Msg) -> bytes:
+        return self._enc.encode(msg)
+
+    def decode(self, data: bytes | bytearray | memoryview, cls: type[M]) -> M:
+        """Decode ``data`` into ``cls``; raise :class:`MalformedPayload` on any problem."""
+        dec = self._dec.get(cls)
+        if dec is None:
+            dec = self._dec[cls] = msgspec.msgpack.Decoder(cls)
+        try:
+            return dec.decode(data)  # type: ignore[no-any-return]
+        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+            raise MalformedPayload(f"{cls.TYPE}: {exc}") from exc
+
+    def decode_any(self, data: bytes | bytearray | memoryview) -> Any:
+        """Schema-less decode (for loggers): MessagePack -> dicts/lists/scalars."""
+        try:
+            return self._generic.decode(data)
+        except msgspec.DecodeError as exc:
+            raise MalformedPayload(str(exc)) from exc
+
+    def to_builtins(self, msg: Msg) -> dict[str, Any]:
+        out: dict[str, Any] = msgspec.to_builtins(msg)
+        return out
+
+
+CODEC: Final = Codec()
+
+
+def flag_names(flags: int) -> list[str]:
+    """Names of the bits set in a rig/state ``flags`` value."""
+    return [name for bit, name in FLAG_NAMES.items() if flags & bit]
+
+
+def decode_request(data: bytes | None, cls: type[M]) -> M:
+    """Decode a request payload; an empty payload means 'all defaults' where that is valid."""
+    if not data:
+        try:
+            return msgspec.convert({}, cls)
+        except msgspec.ValidationError as exc:
+            raise MalformedPayload(f"{cls.TYPE}: {exc}") from exc
+    return CODEC.decode(data, cls)
+
+
+def ok(op: str, reason: str = "", **data: Any) -> Reply:
+    return Reply(ok=True, op=op, reason=reason, data=data)
+
+
+def refuse(op: str, reason: str, **data: Any) -> Reply:
+    return Reply(ok=False, op=op, reason=reason, data=data)

@@ -1,0 +1,195 @@
+"""Shared process scaffolding: typed publish/subscribe/queryable helpers over one Zenoh session.
+
+- every publisher declares the message's encoding, so every put carries it;
+- a malformed payload on any key is counted, logged at most once per interval per key, and dropped;
+- each process declares a liveliness token ``vcmrig/<rig>/alive/<role>``;
+- SIGINT/SIGTERM set :attr:`Node.stop` so that main loops end cleanly.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from types import FrameType
+from typing import Any, Final, TypeVar
+
+import zenoh
+
+from vcmrig.runtime.keys import Keys, Role
+from vcmrig.runtime.messages import CODEC, Event, MalformedPayload, Msg, Reply, decode_request
+
+M = TypeVar("M", bound=Msg)
+log = logging.getLogger("vcmrig.runtime")
+
+# errors a message handler may raise on bad input; anything else is a bug and propagates
+HANDLER_ERRORS: Final = (ValueError, TypeError, ArithmeticError, LookupError, AttributeError)
+
+_ENCODINGS: dict[type[Msg], zenoh.Encoding] = {}
+
+
+def encoding_of(cls: type[Msg]) -> zenoh.Encoding:
+    enc = _ENCODINGS.get(cls)
+    if enc is None:
+        enc = _ENCODINGS[cls] = zenoh.Encoding(CODEC.encoding(cls))
+    return enc
+
+
+def setup_logging(role: str, level: int = logging.INFO) -> None:
+    logging.basicConfig(
+        level=level,
+        stream=sys.stderr,
+        format=f"%(asctime)s {role} %(levelname)s %(message)s",
+    )
+
+
+class MalformedCounter:
+    """Counts dropped payloads per key and logs at most once per interval per key."""
+
+    def __init__(self, interval_s: float) -> None:
+        self.interval_s = interval_s
+        self.total = 0
+        self.per_key: dict[str, int] = {}
+        self._last_log: dict[str, float] = {}
+        self._unlogged: dict[str, int] = {}
+
+    def count(self, key: str, error: BaseException) -> None:
+        self.total += 1
+        self.per_key[key] = self.per_key.get(key, 0) + 1
+        now = time.monotonic()
+        pending = self._unlogged.get(key, 0) + 1
+        if now - self._last_log.get(key, -1e18) >= self.interval_s:
+            log.warning("dropped %d malformed payload(s) on %s: %s", pending, key, error)
+            self._last_log[key] = now
+            pending = 0
+        self._unlogged[key] = pending
+
+
+class Node:
+    """One process: a session, its publishers, a liveliness token and the stop flag."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, role: Role, malformed_interval_s: float) -> None:
+        self.session = session
+        self.keys = keys
+        self.role = role
+        self.stop = threading.Event()
+        self.malformed = MalformedCounter(malformed_interval_s)
+        self._keep: list[Any] = []  # declared entities (kept alive until close)
+        self._events = self.publisher(keys.events, Event)
+        self.token: zenoh.LivelinessToken | None = None
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def announce(self) -> None:
+        """Declare the liveliness token (call once ready to serve)."""
+        self.token = self.session.liveliness().declare_token(self.keys.alive(self.role))
+
+    def install_signal_handlers(self) -> None:
+        def _stop(signum: int, _frame: FrameType | None) -> None:
+            self.stop.set()
+
+        signal.signal(signal.SIGTERM, _stop)
+        signal.signal(signal.SIGINT, _stop)
+
+    def close(self) -> None:
+        if self.token is not None:
+            self.token.undeclare()
+            self.token = None
+        for ent in reversed(self._keep):
+            undeclare = getattr(ent, "undeclare", None)
+            if undeclare is not None:
+                try:
+                    undeclare()
+                except zenoh.ZError:
+                    pass
+        self._keep.clear()
+
+    # -- publish -------------------------------------------------------------------------
+    def publisher(
+        self, key: str, cls: type[Msg], *, express: bool = False, drop: bool = True
+    ) -> zenoh.Publisher:
+        pub = self.session.declare_publisher(
+            key,
+            encoding=encoding_of(cls),
+            express=express,
+            congestion_control=zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK,
+        )
+        self._keep.append(pub)
+        return pub
+
+    def event(
+        self, kind: str, message: str = "", *, severity: str = "info", k: int = -1, **data: Any
+    ) -> None:
+        ev = Event(
+            kind=kind, source=self.role, k=k, tw=time.time(), severity=severity, message=message, data=data
+        )
+        self._events.put(CODEC.encode(ev))
+        (log.warning if severity != "info" else log.info)("event %s: %s %s", kind, message, data or "")
+
+    # -- subscribe -----------------------------------------------------------------------
+    def subscribe(self, key: str, cls: type[M], handler: Callable[[M], None]) -> zenoh.Subscriber[None]:
+        """Subscribe with schema decoding; malformed payloads are counted and dropped."""
+        decode = CODEC.decode
+        counter = self.malformed
+
+        def _cb(sample: zenoh.Sample) -> None:
+            try:
+                msg = decode(sample.payload.to_bytes(), cls)
+            except MalformedPayload as exc:
+                counter.count(str(sample.key_expr), exc)
+                return
+            try:
+                handler(msg)
+            except HANDLER_ERRORS as exc:
+                counter.count(str(sample.key_expr), exc)
+
+        sub = self.session.declare_subscriber(key, _cb)
+        self._keep.append(sub)
+        return sub
+
+    def watch_alive(self, role: Role, on_change: Callable[[bool], None]) -> zenoh.Subscriber[None]:
+        """Call ``on_change(alive)`` when ``role``'s liveliness token appears or goes."""
+
+        def _cb(sample: zenoh.Sample) -> None:
+            on_change(sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self.session.liveliness().declare_subscriber(self.keys.alive(role), _cb, history=True)
+        self._keep.append(sub)
+        return sub
+
+    # -- queryables ----------------------------------------------------------------------
+    def serve(self, key: str, cls: type[M], handler: Callable[[M], Reply]) -> zenoh.Queryable[None]:
+        """Declare a queryable answering requests of type ``cls`` with a :class:`Reply`."""
+        op = key.rsplit("/", 1)[-1]
+        enc = encoding_of(Reply)
+        counter = self.malformed
+
+        def _cb(query: zenoh.Query) -> None:
+            payload = query.payload
+            try:
+                req = decode_request(payload.to_bytes() if payload is not None else None, cls)
+            except MalformedPayload as exc:
+                counter.count(key, exc)
+                reply = Reply(ok=False, op=op, reason=f"malformed request: {exc}")
+            else:
+                try:
+                    reply = handler(req)
+                except HANDLER_ERRORS as exc:
+                    log.warning("request %s failed: %s", op, exc)
+                    reply = Reply(ok=False, op=op, reason=f"{type(exc).__name__}: {exc}")
+            try:
+                query.reply(key, CODEC.encode(reply), encoding=enc)
+            except zenoh.ZError as exc:
+                log.warning("cannot reply to %s: %s", key, exc)
+
+        q = self.session.declare_queryable(key, _cb)
+        self._keep.append(q)
+        return q
+
+
+def ready_line(role: str, **info: Any) -> None:
+    """Print the line supervisors and tests wait for (stdout, flushed)."""
+    extra = " ".join(f"{k}={v}" for k, v in info.items())
+    print(f"READY {role} {extra}".rstrip(), flush=True)

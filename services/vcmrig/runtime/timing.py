@@ -1,0 +1,167 @@
+"""Process timing set-up and absolute-deadline waiting (see ../shared/NOTES.md §4).
+
+- CPU affinity: the loop pair (rig + controller) on one CPU, everything else on the others.
+- Timer slack 1 ns via ``prctl(PR_SET_TIMERSLACK)`` so that sleeps wake on time.
+- Optional SCHED_FIFO (off by default: it needs CAP_SYS_NICE and can starve a shared machine).
+- :class:`DeadlineClock`: sleep with ``clock_nanosleep(TIMER_ABSTIME)`` until ``spin`` before the
+  deadline, then spin with ``os.sched_yield()`` (never ``time.sleep(0)``; a pure-Python spin would
+  starve Zenoh's callback threads of the GIL).
+
+Every function falls back gracefully and says what was applied.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Final, Literal
+
+from vcmrig.settings import RuntimeSettings
+
+PR_SET_TIMERSLACK: Final = 29
+PR_SET_PDEATHSIG: Final = 1
+CLOCK_MONOTONIC: Final = 1
+TIMER_ABSTIME: Final = 1
+
+Group = Literal["loop", "aux"]
+LOOP_ROLES: Final = frozenset({"rig", "controller"})
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+def _libc() -> ctypes.CDLL | None:
+    name = ctypes.util.find_library("c")
+    try:
+        return ctypes.CDLL(name or "libc.so.6", use_errno=True)
+    except OSError:
+        return None
+
+
+_LIBC: Final = _libc()
+
+
+def set_timer_slack(ns: int) -> bool:
+    """Set this thread's (and future threads') timer slack; False when unavailable."""
+    if _LIBC is None:
+        return False
+    return int(_LIBC.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0)) == 0
+
+
+def set_parent_death_signal(sig: int) -> bool:
+    """Ask the kernel to send ``sig`` to this process when its parent dies (Linux)."""
+    if _LIBC is None:
+        return False
+    return int(_LIBC.prctl(PR_SET_PDEATHSIG, ctypes.c_ulong(sig), 0, 0, 0)) == 0
+
+
+def available_cpus() -> list[int]:
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return list(range(os.cpu_count() or 1))
+
+
+def plan_cpus(rt: RuntimeSettings, group: Group, cpus: Sequence[int] | None = None) -> list[int]:
+    """CPUs for a group: configured ones, else loop = the last CPU and aux = the others."""
+    cpus = list(cpus) if cpus is not None else available_cpus()
+    wanted = rt.loop_cpus if group == "loop" else rt.aux_cpus
+    if wanted:
+        return [c for c in wanted if c in cpus] or cpus
+    if len(cpus) < 2:
+        return cpus
+    loop = [cpus[-1]]
+    return loop if group == "loop" else [c for c in cpus if c not in loop]
+
+
+@dataclass
+class TimingReport:
+    """What was applied (printed at start-up and published in rig/status)."""
+
+    applied: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+
+    def describe(self) -> str:
+        text = "; ".join(self.applied) or "nothing"
+        if self.skipped:
+            text += " (not applied: " + "; ".join(self.skipped) + ")"
+        return text
+
+
+def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> TimingReport:
+    """Apply affinity, timer slack, scheduler and GC settings for ``role``."""
+    rep = TimingReport()
+    group: Group = "loop" if role in LOOP_ROLES else "aux"
+    if rt.pin_cores:
+        cpus = plan_cpus(rt, group)
+        try:
+            os.sched_setaffinity(0, cpus)
+            rep.applied.append(f"cpus={','.join(map(str, cpus))} ({group})")
+        except (AttributeError, OSError) as exc:
+            rep.skipped.append(f"affinity: {exc}")
+    else:
+        rep.skipped.append("affinity: runtime.pin_cores=false")
+    if group == "loop" and realtime:
+        if set_timer_slack(rt.timer_slack_ns):
+            rep.applied.append(f"timerslack={rt.timer_slack_ns}ns")
+        else:
+            rep.skipped.append("timer slack: prctl unavailable")
+        if rt.realtime_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt.realtime_priority))
+                rep.applied.append(f"SCHED_FIFO {rt.realtime_priority}")
+            except (AttributeError, OSError) as exc:
+                rep.skipped.append(f"SCHED_FIFO: {exc}")
+    if group == "loop":
+        # no cyclic garbage is created per sample; collect once now and freeze what exists
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        rep.applied.append("gc frozen+disabled")
+    return rep
+
+
+class DeadlineClock:
+    """Absolute deadlines ``t0 + k*period`` on CLOCK_MONOTONIC (nanoseconds)."""
+
+    def __init__(self, period_s: float, spin_s: float) -> None:
+        self.period_ns = round(period_s * 1e9)
+        self.spin_ns = round(spin_s * 1e9)
+        self.t0_ns = time.monotonic_ns()
+        self._ts = _Timespec()
+        self._nanosleep = None if _LIBC is None else _LIBC.clock_nanosleep
+
+    def start(self, t0_ns: int | None = None) -> None:
+        self.t0_ns = time.monotonic_ns() if t0_ns is None else t0_ns
+
+    def deadline(self, k: int) -> int:
+        return self.t0_ns + k * self.period_ns
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        """Sleep (not spin) until ``deadline_ns``."""
+        if self._nanosleep is not None:
+            ts = self._ts
+            ts.tv_sec, ts.tv_nsec = divmod(deadline_ns, 1_000_000_000)
+            while self._nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ctypes.byref(ts), None) == 4:
+                pass  # EINTR: sleep again to the same absolute deadline
+            return
+        remaining = deadline_ns - time.monotonic_ns()
+        if remaining > 0:
+            time.sleep(remaining / 1e9)
+
+    def wait_until(self, deadline_ns: int) -> int:
+        """Sleep to ``spin`` before the deadline, spin with sched_yield; return lag [ns] (>= 0)."""
+        now = time.monotonic_ns()
+        if deadline_ns - now > self.spin_ns:
+            self.sleep_until(deadline_ns - self.spin_ns)
+        now = time.monotonic_ns()
+        while now < deadline_ns:
+            os.sched_yield()
+            now = time.monotonic_ns()
+        return now - deadline_ns
