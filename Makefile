@@ -5,17 +5,32 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: run test lint typecheck pytest bench simulate paper clean install browser
+.PHONY: run test lint typecheck pytest bench simulate paper clean install browser web
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
-$(STAMP): $(BIN)/python pyproject.toml
+$(STAMP): $(BIN)/python pyproject.toml | web
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# Dashboard (web/): npm installs uPlot from the lock file, `npm run build` writes web/dist/ (served at /).
+WEB_SRC := $(shell find web/src -type f 2>/dev/null)
+
+web/node_modules/.package-lock.json: web/package.json web/package-lock.json
+	cd web && npm ci --no-audit --no-fund --loglevel=error
+
+web/dist/build.json: web/node_modules/.package-lock.json web/build.mjs $(WEB_SRC)
+	cd web && npm run --silent build
+
+web: web/dist/build.json
+
+# Browser tests drive Debian's chromium; CI starts clean, so install it when missing.
+browser:
+	command -v chromium >/dev/null || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium)
 
 run: $(STAMP)
 	$(BIN)/vcmrig up
@@ -27,7 +42,7 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-pytest: $(STAMP)
+pytest: $(STAMP) browser
 	$(BIN)/pytest $(PYTEST_ARGS)
 
 test: lint typecheck pytest
@@ -42,4 +57,4 @@ paper: $(STAMP)
 	$(BIN)/vcmrig paper --out out/paper
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache web/dist web/node_modules

@@ -17,16 +17,17 @@ import numpy.typing as npt
 from vcmrig.core.control import PID, Feedforward, FeedforwardParams, PIDGains
 from vcmrig.core.plant import MassStep, PlantParams, VoiceCoilPlant
 from vcmrig.core.profiles import make_profile
+from vcmrig.core.servo import DEFAULT_GAINS
 
 FloatArray = npt.NDArray[np.float64]
 
 T = 1e-3
 KA, KF, KBEMF = 1.0, 10.0, 10.0
 M_TRUE, B_TRUE = 0.5, 5.0
-#: Servo defaults (config/vcmrig.toml [controller]).
-GAINS = PIDGains(
-    kp=2500.0, ki=50000.0, kd=12.0, d_filter_tau=5e-4, anti_windup="backcalc", kaw=200.0
-)
+#: The servo's default gains (derivative on the error, as in ServoController).
+GAINS = DEFAULT_GAINS
+#: Feedforward lead [samples]: one sample of computational delay + half a sample of ZOH (servo).
+FF_LEAD = 1.5
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,10 @@ class LoopData:
 def cubic_moves(
     n: int, seed: int, amp: tuple[float, float] = (5e-3, 10e-3)
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Back-and-forth cubic moves (+-5..10 mm, 50..100 ms, 10..30 ms dwells) sampled at ``T``."""
+    """Back-and-forth cubic moves (+-5..10 mm, 50..100 ms, 10..30 ms dwells) sampled at ``T``.
+
+    Returns ``r(k)`` and the feedforward velocity/acceleration evaluated ``FF_LEAD`` samples ahead.
+    """
     rng = np.random.default_rng(seed)
     r = np.zeros(n)
     v = np.zeros(n)
@@ -57,7 +61,8 @@ def cubic_moves(
         prof = make_profile("cubic", pos, target, dur)
         nk = int(round(dur / T))
         t = np.arange(min(nk, n - k)) * T
-        pr, pv, pa = prof.sample(t)
+        pr = prof.sample(t)[0]
+        _, pv, pa = prof.sample(t + FF_LEAD * T)
         r[k : k + t.size], v[k : k + t.size], a[k : k + t.size] = pr, pv, pa
         k += t.size
         dwell = int(rng.integers(10, 30))
@@ -93,11 +98,11 @@ def closed_loop(
     schedule: Sequence[MassStep] = (),
     gains: PIDGains = GAINS,
 ) -> LoopData:
-    """Closed loop: PID + nominal feedforward (inertia, viscous, Coulomb, kd v_ref) on cubic moves."""
+    """Closed loop: PID (D on error) + nominal feedforward (inertia, viscous, Coulomb), cubic moves."""
     plant = VoiceCoilPlant(params, np.random.default_rng(seed), schedule)
     pid = PID(gains, T, -params.u_max, params.u_max)
     ff = Feedforward(
-        FeedforwardParams.from_physical(params.m, params.b, KA, KF, KBEMF, params.coulomb)
+        FeedforwardParams.from_physical(params.m, params.b, KA, KF, KBEMF, Fc=params.coulomb)
     )
     r, v, a = cubic_moves(n, seed + 1000)
     y = np.empty(n)
@@ -106,13 +111,15 @@ def closed_loop(
     b = np.empty(n)
     pid.reset(plant.measure())
     u_next = 0.0
+    r_prev = 0.0
     for k in range(n):
         yk = plant.measure()
         tr = plant.truth()
+        rk = float(r[k])
         y[k], u[k], m[k], b[k] = yk, u_next, tr.m, tr.b
         ui, uv, uc = ff.compute(float(v[k]), float(a[k]))
-        # kd * v_ref: the PID differentiates the measurement only; this makes it act on the error
-        cmd = pid.step(float(r[k]), yk, ui + uv + uc + gains.kd * float(v[k]))
+        cmd = pid.step(rk, yk, ui + uv + uc, (rk - r_prev) / T)
+        r_prev = rk
         plant.advance(u_next)
         u_next = cmd
     return LoopData(y, u, r, m, b)

@@ -120,10 +120,10 @@ def test_boundary_conditions(prof: Profile) -> None:
             assert abs(a) <= prof.peak_jerk * delta * 1.01 + 1e-9 * prof.peak_acceleration
     # holds outside the move
     ts = np.array([-1.0, -1e-12, T + 1e-12, T + 1.0])
-    p, v, a = prof.sample(ts)
-    np.testing.assert_array_equal(p, [prof.start, prof.start, prof.target, prof.target])
-    np.testing.assert_array_equal(v, 0.0)
-    np.testing.assert_array_equal(a, 0.0)
+    pa, va, aa = prof.sample(ts)
+    np.testing.assert_array_equal(pa, [prof.start, prof.start, prof.target, prof.target])
+    np.testing.assert_array_equal(va, 0.0)
+    np.testing.assert_array_equal(aa, 0.0)
 
 
 def test_cubic_acceleration_is_right_continuous_at_the_ends() -> None:
@@ -599,10 +599,12 @@ def test_parameter_schema_matches_factory() -> None:
 
 def test_profile_kinds_cover_classes() -> None:
     assert PROFILE_KINDS == ("cubic", "quintic", "trapezoid", "scurve")
-    for kind, cls in zip(
-        PROFILE_KINDS,
-        (CubicProfile, QuinticProfile, TrapezoidProfile, SCurveProfile),
-        strict=True,
-    ):
+    classes: tuple[type[Profile], ...] = (
+        CubicProfile,
+        QuinticProfile,
+        TrapezoidProfile,
+        SCurveProfile,
+    )
+    for kind, cls in zip(PROFILE_KINDS, classes, strict=True):
         assert cls.kind == kind
         assert type(make_profile(kind, 0.0, 1.0, duration=1.0)) is cls

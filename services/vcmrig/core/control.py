@@ -169,6 +169,7 @@ class PID:
     """
 
     __slots__ = (
+        "T",
         "_aw",
         "_cd",
         "_gains",
@@ -181,7 +182,6 @@ class PID:
         "_vr",
         "_y_prev",
         "_yd",
-        "T",
         "saturated",
         "u",
         "u_d",
@@ -372,7 +372,7 @@ class FeedforwardParams:
 
     @classmethod
     def from_physical(
-        cls, m: float, b: float, Ka: float, Kf: float, Kbemf: float, Fc: float = 0.0
+        cls, m: float, b: float, Ka: float, Kf: float, Kbemf: float, *, Fc: float = 0.0
     ) -> FeedforwardParams:
         """Build from physical parameters (paper eqs. 2–3).
 
@@ -403,7 +403,7 @@ class FeedforwardParams:
 
 
 class Feedforward:
-    """Model-inverse feedforward :math:`u_{ff} = (T_m/K)a + v/K + U_c\\,\\mathrm{sgn}_\\varepsilon(v)`.
+    """Feedforward :math:`u_{ff} = (T_m/K)a + v/K + U_c\\,\\mathrm{sgn}_\\varepsilon(v)`.
 
     Parameters
     ----------
@@ -731,7 +731,8 @@ class PIDDesign:
     max_pole_radius : float
         Largest pole modulus (< 1 means stable).
     bandwidth_3db_hz : float
-        −3 dB bandwidth [Hz] of the reference-to-position response (PID only, no feedforward).
+        −3 dB bandwidth [Hz] of the reference-to-position response (PID only, no feedforward,
+        derivative on error as used by the servo).
     phase_margin_deg : float
         Phase margin [deg] of the loop at its gain crossover.
     crossover_hz : float
@@ -754,16 +755,36 @@ class PIDDesign:
 
 
 def loop_frequency_metrics(
-    gains: PIDGains, K: float, Tm: float, T: float, delay_samples: int = 1, n: int = 20000
+    gains: PIDGains,
+    K: float,
+    Tm: float,
+    T: float,
+    *,
+    delay_samples: int = 1,
+    derivative_on_error: bool = True,
+    n: int = 20000,
 ) -> tuple[float, float, float, float]:
-    """Frequency-domain metrics of the discrete loop.
+    """Frequency-domain metrics of the discrete loop (PID only, no feedforward).
+
+    Parameters
+    ----------
+    gains : PIDGains
+        Gains.
+    K, Tm, T : float
+        Plant velocity gain [m/s/V], time constant [s], sample period [s].
+    delay_samples : int
+        Computational delay [samples].
+    derivative_on_error : bool
+        True: :math:`Y/R = GC/(1+GC)` (the servo supplies the reference velocity to the D term);
+        False: :math:`Y/R = G(k_p + k_iT/(z-1))/(1+GC)` (classic derivative on measurement).
+    n : int
+        Number of log-spaced frequencies up to Nyquist.
 
     Returns
     -------
     tuple of float
-        ``(bandwidth_3db_hz, phase_margin_deg, crossover_hz, sensitivity_peak)``; the bandwidth
-        is that of :math:`Y/R = G(k_p + k_iT/(z-1))/(1 + GC)` (derivative on measurement);
-        NaN where undefined within the Nyquist band.
+        ``(bandwidth_3db_hz, phase_margin_deg, crossover_hz, sensitivity_peak)``; NaN where
+        undefined within the Nyquist band.
     """
     a1, a2, b1, b2 = (float(c) for c in zoh_theta(K, Tm, T))
     w = np.logspace(-1.0, math.log10(math.pi / T), n)
@@ -775,7 +796,7 @@ def loop_frequency_metrics(
     c_y = c_r + gains.kd / (tf + T) * (z - 1.0) / (z - g)
     L = G * c_y
     S = 1.0 / (1.0 + L)
-    Try = G * c_r * S
+    Try = G * (c_y if derivative_on_error else c_r) * S
     below = np.nonzero(np.abs(Try) < 1.0 / math.sqrt(2.0))[0]
     bw = float(w[below[0]] / (2 * math.pi)) if below.size else math.nan
     cross = np.nonzero(np.abs(L) < 1.0)[0]
@@ -793,6 +814,7 @@ def design_pid(
     Tm: float,
     bandwidth_hz: float,
     T: float,
+    *,
     d_filter_tau: float = 0.0,
     anti_windup: AntiWindup = "backcalc",
     kaw: float | None = None,
@@ -914,7 +936,7 @@ def design_pid(
             f"{bandwidth_hz:g} Hz: bandwidth too high for T={T:g} s with {delay_samples} "
             "sample(s) delay"
         )
-    bw, pm, fc, ms = loop_frequency_metrics(gains, K, Tm, T, delay_samples)
+    bw, pm, fc, ms = loop_frequency_metrics(gains, K, Tm, T, delay_samples=delay_samples)
     if ms > 2.0:
         warnings.append(f"sensitivity peak Ms = {ms:.2f} > 2: poor robustness")
     return PIDDesign(
@@ -935,6 +957,7 @@ def propose_pid_gains(
     Tm: float,
     bandwidth_hz: float,
     T: float,
+    *,
     d_filter_tau: float = 0.0,
     anti_windup: AntiWindup = "backcalc",
     kaw: float | None = None,
@@ -948,5 +971,12 @@ def propose_pid_gains(
         ``design_pid(...).gains``; call :func:`design_pid` to see warnings and loop metrics.
     """
     return design_pid(
-        K, Tm, bandwidth_hz, T, d_filter_tau, anti_windup, kaw, delay_samples
+        K,
+        Tm,
+        bandwidth_hz,
+        T,
+        d_filter_tau=d_filter_tau,
+        anti_windup=anti_windup,
+        kaw=kaw,
+        delay_samples=delay_samples,
     ).gains

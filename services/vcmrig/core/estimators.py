@@ -105,6 +105,7 @@ from typing import Any, Final, Literal, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from vcmrig.core.control import PID, PIDGains
 from vcmrig.core.model import ModelEstimate, theta_to_model, zoh_theta
 
 __all__ = [
@@ -231,12 +232,14 @@ class EstimatorConfig:
     theta0: tuple[float, float, float, float] | None = None
     warmup: int = 50
     trace_limit: float | None = None
-    ref_kp: float = 2500.0
-    ref_ki: float = 50000.0
-    ref_kd: float = 12.0
-    ref_d_tau: float = 5e-4
+    ref_kp: float = 2577.28
+    ref_ki: float = 131213.0
+    ref_kd: float = 7.59208
+    ref_d_tau: float = 2.5e-4
+    ref_kaw: float = 131.464
     ref_feedforward: bool = True
     ref_u_max: float = 10.0
+    ref_model_gain: float = 0.05
     fast: bool = True
 
     def __post_init__(self) -> None:
@@ -275,9 +278,12 @@ class EstimatorConfig:
         _integer("warmup", self.warmup, 0)
         if self.trace_limit is not None:
             _positive("trace_limit", self.trace_limit)
-        for g in ("ref_kp", "ref_ki", "ref_kd", "ref_d_tau"):
+        for g in ("ref_kp", "ref_ki", "ref_kd", "ref_d_tau", "ref_kaw"):
             _nonneg(g, getattr(self, g))
         _positive("ref_u_max", self.ref_u_max)
+        g = _positive("ref_model_gain", self.ref_model_gain)
+        if g > 1.0:
+            raise ValueError(f"ref_model_gain must be in (0, 1], got {self.ref_model_gain!r}")
 
     @property
     def n_params(self) -> int:
@@ -395,24 +401,18 @@ class InstrumentController(Protocol):
 
 
 class PIDInstrumentController:
-    r"""Built-in controller copy: PID with filtered derivative and optional model feedforward.
+    r"""Built-in controller copy: the servo's PID (:class:`~vcmrig.core.control.PID`) + feedforward.
 
-    .. math::
-
-        e = r - y, \quad I \mathrel{+}= k_i T e, \quad
-        D = \beta D + (1-\beta)(e - e_{prev})/T,\ \beta = \tau_d/(\tau_d + T),
-
-        u = \operatorname{sat}(k_p e + I + k_d D + (T_m/K) a_r + v_r/K),
-
-    with :math:`v_r, a_r` the backward differences of ``r``.  The integrator is frozen while the
-    output saturates (conditional integration).
+    The PID is the very class the servo uses (derivative on the error through ``v_ref``,
+    back-calculation anti-windup); the feedforward is the model inverse
+    :math:`u_{ff} = (T_m/K) a_r + v_r/K` with :math:`v_r, a_r` backward differences of ``r``
+    (the servo evaluates the profile analytically with a lead, which the copy cannot know; the
+    instruments only need to be correlated with the regressors, not identical).
 
     Parameters
     ----------
-    kp, ki, kd : float
-        Gains [V/m], [V/(m s)], [V s/m].
-    d_tau : float
-        Derivative filter time constant [s].
+    gains : PIDGains
+        Gains of the servo's PID.
     T : float
         Sample period [s].
     u_max : float
@@ -421,30 +421,20 @@ class PIDInstrumentController:
         Add the model feedforward once :meth:`set_model` has been called.
     """
 
-    def __init__(
-        self,
-        kp: float,
-        ki: float,
-        kd: float,
-        d_tau: float,
-        T: float,
-        u_max: float,
-        feedforward: bool = True,
-    ) -> None:
-        self.kp, self.ki, self.kd, self.T, self.u_max = kp, ki, kd, T, u_max
-        self._beta = d_tau / (d_tau + T)
+    def __init__(self, gains: PIDGains, T: float, u_max: float, feedforward: bool = True) -> None:
+        self.T = T
+        self._pid = PID(gains, T, -u_max, u_max)
         self.feedforward = feedforward
         self._kv = 0.0
         self._ka = 0.0
-        self.reset()
-
-    def reset(self) -> None:
-        """Zero the integrator and derivative; forget the reference history."""
-        self._i = 0.0
-        self._d = 0.0
-        self._e1: float | None = None
         self._r1: float | None = None
         self._r2: float | None = None
+
+    def reset(self) -> None:
+        """Zero the PID states; forget the reference history."""
+        self._pid.reset(0.0)
+        self._r1 = None
+        self._r2 = None
 
     def set_model(self, K: float, Tm: float) -> None:
         """Feedforward gains :math:`1/K` [V s/m] and :math:`T_m/K` [V s^2/m]."""
@@ -455,24 +445,16 @@ class PIDInstrumentController:
     def step(self, r: float, y: float) -> float:
         """Command [V] computed from ``r(k)``, ``y(k)`` [m] (applied at ``k+1``)."""
         T = self.T
-        e = r - y
-        e1 = e if self._e1 is None else self._e1
+        if self._r1 is None:
+            self._pid.reset(y)
         r1 = r if self._r1 is None else self._r1
         r2 = r1 if self._r2 is None else self._r2
-        self._d = self._beta * self._d + (1.0 - self._beta) * (e - e1) / T
+        v_r = (r - r1) / T
         u_ff = 0.0
         if self.feedforward:
-            u_ff = self._ka * (r - 2.0 * r1 + r2) / (T * T) + self._kv * (r - r1) / T
-        i_new = self._i + self.ki * T * e
-        u = self.kp * e + i_new + self.kd * self._d + u_ff
-        if u > self.u_max:
-            u = self.u_max
-        elif u < -self.u_max:
-            u = -self.u_max
-        else:
-            self._i = i_new
-        self._e1, self._r2, self._r1 = e, r1, r
-        return u
+            u_ff = self._ka * (r - 2.0 * r1 + r2) / (T * T) + self._kv * v_r
+        self._r2, self._r1 = r1, r
+        return self._pid.step(r, y, u_ff, v_r)
 
 
 def regression_step(
@@ -613,15 +595,21 @@ class RecursiveEstimator:
         )
         self._iv = cfg.method == "rive"
         self._gate = cfg.motion_gate > 0
+        self._gate_window = max(cfg.motion_gate, 2 * self.N + 1)
         self._need_sign = cfg.coulomb or self._gate
+        self._db = cfg.coulomb_deadband * cfg.scale * self.T
         self._ref = self._iv and cfg.instrument == "reference"
         self.controller: InstrumentController | None = None
         if self._ref:
             self.controller = controller or PIDInstrumentController(
-                cfg.ref_kp,
-                cfg.ref_ki,
-                cfg.ref_kd,
-                cfg.ref_d_tau,
+                PIDGains(
+                    cfg.ref_kp,
+                    cfg.ref_ki,
+                    cfg.ref_kd,
+                    cfg.ref_d_tau,
+                    "backcalc",
+                    cfg.ref_kaw,
+                ),
                 self.T,
                 cfg.ref_u_max,
                 cfg.ref_feedforward,
@@ -638,16 +626,17 @@ class RecursiveEstimator:
             self._theta[:] = self._theta_from_si4(np.asarray(cfg.theta0, dtype=float))
         self._P = np.eye(n) * cfg.p0
         self._theta_fast = np.zeros(5)
+        self._copy_KTm: tuple[float, float] | None = None
         self._update_theta_fast()
         L = 2 * N + 1
         self._yf, self._uf, self._sf = _Hist(L), _Hist(L), _Hist(L)
-        self._sraw = _Hist(max(cfg.motion_gate, L))
         self._xf, self._ufh = _Hist(L), _Hist(L)
         self._y1 = self._y2 = self._u1 = self._u2 = 0.0
         self._xr1 = self._xr2 = self._ur1 = self._ur2 = 0.0
         self._xr1f = self._ur1f = 0.0
         self._pending = 0.0
-        self._sf_raw1 = 0.0
+        self._s1 = 0.0
+        self._run = 0
         self._r1: float | None = None
         self._filled = 0
         self._dec = 0
@@ -846,7 +835,7 @@ class RecursiveEstimator:
         if float(np.sum(diag)) > self._trace_limit:
             self._event("blowup", f"trace(P) = {float(np.sum(diag)):.3g} > limit")
             return False
-        if not (diag > 0.0).all() and (not self._gen_on or self._since_reset > self._grace):
+        if not self._iv and not (diag > 0.0).all():
             self._event("indefinite", "non-positive diagonal of P")
             return False
         self._theta, self._P = th_new, P_new
@@ -857,6 +846,9 @@ class RecursiveEstimator:
     def _update_theta_fast(self) -> None:
         """Fast-rate instrument model ``[a1, a2, b1, b2, c]`` (scaled) from the estimate."""
         cfg, th = self.cfg, self._theta
+        if self._ref:
+            self._update_copy_model()
+            return
         if self.N == 1:
             tf = [*self._theta4s(), 0.0]
             if cfg.coulomb:
@@ -883,7 +875,34 @@ class RecursiveEstimator:
             c = float(fast[2] + fast[3]) * float(th[-1]) / bsum
         self._theta_fast[:] = [*fast.tolist(), c]
 
+    def _current_KTm(self) -> tuple[float | None, float | None]:
+        """``(K, Tm)`` of the current estimate (K in scaled units), ``None`` if not physical."""
+        if self.cfg.lifted:
+            K, Tm = self._lifted_KTm()
+            return (None, None) if K is None or Tm is None else (K * self.cfg.scale, Tm)
+        a1, a2, b1, b2 = self._theta4s()
+        if not (0.0 < a2 < 1.0 and b1 + b2 > 0.0):
+            return None, None
+        return (b1 + b2) / (self.Ts * (1.0 - a2)), -self.Ts / math.log(a2)
+
+    def _update_copy_model(self) -> None:
+        """Reference mode: the copy simulates a smoothed, always-physical ``(K, Tm)`` model."""
+        K, Tm = self._current_KTm()
+        if K is None or Tm is None:
+            return
+        if self._copy_KTm is None:
+            lk, lt = math.log(K), math.log(Tm)
+        else:
+            g = self.cfg.ref_model_gain
+            lk0, lt0 = self._copy_KTm
+            lk = lk0 + g * (math.log(K) - lk0)
+            lt = lt0 + g * (math.log(Tm) - lt0)
+        self._copy_KTm = (lk, lt)
+        fast = zoh_theta(math.exp(lk), math.exp(lt), self.T)
+        self._theta_fast[:] = [*fast.tolist(), 0.0]
+
     def _update_generic(self, y: float, u: float, r: float | None) -> bool:
+        """Reference implementation of one sample (all configurations)."""
         cfg = self.cfg
         if not (math.isfinite(y) and math.isfinite(u) and (r is None or math.isfinite(r))):
             self._c.rejected += 1
@@ -893,50 +912,60 @@ class RecursiveEstimator:
         s = cfg.scale
         ys = y * s
         a = self._alpha
+        b = 1.0 - a
         first = self._filled == 0
         if first:
             yf, uf = ys, u
             self._y1 = self._y2 = ys
             self._u1 = self._u2 = u
         else:
-            yf = a * self._yf.v[0] + (1.0 - a) * ys
-            uf = a * self._uf.v[0] + (1.0 - a) * u
-        # Coulomb sign s(k-1) over [t_{k-1}, t_k]
+            yf = a * self._yf.v[0] + b * ys
+            uf = a * self._uf.v[0] + b * u
+        # sign of the velocity over [t_{k-1}, t_k]: s(k-1)
         sk = 0.0
         if self._need_sign and not first:
-            db = cfg.coulomb_deadband * s * self.T
+            db = self._db
             if r is not None and self._r1 is not None:
                 sk = _sgn((r - self._r1) * s, db)
             elif self._gen_on:
                 sk = _sgn(self._xr1 - self._xr2, db)
             else:
                 sk = _sgn(ys - self._y1, db)
-        sf = sk if first else a * self._sf.v[0] + (1.0 - a) * sk
+        sf = sk if first else a * self._sf.v[0] + b * sk
         # instrument generator (fast rate, a-priori model)
         xf = ufh = 0.0
-        if self._gen_on and not first:
-            fa1, fa2, fb1, fb2, fc = self._theta_fast.tolist()
-            if self._ref and r is not None:
-                fc = 0.0  # closed-loop copy: linear model, no Coulomb compensation either
-            xr = (
-                -fa1 * self._xr1
-                - fa2 * self._xr2
-                + fb1 * self._ur1
-                + fb2 * self._ur2
-                - fc * 0.5 * (sk + self._sf_raw1)
-            )
-            if self._ref and r is not None and self.controller is not None:
-                ur = self._pending
-                self._pending = self.controller.step(r, xr / s)
+        if self._gen_on:
+            if first:  # after a gap: re-anchor on the data
+                self._xr1 = self._xr2 = ys
+                self._ur1 = self._ur2 = u
+                xf, ufh = yf, uf
             else:
-                ur = u
-            xf = a * self._xf.v[0] + (1.0 - a) * xr
-            ufh = a * self._ufh.v[0] + (1.0 - a) * ur
-            self._xr2, self._xr1 = self._xr1, xr
-            self._ur2, self._ur1 = self._ur1, ur
-        self._sf_raw1 = sk
-        if self._gate:
-            self._sraw.push(sk)
+                fa1, fa2, fb1, fb2, fc = self._theta_fast.tolist()
+                if self._ref and r is not None:
+                    fc = 0.0  # closed-loop copy: linear model, no Coulomb compensation either
+                xr = (
+                    -fa1 * self._xr1
+                    - fa2 * self._xr2
+                    + fb1 * self._ur1
+                    + fb2 * self._ur2
+                    - fc * 0.5 * (sk + self._s1)
+                )
+                if self._ref and r is not None and self.controller is not None:
+                    ur = self._pending
+                    self._pending = self.controller.step(r, xr / s)
+                else:
+                    ur = u
+                xf = a * self._xf.v[0] + b * xr
+                ufh = a * self._ufh.v[0] + b * ur
+                self._xr2, self._xr1 = self._xr1, xr
+                self._ur2, self._ur1 = self._ur1, ur
+        if sk == 0.0:
+            self._run = 0
+        elif sk == self._s1:
+            self._run += 1
+        else:
+            self._run = 1
+        self._s1 = sk
         self._yf.push(yf)
         self._uf.push(uf)
         self._sf.push(sf)
@@ -946,20 +975,16 @@ class RecursiveEstimator:
         self._u2, self._u1 = self._u1, u
         self._r1 = r
         self._filled += 1
-        took = False
         N = self.N
         if self._filled > 2 * N:
             self._dec += 1
             if self._dec >= N:
                 self._dec = 0
-                if self._gate:
-                    sv = self._sraw.v
-                    s0 = sv[0]
-                    if s0 == 0.0 or any(x != s0 for x in sv):
-                        self._c.gated += 1
-                        return False
-                took = self._regress()
-        return took
+                if self._gate and self._run < self._gate_window:
+                    self._c.gated += 1
+                    return False
+                return self._regress()
+        return False
 
     def _vectors(self, yh: list[float], uh: list[float], sh: list[float]) -> FloatArray:
         """Regressor-like vector from (filtered) y, u, s histories (newest first)."""
@@ -1007,10 +1032,9 @@ class RecursiveEstimator:
     def _push_model_to_controller(self) -> None:
         if self.controller is None:
             return
-        fa2 = float(self._theta_fast[1])
-        bsum = float(self._theta_fast[2] + self._theta_fast[3]) / self.cfg.scale
-        if 0.0 < fa2 < 1.0 and bsum > 0.0:
-            self.controller.set_model(bsum / (self.T * (1.0 - fa2)), -self.T / math.log(fa2))
+        if self._copy_KTm is not None:
+            lk, lt = self._copy_KTm
+            self.controller.set_model(math.exp(lk) / self.cfg.scale, math.exp(lt))
 
     def _start_generator(self) -> None:
         """Switch from the RLS bootstrap to IV: anchor the instrument model on the data."""

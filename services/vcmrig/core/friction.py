@@ -269,6 +269,7 @@ def detect_breakaway(
     u: ArrayLike,
     y: ArrayLike,
     threshold: float,
+    *,
     n_ref: int = 10,
     persist: int = 3,
     rest_band: float | None = None,
@@ -314,7 +315,7 @@ def detect_breakaway(
     if ta.size < n_ref + persist:
         raise ValueError(f"record too short ({ta.size} samples)")
     det = OnsetDetector(threshold, n_ref, persist)
-    for j, yj in enumerate(ya.tolist()):
+    for yj in ya.tolist():
         if det.update(yj):
             break
     if det.onset_index is None:
@@ -563,19 +564,15 @@ class FrictionFit:
 
 
 def fit_friction(
-    velocities: ArrayLike | Sequence[VelocityPoint],
-    commands: ArrayLike | None,
-    Ka: float,
-    Kf: float,
-    Kbemf: float,
+    velocities: ArrayLike, commands: ArrayLike, Ka: float, Kf: float, Kbemf: float
 ) -> FrictionFit:
     r"""Least-squares fit of :math:`K_aK_f\bar u = F_{c\pm}\,\mathrm{sign}(v) + c\,v`.
 
     Parameters
     ----------
-    velocities : array_like or sequence of VelocityPoint
-        Steady velocities [m/s] (no zeros), or the points themselves (then ``commands=None``).
-    commands : array_like or None
+    velocities : array_like
+        Steady velocities [m/s] (no zeros).
+    commands : array_like
         Mean commands [V] matching ``velocities``.
     Ka : float
         Amplifier gain [A/V].
@@ -591,17 +588,10 @@ def fit_friction(
     Raises
     ------
     ValueError
-        Fewer than 2 points per direction, a zero or non-finite velocity, or mismatched sizes.
+        Fewer than 2 points per direction, a zero or non-finite value, or mismatched sizes.
     """
-    if commands is None:
-        pts = list(velocities)  # type: ignore[arg-type]
-        if not all(isinstance(p, VelocityPoint) for p in pts):
-            raise ValueError("commands=None requires a sequence of VelocityPoint")
-        v = np.array([p.velocity for p in pts], dtype=np.float64)
-        u = np.array([p.u_mean for p in pts], dtype=np.float64)
-    else:
-        v = np.asarray(velocities, dtype=np.float64).ravel()
-        u = np.asarray(commands, dtype=np.float64).ravel()
+    v = np.asarray(velocities, dtype=np.float64).ravel()
+    u = np.asarray(commands, dtype=np.float64).ravel()
     if v.shape != u.shape:
         raise ValueError(f"velocities and commands differ in length: {v.size} vs {u.size}")
     if not (np.all(np.isfinite(v)) and np.all(np.isfinite(u))):
@@ -668,6 +658,13 @@ def fit_friction(
         n_points=n,
         plot=plot,
     )
+
+
+def fit_friction_points(
+    points: Sequence[VelocityPoint], Ka: float, Kf: float, Kbemf: float
+) -> FrictionFit:
+    """:func:`fit_friction` on the results of :func:`steady_state_point`."""
+    return fit_friction([p.velocity for p in points], [p.u_mean for p in points], Ka, Kf, Kbemf)
 
 
 # ============================================================================================
@@ -751,6 +748,7 @@ def velocity_sweep_plan(
     speeds: Sequence[float],
     travel: tuple[float, float],
     accel: float,
+    *,
     margin: float = 1e-3,
     settle_time: float = 0.02,
     min_window: float = 0.02,

@@ -722,7 +722,7 @@ class SCurveProfile(_SymmetricProfile):
             return cls(start, target, 0.0, t_accel=0.0, t_jerk=0.0)
         if v * j >= a * a:
             tj = a / j
-            ta = v / a + 0.9 * a / j
+            ta = v / a + a / j
         else:
             tj = math.sqrt(v / j)
             ta = 2.0 * tj

@@ -61,11 +61,12 @@ STATES = (IDLE, MOVING, SETTLING, FAULT, ESTOP)
 Event = dict[str, Any]
 
 #: Default PID gains for the default plant (m=0.5 kg, b=5 N·s/m, Ka=1 A/V, Kf=10 N/A,
-#: Kbemf=10 V·s/m → K=0.09524 m/s/V, Tm=4.762 ms) at T=1 ms:
+#: Kbemf=10 V·s/m → K=0.095238 m/s/V, Tm=4.762 ms) at T=1 ms:
 #: ``propose_pid_gains(K, Tm, 30.0, 1e-3, d_filter_tau=2.5e-4)`` — discrete triple closed-loop pole
-#: at 30 Hz including the one-sample delay; −3 dB bandwidth 48 Hz, phase margin 46°, Ms 1.56.
+#: at 30 Hz (z=0.828) including ZOH and the one-sample delay. Loop: crossover 31 Hz, phase margin
+#: 46°, Ms 1.56; reference→position −3 dB bandwidth 64 Hz (D on error, as in the servo).
 DEFAULT_GAINS = PIDGains(
-    kp=2577.3, ki=131213.0, kd=7.5918, d_filter_tau=2.5e-4, anti_windup="backcalc", kaw=131.47
+    kp=2577.28, ki=131213.0, kd=7.59208, d_filter_tau=2.5e-4, anti_windup="backcalc", kaw=131.464
 )
 
 #: Nominal feedforward parameters of the default plant (Fc = 0.3 N → 0.03 V).
@@ -257,30 +258,40 @@ _NO_EVENTS: tuple[Event, ...] = ()
 
 
 class _Trajectory:
-    """Precomputed reference: lists indexed by ``k - k0`` (position at ``(i - 1) T``)."""
+    """Precomputed reference rows ``(p, v, a, v_ff, a_ff)`` indexed by ``k - k0``.
 
-    __slots__ = ("a", "aff", "n", "p", "target", "v", "vff")
+    Row ``i`` holds the position reference at profile time ``(i - 1) T`` (``i`` counted from
+    activation; for a stop ramp from the abort) and the feedforward inputs ``ff_lead`` later.
+    """
 
-    def __init__(
-        self, p: list[float], v: list[float], a: list[float], vff: list[float], aff: list[float],
-        target: float,
-    ) -> None:  # fmt: skip
-        self.p = p
-        self.v = v
-        self.a = a
-        self.vff = vff
-        self.aff = aff
-        self.n = len(p)
+    __slots__ = ("n", "rows", "target")
+
+    def __init__(self, rows: list[tuple[float, float, float, float, float]], target: float) -> None:
+        self.rows = rows
+        self.n = len(rows)
         self.target = target
 
 
+def _rows(
+    p: np.ndarray, v: np.ndarray, a: np.ndarray, vff: np.ndarray, aff: np.ndarray
+) -> list[tuple[float, float, float, float, float]]:
+    return list(zip(p.tolist(), v.tolist(), a.tolist(), vff.tolist(), aff.tolist(), strict=True))
+
+
 class _Move:
-    __slots__ = ("duration", "kind", "k_requested", "move_id", "start", "target", "traj")
+    __slots__ = ("duration", "k_requested", "kind", "move_id", "start", "target", "traj")
 
     def __init__(
-        self, move_id: str, kind: str, start: float, target: float, duration: float,
-        traj: _Trajectory, k_requested: int,
-    ) -> None:  # fmt: skip
+        self,
+        move_id: str,
+        kind: str,
+        start: float,
+        target: float,
+        *,
+        duration: float,
+        traj: _Trajectory,
+        k_requested: int,
+    ) -> None:
         self.move_id = move_id
         self.kind = kind
         self.start = start
@@ -343,8 +354,8 @@ class ServoController:
         self._err_sq = 0.0
         self._err_n = 0
         self._sat_move = 0
+        self._steps = 0
         self._counters: dict[str, int] = {
-            "steps": 0,
             "moves_accepted": 0,
             "moves_refused": 0,
             "moves_started": 0,
@@ -465,9 +476,12 @@ class ServoController:
         t_pos = (np.arange(n, dtype=np.float64) - 1.0) * T
         p, v, a = prof.sample(t_pos)
         _, vff, aff = prof.sample(t_pos + self.cfg.ff_lead_samples * T)
-        traj = _Trajectory(p.tolist(), v.tolist(), a.tolist(), vff.tolist(), aff.tolist(), target)
+        traj = _Trajectory(_rows(p, v, a, vff, aff), target)
         pos = len(self._queue) + (1 if self._traj is not None or self._state != IDLE else 0)
-        self._queue.append(_Move(mid, req.kind, start, target, prof.duration, traj, int(k)))
+        move = _Move(
+            mid, req.kind, start, target, duration=prof.duration, traj=traj, k_requested=int(k)
+        )
+        self._queue.append(move)
         self._counters["moves_accepted"] += 1
         return MoveDecision(True, "queued" if pos else "accepted", mid, pos)
 
@@ -476,13 +490,13 @@ class ServoController:
         T = self.T
         dec = self.cfg.abort_decel
         if v0 == 0.0 or math.isinf(dec):
-            return _Trajectory([], [], [], [], [], p0)
+            return _Trajectory([], p0)
         s = 1.0 if v0 > 0.0 else -1.0
         dist = v0 * v0 / (2.0 * dec)
         room = (self._hi - p0) if s > 0.0 else (p0 - self._lo)
         if dist > room:
             if room <= 0.0:
-                return _Trajectory([], [], [], [], [], p0)
+                return _Trajectory([], p0)
             dec = v0 * v0 / (2.0 * room)
         t_stop = abs(v0) / dec
         target = p0 + s * v0 * v0 / (2.0 * dec)
@@ -499,7 +513,7 @@ class ServoController:
         t = (np.arange(n, dtype=np.float64) + 1.0) * T
         p, v, a = ref(t)
         _, vff, aff = ref(t + lead)
-        return _Trajectory(p.tolist(), v.tolist(), a.tolist(), vff.tolist(), aff.tolist(), target)
+        return _Trajectory(_rows(p, v, a, vff, aff), target)
 
     def abort(self, k: int | None = None) -> bool:
         """Stop the active move and clear the queue.
@@ -659,6 +673,30 @@ class ServoController:
             }
         )
 
+    @staticmethod
+    def _safe_output(
+        r: float, v: float, a: float, e: float, *, state: str, events: tuple[Event, ...]
+    ) -> ServoOutput:
+        """Output in 'fault'/'estop': zero command, all parts zero."""
+        return ServoOutput(
+            u=0.0,
+            r=r,
+            v_ref=v,
+            a_ref=a,
+            error=e,
+            u_pid=0.0,
+            u_p=0.0,
+            u_i=0.0,
+            u_d=0.0,
+            u_ff_inertia=0.0,
+            u_ff_viscous=0.0,
+            u_ff_coulomb=0.0,
+            saturated=False,
+            move_id=None,
+            state=state,
+            events=events,
+        )
+
     def _flush_events(self, k: int) -> tuple[Event, ...]:
         ev = self._pending
         self._pending = []
@@ -687,15 +725,12 @@ class ServoController:
         """
         self._last_k = k
         self._y_last = y
-        c = self._counters
-        c["steps"] += 1
+        self._steps += 1
         state = self._state
-        if state == FAULT or state == ESTOP:
+        if state in (FAULT, ESTOP):
             ev = self._flush_events(k) if self._pending else _NO_EVENTS
             r = self._r
-            return ServoOutput(
-                0.0, r, 0.0, 0.0, r - y, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, None, state, ev
-            )
+            return self._safe_output(r, 0.0, 0.0, r - y, state=state, events=ev)
         traj = self._traj
         if traj is None and self._queue and state == IDLE:
             move = self._queue.popleft()
@@ -705,7 +740,7 @@ class ServoController:
             state = self._state = MOVING
             self._err_max = self._err_sq = 0.0
             self._err_n = self._sat_move = 0
-            c["moves_started"] += 1
+            self._counters["moves_started"] += 1
             self._pending.append(
                 {
                     "type": "move_started",
@@ -720,12 +755,8 @@ class ServoController:
             )
         if traj is not None:
             i = k - self._k0
-            if i < traj.n:
-                r = traj.p[i]
-                v = traj.v[i]
-                a = traj.a[i]
-                vff = traj.vff[i]
-                aff = traj.aff[i]
+            if 0 <= i < traj.n:
+                r, v, a, vff, aff = traj.rows[i]
             else:
                 r = traj.target
                 v = a = vff = aff = 0.0
@@ -750,23 +781,21 @@ class ServoController:
         e = r - y
         ae = e if e >= 0.0 else -e
         if not (self._trip_lo <= y <= self._trip_hi) or (0.0 < self._ferr < ae):
-            if y != y:
+            if not math.isfinite(y):
                 why = "non-finite measurement"
             elif 0.0 < self._ferr < ae:
                 why = f"following error {e * 1e3:.3f} mm > {self._ferr * 1e3:.3f} mm"
             else:
-                why = f"position {y:.6g} m outside travel [{self._trip_lo:.6g}, {self._trip_hi:.6g}]"
+                lo, hi = self._trip_lo, self._trip_hi
+                why = f"position {y:.6g} m outside travel [{lo:.6g}, {hi:.6g}] m"
             self._enter_safe(FAULT, why, k)
-            return ServoOutput(
-                0.0, r, v, a, e, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, None, FAULT,
-                self._flush_events(k),
-            )  # fmt: skip
+            return self._safe_output(r, v, a, e, state=FAULT, events=self._flush_events(k))
         sat = pid.saturated
         if sat:
-            c["saturated_samples"] += 1
-        move = self._move
-        if move is not None:
-            if ae > self._err_max:
+            self._counters["saturated_samples"] += 1
+        active = self._move
+        if active is not None:
+            if ae > self._err_max:  # noqa: PLR1730 - faster than max() in the hot path
                 self._err_max = ae
             if state == MOVING:
                 self._err_sq += e * e
@@ -781,16 +810,30 @@ class ServoController:
                 waited = k - self._k_end + 1
                 settled = self._in_band >= self._hold_n
                 if settled or waited >= self._timeout_n:
-                    self._finish(move, k, settled, waited)
+                    self._finish(active, k, settled, waited)
                     state = IDLE
         ev = self._flush_events(k) if self._pending else _NO_EVENTS
         up = pid.u_p
         ud = pid.u_d
         uint = pid.u_i
         return ServoOutput(
-            u, r, v, a, e, up + uint + ud, up, uint, ud, ui, uv, uc, sat,
-            None if move is None else move.move_id, state, ev,
-        )  # fmt: skip
+            u,
+            r,
+            v,
+            a,
+            e,
+            up + uint + ud,
+            up,
+            uint,
+            ud,
+            ui,
+            uv,
+            uc,
+            sat,
+            None if active is None else active.move_id,
+            state,
+            ev,
+        )
 
     def _finish(self, move: _Move, k: int, settled: bool, waited: int) -> None:
         T = self.T
@@ -807,8 +850,8 @@ class ServoController:
                 "settled": settled,
                 "settle_time": (waited - self._in_band) * T if settled else None,
                 "profile_duration": move.duration,
-                "max_abs_error": self._err_max,
-                "rms_error_moving": math.sqrt(self._err_sq / n) if n else 0.0,
+                "max_abs_error": float(self._err_max),
+                "rms_error_moving": math.sqrt(float(self._err_sq) / n) if n else 0.0,
                 "saturated_samples": self._sat_move,
                 "target": move.target,
             }
@@ -861,5 +904,5 @@ class ServoController:
                 "anti_windup": g.anti_windup,
                 "kaw": g.kaw,
             },
-            "counters": dict(self._counters),
+            "counters": {"steps": self._steps, **self._counters},
         }

@@ -162,25 +162,32 @@ def sanitize_json(value: Any) -> Any:
 
 @dataclass(frozen=True)
 class Gap:
-    """Missing samples ``k_from .. k_to`` (inclusive) of one stream."""
+    """``n`` missing samples of one stream between ``k_from`` and ``k_to`` (inclusive)."""
 
     stream: str
     k_from: int
     k_to: int
+    n: int = -1
 
     @property
     def count(self) -> int:
-        return self.k_to - self.k_from + 1
+        return self.n if self.n >= 0 else self.k_to - self.k_from + 1
 
     def as_dict(self) -> dict[str, Any]:
         return {"stream": self.stream, "k_from": self.k_from, "k_to": self.k_to, "n": self.count}
 
 
-def find_gaps(stream: str, ks: Sequence[int], k_first: int, k_last: int) -> list[Gap]:
-    """Missing indices of a stream that should have one sample per ``k`` in ``[k_first, k_last]``.
+def find_gaps(
+    stream: str, ks: Sequence[int], k_first: int, k_last: int, step: int = 1
+) -> list[Gap]:
+    """Missing samples of a stream that should have one sample every ``step`` indices.
 
-    ``ks`` must be sorted and unique (the primary key guarantees uniqueness).
+    ``ks`` must be sorted and unique (the primary key guarantees uniqueness). The window is
+    ``[k_first, k_last]``; with ``step > 1`` the phase of the first sample is free (any sample
+    within ``step`` of ``k_first``).
     """
+    if step < 1:
+        raise ValueError("step must be >= 1")
     gaps: list[Gap] = []
     expected = k_first
     for k in ks:
@@ -188,11 +195,12 @@ def find_gaps(stream: str, ks: Sequence[int], k_first: int, k_last: int) -> list
             continue
         if k > k_last:
             break
-        if k > expected:
-            gaps.append(Gap(stream, expected, k - 1))
-        expected = k + 1
+        if k - expected >= step or (step == 1 and k > expected):
+            n = k - expected if step == 1 else max(1, round((k - expected) / step))
+            gaps.append(Gap(stream, expected, k - 1, n))
+        expected = k + step
     if expected <= k_last:
-        gaps.append(Gap(stream, expected, k_last))
+        gaps.append(Gap(stream, expected, k_last, (k_last - expected) // step + 1))
     return gaps
 
 

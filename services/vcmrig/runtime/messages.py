@@ -5,7 +5,7 @@ sample's Zenoh encoding as ``application/msgpack;vcmrig=<type>/v<version>``.  Un
 everywhere (m, s, V, N, kg).  docs/PROTOCOL.md documents every field.
 
 A payload that does not decode, has the wrong version or violates a field constraint raises
-:class:`MalformedPayload` (a ``ValueError``); processes count it and drop the sample.
+:class:`MalformedPayloadError` (a ``ValueError``); processes count it and drop the sample.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ FLAG_NAMES: Final = {
 Scalar = float | int | str | bool | None
 
 
-class MalformedPayload(ValueError):
+class MalformedPayloadError(ValueError):
     """A payload could not be decoded into the expected schema."""
 
 
@@ -143,7 +143,7 @@ class EstimatorParams(Msg):
 
 
 class RigTruth(Msg):
-    """``rig/truth`` (emulator only): the true parameters, for evaluation. Never used in the loop."""
+    """``rig/truth`` (emulator only): the true parameters for evaluation; never used in the loop."""
 
     TYPE: ClassVar[str] = "rig-truth"
     k: int
@@ -305,38 +305,46 @@ ALL_MESSAGES: Final[tuple[type[Msg], ...]] = (
 M = TypeVar("M", bound=Msg)
 
 
+def _enc_hook(obj: Any) -> Any:
+    """Encode numpy scalars/arrays (``.tolist()``) and anything else as its ``str``."""
+    tolist = getattr(obj, "tolist", None)
+    if callable(tolist):
+        return tolist()
+    return str(obj)
+
+
 class Codec:
     """MessagePack codec: one encoder, one cached decoder per message type."""
 
     def __init__(self) -> None:
-        self._enc = msgspec.msgpack.Encoder()
+        self._enc = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
         self._dec: dict[type[Msg], msgspec.msgpack.Decoder[Any]] = {}
         self._generic = msgspec.msgpack.Decoder()
 
     @staticmethod
-    def encoding(cls: type[Msg]) -> str:
-        """The Zenoh encoding string declared with every sample of ``cls``."""
-        return f"{ENCODING_PREFIX};vcmrig={cls.TYPE}/v{SCHEMA_VERSION}"
+    def encoding(msg_type: type[Msg]) -> str:
+        """The Zenoh encoding string declared with every sample of ``msg_type``."""
+        return f"{ENCODING_PREFIX};vcmrig={msg_type.TYPE}/v{SCHEMA_VERSION}"
 
     def encode(self, msg: Msg) -> bytes:
         return self._enc.encode(msg)
 
     def decode(self, data: bytes | bytearray | memoryview, cls: type[M]) -> M:
-        """Decode ``data`` into ``cls``; raise :class:`MalformedPayload` on any problem."""
+        """Decode ``data`` into ``cls``; raise :class:`MalformedPayloadError` on any problem."""
         dec = self._dec.get(cls)
         if dec is None:
             dec = self._dec[cls] = msgspec.msgpack.Decoder(cls)
         try:
-            return dec.decode(data)  # type: ignore[no-any-return]
+            return dec.decode(data)
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-            raise MalformedPayload(f"{cls.TYPE}: {exc}") from exc
+            raise MalformedPayloadError(f"{cls.TYPE}: {exc}") from exc
 
     def decode_any(self, data: bytes | bytearray | memoryview) -> Any:
         """Schema-less decode (for loggers): MessagePack -> dicts/lists/scalars."""
         try:
             return self._generic.decode(data)
         except msgspec.DecodeError as exc:
-            raise MalformedPayload(str(exc)) from exc
+            raise MalformedPayloadError(str(exc)) from exc
 
     def to_builtins(self, msg: Msg) -> dict[str, Any]:
         out: dict[str, Any] = msgspec.to_builtins(msg)
@@ -357,7 +365,7 @@ def decode_request(data: bytes | None, cls: type[M]) -> M:
         try:
             return msgspec.convert({}, cls)
         except msgspec.ValidationError as exc:
-            raise MalformedPayload(f"{cls.TYPE}: {exc}") from exc
+            raise MalformedPayloadError(f"{cls.TYPE}: {exc}") from exc
     return CODEC.decode(data, cls)
 
 

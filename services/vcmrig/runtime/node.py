@@ -8,19 +8,20 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from types import FrameType
 from typing import Any, Final, TypeVar
 
 import zenoh
 
 from vcmrig.runtime.keys import Keys, Role
-from vcmrig.runtime.messages import CODEC, Event, MalformedPayload, Msg, Reply, decode_request
+from vcmrig.runtime.messages import CODEC, Event, MalformedPayloadError, Msg, Reply, decode_request
 
 M = TypeVar("M", bound=Msg)
 log = logging.getLogger("vcmrig.runtime")
@@ -71,7 +72,9 @@ class MalformedCounter:
 class Node:
     """One process: a session, its publishers, a liveliness token and the stop flag."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, role: Role, malformed_interval_s: float) -> None:
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, role: Role, malformed_interval_s: float
+    ) -> None:
         self.session = session
         self.keys = keys
         self.role = role
@@ -100,10 +103,8 @@ class Node:
         for ent in reversed(self._keep):
             undeclare = getattr(ent, "undeclare", None)
             if undeclare is not None:
-                try:
+                with contextlib.suppress(zenoh.ZError):
                     undeclare()
-                except zenoh.ZError:
-                    pass
         self._keep.clear()
 
     # -- publish -------------------------------------------------------------------------
@@ -114,22 +115,42 @@ class Node:
             key,
             encoding=encoding_of(cls),
             express=express,
-            congestion_control=zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK,
+            congestion_control=zenoh.CongestionControl.DROP
+            if drop
+            else zenoh.CongestionControl.BLOCK,
         )
         self._keep.append(pub)
         return pub
 
     def event(
-        self, kind: str, message: str = "", *, severity: str = "info", k: int = -1, **data: Any
+        self,
+        kind: str,
+        message: str = "",
+        *,
+        severity: str = "info",
+        k: int = -1,
+        data: Mapping[str, Any] | None = None,
+        **extra: Any,
     ) -> None:
+        """Publish an :class:`Event` on ``vcmrig/<rig>/events`` (and log it)."""
+        payload = {**(data or {}), **extra}
         ev = Event(
-            kind=kind, source=self.role, k=k, tw=time.time(), severity=severity, message=message, data=data
+            kind=kind,
+            source=self.role,
+            k=k,
+            tw=time.time(),
+            severity=severity,
+            message=message,
+            data=payload,
         )
         self._events.put(CODEC.encode(ev))
-        (log.warning if severity != "info" else log.info)("event %s: %s %s", kind, message, data or "")
+        logf = log.info if severity == "info" else log.warning
+        logf("event %s: %s %s", kind, message, payload or "")
 
     # -- subscribe -----------------------------------------------------------------------
-    def subscribe(self, key: str, cls: type[M], handler: Callable[[M], None]) -> zenoh.Subscriber[None]:
+    def subscribe(
+        self, key: str, cls: type[M], handler: Callable[[M], None]
+    ) -> zenoh.Subscriber[None]:
         """Subscribe with schema decoding; malformed payloads are counted and dropped."""
         decode = CODEC.decode
         counter = self.malformed
@@ -137,7 +158,7 @@ class Node:
         def _cb(sample: zenoh.Sample) -> None:
             try:
                 msg = decode(sample.payload.to_bytes(), cls)
-            except MalformedPayload as exc:
+            except MalformedPayloadError as exc:
                 counter.count(str(sample.key_expr), exc)
                 return
             try:
@@ -170,7 +191,7 @@ class Node:
             payload = query.payload
             try:
                 req = decode_request(payload.to_bytes() if payload is not None else None, cls)
-            except MalformedPayload as exc:
+            except MalformedPayloadError as exc:
                 counter.count(key, exc)
                 reply = Reply(ok=False, op=op, reason=f"malformed request: {exc}")
             else:

@@ -20,16 +20,21 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
+from vcmrig import build
 from vcmrig.core.plant import VoiceCoilPlant
 from vcmrig.runtime import messages as m
+from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC
-from vcmrig.runtime.node import Node
+from vcmrig.runtime.node import Node, ready_line, setup_logging
+from vcmrig.runtime.session import open_session, plan_session
 from vcmrig.runtime.stats import LatencyHistogram
-from vcmrig.runtime.timing import DeadlineClock
+from vcmrig.runtime.timing import DeadlineClock, setup_process
+from vcmrig.scenario import Scenario
 from vcmrig.settings import Settings
 
 log = logging.getLogger("vcmrig.runtime.rig")
@@ -47,7 +52,9 @@ class RigOptions:
 class Rig:
     """The rig loop and its request handlers (one instance per process)."""
 
-    def __init__(self, node: Node, settings: Settings, plant: VoiceCoilPlant, opts: RigOptions) -> None:
+    def __init__(
+        self, node: Node, settings: Settings, plant: VoiceCoilPlant, opts: RigOptions
+    ) -> None:
         self.node = node
         self.s = settings
         self.plant = plant
@@ -156,7 +163,9 @@ class Rig:
                 self.held += 1
                 flags |= m.FLAG_HOLD
             if self.armed and not self.lockstep and now_ns - self._last_rx_ns > self.watchdog_ns:
-                self._latch(m.FLAG_WATCHDOG, f"no command for {self.s.runtime.watchdog_ms:g} ms", "watchdog")
+                self._latch(
+                    m.FLAG_WATCHDOG, f"no command for {self.s.runtime.watchdog_ms:g} ms", "watchdog"
+                )
         if self.fault:
             u = 0.0
             flags |= self.fault_flag
@@ -262,23 +271,24 @@ class Rig:
                 result.append(str(exc))
             done.set()
 
-        if self.lockstep and not self._lock.locked() and self._published_k < 0:
-            job()  # lock-step before the first tick: nothing runs concurrently
-        else:
-            self._ops.append(job)
+        self._ops.append(job)
         if not done.wait(max(1.0, 50 * self.T)):
             return "rig loop did not pick the request up (is it running?)"
         return result[0]
 
     def _req_scenario(self, req: m.ScenarioRequest) -> m.Reply:
         if self.hardware:
-            return m.refuse("scenario", "refused: rig.hardware is true (scenario controls are emulator-only)")
+            return m.refuse(
+                "scenario", "refused: rig.hardware is true (scenario controls are emulator-only)"
+            )
         for name in ("m", "b", "coulomb", "coulomb_neg", "noise_sigma", "disturbance"):
             value = getattr(req, name)
             if value is not None and not math.isfinite(value):
                 return m.refuse("scenario", f"{name} must be finite")
         if req.noise_kind not in (None, "none", "white", "ar1"):
-            return m.refuse("scenario", f"noise_kind must be none, white or ar1, got {req.noise_kind!r}")
+            return m.refuse(
+                "scenario", f"noise_kind must be none, white or ar1, got {req.noise_kind!r}"
+            )
         plant = self.plant
 
         def apply() -> str:
@@ -289,7 +299,9 @@ class Rig:
             if req.coulomb is not None:
                 plant.set_coulomb(req.coulomb, req.coulomb_neg)
             if req.noise_sigma is not None or req.noise_kind is not None:
-                sigma = req.noise_sigma if req.noise_sigma is not None else 0.0
+                sigma = req.noise_sigma
+                if sigma is None:
+                    sigma = plant.current_params().noise_sigma
                 plant.set_noise(sigma, req.noise_kind)  # type: ignore[arg-type]
             if req.disturbance is not None:
                 plant.set_disturbance(req.disturbance)
@@ -299,7 +311,7 @@ class Rig:
         if err:
             return m.refuse("scenario", err)
         changed = {k: v for k, v in msgspec_fields(req).items() if v is not None}
-        self.node.event("config", "scenario changed", k=self._published_k, **changed)
+        self.node.event("config", "scenario changed", k=self._published_k, data=changed)
         return m.ok("scenario", "applied", k=self._published_k, **changed)
 
     def _req_estop(self, _req: m.Empty) -> m.Reply:
@@ -313,7 +325,9 @@ class Rig:
         self.armed = False
         self._slot = None  # never re-apply a command from before the fault
         if prev:
-            self.node.event("reset", f"rig fault cleared ({prev})", k=self._published_k, previous=prev)
+            self.node.event(
+                "reset", f"rig fault cleared ({prev})", k=self._published_k, previous=prev
+            )
         return m.ok("reset", f"cleared: {prev}" if prev else "no fault latched", previous=prev)
 
     def _req_status(self, _req: m.Empty) -> m.Reply:
@@ -330,8 +344,7 @@ class Rig:
         plant = self.plant
         while not stop.is_set() and (steps is None or k < steps):
             lag = clock.wait_until(clock.deadline(k))
-            if lag > self.max_lag_ns:
-                self.max_lag_ns = lag
+            self.max_lag_ns = max(self.max_lag_ns, lag)
             if lag > period:
                 self.overruns += 1
             self._tick(k, clock.deadline(k) + lag)
@@ -359,7 +372,11 @@ class Rig:
                     last_k, last_change = k, now
                 elif now - last_change > self.watchdog_ns and self._last_state:
                     if self.armed:
-                        self._latch(m.FLAG_WATCHDOG, f"no command for {self.s.runtime.watchdog_ms:g} ms", "watchdog")
+                        self._latch(
+                            m.FLAG_WATCHDOG,
+                            f"no command for {self.s.runtime.watchdog_ms:g} ms",
+                            "watchdog",
+                        )
                     self._state_pub.put(self._last_state)  # re-offer the pending sample
                     last_change = now
         self._publish_status()
@@ -381,3 +398,62 @@ class Rig:
 
 def msgspec_fields(msg: m.Msg) -> dict[str, object]:
     return {k: v for k, v in CODEC.to_builtins(msg).items() if k != "v"}
+
+
+def scenario_steps(settings: Settings, scenario: Scenario) -> int:
+    """Number of samples ``vcmrig simulate`` runs for ``scenario`` (same rule)."""
+    from vcmrig.simulate import plan_moves
+
+    s = build.scenario_settings(settings, scenario)
+    T = s.rig.T
+    if scenario.scenario.duration:
+        return round(scenario.scenario.duration / T)
+    plan = plan_moves(s, scenario)
+    return plan[-1].k_end + round(0.1 / T) if plan else round(0.5 / T)
+
+
+def main(
+    settings: Settings,
+    *,
+    zenoh_mode: Literal["peer", "client"] | None = None,
+    connect: Sequence[str] = (),
+    scenario: Scenario | None = None,
+    steps: int | None = None,
+    record: Path | None = None,
+) -> int:
+    """Run the rig emulator until SIGINT/SIGTERM (or ``steps`` samples)."""
+    setup_logging("rig")
+    if scenario is not None:
+        settings = build.scenario_settings(settings, scenario)
+        if steps is None:
+            steps = scenario_steps(settings, scenario)
+    mode = settings.rig.mode
+    report = setup_process("rig", settings.runtime, realtime=mode == "realtime")
+    plan = plan_session(settings, "rig", mode=zenoh_mode, connect=connect)
+    plant = build.build_plant(settings, scenario=scenario)
+    keys = Keys(settings.rig.id)
+    with open_session(settings, plan) as session:
+        node = Node(session, keys, "rig", settings.runtime.malformed_log_interval_s)
+        node.install_signal_handlers()
+        opts = RigOptions(mode=mode, steps=steps, record=record, affinity=report.describe())
+        rig = Rig(node, settings, plant, opts)
+        node.announce()
+        log.info("rig %s: %s, %g Hz, %s", keys.rig_id, mode, settings.rig.rate_hz, plan.describe())
+        log.info("timing: %s", report.describe())
+        ready_line("rig", rig=keys.rig_id, mode=mode, rate_hz=settings.rig.rate_hz, pid=os.getpid())
+        try:
+            if mode == "lockstep":
+                rig.run_lockstep()
+            else:
+                rig.run_realtime()
+        finally:
+            rig.write_record()
+            st = rig.status()
+            log.info(
+                "rig stopped at k=%d: on_time=%d held=%d late=%d missing=%d rtt p50=%.0fus "
+                "p99=%.0fus max=%.0fus",
+                st.k, st.on_time, st.held, st.late, st.missing, st.rtt_p50_us, st.rtt_p99_us,
+                st.rtt_max_us,
+            )  # fmt: skip
+            node.close()
+    return 0

@@ -27,7 +27,11 @@ ToolRole = Literal["tool", "tap"]
 
 
 def zenoh_config_dir(settings: Settings) -> Path:
-    return Path(settings.zenoh.config_dir) if settings.zenoh.config_dir else DEFAULT_CONFIG_DIR / "zenoh"
+    return (
+        Path(settings.zenoh.config_dir)
+        if settings.zenoh.config_dir
+        else DEFAULT_CONFIG_DIR / "zenoh"
+    )
 
 
 def endpoint(host: str, port: int) -> str:
@@ -117,7 +121,9 @@ def build_config(settings: Settings, plan: SessionPlan) -> zenoh.Config:
 
 def router_plan(settings: Settings, listen: Sequence[str] = ()) -> SessionPlan:
     lst = list(listen) or [settings.zenoh.router]
-    return SessionPlan("router", lst, list(settings.zenoh.connect), zenoh_config_dir(settings) / "router.json5")
+    return SessionPlan(
+        "router", lst, list(settings.zenoh.connect), zenoh_config_dir(settings) / "router.json5"
+    )
 
 
 def open_session(settings: Settings, plan: SessionPlan) -> zenoh.Session:

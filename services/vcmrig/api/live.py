@@ -1,0 +1,447 @@
+"""Live view of the rig for the API: Zenoh subscriptions -> ring buffers, latest values, moves.
+
+Zenoh callbacks (their own threads) only decode and append to a lock-protected inbox; the asyncio
+side drains the inbox at the WebSocket frame rate into numpy ring buffers. Nothing here ever
+blocks or slows a publisher: the API is never in the control loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Final
+
+import numpy as np
+
+from vcmrig.runtime import messages as m
+from vcmrig.runtime.keys import Keys
+from vcmrig.runtime.messages import CODEC, MalformedPayload
+
+log = logging.getLogger("vcmrig.api.live")
+
+#: Per-sample columns kept from ``controller/status`` (one row per status sample).
+STATUS_FIELDS: Final = (
+    "k",
+    "t",
+    "y",
+    "r",
+    "v_ref",
+    "a_ref",
+    "error",
+    "u",
+    "u_pid",
+    "u_p",
+    "u_i",
+    "u_d",
+    "u_ff",
+    "u_ff_inertia",
+    "u_ff_viscous",
+    "u_ff_coulomb",
+    "saturated",
+)
+PARAM_FIELDS: Final = ("k", "t", "K", "Tm", "m", "b", "coulomb", "valid")
+TRUTH_FIELDS: Final = ("k", "t", "m", "b", "coulomb", "K", "Tm", "position", "velocity")
+
+#: WebSocket channels -> status columns they carry.
+CHANNELS: Final[dict[str, tuple[str, ...]]] = {
+    "position": ("y",),
+    "reference": ("r", "v_ref", "a_ref"),
+    "error": ("error",),
+    "command": ("u", "saturated"),
+    "pid": ("u_pid", "u_p", "u_i", "u_d"),
+    "feedforward": ("u_ff", "u_ff_inertia", "u_ff_viscous", "u_ff_coulomb"),
+    "params": (),
+    "truth": (),
+    "status": (),
+}
+DEFAULT_CHANNELS: Final = tuple(CHANNELS)
+
+
+class Ring:
+    """Fixed-capacity columnar float64 ring written by one thread (the asyncio loop)."""
+
+    def __init__(self, fields: Iterable[str], capacity: int) -> None:
+        self.fields = tuple(fields)
+        self.capacity = max(16, int(capacity))
+        self.data = np.full((len(self.fields), self.capacity), np.nan)
+        self.total = 0  # rows ever written
+        self.index = {f: i for i, f in enumerate(self.fields)}
+
+    def extend(self, rows: list[tuple[float, ...]]) -> None:
+        n = len(rows)
+        if n == 0:
+            return
+        if n > self.capacity:
+            rows = rows[-self.capacity :]
+            self.total += n - self.capacity
+            n = self.capacity
+        block = np.asarray(rows, dtype=np.float64).T
+        start = self.total % self.capacity
+        end = start + n
+        if end <= self.capacity:
+            self.data[:, start:end] = block
+        else:
+            first = self.capacity - start
+            self.data[:, start:] = block[:, :first]
+            self.data[:, : end - self.capacity] = block[:, first:]
+        self.total += n
+
+    def since(self, cursor: int) -> tuple[int, np.ndarray]:
+        """Rows written after ``cursor`` (at most the capacity) and the new cursor."""
+        lo = max(cursor, self.total - self.capacity)
+        n = self.total - lo
+        if n <= 0:
+            return self.total, self.data[:, :0]
+        start = lo % self.capacity
+        end = start + n
+        if end <= self.capacity:
+            return self.total, self.data[:, start:end].copy()
+        return self.total, np.concatenate(
+            [self.data[:, start:], self.data[:, : end - self.capacity]], axis=1
+        )
+
+    def last(self, n: int) -> np.ndarray:
+        return self.since(self.total - n)[1]
+
+    def column(self, block: np.ndarray, name: str) -> np.ndarray:
+        return block[self.index[name]]
+
+
+@dataclass
+class LiveMove:
+    """What the API knows about a move from replies and events (before the recorder has it)."""
+
+    id: str
+    state: str
+    created_at: float
+    request: dict[str, Any] = field(default_factory=dict)
+    k_queued: int | None = None
+    k_start: int | None = None
+    k_end: int | None = None
+    reason: str | None = None
+    controller_metrics: dict[str, Any] = field(default_factory=dict)
+    queued_position: int | None = None
+    t_posted: float | None = None  # monotonic time of the POST (latency benchmark)
+
+
+class LiveState:
+    """All live state, fed by Zenoh callbacks; read by REST handlers and the WebSocket hub."""
+
+    def __init__(self, keys: Keys, rate_hz: float, buffer_s: float) -> None:
+        self.keys = keys
+        self.rate_hz = rate_hz
+        n = int(rate_hz * buffer_s)
+        self.status_ring = Ring(STATUS_FIELDS, n)
+        self.params_rings: dict[str, Ring] = {}
+        self.truth_ring = Ring(TRUTH_FIELDS, max(64, int(buffer_s * 200)))
+        self.params_capacity = max(64, int(buffer_s * 500))
+        self._lock = threading.Lock()
+        self._inbox_status: list[tuple[float, ...]] = []
+        self._inbox_params: list[tuple[str, tuple[float, ...]]] = []
+        self._inbox_truth: list[tuple[float, ...]] = []
+        self.latest_status: m.ControllerStatus | None = None
+        self.latest_state: m.RigState | None = None
+        self.latest_rig_status: m.RigStatus | None = None
+        self.latest_truth: m.RigTruth | None = None
+        self.latest_params: dict[str, m.EstimatorParams] = {}
+        self.latest_wall: dict[str, float] = {}
+        self.alive: dict[str, bool] = {}
+        self.alive_changed: dict[str, float] = {}
+        self.events: deque[dict[str, Any]] = deque(maxlen=500)
+        self.moves: dict[str, LiveMove] = {}
+        self.move_order: deque[str] = deque(maxlen=1000)
+        self.malformed = 0
+        self.samples = 0
+        self.first_status_wall: dict[str, float] = {}  # move id -> wall time of its 1st sample
+        self.move_listeners: list[Callable[[str, str], None]] = []
+        self.status_listeners: list[Callable[[m.ControllerStatus], None]] = []
+
+    # ------------------------------------------------------------------ zenoh side
+    def on_status(self, payload: bytes) -> None:
+        try:
+            st = CODEC.decode(payload, m.ControllerStatus)
+        except MalformedPayload:
+            self.malformed += 1
+            return
+        row = (
+            st.k,
+            st.t,
+            st.y,
+            st.r,
+            st.v_ref,
+            st.a_ref,
+            st.error,
+            st.u,
+            st.u_pid,
+            st.u_p,
+            st.u_i,
+            st.u_d,
+            st.u_ff,
+            st.u_ff_inertia,
+            st.u_ff_viscous,
+            st.u_ff_coulomb,
+            1.0 if st.saturated else 0.0,
+        )
+        now = time.time()
+        with self._lock:
+            self._inbox_status.append(row)
+            self.latest_status = st
+            self.latest_wall["status"] = now
+            self.samples += 1
+        mid = str(st.move_id) if st.move_id not in (None, 0, "") else None
+        if mid is not None and st.state in ("moving", "settling"):
+            self._move_running(mid, st.k, now)
+        for fn in self.status_listeners:
+            fn(st)
+
+    def on_state(self, payload: bytes) -> None:
+        try:
+            st = CODEC.decode(payload, m.RigState)
+        except MalformedPayload:
+            self.malformed += 1
+            return
+        self.latest_state = st
+        self.latest_wall["state"] = time.time()
+
+    def on_params(self, payload: bytes) -> None:
+        try:
+            p = CODEC.decode(payload, m.EstimatorParams)
+        except MalformedPayload:
+            self.malformed += 1
+            return
+        row = (p.k, p.t, p.K, p.Tm, p.m, p.b, p.coulomb, 1.0 if p.valid else 0.0)
+        with self._lock:
+            self._inbox_params.append((p.name, row))
+            self.latest_params[p.name] = p
+            self.latest_wall[f"params/{p.name}"] = time.time()
+
+    def on_truth(self, payload: bytes) -> None:
+        try:
+            tr = CODEC.decode(payload, m.RigTruth)
+        except MalformedPayload:
+            self.malformed += 1
+            return
+        row = (tr.k, tr.t, tr.m, tr.b, tr.coulomb, tr.K, tr.Tm, tr.position, tr.velocity)
+        with self._lock:
+            self._inbox_truth.append(row)
+            self.latest_truth = tr
+            self.latest_wall["truth"] = time.time()
+
+    def on_rig_status(self, payload: bytes) -> None:
+        try:
+            self.latest_rig_status = CODEC.decode(payload, m.RigStatus)
+        except MalformedPayload:
+            self.malformed += 1
+            return
+        self.latest_wall["rig_status"] = time.time()
+
+    def on_alive(self, key: str, alive: bool) -> None:
+        role = Keys.role_of_alive(key)
+        self.alive[role] = alive
+        self.alive_changed[role] = time.time()
+
+    def on_event(self, payload: bytes) -> None:
+        try:
+            ev = CODEC.decode(payload, m.Event)
+        except MalformedPayload:
+            self.malformed += 1
+            return
+        data = unwrap_event_data(ev.data)
+        entry = {
+            "kind": ev.kind,
+            "source": ev.source,
+            "k": ev.k,
+            "wall": ev.tw,
+            "severity": ev.severity,
+            "message": ev.message,
+            "data": data,
+        }
+        self.events.append(entry)
+        self._move_event(ev.kind, ev.k, data, ev.message)
+
+    # ------------------------------------------------------------------ moves
+    def register_move(
+        self,
+        move_id: str,
+        request: Mapping[str, Any],
+        k: int | None,
+        queued_position: int | None,
+        t_posted: float | None = None,
+    ) -> LiveMove:
+        with self._lock:
+            mv = self.moves.get(move_id)
+            if mv is None:
+                mv = self.moves[move_id] = LiveMove(
+                    id=move_id, state="queued", created_at=time.time()
+                )
+                self.move_order.append(move_id)
+                self._trim_moves()
+            mv.request = {**dict(request), **mv.request}
+            mv.k_queued = k
+            mv.queued_position = queued_position
+            mv.t_posted = t_posted
+        return mv
+
+    def _trim_moves(self) -> None:
+        while len(self.moves) > 1000:
+            old = self.move_order.popleft()
+            self.moves.pop(old, None)
+
+    def _get_or_create(self, move_id: str, state: str) -> LiveMove:
+        mv = self.moves.get(move_id)
+        if mv is None:
+            mv = self.moves[move_id] = LiveMove(id=move_id, state=state, created_at=time.time())
+            self.move_order.append(move_id)
+            self._trim_moves()
+        return mv
+
+    def _move_running(self, move_id: str, k: int, now: float) -> None:
+        with self._lock:
+            mv = self._get_or_create(move_id, "running")
+            if mv.state == "queued":
+                mv.state = "running"
+                if mv.k_start is None:
+                    mv.k_start = k
+                self.first_status_wall.setdefault(move_id, now)
+                changed = True
+            else:
+                changed = False
+        if changed:
+            for fn in self.move_listeners:
+                fn(move_id, "running")
+
+    def _move_event(self, kind: str, k: int, data: Mapping[str, Any], message: str) -> None:
+        raw = data.get("move_id")
+        move_id = None if raw in (None, 0, "") else str(raw)
+        final: str | None = None
+        with self._lock:
+            if kind == "move_started" and move_id is not None:
+                mv = self._get_or_create(move_id, "running")
+                if mv.state == "queued":
+                    mv.state = "running"
+                mv.k_start = k
+                for key in ("kind", "start", "target", "duration"):
+                    if key in data:
+                        mv.request.setdefault("profile" if key == "kind" else key, data[key])
+            elif kind == "move_done" and move_id is not None:
+                mv = self._get_or_create(move_id, "done")
+                mv.state = final = "done"
+                mv.k_end = k
+                mv.controller_metrics = {
+                    key: v
+                    for key, v in data.items()
+                    if isinstance(v, int | float | bool) and key != "move_id"
+                }
+            elif kind == "move_aborted" and move_id is not None:
+                mv = self._get_or_create(move_id, "aborted")
+                mv.state = final = "aborted"
+                mv.k_end = k
+                mv.reason = str(data.get("reason") or message or "aborted")
+            for cleared in data.get("cleared", []) or []:
+                cm = self._get_or_create(str(cleared), "aborted")
+                cm.state = "aborted"
+                cm.reason = f"cleared from the queue by {kind}"
+            if kind == "fault" and move_id is not None:
+                mv = self._get_or_create(move_id, "failed")
+                mv.state = final = "failed"
+                mv.reason = str(data.get("reason") or message or "fault")
+        if final is not None and move_id is not None:
+            for fn in self.move_listeners:
+                fn(move_id, final)
+
+    # ------------------------------------------------------------------ asyncio side
+    def drain(self) -> None:
+        """Move the inboxes into the rings (call from the asyncio loop only)."""
+        with self._lock:
+            status, self._inbox_status = self._inbox_status, []
+            params, self._inbox_params = self._inbox_params, []
+            truth, self._inbox_truth = self._inbox_truth, []
+        self.status_ring.extend(status)
+        self.truth_ring.extend(truth)
+        if params:
+            per: dict[str, list[tuple[float, ...]]] = {}
+            for name, row in params:
+                per.setdefault(name, []).append(row)
+            for name, rows in per.items():
+                ring = self.params_rings.get(name)
+                if ring is None:
+                    ring = self.params_rings[name] = Ring(PARAM_FIELDS, self.params_capacity)
+                ring.extend(rows)
+
+    def process_alive(self, role: str, stale_after: float = 2.0) -> dict[str, Any]:
+        alive = self.alive.get(role, False)
+        return {
+            "alive": alive,
+            "since": self.alive_changed.get(role),
+        }
+
+
+def unwrap_event_data(data: Mapping[str, Any]) -> dict[str, Any]:
+    """Event data, with a nested ``{"data": {...}}`` (as some publishers send) flattened."""
+    out = dict(data)
+    inner = out.get("data")
+    if isinstance(inner, Mapping) and len(out) == 1:
+        return dict(inner)
+    if isinstance(inner, Mapping):
+        out.pop("data")
+        return {**dict(inner), **out}
+    return out
+
+
+class LiveLink:
+    """The API's Zenoh session and subscriptions feeding a :class:`LiveState`."""
+
+    def __init__(self, session: Any, keys: Keys, live: LiveState) -> None:
+        import zenoh
+
+        self.session = session
+        self.keys = keys
+        self.live = live
+        self._subs: list[Any] = []
+
+        def sub(key: str, fn: Callable[[bytes], None]) -> None:
+            def _cb(sample: zenoh.Sample) -> None:
+                fn(sample.payload.to_bytes())
+
+            self._subs.append(session.declare_subscriber(key, _cb))
+
+        sub(keys.controller_status, live.on_status)
+        sub(keys.state, _Decimated(live.on_state, 20))
+        sub(keys.params_all, live.on_params)
+        sub(keys.truth, live.on_truth)
+        sub(keys.rig_status, live.on_rig_status)
+        sub(keys.events, live.on_event)
+
+        def _alive(sample: zenoh.Sample) -> None:
+            live.on_alive(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._subs.append(
+            session.liveliness().declare_subscriber(keys.alive_all, _alive, history=True)
+        )
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception as exc:  # noqa: BLE001 - zenoh raises its own ZError on a closed session
+                log.debug("undeclare failed: %s", exc)
+        self._subs.clear()
+
+
+class _Decimated:
+    """Call ``fn`` for every ``n``-th payload only (the API needs rig/state only as 'latest')."""
+
+    def __init__(self, fn: Callable[[bytes], None], n: int) -> None:
+        self.fn = fn
+        self.n = n
+        self.i = 0
+
+    def __call__(self, payload: bytes) -> None:
+        self.i += 1
+        if self.i >= self.n:
+            self.i = 0
+            self.fn(payload)

@@ -1,0 +1,702 @@
+"""The recorder process: subscribes at full rate and stores every move losslessly in SQLite.
+
+What is recorded
+    For each move, every sample of every stream from ``pre_trigger`` seconds before the move starts
+    to ``post_settle`` seconds after it ends (settled, aborted or failed):
+
+    ===================  ==========================================  ============================
+    stream               key (under ``vcmrig/<rig>/``)               rate
+    ===================  ==========================================  ============================
+    ``state``            ``rig/state``                               every sample (dense)
+    ``command``          ``controller/command``                      every sample (dense)
+    ``status``           ``controller/status``                       every ``status_decimation``
+    ``truth``            ``rig/truth`` (emulator only)               ``runtime.truth_rate_hz``
+    ``params/<name>``    ``estimator/params/<name>``                 ``runtime.params_rate_hz``
+    ===================  ==========================================  ============================
+
+    Samples are stored as received (the wire format is a self-describing MessagePack map), so the
+    recording is bit-exact. Move metadata, life-cycle events and metrics go to the ``moves`` and
+    ``events`` tables.
+
+Move life cycle
+    The controller's status stream drives the window: a move starts at the first status sample
+    whose ``move_id`` is new and whose state is ``moving``; it ends at the first sample where that
+    move is no longer ``moving``/``settling``. Events (``move_started``/``move_done``/
+    ``move_aborted``/``fault``/``estop``) add the request, outcome and the controller's metrics.
+
+Gaps and incompleteness (never hidden)
+    At close, the dense streams are checked sample by sample over the window (``k`` must step by
+    1, the status stream by ``status_decimation``); every hole is stored as a gap
+    ``{stream, k_from, k_to, n}`` and the recording is ``complete`` only without gaps. A recording
+    that is open when the recorder stops is marked ``incomplete`` on shutdown, or at the next
+    start if the recorder was killed. A rig restart (new epoch) or a stalled stream closes the
+    recording as ``incomplete``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Final
+
+from vcmrig.recorder.store import (
+    FINAL_STATES,
+    Gap,
+    StoreWriter,
+    decode_sample,
+    find_gaps,
+    sanitize_json,
+)
+
+log = logging.getLogger("vcmrig.recorder")
+
+RUNNING_STATES: Final = frozenset({"moving", "settling"})
+DENSE_STREAMS: Final = ("state", "command", "status")
+STREAM_STATE: Final = "state"
+STREAM_COMMAND: Final = "command"
+STREAM_STATUS: Final = "status"
+STREAM_TRUTH: Final = "truth"
+PARAMS_PREFIX: Final = "params/"
+
+
+@dataclass
+class Recording:
+    """One open move recording."""
+
+    move_id: str
+    k_first: int  # first sample index of the window (pre-trigger included)
+    k_start: int  # first sample of the move
+    wall_open: float
+    k_end: int | None = None  # first sample after the move
+    close_at: int | None = None  # last sample index of the window
+    close_deadline: float | None = None  # monotonic time after which it closes regardless
+    outcome: str | None = None  # done | aborted | failed
+    reason: str | None = None
+    incomplete: str | None = None
+    rows: int = 0
+    k_ref_end: int | None = None  # first status sample in "settling": the reference is at target
+    target: float | None = None
+    start: float | None = None
+    controller_metrics: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RecorderConfig:
+    rig_id: str
+    T: float
+    pre_n: int
+    post_n: int
+    status_step: int = 1
+    flush_interval: float = 0.1
+    max_move_samples: int = 120_000
+    close_grace: float = 1.0  # wall seconds to wait for stragglers once the window is over
+    stall_timeout: float = 2.0  # wall seconds without any dense sample -> close incomplete
+    params_history_every: int = 0  # keep every N-th params sample outside moves (0 = none)
+    settle_band: float | None = None  # [m] for the metrics; None = the metrics' default
+
+
+def _extra_streams_step(cfg: RecorderConfig, stream: str) -> int:
+    return cfg.status_step if stream == STREAM_STATUS else 1
+
+
+MetricsFn = Callable[[dict[str, list[Any]], Recording, RecorderConfig], dict[str, Any]]
+
+
+class MoveRecorder:
+    """Zenoh-independent core: feed it samples and events, it writes recordings.
+
+    Single-threaded: call every method from one thread (the process shell queues Zenoh callbacks).
+    """
+
+    def __init__(
+        self,
+        writer: StoreWriter,
+        cfg: RecorderConfig,
+        *,
+        metrics_fn: MetricsFn | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.writer = writer
+        self.cfg = cfg
+        self.metrics_fn = metrics_fn
+        self.clock = clock
+        self.ring: dict[str, deque[tuple[int, bytes]]] = {}
+        self.ring_len = cfg.pre_n + 64
+        self.active: dict[str, Recording] = {}
+        self.pending: list[tuple[str, str, int, bytes]] = []
+        self.pending_params: list[tuple[str, int, float, bytes]] = []
+        self.last_k: dict[str, int] = {}
+        self.last_dense_wall = clock()
+        self.last_flush = clock()
+        self.epoch: int | None = None
+        self.seen_moves: set[str] = set()
+        self.move_info: dict[str, dict[str, Any]] = {}
+        self.status_move: str | None = None
+        self.status_state: str | None = None
+        self.counters: dict[str, int] = {
+            "samples": 0,
+            "stored": 0,
+            "moves_recorded": 0,
+            "moves_incomplete": 0,
+            "malformed": 0,
+        }
+        self._params_seen: dict[str, int] = {}
+        self.interrupted = writer.mark_interrupted(
+            "the recorder stopped while this move was being recorded (recorder restarted)"
+        )
+        for move_id in self.interrupted:
+            self._summarize_interrupted(move_id)
+        if self.interrupted:
+            log.warning("marked %d interrupted recording(s) incomplete", len(self.interrupted))
+
+    def _summarize_interrupted(self, move_id: str) -> None:
+        """Counts and gaps of a recording cut short by a recorder crash (up to its last sample)."""
+        w = self.writer
+        row = w.get_move(move_id)
+        if row is None or row.rec_k_first is None:
+            return
+        ks = {s: w.sample_ks(move_id, s) for s in DENSE_STREAMS}
+        last = max((v[-1] for v in ks.values() if v), default=row.rec_k_first)
+        gaps: list[Gap] = []
+        for stream, values in ks.items():
+            step = _extra_streams_step(self.cfg, stream)
+            gaps.extend(find_gaps(stream, values, row.rec_k_first, last - step + 1, step=step))
+        with w.transaction():
+            w.update_move(
+                move_id,
+                counts=w.sample_counts(move_id),
+                gaps=[g.as_dict() for g in gaps],
+                rec_k_last=last,
+            )
+
+    # ------------------------------------------------------------------ samples
+    def on_sample(self, stream: str, k: int, blob: bytes, data: Mapping[str, Any]) -> None:
+        """Any sample of any stream (``data`` is the decoded map of ``blob``)."""
+        self.counters["samples"] += 1
+        epoch = data.get("epoch")
+        if stream == STREAM_STATE and isinstance(epoch, int) and epoch != self.epoch:
+            if self.epoch is not None:
+                self._rig_restarted(k)
+            self.epoch = epoch
+        if stream in DENSE_STREAMS:
+            self.last_dense_wall = self.clock()
+        prev = self.last_k.get(stream)
+        if prev is None or k > prev:
+            self.last_k[stream] = k
+        ring = self.ring.get(stream)
+        if ring is None:
+            ring = self.ring[stream] = deque(maxlen=self.ring_len)
+        ring.append((k, blob))
+        for rec in self.active.values():
+            if k >= rec.k_first and (rec.close_at is None or k <= rec.close_at):
+                self.pending.append((rec.move_id, stream, k, blob))
+                rec.rows += 1
+        if stream == STREAM_STATUS:
+            self._on_status(k, data)
+        elif stream.startswith(PARAMS_PREFIX) and self.cfg.params_history_every > 0:
+            name = stream[len(PARAMS_PREFIX) :]
+            n = self._params_seen.get(name, 0)
+            self._params_seen[name] = n + 1
+            if n % self.cfg.params_history_every == 0:
+                self.pending_params.append((name, k, time.time(), blob))
+        self._check_closing()
+
+    def _on_status(self, k: int, data: Mapping[str, Any]) -> None:
+        raw_id = data.get("move_id")
+        state = str(data.get("state", ""))
+        move_id = None if raw_id in (None, 0, "", "0") else str(raw_id)
+        running = state in RUNNING_STATES
+        if state == "settling" and move_id is not None:
+            cur = self.active.get(move_id)
+            if cur is not None and cur.k_ref_end is None:
+                cur.k_ref_end = k
+        # end of the current move?
+        for rec in list(self.active.values()):
+            if rec.k_end is None and (not running or move_id != rec.move_id):
+                self._end(rec, k, state)
+        # start of a new move?
+        if (
+            running
+            and move_id is not None
+            and move_id not in self.active
+            and move_id not in self.seen_moves
+        ):
+            self._start(move_id, k, data)
+        self.status_move, self.status_state = move_id, state
+
+    def _start(self, move_id: str, k: int, status: Mapping[str, Any]) -> None:
+        self.seen_moves.add(move_id)
+        k_first = max(0, k - self.cfg.pre_n)
+        rec = Recording(move_id=move_id, k_first=k_first, k_start=k, wall_open=time.time())
+        self.active[move_id] = rec
+        info = self.move_info.get(move_id, {})
+        rec.target = _float_or_none(info.get("target"))
+        rec.start = _float_or_none(info.get("start"))
+        for stream, ring in self.ring.items():
+            for rk, blob in ring:
+                if rk >= k_first:
+                    self.pending.append((move_id, stream, rk, blob))
+                    rec.rows += 1
+        w = self.writer
+        w.create_move(
+            move_id,
+            rig_id=self.cfg.rig_id,
+            state="running",
+            period=self.cfg.T,
+            request=self.move_info.get(move_id, {}),
+        )
+        w.update_move(
+            move_id,
+            state="running",
+            k_start=k,
+            rec_k_first=k_first,
+            recording="recording",
+            period=self.cfg.T,
+            tags={
+                "dense_streams": list(DENSE_STREAMS),
+                "status_step": self.cfg.status_step,
+                "pre_trigger_samples": self.cfg.pre_n,
+                "post_settle_samples": self.cfg.post_n,
+            },
+        )
+        w.add_event("recording_started", {"k_first": k_first}, move_id=move_id, k=k)
+        self._flush(force=True)
+        log.info("recording move %s from k=%d (move starts at k=%d)", move_id, k_first, k)
+
+    def _end(self, rec: Recording, k: int, state: str) -> None:
+        rec.k_end = k
+        rec.close_at = k + self.cfg.post_n
+        rec.close_deadline = self.clock() + self.cfg.close_grace + self.cfg.post_n * self.cfg.T
+        if rec.outcome is None and state in ("fault", "estop"):
+            rec.outcome = "failed" if state == "fault" else "aborted"
+            rec.reason = rec.reason or f"controller entered {state}"
+        self.writer.update_move(rec.move_id, k_end=k)
+
+    def _rig_restarted(self, k: int) -> None:
+        for rec in list(self.active.values()):
+            rec.incomplete = "the rig restarted (new epoch) during the recording"
+            if rec.k_end is None:
+                rec.k_end = rec.close_at = self.last_k.get(STREAM_STATE, k)
+            self._close(rec)
+        for ring in self.ring.values():
+            ring.clear()
+        self.last_k.clear()
+
+    # ------------------------------------------------------------------ events
+    def on_event(self, kind: str, k: int, data: Mapping[str, Any], message: str = "") -> None:
+        """A controller/rig event (``move_started``, ``move_done``, ``move_aborted``, ...)."""
+        move_id_raw = data.get("move_id")
+        move_id = None if move_id_raw in (None, 0, "", "0") else str(move_id_raw)
+        w = self.writer
+        if kind in {"move_queued", "move_accepted"} and move_id is not None:
+            w.create_move(
+                move_id,
+                rig_id=self.cfg.rig_id,
+                state="queued",
+                period=self.cfg.T,
+                request=_request_of(data),
+                k_queued=k if k >= 0 else None,
+            )
+        elif kind == "move_started" and move_id is not None:
+            w.create_move(move_id, rig_id=self.cfg.rig_id, state="running", period=self.cfg.T)
+            request = _request_of(data)
+            row = w.get_move(move_id)
+            if row is not None:
+                request = {**row.request, **request}
+            w.update_move(move_id, request=request)
+            self.move_info[move_id] = request
+            active = self.active.get(move_id)
+            if active is not None:
+                active.target = _float_or_none(request.get("target"))
+                active.start = _float_or_none(request.get("start"))
+        elif kind in {"move_done", "move_aborted", "move_failed", "move_refused"} and move_id:
+            outcome = {
+                "move_done": "done",
+                "move_aborted": "aborted",
+                "move_failed": "failed",
+                "move_refused": "failed",
+            }[kind]
+            rec = self.active.get(move_id)
+            controller_metrics = {
+                key: value
+                for key, value in data.items()
+                if isinstance(value, int | float | bool) and key != "move_id"
+            }
+            if rec is not None:
+                rec.outcome = outcome
+                rec.reason = str(data.get("reason") or message or "") or None
+                rec.controller_metrics = controller_metrics
+            else:
+                w.create_move(move_id, rig_id=self.cfg.rig_id, state=outcome, period=self.cfg.T)
+                fields: dict[str, Any] = {"state": outcome}
+                if data.get("reason") or message:
+                    fields["reason"] = str(data.get("reason") or message)
+                row = w.get_move(move_id)
+                if row is not None and controller_metrics:
+                    fields["metrics"] = {**(row.metrics or {}), "controller": controller_metrics}
+                if row is not None and row.recording == "pending":
+                    fields["recording"] = "incomplete"
+                    fields["incomplete_reason"] = "the move was not seen running by the recorder"
+                w.update_move(move_id, **fields)
+        if kind in {"fault", "estop"} and move_id is not None:
+            rec = self.active.get(move_id)
+            if rec is not None:
+                rec.outcome = "failed" if kind == "fault" else "aborted"
+                rec.reason = str(data.get("reason") or message or kind)
+        for cleared in data.get("cleared", []) or []:
+            cid = str(cleared)
+            w.create_move(cid, rig_id=self.cfg.rig_id, state="aborted", period=self.cfg.T)
+            w.update_move(cid, state="aborted", reason=f"cleared from the queue by {kind}")
+        w.add_event(
+            kind,
+            {**sanitize_json(dict(data)), **({"message": message} if message else {})},
+            move_id=move_id,
+            k=k if k >= 0 else None,
+        )
+
+    # ------------------------------------------------------------------ time
+    def tick(self) -> None:
+        """Periodic work: flush batches, close recordings whose streams stalled or timed out."""
+        now = self.clock()
+        for rec in list(self.active.values()):
+            if rec.close_deadline is not None and now >= rec.close_deadline:
+                missing = [s for s in DENSE_STREAMS if self.last_k.get(s, -1) < (rec.close_at or 0)]
+                if missing and rec.incomplete is None:
+                    rec.incomplete = (
+                        f"stream(s) {', '.join(missing)} stopped before the end of the window"
+                    )
+                self._close(rec)
+            elif rec.k_end is None and now - self.last_dense_wall > self.cfg.stall_timeout:
+                rec.incomplete = (
+                    f"no samples for {now - self.last_dense_wall:.1f} s: the rig or controller "
+                    "stopped during the move"
+                )
+                rec.k_end = rec.close_at = max(
+                    self.last_k.get(s, rec.k_start) for s in DENSE_STREAMS
+                )
+                self._close(rec)
+            elif rec.k_end is None:
+                last = self.last_k.get(STREAM_STATE, rec.k_start)
+                if last - rec.k_first > self.cfg.max_move_samples:
+                    rec.incomplete = "the move exceeded recorder.max_move_duration"
+                    self._end(rec, last, "timeout")
+        if now - self.last_flush >= self.cfg.flush_interval:
+            self._flush()
+
+    def _check_closing(self) -> None:
+        for rec in list(self.active.values()):
+            if rec.close_at is None:
+                continue
+            if all(self.last_k.get(s, -1) >= rec.close_at for s in DENSE_STREAMS):
+                self._close(rec)
+
+    def _flush(self, force: bool = False) -> None:
+        if not (self.pending or self.pending_params) and not force:
+            self.last_flush = self.clock()
+            return
+        rows, self.pending = self.pending, []
+        params, self.pending_params = self.pending_params, []
+        with self.writer.transaction():
+            if rows:
+                self.counters["stored"] += self.writer.insert_samples(rows)
+            if params:
+                self.writer.add_params(params)
+        self.last_flush = self.clock()
+
+    def _close(self, rec: Recording) -> None:
+        self.active.pop(rec.move_id, None)
+        self.move_info.pop(rec.move_id, None)
+        self._flush(force=True)
+        w = self.writer
+        k_last = rec.close_at if rec.close_at is not None else rec.k_first
+        counts = w.sample_counts(rec.move_id)
+        gaps: list[Gap] = []
+        for stream in DENSE_STREAMS:
+            step = _extra_streams_step(self.cfg, stream)
+            ks = w.sample_ks(rec.move_id, stream)
+            gaps.extend(find_gaps(stream, ks, rec.k_first, k_last, step=step))
+        metrics: dict[str, Any] | None = None
+        if self.metrics_fn is not None:
+            try:
+                metrics = self.metrics_fn(self._columns(rec.move_id), rec, self.cfg)
+            except (ValueError, ArithmeticError, KeyError, TypeError) as exc:
+                log.warning("metrics of move %s failed: %s", rec.move_id, exc)
+                metrics = {"error": f"{type(exc).__name__}: {exc}"}
+        if rec.controller_metrics:
+            metrics = {**(metrics or {}), "controller": rec.controller_metrics}
+        if gaps and rec.incomplete is None:
+            total = sum(g.count for g in gaps)
+            rec.incomplete = f"{total} sample(s) missing in {len(gaps)} gap(s)"
+        state = rec.outcome or "done"
+        fields: dict[str, Any] = {
+            "state": state if state in FINAL_STATES else "done",
+            "rec_k_last": k_last,
+            "counts": counts,
+            "gaps": [g.as_dict() for g in gaps],
+            "recording": "incomplete" if rec.incomplete else "complete",
+            "incomplete_reason": rec.incomplete,
+        }
+        if metrics is not None:
+            fields["metrics"] = metrics
+        if rec.reason:
+            fields["reason"] = rec.reason
+        with w.transaction():
+            w.update_move(rec.move_id, **fields)
+            w.add_event(
+                "recording_closed",
+                {"counts": counts, "gaps": len(gaps), "incomplete": rec.incomplete},
+                move_id=rec.move_id,
+                k=k_last,
+            )
+        self.counters["moves_recorded"] += 1
+        if rec.incomplete:
+            self.counters["moves_incomplete"] += 1
+        log.info(
+            "move %s recorded: %s, k %d..%d, %s",
+            rec.move_id,
+            fields["recording"],
+            rec.k_first,
+            k_last,
+            counts,
+        )
+
+    def _columns(self, move_id: str) -> dict[str, list[Any]]:
+        """The status stream of a move as columns (k, r, y, error, ...)."""
+        cols: dict[str, list[Any]] = {}
+        for k, sample in self.writer.iter_samples(move_id, STREAM_STATUS):
+            cols.setdefault("k", []).append(k)
+            for key, value in sample.items():
+                if key != "k" and isinstance(value, int | float | bool | str):
+                    cols.setdefault(key, []).append(value)
+        return cols
+
+    def shutdown(self, reason: str = "the recorder was stopped during the recording") -> None:
+        """Close every open recording as incomplete (clean stop) and flush."""
+        for rec in list(self.active.values()):
+            rec.incomplete = reason
+            if rec.k_end is None:
+                last = max((self.last_k.get(s, rec.k_start) for s in DENSE_STREAMS), default=0)
+                rec.k_end = rec.close_at = last
+            elif rec.close_at is not None:
+                rec.close_at = min(rec.close_at, self.last_k.get(STREAM_STATE, rec.close_at))
+            self._close(rec)
+        self._flush(force=True)
+
+
+def _float_or_none(value: Any) -> float | None:
+    if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
+        return float(value)
+    return None
+
+
+def _request_of(data: Mapping[str, Any]) -> dict[str, Any]:
+    keys = (
+        "target",
+        "kind",
+        "profile",
+        "start",
+        "duration",
+        "v_max",
+        "a_max",
+        "j_max",
+        "vmax",
+        "amax",
+        "jmax",
+    )
+    out = {k: data[k] for k in keys if k in data and data[k] is not None}
+    if "kind" in out and "profile" not in out:
+        out["profile"] = out.pop("kind")
+    return out
+
+
+def default_metrics(
+    cols: dict[str, list[Any]], rec: Recording, cfg: RecorderConfig
+) -> dict[str, Any]:
+    """Move metrics (:func:`vcmrig.core.metrics.compute_move_metrics`) from the status stream.
+
+    The record runs from the move start to the end of the post-settle window; the reference
+    reaches the target at the first ``settling`` status sample (else at the move end).
+    """
+    import numpy as np
+
+    from vcmrig.core.metrics import compute_move_metrics
+
+    if not cols.get("k"):
+        return {}
+    k = np.asarray(cols["k"], dtype=np.int64)
+    sel = k >= rec.k_start
+    if not sel.any():
+        return {}
+
+    def col(name: str) -> Any:
+        values = cols.get(name)
+        if values is None or len(values) != len(k):
+            return None
+        return np.asarray(values, dtype=np.float64)[sel]
+
+    r, y, u = col("r"), col("y"), col("u")
+    if r is None or y is None or u is None:
+        return {}
+    k_sel = k[sel]
+    k_ref_end = rec.k_ref_end if rec.k_ref_end is not None else (rec.k_end or int(k_sel[-1]))
+    target = rec.target if rec.target is not None else float(r[-1])
+    sat = cols.get("saturated")
+    result = compute_move_metrics(
+        t=(k_sel - rec.k_start) * cfg.T,
+        r=r,
+        y=y,
+        u=u,
+        target=target,
+        move_end_time=(k_ref_end - rec.k_start) * cfg.T,
+        saturated=None if sat is None or len(sat) != len(k) else np.asarray(sat, dtype=bool)[sel],
+        band=cfg.settle_band,
+        u_pid=col("u_pid"),
+        u_ff=col("u_ff"),
+        start=rec.start,
+    )
+    return result.to_dict()
+
+
+# ---------------------------------------------------------------------- process shell
+class _Inbox:
+    """Zenoh callback threads put, the recorder thread gets (unbounded: lossless)."""
+
+    def __init__(self) -> None:
+        self.q: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+
+    def put(self, stream: str, payload: bytes) -> None:
+        self.q.put((stream, payload))
+
+
+def recorder_config_from_settings(settings: Any) -> RecorderConfig:
+    T = settings.rig.T
+    rs = settings.recorder
+    params_every = 0
+    if rs.params_history_rate_hz > 0:
+        params_every = max(1, round(settings.runtime.params_rate_hz / rs.params_history_rate_hz))
+    return RecorderConfig(
+        rig_id=settings.rig.id,
+        T=T,
+        pre_n=round(rs.pre_trigger / T),
+        post_n=round(rs.post_settle / T),
+        status_step=settings.runtime.status_decimation,
+        flush_interval=rs.flush_interval,
+        max_move_samples=round(rs.max_move_duration / T),
+        params_history_every=params_every,
+        settle_band=settings.controller.settle_band,
+    )
+
+
+def run_recorder(
+    settings: Any, *, db_path: Any = None, ready: Callable[[], None] | None = None
+) -> int:
+    """Run the recorder until SIGINT/SIGTERM. Returns the exit code."""
+    import zenoh
+
+    from vcmrig.recorder.store import default_db_path
+    from vcmrig.runtime.keys import Keys
+    from vcmrig.runtime.node import Node, ready_line
+    from vcmrig.runtime.session import open_session, plan_session
+
+    keys = Keys(settings.rig.id)
+    path = db_path or default_db_path(settings.data_dir(), settings.recorder.db_file)
+    writer = StoreWriter(path)
+    rec = MoveRecorder(writer, recorder_config_from_settings(settings), metrics_fn=default_metrics)
+    plan = plan_session(settings, "tap")
+    session = open_session(settings, plan)
+    node = Node(session, keys, "recorder", settings.runtime.malformed_log_interval_s)  # type: ignore[arg-type]
+    node.install_signal_handlers()
+    inbox = _Inbox()
+    subs: list[Any] = []
+
+    def sub(key: str, stream: str | None) -> None:
+        def _cb(sample: zenoh.Sample) -> None:
+            name = stream
+            if name is None:  # params/<estimator>: the last key chunk
+                name = PARAMS_PREFIX + str(sample.key_expr).rsplit("/", 1)[-1]
+            inbox.put(name, sample.payload.to_bytes())
+
+        subs.append(session.declare_subscriber(key, _cb))
+
+    sub(keys.state, STREAM_STATE)
+    sub(keys.command, STREAM_COMMAND)
+    sub(keys.controller_status, STREAM_STATUS)
+    sub(keys.truth, STREAM_TRUTH)
+    sub(keys.params_all, None)
+    sub(keys.events, "events")
+    node.announce()
+    ready_line("recorder", db=str(path), zenoh=plan.describe())
+    if ready is not None:
+        ready()
+    try:
+        _loop(rec, inbox, node.stop)
+    finally:
+        rec.shutdown()
+        for s in subs:
+            s.undeclare()
+        node.close()
+        session.close()
+        writer.close()
+    return 0
+
+
+def _loop(rec: MoveRecorder, inbox: _Inbox, stop: threading.Event) -> None:
+    q = inbox.q
+    tick_every = min(0.05, rec.cfg.flush_interval)
+    next_tick = time.monotonic() + tick_every
+    while not stop.is_set():
+        timeout = max(0.0, next_tick - time.monotonic())
+        try:
+            stream, payload = q.get(timeout=timeout)
+        except queue.Empty:
+            pass
+        else:
+            _handle(rec, stream, payload)
+            # drain what is there without re-checking the clock each time
+            for _ in range(10_000):
+                try:
+                    stream, payload = q.get_nowait()
+                except queue.Empty:
+                    break
+                _handle(rec, stream, payload)
+        if time.monotonic() >= next_tick:
+            rec.tick()
+            next_tick = time.monotonic() + tick_every
+    # drain the rest before shutting down
+    while True:
+        try:
+            stream, payload = q.get_nowait()
+        except queue.Empty:
+            break
+        _handle(rec, stream, payload)
+
+
+def _handle(rec: MoveRecorder, stream: str, payload: bytes) -> None:
+    try:
+        data = decode_sample(payload)
+    except (ValueError, TypeError) as exc:
+        rec.counters["malformed"] += 1
+        log.debug("malformed %s payload: %s", stream, exc)
+        return
+    if stream == "events":
+        raw_data = data.get("data")
+        event_data = dict(raw_data) if isinstance(raw_data, dict) else {}
+        k_raw = data.get("k", -1)
+        rec.on_event(
+            str(data.get("kind", "")),
+            int(k_raw) if isinstance(k_raw, int) else -1,
+            event_data,
+            str(data.get("message", "")),
+        )
+        return
+    k = data.get("k")
+    if not isinstance(k, int) or isinstance(k, bool):
+        rec.counters["malformed"] += 1
+        return
+    rec.on_sample(stream, k, payload, data)

@@ -1,0 +1,456 @@
+"""``vcmrig controller``: the real-time controller process (ServoController behind Zenoh).
+
+Each ``rig/state`` k is answered at once, inside the Zenoh callback (no thread hand-off), with
+``controller/command`` {k, u}; ``controller/status`` follows every ``runtime.status_decimation``
+samples and servo events go to ``events``. Requests (move, abort, estop, reset, gains,
+compensation, profile, status) are queryables; everything touching the servo holds one lock.
+
+Estimator parameters reach the feedforward only through the servo's plausibility guard, and the
+controller never waits for the estimator -- except in lock-step mode with adaptation on, where, to
+stay deterministic, the parameters computed from samples up to j (``(j+1) % N == 0``,
+``N = rate_hz / params_rate_hz``) are applied before step ``j + 1 + runtime.lockstep_params_delay``
+exactly as ``vcmrig simulate`` does (waiting at most 0.5 s for them while the estimator is alive).
+Estimator lost or stale -> the last valid parameters stay in use and the status says degraded.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any, Literal
+
+from vcmrig import build
+from vcmrig.core.control import PIDGains
+from vcmrig.core.servo import ESTOP, FAULT, ServoController, ServoOutput
+from vcmrig.runtime import messages as m
+from vcmrig.runtime.keys import Keys
+from vcmrig.runtime.messages import CODEC
+from vcmrig.runtime.node import Node, ready_line, setup_logging
+from vcmrig.runtime.session import open_session, plan_session
+from vcmrig.runtime.timing import setup_process
+from vcmrig.scenario import Scenario
+from vcmrig.settings import Settings
+
+log = logging.getLogger("vcmrig.runtime.controller")
+PROFILES = ("cubic", "quintic", "trapezoid", "scurve")
+PARAMS_WAIT_S = 0.5
+RIG_SILENT_S = 0.5
+
+
+@dataclass(frozen=True)
+class PlannedRequest:
+    k: int
+    request: Any  # core MoveRequest
+
+
+class Controller:
+    """State callback, params handling and request handlers of the controller process."""
+
+    def __init__(
+        self, node: Node, settings: Settings, planned: Sequence[PlannedRequest] = ()
+    ) -> None:
+        self.node = node
+        self.s = settings
+        self.T = settings.rig.T
+        rt = settings.runtime
+        self.decimation = rt.status_decimation
+        self.params_every = max(1, round(settings.rig.rate_hz / rt.params_rate_hz))
+        self.params_delay = rt.lockstep_params_delay
+        self.kakf = settings.plant.ka * settings.plant.kf
+        self.source = settings.compensation_source()
+        self.stale_s = max(0.5, 10.0 / rt.params_rate_hz)
+        self.profile_kind: str = settings.profile.kind
+        self.profile_duration = settings.profile.duration
+        self.adaptive = settings.compensation.adaptive
+        self._lock = threading.RLock()
+        self._params_cv = threading.Condition()
+        self._params_by_k: dict[int, m.EstimatorParams] = {}
+        self._params_new: m.EstimatorParams | None = None
+        self.params_in_use_from = ""
+        self.params_k = -1
+        self.params_accepted = self.params_rejected = 0
+        self._last_params_t = 0.0
+        self.servo: ServoController | None = None
+        self.epoch: int | None = None
+        self.last_k = -1
+        self._last_cmd = b""
+        self._last_state_t = 0.0
+        self.rig_flags = 0
+        self.rig_alive = False
+        self.estimator_alive = False
+        self.degraded = bool(self.source)
+        self.fault = ""
+        self.rig_safe_reason = ""
+        self.lockstep = False
+        self._planned = sorted(planned, key=lambda p: p.k)
+        self._gains: PIDGains | None = None
+        self._comp: dict[str, bool] = {}
+        keys = node.keys
+        self._cmd_pub = node.publisher(keys.command, m.Command, express=True)
+        self._status_pub = node.publisher(keys.controller_status, m.ControllerStatus)
+        node.subscribe(keys.state, m.RigState, self._on_state)
+        if self.source:
+            node.subscribe(keys.params(self.source), m.EstimatorParams, self._on_params)
+        node.watch_alive("estimator", self._on_estimator_alive)
+        node.watch_alive("rig", self._on_rig_alive)
+        req = keys.request
+        node.serve(req("controller", "move"), m.MoveRequest, self._req_move)
+        node.serve(req("controller", "abort"), m.Empty, self._req_abort)
+        node.serve(req("controller", "estop"), m.Empty, self._req_estop)
+        node.serve(req("controller", "reset"), m.Empty, self._req_reset)
+        node.serve(req("controller", "gains"), m.GainsRequest, self._req_gains)
+        node.serve(req("controller", "compensation"), m.CompensationRequest, self._req_comp)
+        node.serve(req("controller", "profile"), m.ProfileRequest, self._req_profile)
+        node.serve(req("controller", "status"), m.Empty, self._req_status)
+
+    # ------------------------------------------------------------------ servo lifecycle
+    def _new_servo(self, k: int, y: float) -> ServoController:
+        """A fresh servo for a (new) rig run: exactly simulate's at k = 0, else bumpless at y."""
+        if k == 0:
+            servo = build.build_servo(self.s)
+        else:
+            servo = ServoController(build.servo_config(self.s), self.T, initial_position=y)
+        if self._gains is not None:
+            servo.set_gains(self._gains)
+        if self._comp:
+            servo.set_compensation(**self._comp)
+        self.fault = ""
+        self.rig_safe_reason = ""
+        return servo
+
+    # ------------------------------------------------------------------ the loop
+    def _on_state(self, st: m.RigState) -> None:
+        with self._lock:
+            servo = self.servo
+            if servo is None or st.epoch != self.epoch:
+                if self.epoch is not None:
+                    self.node.event("rig_restart", "new rig run: controller state reset", k=st.k)
+                servo = self.servo = self._new_servo(st.k, st.y)
+                self.epoch = st.epoch
+                self.last_k = -1
+            k = st.k
+            if k <= self.last_k:
+                if k == self.last_k and self._last_cmd:
+                    self._cmd_pub.put(self._last_cmd)  # the rig re-offered the sample
+                return
+            self._last_state_t = time.monotonic()
+            self.rig_flags = st.flags
+            self.lockstep = bool(st.flags & m.FLAG_LOCKSTEP)
+            planned = self._planned
+            while planned and planned[0].k <= k:
+                dec = servo.request_move(planned.pop(0).request, k)
+                if not dec.accepted:
+                    log.warning("planned move refused at k=%d: %s", k, dec.reason)
+            if st.flags & m.FLAG_SAFE and servo.state not in (FAULT, ESTOP):
+                why = m.flag_names(st.flags & m.FLAG_SAFE)
+                self.rig_safe_reason = "rig in safe state (" + ",".join(why) + ")"
+                servo.estop(k)
+            self._apply_params(servo, k)
+            out = servo.step(k, st.y)
+            cmd = CODEC.encode(m.Command(k=k, u=out.u, epoch=st.epoch))
+            self._cmd_pub.put(cmd)
+            self.last_k = k
+            self._last_cmd = cmd
+            if k % self.decimation == 0:
+                self._publish_status(servo, k, st.y, out)
+            if out.events:
+                self._publish_events(out)
+
+    def _publish_status(self, servo: ServoController, k: int, y: float, out: ServoOutput) -> None:
+        p = servo.params_in_use
+        ff = out.u_ff_inertia + out.u_ff_viscous + out.u_ff_coulomb
+        msg = m.ControllerStatus(
+            k=k,
+            t=k * self.T,
+            y=y,
+            r=out.r,
+            v_ref=out.v_ref,
+            a_ref=out.a_ref,
+            error=out.error,
+            u=out.u,
+            u_pid=out.u_pid,
+            u_p=out.u_p,
+            u_i=out.u_i,
+            u_d=out.u_d,
+            u_ff=ff,
+            u_ff_inertia=out.u_ff_inertia,
+            u_ff_viscous=out.u_ff_viscous,
+            u_ff_coulomb=out.u_ff_coulomb,
+            saturated=out.saturated,
+            move_id=out.move_id or "",
+            state=out.state,
+            fault=self.rig_safe_reason or self.fault,
+            degraded=self.degraded,
+            K=p.K,
+            Tm=p.Tm,
+            coulomb_volts=p.coulomb_volts,
+            params_source=self.params_in_use_from,
+        )
+        self._status_pub.put(CODEC.encode(msg))
+
+    def _publish_events(self, out: ServoOutput) -> None:
+        for ev in out.events:
+            kind = str(ev.get("type", "event"))
+            kv = ev.get("k")
+            k = -1 if kv is None else int(kv)
+            data = {key: val for key, val in ev.items() if key not in ("type", "k")}
+            severity = "info"
+            message = str(ev.get("reason", "")) or kind
+            if kind in ("fault", "estop"):
+                severity = "fault"
+                if kind == "estop" and self.rig_safe_reason:
+                    message = self.rig_safe_reason
+                self.fault = message
+            elif kind == "reset":
+                self.fault = ""
+                self.rig_safe_reason = ""
+            if kind == "move_done":
+                message = "settled" if ev.get("settled") else "not settled (timeout)"
+            self.node.event(kind, message, severity=severity, k=k, data=data)
+
+    # ------------------------------------------------------------------ estimator params
+    def _on_params(self, msg: m.EstimatorParams) -> None:
+        with self._params_cv:
+            if self.lockstep:
+                self._params_by_k[msg.k] = msg
+                if len(self._params_by_k) > 64:
+                    for old in sorted(self._params_by_k)[:-32]:
+                        del self._params_by_k[old]
+            self._params_new = msg
+            self._params_cv.notify_all()
+
+    def _offer(self, servo: ServoController, msg: m.EstimatorParams, k: int) -> None:
+        if not (msg.valid and math.isfinite(msg.K) and math.isfinite(msg.Tm)):
+            return
+        # coulomb_volts=None keeps the nominal Coulomb level, exactly as vcmrig simulate does
+        if servo.offer_params(msg.K, msg.Tm, None, k):
+            self.params_accepted += 1
+            self.params_in_use_from = msg.name
+            self.params_k = msg.k
+            self._last_params_t = time.monotonic()
+        else:
+            self.params_rejected += 1
+
+    def _apply_params(self, servo: ServoController, k: int) -> None:
+        if self.lockstep and self.adaptive and self.source:
+            j = k - 1 - self.params_delay
+            if j < 0 or (j + 1) % self.params_every:
+                return
+            with self._params_cv:
+                deadline = time.monotonic() + PARAMS_WAIT_S
+                while j not in self._params_by_k and self.estimator_alive:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        log.warning("lock-step: params for k=%d not received, continuing", j)
+                        break
+                    self._params_cv.wait(left)
+                msg = self._params_by_k.pop(j, None)
+            if msg is not None:
+                self._offer(servo, msg, k)
+        else:
+            msg = self._params_new
+            if msg is not None:
+                self._params_new = None
+                self._offer(servo, msg, k)
+        self._update_degraded(k)
+
+    def _update_degraded(self, k: int) -> None:
+        if not self.source:
+            return
+        stale = self.adaptive and time.monotonic() - self._last_params_t > self.stale_s
+        degraded = not self.estimator_alive or (stale and not self.lockstep)
+        if degraded != self.degraded:
+            self.degraded = degraded
+            why = "estimator lost" if not self.estimator_alive else "estimator params stale"
+            self.node.event(
+                "degraded" if degraded else "recovered",
+                f"{why}: feedforward keeps the last valid parameters"
+                if degraded
+                else "estimator back",
+                severity="warning" if degraded else "info",
+                k=k,
+            )
+
+    def _on_estimator_alive(self, alive: bool) -> None:
+        self.estimator_alive = alive
+        with self._params_cv:
+            self._params_cv.notify_all()
+
+    def _on_rig_alive(self, alive: bool) -> None:
+        if self.rig_alive and not alive:
+            self.node.event("rig_lost", "rig liveliness lost", severity="warning", k=self.last_k)
+        self.rig_alive = alive
+
+    # ------------------------------------------------------------------ requests
+    def _servo_or_refuse(self, op: str) -> tuple[ServoController | None, m.Reply | None]:
+        servo = self.servo
+        if servo is None or time.monotonic() - self._last_state_t > RIG_SILENT_S:
+            return None, m.refuse(op, "no rig/state received recently: is the rig running?")
+        return servo, None
+
+    def _req_move(self, req: m.MoveRequest) -> m.Reply:
+        with self._lock:
+            servo, refusal = self._servo_or_refuse("move")
+            if servo is None:
+                return refusal or m.refuse("move", "no servo")
+            if self.rig_flags & m.FLAG_SAFE or self.rig_safe_reason:
+                why = self.rig_safe_reason or "rig in safe state"
+                return m.refuse("move", f"{why}: run `vcmrig reset` first")
+            if servo.state in (FAULT, ESTOP):
+                return m.refuse(
+                    "move", f"controller {servo.state} ({self.fault}): run `vcmrig reset`"
+                )
+            kind = req.profile or self.profile_kind
+            if kind not in PROFILES:
+                return m.refuse(
+                    "move", f"unknown profile {kind!r}; use one of {', '.join(PROFILES)}"
+                )
+            duration = req.duration
+            if duration is None and req.vmax is None:
+                duration = self.profile_duration
+            core_req = build.move_request(req.target, kind, duration, req.vmax, req.amax, req.jmax)
+            k = self.last_k + 1
+            dec = servo.request_move(core_req, k)
+        if not dec.accepted:
+            return m.refuse("move", dec.reason)
+        return m.ok(
+            "move", dec.reason, move_id=dec.move_id, queued_position=dec.queued_position, k=k
+        )
+
+    def _req_abort(self, _req: m.Empty) -> m.Reply:
+        with self._lock:
+            servo, refusal = self._servo_or_refuse("abort")
+            if servo is None:
+                return refusal or m.refuse("abort", "no servo")
+            done = servo.abort(self.last_k + 1)
+        return m.ok("abort", "aborted" if done else "nothing to abort", aborted=done)
+
+    def _req_estop(self, _req: m.Empty) -> m.Reply:
+        with self._lock:
+            if self.servo is None:
+                return m.refuse("estop", "no rig/state received yet")
+            self.servo.estop(self.last_k + 1)
+        return m.ok("estop", "controller output zero until reset")
+
+    def _req_reset(self, _req: m.Empty) -> m.Reply:
+        deadline = time.monotonic() + 0.25
+        while self.rig_flags & m.FLAG_SAFE and time.monotonic() < deadline:
+            time.sleep(0.001)  # a rig reset sent just before reaches us with the next rig/state
+        with self._lock:
+            if self.servo is None:
+                return m.refuse("reset", "no rig/state received yet")
+            if self.rig_flags & m.FLAG_SAFE:
+                return m.refuse("reset", "the rig is still in safe state: reset the rig first")
+            was = self.servo.reset_fault(self.last_k + 1)
+            self.rig_safe_reason = ""
+            if was:
+                self.fault = ""
+        return m.ok("reset", "fault cleared" if was else "no fault", was_faulted=was)
+
+    def _req_gains(self, req: m.GainsRequest) -> m.Reply:
+        changes = {k: v for k, v in CODEC.to_builtins(req).items() if k != "v" and v is not None}
+        with self._lock:
+            current = self.servo.gains if self.servo is not None else build.pid_gains(self.s)
+            gains = replace(current, **changes)  # validated by PIDGains
+            if self.servo is not None:
+                self.servo.set_gains(gains)
+            self._gains = gains
+        self.node.event("config", "gains changed", k=self.last_k, data=changes)
+        return m.ok("gains", "applied", **{k: getattr(gains, k) for k in ("kp", "ki", "kd")})
+
+    def _req_comp(self, req: m.CompensationRequest) -> m.Reply:
+        changes = {
+            k: bool(v) for k, v in CODEC.to_builtins(req).items() if k != "v" and v is not None
+        }
+        with self._lock:
+            self._comp.update(changes)
+            if "adaptive" in changes:
+                self.adaptive = changes["adaptive"]
+            if self.servo is not None:
+                self.servo.set_compensation(**changes)
+        self.node.event("config", "compensation changed", k=self.last_k, data=changes)
+        return m.ok("compensation", "applied", **self._comp)
+
+    def _req_profile(self, req: m.ProfileRequest) -> m.Reply:
+        if req.kind is not None and req.kind not in PROFILES:
+            return m.refuse("profile", f"unknown profile {req.kind!r}; use one of {PROFILES}")
+        if req.duration is not None and not (math.isfinite(req.duration) and req.duration > 0):
+            return m.refuse("profile", "duration must be > 0")
+        with self._lock:
+            self.profile_kind = req.kind or self.profile_kind
+            self.profile_duration = req.duration or self.profile_duration
+        data = {"kind": self.profile_kind, "duration": self.profile_duration}
+        self.node.event("config", "default profile changed", k=self.last_k, data=data)
+        return m.ok("profile", "applied", **data)
+
+    def _req_status(self, _req: m.Empty) -> m.Reply:
+        with self._lock:
+            servo = self.servo
+            data: dict[str, Any] = servo.status() if servo is not None else {"state": "no rig"}
+            data.update(
+                k=self.last_k,
+                mode="lockstep" if self.lockstep else "realtime",
+                rig_alive=self.rig_alive,
+                estimator_alive=self.estimator_alive,
+                degraded=self.degraded,
+                fault=self.rig_safe_reason or self.fault,
+                adaptive_source=self.source or "",
+                params_in_use_from=self.params_in_use_from,
+                params_k=self.params_k,
+                params_accepted=self.params_accepted,
+                params_rejected=self.params_rejected,
+                default_profile={"kind": self.profile_kind, "duration": self.profile_duration},
+                malformed=self.node.malformed.total,
+            )
+        return m.ok("status", **data)
+
+
+def planned_moves(settings: Settings, scenario: Scenario) -> list[PlannedRequest]:
+    """The scenario's moves at the sample indices ``vcmrig simulate`` issues them."""
+    from vcmrig.simulate import plan_moves
+
+    plan = plan_moves(settings, scenario)
+    out = []
+    for i, e in enumerate(plan):
+        mv = scenario.moves[i % len(scenario.moves)]
+        req = build.move_request(mv.target, mv.profile, e.duration, move_id=f"m{i + 1:04d}")
+        out.append(PlannedRequest(e.k_request, req))
+    return out
+
+
+def main(
+    settings: Settings,
+    *,
+    zenoh_mode: Literal["peer", "client"] | None = None,
+    connect: Sequence[str] = (),
+    scenario: Scenario | None = None,
+) -> int:
+    """Run the controller until SIGINT/SIGTERM."""
+    setup_logging("controller")
+    planned: list[PlannedRequest] = []
+    if scenario is not None:
+        settings = build.scenario_settings(settings, scenario)
+        planned = planned_moves(settings, scenario)
+    report = setup_process("controller", settings.runtime)
+    plan = plan_session(settings, "controller", mode=zenoh_mode, connect=connect)
+    keys = Keys(settings.rig.id)
+    with open_session(settings, plan) as session:
+        node = Node(session, keys, "controller", settings.runtime.malformed_log_interval_s)
+        node.install_signal_handlers()
+        ctl = Controller(node, settings, planned)
+        node.announce()
+        log.info("controller %s: %s", keys.rig_id, plan.describe())
+        log.info("timing: %s", report.describe())
+        ready_line("controller", rig=keys.rig_id, pid=os.getpid())
+        try:
+            while not node.stop.wait(0.2):
+                pass
+        finally:
+            log.info("controller stopped at k=%d", ctl.last_k)
+            node.close()
+    return 0

@@ -1,0 +1,144 @@
+"""The recorder state machine on synthetic streams (no processes): windows, gaps, incomplete."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from vcmrig.recorder.recorder import MoveRecorder, RecorderConfig, default_metrics
+from vcmrig.recorder.store import StoreReader, StoreWriter, encode_sample
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _tick(
+    rec: MoveRecorder, k: int, move_id: int, state: str, skip: set[str] | None = None
+) -> None:
+    skip = skip or set()
+    y = min(k, 60) * 1e-6
+    r = min(k, 60) * 1e-6
+    samples = {
+        "state": {"k": k, "y": y, "u": 0.1, "epoch": 7},
+        "command": {"k": k, "u": 0.1, "epoch": 7},
+        "status": {
+            "k": k,
+            "y": y,
+            "r": r,
+            "u": 0.1,
+            "error": r - y,
+            "move_id": move_id,
+            "state": state,
+        },
+    }
+    for stream, data in samples.items():
+        if stream in skip:
+            continue
+        rec.on_sample(stream, k, encode_sample(data), data)
+    if k % 10 == 0:
+        p = {"k": k, "name": "default", "m": 0.5}
+        rec.on_sample("params/default", k, encode_sample(p), p)
+
+
+def _run(
+    rec: MoveRecorder, ks: range, plan: dict[int, tuple[int, str]], drop: dict[int, set[str]]
+) -> None:
+    for k in ks:
+        mid, st = plan.get(k, (0, "idle"))
+        _tick(rec, k, mid, st, drop.get(k))
+
+
+def _cfg() -> RecorderConfig:
+    return RecorderConfig(rig_id="rig1", T=1e-3, pre_n=5, post_n=8)
+
+
+def test_complete_recording_window_and_counts(tmp_path: Path) -> None:
+    w = StoreWriter(tmp_path / "db.sqlite")
+    rec = MoveRecorder(w, _cfg(), metrics_fn=default_metrics, clock=FakeClock())
+    plan = {k: (1, "moving") for k in range(20, 50)} | {k: (1, "settling") for k in range(50, 60)}
+    plan |= {k: (1, "idle") for k in range(60, 100)}
+    rec.on_event("move_started", 20, {"move_id": 1, "kind": "cubic", "target": 6e-5})
+    _run(rec, range(0, 100), plan, {})
+    rec.on_event("move_done", 60, {"move_id": 1, "settled": True, "max_abs_error": 0.0})
+    r = StoreReader(tmp_path / "db.sqlite")
+    move = r.get_move("1")
+    assert move is not None
+    assert move.state == "done" and move.recording == "complete", move
+    assert (move.k_start, move.k_end, move.rec_k_first, move.rec_k_last) == (20, 60, 15, 68)
+    n = 68 - 15 + 1
+    assert move.counts["state"] == move.counts["command"] == move.counts["status"] == n
+    assert move.gaps == []
+    assert move.request["profile"] == "cubic"
+    assert move.metrics is not None and move.metrics["max_error"] == 0.0
+
+
+def test_gaps_are_reported_and_mark_incomplete(tmp_path: Path) -> None:
+    w = StoreWriter(tmp_path / "db.sqlite")
+    rec = MoveRecorder(w, _cfg(), clock=FakeClock())
+    plan = {k: (3, "moving") for k in range(20, 40)}
+    drop = {25: {"command"}, 26: {"command"}, 30: {"state"}}
+    _run(rec, range(0, 80), plan, drop)
+    move = StoreReader(tmp_path / "db.sqlite").get_move("3")
+    assert move is not None and move.recording == "incomplete"
+    assert {(g["stream"], g["k_from"], g["k_to"], g["n"]) for g in move.gaps} == {
+        ("command", 25, 26, 2),
+        ("state", 30, 30, 1),
+    }
+    assert "3 sample(s) missing" in (move.incomplete_reason or "")
+
+
+def test_recorder_stopped_mid_move_is_incomplete_then_restart_marks_it(tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    w = StoreWriter(db)
+    rec = MoveRecorder(w, _cfg(), clock=FakeClock())
+    _run(rec, range(0, 30), {k: (4, "moving") for k in range(20, 100)}, {})
+    rec._flush(force=True)
+    # simulate a crash: the process dies without shutdown(); a new recorder starts on the file
+    w.close()
+    w2 = StoreWriter(db)
+    rec2 = MoveRecorder(w2, _cfg(), clock=FakeClock())
+    assert rec2.interrupted == ["4"]
+    move = StoreReader(db).get_move("4")
+    assert move is not None and move.recording == "incomplete"
+    assert "restarted" in (move.incomplete_reason or "")
+    assert move.counts["state"] == 15  # the samples stored before the crash are kept
+    assert move.gaps == []
+
+
+def test_clean_shutdown_closes_open_recording(tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    rec = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
+    _run(rec, range(0, 30), {k: (5, "moving") for k in range(20, 100)}, {})
+    rec.shutdown()
+    move = StoreReader(db).get_move("5")
+    assert move is not None and move.recording == "incomplete"
+    assert move.counts["state"] == 30 - 15
+
+
+def test_stalled_streams_close_by_deadline(tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    clock = FakeClock()
+    rec = MoveRecorder(StoreWriter(db), _cfg(), clock=clock)
+    plan = {k: (6, "moving") for k in range(20, 30)}
+    _run(rec, range(0, 32), plan, {})  # ends at 30, window to 38, but streams stop at 31
+    clock.t += 10.0
+    rec.tick()
+    move = StoreReader(db).get_move("6")
+    assert move is not None and move.recording == "incomplete"
+    assert "stopped before the end" in (move.incomplete_reason or "")
+    assert {g["stream"] for g in move.gaps} == {"state", "command", "status"}
+
+
+def test_rig_restart_closes_recording(tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    rec = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
+    _run(rec, range(0, 25), {k: (8, "moving") for k in range(20, 100)}, {})
+    data = {"k": 0, "y": 0.0, "u": 0.0, "epoch": 99}
+    rec.on_sample("state", 0, encode_sample(data), data)
+    move = StoreReader(db).get_move("8")
+    assert move is not None and move.recording == "incomplete"
+    assert "epoch" in (move.incomplete_reason or "")
