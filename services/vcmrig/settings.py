@@ -104,6 +104,7 @@ class CompensationSettings(_Section):
     coulomb: bool = True
     adaptive: bool = True
     source: str = "default"  # which estimator feeds the compensation
+    min_updates: int = Field(200, ge=0)  # estimator steps before its estimates are offered
 
 
 class ProfileSettings(_Section):

@@ -141,6 +141,7 @@ def run_scenario(s: Settings, scenario: Scenario) -> SimulationRun:
         Kbemf=s.plant.kbemf,
         params_every=max(1, int(round(s.rig.rate_hz / s.runtime.params_rate_hz))),
         compensation_source=source,
+        min_updates=s.compensation.min_updates,
     )
     metrics = move_metrics(result, plan, s)
     return SimulationRun(s, scenario, plan, result, metrics)

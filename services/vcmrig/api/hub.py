@@ -201,20 +201,15 @@ class TelemetryHub:
         if frame is None:
             return
         self.frames_total += 1
+        body = json.dumps(frame, separators=(",", ":"), allow_nan=False)[1:]
         for client in group.clients:
             client.seq += 1
-            text = self._stamp(frame, client)
+            text = f'{{"seq":{client.seq},"dropped":{client.dropped},{body}'
             try:
                 client.queue.put_nowait(text)
             except asyncio.QueueFull:
                 client.dropped += 1
                 self.dropped_total += 1
-
-    @staticmethod
-    def _stamp(frame: dict[str, Any], client: Client) -> str:
-        frame["seq"] = client.seq
-        frame["dropped"] = client.dropped
-        return json.dumps(frame, separators=(",", ":"), allow_nan=False)
 
     def _build(self, group: _Group) -> dict[str, Any] | None:
         live = self.live

@@ -15,6 +15,7 @@ Pure: no clock, no I/O. Randomness lives in the plant (its generator is passed i
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -29,6 +30,15 @@ class OnlineEstimator(Protocol):
     """What the loop needs from an estimator (see :mod:`vcmrig.core.estimators`)."""
 
     name: str
+
+    @property
+    def n_updates(self) -> int: ...
+
+    @property
+    def theta(self) -> Any: ...
+
+    @property
+    def coulomb_volts(self) -> float: ...
 
     def update(self, y: float, u: float, r: float | None = None) -> None: ...
 
@@ -129,6 +139,7 @@ def run_closed_loop(
     Kbemf: float,
     params_every: int = 20,
     compensation_source: str | None = None,
+    min_updates: int = 0,
     record_truth: bool = True,
 ) -> SimResult:
     """Run ``n_samples`` samples of the closed loop.
@@ -146,6 +157,9 @@ def run_closed_loop(
     params_every
         Every this many samples each estimator's estimate is sampled; the one named
         ``compensation_source`` is offered to the servo (``None``: no adaptation).
+    min_updates
+        Estimates are offered only after the source estimator has taken this many regression
+        steps (its start-up transient never reaches the feedforward).
     record_truth
         Record the emulator's true state (cheap; off only for benchmarks of the bare loop).
     """
@@ -223,8 +237,9 @@ def run_closed_loop(
                 tr["b"].append(e.b)
                 tr["valid"].append(bool(e.valid))
                 tr["theta"].append(np.asarray(est.theta, dtype=float).copy())
-                if est.name == compensation_source and e.valid:
-                    servo.offer_params(e.K, e.Tm, None, k)
+                if est.name == compensation_source and e.valid and est.n_updates >= min_updates:
+                    cv = est.coulomb_volts
+                    servo.offer_params(e.K, e.Tm, cv if math.isfinite(cv) else None, k)
         if record_truth:
             ap["x_true"](plant.position)
             ap["v_true"](plant.velocity)

@@ -93,6 +93,8 @@ class RecorderConfig:
     pre_n: int
     post_n: int
     status_step: int = 1
+    truth_step: int = 0  # expected k step of rig/truth (0 = do not check)
+    params_step: int = 0  # expected k step of estimator/params/* (0 = do not check)
     flush_interval: float = 0.1
     max_move_samples: int = 120_000
     close_grace: float = 1.0  # wall seconds to wait for stragglers once the window is over
@@ -102,7 +104,13 @@ class RecorderConfig:
 
 
 def _extra_streams_step(cfg: RecorderConfig, stream: str) -> int:
-    return cfg.status_step if stream == STREAM_STATUS else 1
+    if stream == STREAM_STATUS:
+        return cfg.status_step
+    if stream == STREAM_TRUTH:
+        return cfg.truth_step
+    if stream.startswith(PARAMS_PREFIX):
+        return cfg.params_step
+    return 1
 
 
 MetricsFn = Callable[[dict[str, list[Any]], Recording, RecorderConfig], dict[str, Any]]
@@ -417,7 +425,7 @@ class MoveRecorder:
         k_last = rec.close_at if rec.close_at is not None else rec.k_first
         counts = w.sample_counts(rec.move_id)
         gaps: list[Gap] = []
-        for stream in DENSE_STREAMS:
+        for stream in self._checked_streams():
             step = _extra_streams_step(self.cfg, stream)
             ks = w.sample_ks(rec.move_id, stream)
             gaps.extend(find_gaps(stream, ks, rec.k_first, k_last, step=step))
@@ -465,6 +473,18 @@ class MoveRecorder:
             k_last,
             counts,
         )
+
+    def _checked_streams(self) -> list[str]:
+        """Dense streams always; sparse ones (truth, params) with a known step once seen."""
+        out = list(DENSE_STREAMS)
+        for stream in sorted(self.last_k):
+            if stream in out:
+                continue
+            if (stream == STREAM_TRUTH and self.cfg.truth_step > 0) or (
+                stream.startswith(PARAMS_PREFIX) and self.cfg.params_step > 0
+            ):
+                out.append(stream)
+        return out
 
     def _columns(self, move_id: str) -> dict[str, list[Any]]:
         """The status stream of a move as columns (k, r, y, error, ...)."""
@@ -586,6 +606,8 @@ def recorder_config_from_settings(settings: Any) -> RecorderConfig:
         pre_n=round(rs.pre_trigger / T),
         post_n=round(rs.post_settle / T),
         status_step=settings.runtime.status_decimation,
+        truth_step=max(1, round(settings.rig.rate_hz / settings.runtime.truth_rate_hz)),
+        params_step=max(1, round(settings.rig.rate_hz / settings.runtime.params_rate_hz)),
         flush_interval=rs.flush_interval,
         max_move_samples=round(rs.max_move_duration / T),
         params_history_every=params_every,

@@ -92,7 +92,9 @@ class EstimatorProcess:
     def _pub(self, name: str) -> Any:
         pub = self._pubs.get(name)
         if pub is None:
-            pub = self._pubs[name] = self.node.publisher(self.node.keys.params(name), m.EstimatorParams)
+            pub = self._pubs[name] = self.node.publisher(
+                self.node.keys.params(name), m.EstimatorParams
+            )
         return pub
 
     def run(self) -> None:
@@ -207,7 +209,8 @@ class EstimatorProcess:
                     if req.preset is not None:
                         cfg = preset_config(req.preset, name=est.name, **req.fields)
                     else:
-                        cfg = dataclasses.replace(est.cfg, **req.fields)
+                        fields: dict[str, Any] = dict(req.fields)
+                        cfg = dataclasses.replace(est.cfg, **fields)
                     self.ests[self.ests.index(est)] = make_estimator(cfg, self.T)
                 elif req.reset:
                     est.reset()
@@ -216,7 +219,9 @@ class EstimatorProcess:
 
         reply = self._in_main(apply)
         if reply.ok:
-            self.node.event("config", f"estimator config: {reply.reason}", k=self.last_k, data=reply.data)
+            self.node.event(
+                "config", f"estimator config: {reply.reason}", k=self.last_k, data=reply.data
+            )
         return reply
 
     def _req_status(self, _req: m.Empty) -> m.Reply:
@@ -266,7 +271,13 @@ def main(
         proc = EstimatorProcess(node, settings)
         node.announce()
         names = ",".join(e.name for e in proc.ests)
-        log.info("estimator %s: %s; estimators %s every %d samples", keys.rig_id, plan.describe(), names, proc.N)
+        log.info(
+            "estimator %s: %s; estimators %s every %d samples",
+            keys.rig_id,
+            plan.describe(),
+            names,
+            proc.N,
+        )
         log.info("timing: %s", report.describe())
         ready_line("estimator", rig=keys.rig_id, estimators=names, pid=os.getpid())
         try:
