@@ -14,7 +14,6 @@ import time
 from typing import Any
 
 import numpy as np
-
 from vcmrig.scenario import load_scenario
 from vcmrig.settings import Settings, load_settings
 from vcmrig.simulate import run_scenario

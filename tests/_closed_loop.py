@@ -125,11 +125,15 @@ def closed_loop(
     return LoopData(y, u, r, m, b)
 
 
-def open_loop_prbs(n: int, seed: int, params: PlantParams, amp: float = 1.0) -> LoopData:
-    """Open loop: PRBS +-amp [V] (hold 5..20 samples) with a weak position-centring P term.
+def open_loop_prbs(
+    n: int, seed: int, params: PlantParams, amp: float = 0.5, carrier: float = 1.5
+) -> LoopData:
+    """Open loop: PRBS +-amp [V] (hold 5..20 samples) on a +-carrier [V] square wave at 5 Hz.
 
-    The centring term ``-100 V/m * y`` is computed from the *true* position, not the measurement,
-    so the input is independent of the measurement noise (a genuinely open-loop experiment).
+    With ``carrier > amp`` the velocity keeps its sign over each half period: the PRBS excites the
+    dynamics without a velocity reversal (and Coulomb-friction flip) at every PRBS switch.  A weak
+    centring term ``-100 V/m * x`` uses the *true* position, so the input is independent of the
+    measurement noise (a genuinely open-loop experiment).
     """
     plant = VoiceCoilPlant(params, np.random.default_rng(seed))
     rng = np.random.default_rng(seed + 7)
@@ -137,13 +141,15 @@ def open_loop_prbs(n: int, seed: int, params: PlantParams, amp: float = 1.0) -> 
     u = np.empty(n)
     level = amp
     hold = 0
+    half = int(round(0.1 / T))
     for k in range(n):
         y[k] = plant.measure()
         if hold <= 0:
             level = amp if rng.random() < 0.5 else -amp
             hold = int(rng.integers(5, 20))
         hold -= 1
-        uk = level - 100.0 * plant.truth().position
+        sq = carrier if (k // half) % 2 == 0 else -carrier
+        uk = sq + level - 100.0 * plant.truth().position
         u[k] = uk
         plant.advance(uk)
     mm = np.full(n, params.m)

@@ -1,4 +1,4 @@
-"""The numerical core must stay pure: numpy only, no transport, no web framework, no clock, no I/O."""
+"""The numerical core must stay pure: numpy only; no transport, web framework, clock or I/O."""
 
 from __future__ import annotations
 

@@ -113,14 +113,13 @@ def test_cubic_move_completes_with_small_error() -> None:
 
 def test_reference_and_feedforward_timing() -> None:
     """r(k) = p((k-k0-1)T); the feedforward uses the profile 1.5 samples ahead of r."""
-    servo = ServoController(cfg(), T)
-    servo.request_move(MoveRequest(0.005, "quintic", duration=0.03), 0)
-    run(servo, ZohPlant(), 7)  # idle for k < 7? no: the move activates at k = 0
     prof = make_profile("quintic", 0.0, 0.005, duration=0.03)
-    servo2 = ServoController(cfg(), T)
-    outs = run(servo2, ZohPlant(), 5)
-    servo2.request_move(MoveRequest(0.005, "quintic", duration=0.03), 5)
-    outs += run(servo2, ZohPlant(), 40, k0=5)
+    servo = ServoController(cfg(), T)
+    plant = ZohPlant()
+    loop: dict[str, float] = {"pending": 0.0}
+    outs = run(servo, plant, 5, state=loop)
+    servo.request_move(MoveRequest(0.005, "quintic", duration=0.03), 5)
+    outs += run(servo, plant, 40, k0=5, state=loop)
     k0 = events(outs, "move_started")[0]["k"]
     assert k0 == 5
     for o, k in zip(outs[5:], range(5, 45), strict=True):
@@ -271,12 +270,18 @@ def test_abort_decelerates_smoothly_and_clears_queue() -> None:
     assert not events(outs, "move_done") and not events(outs, "move_started")
     v = np.array([o.v_ref for o in outs])
     r = np.array([o.r for o in outs])
-    assert np.all(np.diff(v) <= 1e-12) and v[-1] == 0.0
+    # two samples already committed to the old profile, then constant deceleration to rest
+    prof = make_profile("cubic", 0.0, 0.01, duration=0.05)
+    for i in (0, 1):
+        assert (r[i], v[i]) == pytest.approx(prof.sample((26 + i - 1) * T)[:2])
+    assert np.all(np.diff(v[1:]) <= 1e-12) and v[-1] == 0.0
     assert np.all(np.abs(np.diff(v)) <= 40.0 * T * (1 + 1e-9))
-    assert r[-1] == pytest.approx(p0 + v0 * v0 / (2 * 40.0), rel=1e-9)
+    t_stop = math.ceil(v[1] / 40.0 / T) * T  # whole samples, deceleration <= 40 m/s^2
+    assert r[-1] == pytest.approx(r[1] + 0.5 * v[1] * t_stop, rel=1e-9)
+    assert sum(1 for o in outs if o.a_ref != 0.0) == round(t_stop / T)
     assert abs(r[0] - p0) < v0 * T * 1.01  # continuous reference
     assert servo.state == "idle" and servo.status()["counters"]["moves_aborted"] == 1
-    assert max(abs(o.error) for o in outs) < 1e-5  # feedforward keeps tracking the stop
+    assert max(abs(o.error) for o in outs) < 3e-6  # feedforward keeps tracking the stop
     # a new move starts from where the stop ended
     d = servo.request_move(MoveRequest(0.0, duration=0.05), 86)
     assert d.accepted
@@ -300,10 +305,15 @@ def test_abort_stops_inside_the_soft_limits() -> None:
     # infinite deceleration: hold at once
     servo = ServoController(cfg(abort_decel=math.inf), T)
     servo.request_move(MoveRequest(0.01, duration=0.05), 0)
-    outs = run(servo, ZohPlant(), 20)
+    plant = ZohPlant()
+    loop = {"pending": 0.0}
+    run(servo, plant, 20, state=loop)
     servo.abort(20)
-    outs2 = run(servo, ZohPlant(), 3, k0=20)
-    assert all(o.r == outs[-1].r and o.state == "idle" for o in outs2)
+    outs2 = run(servo, plant, 30, k0=20, state=loop)
+    assert [o.state for o in outs2[:3]] == ["moving", "moving", "idle"]
+    assert all(o.r == outs2[1].r and o.v_ref == 0.0 for o in outs2[2:])
+    # the velocity step (0.3 m/s -> 0) is left to the PID: large but below the 1 mm trip
+    assert max(abs(o.error) for o in outs2) < 1e-3 and outs2[-1].state == "idle"
 
 
 def test_settling_timeout_reports_not_settled() -> None:

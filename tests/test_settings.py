@@ -3,7 +3,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from vcmrig.settings import ConfigError, load_settings
 
 
@@ -11,8 +10,8 @@ def test_defaults_load() -> None:
     s = load_settings(environ={})
     assert s.rig.id == "rig1"
     assert s.plant.m == pytest.approx(0.5)
-    assert s.rig.T == pytest.approx(1e-3)
-    assert [e.name for e in s.estimators][0] == "default"
+    assert pytest.approx(1e-3) == s.rig.T
+    assert s.estimators[0].name == "default"
 
 
 def test_env_overrides_and_names_key() -> None:

@@ -11,7 +11,12 @@ from collections.abc import Sequence
 import numpy as np
 
 from vcmrig.core.control import FeedforwardParams, PIDGains
-from vcmrig.core.estimators import EstimatorConfig, RecursiveEstimator, make_estimator, preset_config
+from vcmrig.core.estimators import (
+    EstimatorConfig,
+    RecursiveEstimator,
+    make_estimator,
+    preset_config,
+)
 from vcmrig.core.plant import (
     Disturbance,
     FrictionRamp,
@@ -83,7 +88,9 @@ def build_plant(
 def nominal_feedforward(s: Settings) -> FeedforwardParams:
     """Feedforward parameters from the controller's nominal model ``[model]``."""
     p = s.plant
-    return FeedforwardParams.from_physical(s.model.m, s.model.b, p.ka, p.kf, p.kbemf, Fc=s.model.coulomb)
+    return FeedforwardParams.from_physical(
+        s.model.m, s.model.b, p.ka, p.kf, p.kbemf, Fc=s.model.coulomb
+    )
 
 
 def pid_gains(s: Settings) -> PIDGains:

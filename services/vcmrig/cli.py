@@ -1,7 +1,8 @@
 """``vcmrig`` command line.
 
 Offline tools (``simulate``, ``identify``, ``paper``) live here; the distributed runtime
-(``rig``, ``controller``, ``estimator``, ``up``, ``router``, ``tap``, ``move``, ``estop``, ``reset``)
+(``rig``, ``controller``, ``estimator``, ``up``, ``router``, ``tap``, ``move``, ``estop``,
+``reset``)
 and the operator service (``api``, ``recorder``, ``rerun-logger``) register their own sub-commands.
 
 Exit codes: 0 success, 1 runtime failure, 2 bad input (arguments, config, CSV).
@@ -14,6 +15,7 @@ import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from vcmrig import __version__
 from vcmrig.settings import ConfigError, load_settings
@@ -41,7 +43,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         return 0
     agg = summary["aggregate"]
     print(f"scenario {scenario.name}: {summary['samples']} samples at {summary['rate_hz']:g} Hz")
-    print(f"{'move':>4} {'target mm':>10} {'rms um':>9} {'max um':>9} {'settle ms':>10} {'final um':>9}")
+    print(
+        f"{'move':>4} {'target mm':>10} {'rms um':>9} {'max um':>9} "
+        f"{'settle ms':>10} {'final um':>9}"
+    )
     for m in summary["moves"]:
         st = m.get("settling_time")
         print(
@@ -80,7 +85,9 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(res, indent=2))
     else:
-        print(f"{res['file']}: {res['samples']} samples, T = {res['T']:.6g} s, method {res['method']}")
+        print(
+            f"{res['file']}: {res['samples']} samples, T = {res['T']:.6g} s, method {res['method']}"
+        )
         print("theta: a1={a1} a2={a2} b1={b1} b2={b2}".format(**res))
         print("K = {K} m/(V s), Tm = {Tm} s, m = {m} kg, b = {b} N s/m".format(**res))
         if not res["valid"]:
@@ -104,15 +111,19 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vcmrig",
-        description="Voice coil manipulator test rig: RIVE identification and adaptive compensation.",
+        description="Voice coil manipulator test rig: RIVE identification, adaptive compensation.",
     )
     parser.add_argument("--version", action="version", version=f"vcmrig {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("simulate", help="in-process closed loop (no Zenoh): metrics, CSV, plots")
     p.add_argument("--config", help="settings TOML layered over config/vcmrig.toml")
-    p.add_argument("--scenario", default="default", help="scenario name in config/scenarios or a path")
-    p.add_argument("--out", default="out/simulate", help="output directory (CSV, PNG, summary.json)")
+    p.add_argument(
+        "--scenario", default="default", help="scenario name in config/scenarios or a path"
+    )
+    p.add_argument(
+        "--out", default="out/simulate", help="output directory (CSV, PNG, summary.json)"
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
@@ -140,8 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _extension_hooks() -> list[Callable[[argparse._SubParsersAction], None]]:  # type: ignore[type-arg]
-    hooks = []
+def _extension_hooks() -> list[Callable[[Any], None]]:
+    hooks: list[Callable[[Any], None]] = []
     try:
         from vcmrig.runtime.cli import add_runtime_commands
     except ImportError as exc:  # the runtime package is optional at development time

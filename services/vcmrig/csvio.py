@@ -1,7 +1,8 @@
 """Strict CSV reading and writing of sample records (SI units).
 
-The identification input format is a header row naming at least ``t,u,y`` (optionally ``r``), one row
-per sample: ``t`` [s] the sample time, ``u`` [V] the command applied from ``t_k`` to ``t_{k+1}``,
+The identification input format is a header row naming at least ``t,u,y`` (optionally ``r``), one
+row per sample: ``t`` [s] the sample time, ``u`` [V] the command applied from ``t_k`` to
+``t_{k+1}``,
 ``y`` [m] the position measured at ``t_k``, ``r`` [m] the reference. Extra columns are ignored.
 """
 
@@ -45,7 +46,9 @@ def read_columns(
     try:
         header = next(reader)
     except StopIteration as exc:
-        raise CsvFormatError(f"{p}: empty file (expected a header row with {','.join(required)})") from exc
+        raise CsvFormatError(
+            f"{p}: empty file (expected a header row with {','.join(required)})"
+        ) from exc
     names = [h.strip() for h in header]
     missing = [c for c in required if c not in names]
     if missing:
@@ -69,7 +72,9 @@ def read_columns(
                     f"{p}: line {line_no}: column {c!r}: not a number: {cell!r}"
                 ) from exc
             if not math.isfinite(v):
-                raise CsvFormatError(f"{p}: line {line_no}: column {c!r}: non-finite value {cell!r}")
+                raise CsvFormatError(
+                    f"{p}: line {line_no}: column {c!r}: non-finite value {cell!r}"
+                )
             data[c].append(v)
     n = len(data[wanted[0]]) if wanted else 0
     if n < min_rows:

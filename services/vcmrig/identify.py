@@ -1,4 +1,4 @@
-"""``vcmrig identify``: offline identification from a recorded CSV (``t,u,y`` and optional ``r``)."""
+"""``vcmrig identify``: offline identification from a recorded CSV (``t,u,y``, optional ``r``)."""
 
 from __future__ import annotations
 

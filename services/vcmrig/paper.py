@@ -139,7 +139,11 @@ def regenerate(settings: Settings, out: Path, quick: bool = False) -> PaperRepor
 
     # 4: compensation off / adaptive (from a 40 % wrong nominal model) / true-parameter feedforward.
     wrong = {"m": settings.plant.m * 0.6, "b": settings.plant.b * 0.6, "coulomb": 0.0}
-    truth_model = {"m": settings.plant.m, "b": settings.plant.b, "coulomb": settings.plant.coulomb_pos}
+    truth_model = {
+        "m": settings.plant.m,
+        "b": settings.plant.b,
+        "coulomb": settings.plant.coulomb_pos,
+    }
     cases = {
         "PID only": _with(
             settings,
@@ -148,7 +152,9 @@ def regenerate(settings: Settings, out: Path, quick: bool = False) -> PaperRepor
         "fixed feedforward, 40 % wrong model": _with(
             settings, model=wrong, compensation={"adaptive": False}
         ),
-        "adaptive (starts 40 % wrong)": _with(settings, model=wrong, compensation={"adaptive": True}),
+        "adaptive (starts 40 % wrong)": _with(
+            settings, model=wrong, compensation={"adaptive": True}
+        ),
         "true-parameter feedforward": _with(
             settings, model=truth_model, compensation={"adaptive": False}
         ),

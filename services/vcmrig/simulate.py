@@ -42,7 +42,7 @@ class SimulationRun:
         res = self.result
         truth_m = float(res.m_true[-1]) if res.n else float("nan")
         truth_b = float(res.b_true[-1]) if res.n else float("nan")
-        est = {}
+        est: dict[str, dict[str, Any] | None] = {}
         for name, tr in res.params.items():
             if tr.k.size == 0:
                 est[name] = None
@@ -98,7 +98,12 @@ def plan_moves(s: Settings, scenario: Scenario) -> list[MovePlanEntry]:
             if duration is None and mv.v_max is None:
                 duration = s.profile.duration
             prof = make_profile(
-                mv.profile, pos, mv.target, duration=duration, v_max=mv.v_max, a_max=mv.a_max,
+                mv.profile,
+                pos,
+                mv.target,
+                duration=duration,
+                v_max=mv.v_max,
+                a_max=mv.a_max,
                 j_max=mv.j_max,
             )
             n_move = int(math.ceil(prof.duration / T - 1e-9))
@@ -124,9 +129,7 @@ def run_scenario(s: Settings, scenario: Scenario) -> SimulationRun:
         moves.append(
             PlannedMove(
                 e.k_request,
-                build.move_request(
-                    mv.target, mv.profile, e.duration, move_id=f"m{i + 1:04d}"
-                ),
+                build.move_request(mv.target, mv.profile, e.duration, move_id=f"m{i + 1:04d}"),
             )
         )
     source = s.compensation_source() if s.compensation.adaptive else None

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -14,8 +14,8 @@ from vcmrig.api.hub import TelemetryHub
 from vcmrig.api.live import LiveLink, LiveState
 from vcmrig.recorder.store import StoreReader, default_db_path
 from vcmrig.runtime import messages as m
-from vcmrig.runtime.keys import Keys, Role
-from vcmrig.runtime.messages import CODEC, MalformedPayload
+from vcmrig.runtime.keys import Keys
+from vcmrig.runtime.ops import RigClient
 from vcmrig.settings import Settings
 
 log = logging.getLogger("vcmrig.api")
@@ -52,19 +52,21 @@ class ApiContext:
         self._session = session
         self._own_session = session is None
         self.link: LiveLink | None = None
+        self._client: RigClient | None = None
         self.started_at = time.time()
         self.experiments: Any = None  # vcmrig.api.experiments.ExperimentManager
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
-        if self._session is None:
+        session = self._session
+        if session is None:
             from vcmrig.runtime.session import open_session, plan_session
 
             plan = plan_session(self.settings, "api")
-            self._session = await asyncio.to_thread(open_session, self.settings, plan)
+            session = self._session = await asyncio.to_thread(open_session, self.settings, plan)
             log.info("api zenoh: %s", plan.describe())
-        self.link = LiveLink(self._session, self.keys, self.live)
-        self._token = self._session.liveliness().declare_token(self.keys.alive("api"))
+        self.link = LiveLink(session, self.keys, self.live)
+        self._token = session.liveliness().declare_token(self.keys.alive("api"))
         self.hub.start()
         from vcmrig.api.experiments import ExperimentManager
 
@@ -94,51 +96,36 @@ class ApiContext:
         return StoreReader(self.db_path)
 
     # ------------------------------------------------------------------ requests
-    def _query(self, key: str, payload: bytes, timeout: float) -> m.Reply | None:
-        replies = self.session.get(key, payload=payload, timeout=timeout)
-        for reply in replies:
-            ok = getattr(reply, "ok", None)
-            if ok is None:
-                continue
-            try:
-                return CODEC.decode(ok.payload.to_bytes(), m.Reply)
-            except MalformedPayload as exc:
-                log.warning("malformed reply on %s: %s", key, exc)
-        return None
-
-    async def request(
-        self,
-        role: Role,
-        op: str,
-        msg: m.Msg | None = None,
-        *,
-        timeout: float | None = None,
-    ) -> m.Reply:
-        """Ask ``role`` over its ``op`` queryable; 503 if nobody answers in time."""
-        key = self.keys.request(role, op)
-        payload = CODEC.encode(msg if msg is not None else m.Empty())
-        wait = self.settings.api.query_timeout if timeout is None else timeout
-        reply = await asyncio.to_thread(self._query, key, payload, wait)
-        if reply is None:
-            alive = self.live.alive.get(role)
-            state = "not running" if alive is False or alive is None else "not answering"
-            raise RigUnavailable(
-                f"the {role} is {state}: no reply to '{op}' within {wait:g} s "
-                "(start the stack with `vcmrig up`)"
+    @property
+    def client(self) -> RigClient:
+        if self._client is None:
+            self._client = RigClient(
+                self.session, self.settings.rig.id, timeout=self.settings.api.query_timeout
             )
-        return reply
+        return self._client
 
-    async def request_ok(
+    def _unavailable(self, role: str, reply: m.Reply) -> bool:
+        """True when a refusal means 'nobody answered' rather than 'the process said no'."""
+        reason = reply.reason
+        return (
+            reason.startswith("no reply from")
+            or (reason.startswith("no ") and "is running" in reason)
+            or " error: " in reason
+            and not self.live.alive.get(role, False)
+        )
+
+    async def call(
         self,
-        role: Role,
-        op: str,
-        msg: m.Msg | None = None,
+        role: str,
+        fn: Callable[[RigClient], m.Reply],
         *,
         status: int = 409,
-        timeout: float | None = None,
-    ) -> Mapping[str, Any]:
-        """Like :meth:`request` but a refusal raises ``status`` with the reason."""
-        reply = await self.request(role, op, msg, timeout=timeout)
-        if not reply.ok:
-            raise ApiError(status, f"{role} refused '{op}': {reply.reason}", op=op)
-        return {"reason": reply.reason, **reply.data}
+        what: str = "",
+    ) -> m.Reply:
+        """Run a :class:`RigClient` call in a thread; map refusals to ``status``, no answer to 503."""
+        reply = await asyncio.to_thread(fn, self.client)
+        if reply.ok:
+            return reply
+        if self._unavailable(role, reply):
+            raise RigUnavailable(f"{reply.reason} (start the stack with `vcmrig up`)")
+        raise ApiError(status, f"{what or reply.op or role} refused: {reply.reason}")

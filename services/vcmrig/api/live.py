@@ -19,7 +19,7 @@ import numpy as np
 
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
-from vcmrig.runtime.messages import CODEC, MalformedPayload
+from vcmrig.runtime.messages import CODEC, MalformedPayloadError
 
 log = logging.getLogger("vcmrig.api.live")
 
@@ -164,7 +164,7 @@ class LiveState:
     def on_status(self, payload: bytes) -> None:
         try:
             st = CODEC.decode(payload, m.ControllerStatus)
-        except MalformedPayload:
+        except MalformedPayloadError:
             self.malformed += 1
             return
         row = (
@@ -201,7 +201,7 @@ class LiveState:
     def on_state(self, payload: bytes) -> None:
         try:
             st = CODEC.decode(payload, m.RigState)
-        except MalformedPayload:
+        except MalformedPayloadError:
             self.malformed += 1
             return
         self.latest_state = st
@@ -210,7 +210,7 @@ class LiveState:
     def on_params(self, payload: bytes) -> None:
         try:
             p = CODEC.decode(payload, m.EstimatorParams)
-        except MalformedPayload:
+        except MalformedPayloadError:
             self.malformed += 1
             return
         row = (p.k, p.t, p.K, p.Tm, p.m, p.b, p.coulomb, 1.0 if p.valid else 0.0)
@@ -222,7 +222,7 @@ class LiveState:
     def on_truth(self, payload: bytes) -> None:
         try:
             tr = CODEC.decode(payload, m.RigTruth)
-        except MalformedPayload:
+        except MalformedPayloadError:
             self.malformed += 1
             return
         row = (tr.k, tr.t, tr.m, tr.b, tr.coulomb, tr.K, tr.Tm, tr.position, tr.velocity)
@@ -234,7 +234,7 @@ class LiveState:
     def on_rig_status(self, payload: bytes) -> None:
         try:
             self.latest_rig_status = CODEC.decode(payload, m.RigStatus)
-        except MalformedPayload:
+        except MalformedPayloadError:
             self.malformed += 1
             return
         self.latest_wall["rig_status"] = time.time()
@@ -247,7 +247,7 @@ class LiveState:
     def on_event(self, payload: bytes) -> None:
         try:
             ev = CODEC.decode(payload, m.Event)
-        except MalformedPayload:
+        except MalformedPayloadError:
             self.malformed += 1
             return
         data = unwrap_event_data(ev.data)

@@ -923,12 +923,25 @@ class RecursiveEstimator:
             uf = a * self._uf.v[0] + b * u
         # sign of the velocity over [t_{k-1}, t_k]: s(k-1)
         sk = 0.0
+        gen = self._gen_on and not first
+        if gen:
+            fa1, fa2, fb1, fb2, fc = self._theta_fast.tolist()
+            if self._ref and r is not None:
+                fc = 0.0  # closed-loop copy: linear model, no Coulomb compensation either
+            # a-priori model output with the previous friction sign (exact when it persists)
+            xp = (
+                -fa1 * self._xr1
+                - fa2 * self._xr2
+                + fb1 * self._ur1
+                + fb2 * self._ur2
+                - fc * self._s1
+            )
         if self._need_sign and not first:
             db = self._db
             if r is not None and self._r1 is not None:
                 sk = _sgn((r - self._r1) * s, db)
-            elif self._gen_on:
-                sk = _sgn(self._xr1 - self._xr2, db)
+            elif gen and not getattr(self, "_dbg_ysign", False):
+                sk = _sgn(xp - self._xr1, db)
             else:
                 sk = _sgn(ys - self._y1, db)
         sf = sk if first else a * self._sf.v[0] + b * sk
@@ -940,16 +953,7 @@ class RecursiveEstimator:
                 self._ur1 = self._ur2 = u
                 xf, ufh = yf, uf
             else:
-                fa1, fa2, fb1, fb2, fc = self._theta_fast.tolist()
-                if self._ref and r is not None:
-                    fc = 0.0  # closed-loop copy: linear model, no Coulomb compensation either
-                xr = (
-                    -fa1 * self._xr1
-                    - fa2 * self._xr2
-                    + fb1 * self._ur1
-                    + fb2 * self._ur2
-                    - fc * 0.5 * (sk + self._s1)
-                )
+                xr = xp - fc * 0.5 * (sk - self._s1)
                 if self._ref and r is not None and self.controller is not None:
                     ur = self._pending
                     self._pending = self.controller.step(r, xr / s)

@@ -405,9 +405,6 @@ class ServoController:
             return self._traj.target
         return self._r_hold
 
-    def _busy(self) -> bool:
-        return bool(self._queue) or self._traj is not None or self._state != IDLE
-
     def _refuse(self, reason: str, move_id: str | None) -> MoveDecision:
         self._counters["moves_refused"] += 1
         return MoveDecision(False, reason, move_id, -1)
@@ -453,7 +450,8 @@ class ServoController:
             return self._refuse(
                 f"target {target:.6g} m below the lower soft limit {self._lo:.6g} m", mid
             )
-        if self._busy() and len(self._queue) >= self.cfg.max_queue:
+        ahead = len(self._queue) + (1 if self._traj is not None or self._state != IDLE else 0)
+        if ahead > self.cfg.max_queue:
             return self._refuse(f"queue full ({self.cfg.max_queue} moves waiting)", mid)
         start = self._tail_position()
         try:
@@ -477,51 +475,80 @@ class ServoController:
         p, v, a = prof.sample(t_pos)
         _, vff, aff = prof.sample(t_pos + self.cfg.ff_lead_samples * T)
         traj = _Trajectory(_rows(p, v, a, vff, aff), target)
-        pos = len(self._queue) + (1 if self._traj is not None or self._state != IDLE else 0)
         move = _Move(
             mid, req.kind, start, target, duration=prof.duration, traj=traj, k_requested=int(k)
         )
         self._queue.append(move)
         self._counters["moves_accepted"] += 1
-        return MoveDecision(True, "queued" if pos else "accepted", mid, pos)
+        return MoveDecision(True, "queued" if ahead else "accepted", mid, ahead)
 
-    def _stop_trajectory(self, p0: float, v0: float) -> _Trajectory:
-        """Constant-deceleration stop from (p0, v0), first sample one period after p0."""
+    def _stop_trajectory(self, traj: _Trajectory, i_last: int) -> _Trajectory:
+        r"""Stop ramp replacing ``traj`` after its row ``i_last`` (the last one used).
+
+        Commands already computed still follow the old profile up to frame time
+        :math:`t_m = mT`, :math:`m = \lceil L + 1/2 \rceil` (L = ``ff_lead_samples``; frame time 0 =
+        row ``i_last``): the reference keeps the old rows until then and decelerates at constant
+        deceleration :math:`\le` ``abort_decel`` from the old profile's state at :math:`t_m`, over a
+        whole number of samples (raised if needed to stop inside the soft limits; ``inf`` holds
+        at once). Row ``i`` of the result is at frame
+        time :math:`(i+1)T`, its feedforward inputs at :math:`(i+1+L)T`.
+        """
         T = self.T
-        dec = self.cfg.abort_decel
-        if v0 == 0.0 or math.isinf(dec):
-            return _Trajectory([], p0)
-        s = 1.0 if v0 > 0.0 else -1.0
-        dist = v0 * v0 / (2.0 * dec)
-        room = (self._hi - p0) if s > 0.0 else (p0 - self._lo)
-        if dist > room:
-            if room <= 0.0:
-                return _Trajectory([], p0)
-            dec = v0 * v0 / (2.0 * room)
-        t_stop = abs(v0) / dec
-        target = p0 + s * v0 * v0 / (2.0 * dec)
-        n = math.ceil(t_stop / T - 1e-9)
-        lead = self.cfg.ff_lead_samples * T
+        L = self.cfg.ff_lead_samples
+        m = max(1, math.ceil(L + 0.5 - 1e-9))
+        hold = (traj.target, 0.0, 0.0, 0.0, 0.0)
 
-        def ref(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            tc = np.minimum(t, t_stop)
-            pp = p0 + v0 * tc - 0.5 * s * dec * tc * tc
-            vv = np.where(t < t_stop, v0 - s * dec * tc, 0.0)
-            aa = np.where(t < t_stop, -s * dec, 0.0)
+        def old(j: int) -> tuple[float, float, float, float, float]:
+            return traj.rows[j] if 0 <= j < traj.n else hold
+
+        pm, vm, _, _, _ = old(i_last + m)
+        dec = self.cfg.abort_decel
+        s = 1.0 if vm > 0.0 else -1.0
+        t_stop = 0.0
+        if vm != 0.0 and not math.isinf(dec):
+            # Stop on the sample grid (a mid-interval acceleration step cannot be fed forward
+            # exactly): round the stop time up, or down when the soft limit is what limits it.
+            room = (self._hi - pm) if s > 0.0 else (pm - self._lo)
+            if vm * vm / (2.0 * dec) > room:
+                n_stop = math.floor(2.0 * max(room, 0.0) / abs(vm) / T + 1e-9)
+            else:
+                n_stop = math.ceil(abs(vm) / dec / T - 1e-9)
+            if n_stop > 0:
+                t_stop = n_stop * T
+                dec = abs(vm) / t_stop
+        target = pm + 0.5 * vm * t_stop
+        t_m = m * T
+
+        def decel(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            tc = np.clip(t - t_m, 0.0, t_stop)
+            moving = (t - t_m) < t_stop
+            pp = pm + vm * tc - 0.5 * s * dec * tc * tc if t_stop > 0.0 else np.full(t.shape, pm)
+            vv = np.where(moving, vm - s * dec * tc, 0.0) if t_stop > 0.0 else np.zeros(t.shape)
+            aa = np.where(moving, -s * dec, 0.0) if t_stop > 0.0 else np.zeros(t.shape)
             return pp, vv, aa
 
-        t = (np.arange(n, dtype=np.float64) + 1.0) * T
-        p, v, a = ref(t)
-        _, vff, aff = ref(t + lead)
-        return _Trajectory(_rows(p, v, a, vff, aff), target)
+        n = max(m, m + math.ceil(t_stop / T - 1e-9))
+        t_pos = (np.arange(n, dtype=np.float64) + 1.0) * T
+        p, v, a = decel(t_pos)
+        _, vff, aff = decel(t_pos + L * T)
+        rows = _rows(p, v, a, vff, aff)
+        for i in range(n):
+            po, vo, ao, vfo, afo = old(i_last + 1 + i)
+            if i + 1 <= m:  # committed: position reference continues the old profile
+                rows[i] = (po, vo, ao, rows[i][3], rows[i][4])
+            if (i + 1 + L) * T < t_m - 1e-12 * T:  # feedforward time still before t_m
+                rows[i] = (rows[i][0], rows[i][1], rows[i][2], vfo, afo)
+        return _Trajectory(rows, target)
 
     def abort(self, k: int | None = None) -> bool:
         """Stop the active move and clear the queue.
 
-        The reference decelerates from its current velocity to rest at ``cfg.abort_decel``
-        (constant deceleration, increased if needed to stop inside the soft limits) and then
-        holds; a move that is already settling just holds its target. Emits ``move_aborted``
-        (with the cleared queue ids) in the next :meth:`step` output.
+        The reference decelerates to rest at ``cfg.abort_decel`` (constant deceleration,
+        increased if needed to stop inside the soft limits, ``inf`` = hold) and then holds; the
+        deceleration starts after the samples whose commands are already on their way (two for
+        the default feedforward lead, see ``_stop_trajectory``), so the feedforward stays exact.
+        A move that is already settling just holds its target. Emits ``move_aborted`` (with the
+        cleared queue ids) in the next :meth:`step` output.
 
         Returns
         -------
@@ -537,13 +564,10 @@ class ServoController:
             return False
         if move is not None:
             self._counters["moves_aborted"] += 1
-            if self._state == MOVING:
-                self._traj = self._stop_trajectory(self._r, self._v_ref)
+            if self._state == MOVING and self._traj is not None:
+                i_last = self._last_k - self._k0
+                self._traj = self._stop_trajectory(self._traj, i_last)
                 self._k0 = self._last_k + 1
-                self._state = MOVING if self._traj.n else IDLE
-                if not self._traj.n:
-                    self._r_hold = self._traj.target
-                    self._traj = None
             else:
                 self._traj = None
                 self._r_hold = move.target

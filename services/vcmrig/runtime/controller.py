@@ -444,6 +444,7 @@ def main(
         node.install_signal_handlers()
         ctl = Controller(node, settings, planned)
         node.announce()
+        report.repin()
         log.info("controller %s: %s", keys.rig_id, plan.describe())
         log.info("timing: %s", report.describe())
         ready_line("controller", rig=keys.rig_id, pid=os.getpid())

@@ -270,6 +270,7 @@ def main(
         node.install_signal_handlers()
         proc = EstimatorProcess(node, settings)
         node.announce()
+        report.repin()
         names = ",".join(e.name for e in proc.ests)
         log.info(
             "estimator %s: %s; estimators %s every %d samples",

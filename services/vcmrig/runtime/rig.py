@@ -438,6 +438,7 @@ def main(
         opts = RigOptions(mode=mode, steps=steps, record=record, affinity=report.describe())
         rig = Rig(node, settings, plant, opts)
         node.announce()
+        report.repin()
         log.info("rig %s: %s, %g Hz, %s", keys.rig_id, mode, settings.rig.rate_hz, plan.describe())
         log.info("timing: %s", report.describe())
         ready_line("rig", rig=keys.rig_id, mode=mode, rate_hz=settings.rig.rate_hz, pid=os.getpid())

@@ -80,12 +80,35 @@ def plan_cpus(rt: RuntimeSettings, group: Group, cpus: Sequence[int] | None = No
     return loop if group == "loop" else [c for c in cpus if c not in loop]
 
 
+def pin_all_threads(cpus: Sequence[int]) -> int:
+    """Set the affinity of every thread of this process (threads inherit it from their creator,
+    and Zenoh starts some of its threads at import); return how many threads were pinned."""
+    n = 0
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+            n += 1
+        except OSError:
+            pass  # the thread ended meanwhile
+    return n
+
+
 @dataclass
 class TimingReport:
     """What was applied (printed at start-up and published in rig/status)."""
 
     applied: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    cpus: list[int] = field(default_factory=list)
+
+    def repin(self) -> None:
+        """Pin threads started since set-up (call once the Zenoh session is open)."""
+        if self.cpus:
+            pin_all_threads(self.cpus)
 
     def describe(self) -> str:
         text = "; ".join(self.applied) or "nothing"
@@ -102,6 +125,8 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
         cpus = plan_cpus(rt, group)
         try:
             os.sched_setaffinity(0, cpus)
+            pin_all_threads(cpus)
+            rep.cpus = cpus
             rep.applied.append(f"cpus={','.join(map(str, cpus))} ({group})")
         except (AttributeError, OSError) as exc:
             rep.skipped.append(f"affinity: {exc}")

@@ -170,7 +170,7 @@ export class StreamChart {
         legend: { live: true },
         cursor: {
           sync: opts.sync ? { key: opts.sync, setSeries: false } : undefined,
-          drag: { x: true, y: false, setScale: true },
+          drag: { x: true, y: false, setScale: false },
         },
         scales: { x: { time: false } },
         axes: [
@@ -192,6 +192,7 @@ export class StreamChart {
             width: s.width ?? 1.25,
             dash: s.dash,
             spanGaps: s.spanGaps ?? true,
+            show: s.show ?? true,
             points: { show: opts.points ?? false },
             value: (u, v) => fmt(v, self.digits),
           })),
@@ -199,7 +200,12 @@ export class StreamChart {
         hooks: {
           setSelect: [
             (u) => {
-              if (u.select.width > 2 && self.onZoom) self.onZoom();
+              if (u.select.width > 2 && self.onZoom) {
+                const x0 = u.posToVal(u.select.left, "x");
+                const x1 = u.posToVal(u.select.left + u.select.width, "x");
+                u.setSelect({ left: 0, top: 0, width: 0, height: 0 }, false);
+                self.onZoom(x0, x1);
+              }
             },
           ],
         },
@@ -221,33 +227,30 @@ export class StreamChart {
     }
   }
 
-  // Draw [tEnd - windowS, tEnd] (tEnd defaults to the newest sample).  Returns true if it drew.
-  render(windowS, tEnd) {
+  // Draw rows with x in [x0, x1].  Returns true if it drew.
+  render(x0, x1) {
     const buf = this.buf;
-    const end = tEnd ?? buf.lastX();
-    const key = `${windowS}|${tEnd ?? ""}|${this.plot.width}`;
+    const key = `${x0}|${x1}|${this.plot.width}`;
     if (buf.version === this._drawnVersion && key === this._drawnKey) return false;
     this._drawnVersion = buf.version;
     this._drawnKey = key;
-    if (!buf.len || Number.isNaN(end)) {
+    if (!buf.len || !Number.isFinite(x0) || !Number.isFinite(x1)) {
       this.plot.setData([[], ...this.series.map(() => [])]);
       return true;
     }
-    const i0 = buf.indexOf(end - windowS);
-    const i1 = Math.min(buf.len, buf.indexOf(end + 1e-9) + 1);
+    const i0 = Math.max(0, buf.indexOf(x0) - 1);
+    const i1 = Math.min(buf.len, buf.indexOf(x1 + 1e-9) + 1);
     const data = decimate(buf, i0, i1, Math.max(100, this.plot.width), this.scales);
-    this.plot.setData(data, false);
-    this.plot.setScale("x", { min: end - windowS, max: end });
+    this.plot.batch(() => {
+      this.plot.setData(data, false);
+      this.plot.setScale("x", { min: x0, max: x1 });
+    });
     return true;
   }
 
   // Static data (history / experiments): data = [xs, ys...] already scaled.
   setStatic(data) {
     this.plot.setData(data);
-  }
-
-  isZoomed() {
-    return false;
   }
 
   destroy() {

@@ -1,0 +1,323 @@
+"""Sub-commands of the distributed runtime, registered on the ``vcmrig`` parser.
+
+``rig``, ``controller``, ``estimator``: one process each; ``up``: the whole local stack; ``router``:
+a Zenoh router; ``tap``: the external logger; ``move``, ``abort``, ``estop``, ``reset``,
+``status``: operator requests over the queryables.
+
+Exit codes: 0 success, 1 runtime failure (no reply, refused request, process died), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from vcmrig.settings import ConfigError, Settings, load_settings
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+# ----------------------------------------------------------------------------- settings
+def _common(p: argparse.ArgumentParser, *, network: bool = True) -> None:
+    p.add_argument("--config", help="settings TOML layered over config/vcmrig.toml")
+    p.add_argument("--rig-id", help="rig id: keys live under vcmrig/<id>/ (default: rig.id)")
+    if network:
+        p.add_argument(
+            "--mode", choices=("peer", "client"), help="Zenoh mode (default: zenoh.mode)"
+        )
+        p.add_argument(
+            "--connect",
+            action="append",
+            default=[],
+            metavar="ENDPOINT",
+            help="extra endpoint to connect to (client mode: the router), e.g. tcp/10.0.0.5:7446",
+        )
+        p.add_argument("--port", type=int, help="peer-mode base port (default: zenoh.port)")
+
+
+def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """CLI flags as settings overrides (section -> key -> value)."""
+    over: dict[str, dict[str, Any]] = {}
+    if getattr(args, "rig_id", None):
+        over.setdefault("rig", {})["id"] = args.rig_id
+    if getattr(args, "mode", None):
+        over.setdefault("zenoh", {})["mode"] = args.mode
+    if getattr(args, "port", None):
+        over.setdefault("zenoh", {})["port"] = args.port
+    if getattr(args, "lockstep", None):
+        over.setdefault("rig", {})["mode"] = "lockstep"
+    if getattr(args, "realtime", None):
+        over.setdefault("rig", {})["mode"] = "realtime"
+    if getattr(args, "rate", None):
+        over.setdefault("rig", {})["rate_hz"] = args.rate
+    if getattr(args, "seed", None) is not None:
+        over.setdefault("rig", {})["seed"] = args.seed
+    return over
+
+
+def settings_of(args: argparse.Namespace) -> Settings:
+    return load_settings(args.config, **overrides(args))
+
+
+def _scenario(args: argparse.Namespace) -> Any:
+    if not getattr(args, "scenario", None):
+        return None
+    from vcmrig.scenario import load_scenario
+
+    return load_scenario(args.scenario)
+
+
+def _guard(fn: Handler) -> Handler:
+    """Turn connection problems into a one-line error and exit code 1."""
+
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return fn(args)
+        except ConnectionError as exc:
+            print(f"vcmrig {args.command}: {exc}", file=sys.stderr)
+            return 1
+        except FileNotFoundError as exc:
+            raise ConfigError(str(exc)) from exc
+
+    return run
+
+
+# ----------------------------------------------------------------------------- processes
+def _cmd_rig(args: argparse.Namespace) -> int:
+    from vcmrig.runtime import rig
+
+    return rig.main(
+        settings_of(args),
+        zenoh_mode=args.mode,
+        connect=args.connect,
+        scenario=_scenario(args),
+        steps=args.steps,
+        record=Path(args.record) if args.record else None,
+    )
+
+
+def _cmd_controller(args: argparse.Namespace) -> int:
+    from vcmrig.runtime import controller
+
+    return controller.main(
+        settings_of(args), zenoh_mode=args.mode, connect=args.connect, scenario=_scenario(args)
+    )
+
+
+def _cmd_estimator(args: argparse.Namespace) -> int:
+    from vcmrig.runtime import estimator
+
+    return estimator.main(settings_of(args), zenoh_mode=args.mode, connect=args.connect)
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    from vcmrig.runtime import router
+
+    return router.main(settings_of(args), listen=args.listen)
+
+
+def _cmd_tap(args: argparse.Namespace) -> int:
+    from vcmrig.runtime import tap
+
+    return tap.main(
+        settings_of(args),
+        keyexpr=args.keyexpr,
+        out=Path(args.out) if args.out else None,
+        count=args.count,
+        duration=args.duration,
+        quiet=args.quiet,
+        zenoh_mode=args.mode,
+        connect=tuple(args.connect),
+    )
+
+
+def _cmd_up(args: argparse.Namespace) -> int:
+    from vcmrig.runtime import supervisor
+
+    settings = settings_of(args)
+    env = {"VCMRIG_ZENOH__MODE": "peer"}
+    for section, values in overrides(args).items():
+        for key, value in values.items():
+            env[f"VCMRIG_{section.upper()}__{key.upper()}"] = str(value)
+    roles = ["rig", "controller"]
+    if not args.no_estimator:
+        roles.append("estimator")
+    if args.api or (args.api is None and supervisor.api_available()):
+        roles.append("api")
+    return supervisor.main(
+        settings.model_copy(update={"zenoh": settings.zenoh.model_copy(update={"mode": "peer"})}),
+        config=args.config,
+        env_overrides=env,
+        roles=roles,
+        restart=args.restart,
+    )
+
+
+# ----------------------------------------------------------------------------- operator
+def _client(args: argparse.Namespace) -> Any:
+    from vcmrig.runtime.ops import RigClient
+
+    return RigClient.connect(
+        settings_of(args), zenoh_mode=args.mode, connect=args.connect, timeout=args.timeout
+    )
+
+
+def _print_reply(reply: Any, as_json: bool) -> int:
+    if as_json:
+        print(
+            json.dumps({"ok": reply.ok, "op": reply.op, "reason": reply.reason, "data": reply.data})
+        )
+    elif reply.ok:
+        print(f"{reply.op}: ok ({reply.reason})" if reply.reason else f"{reply.op}: ok")
+    else:
+        print(f"{reply.op}: refused: {reply.reason}", file=sys.stderr)
+    return 0 if reply.ok else 1
+
+
+def _fmt_metrics(data: dict[str, Any]) -> str:
+    parts = []
+    for key, unit, scale in (
+        ("max_abs_error", "um", 1e6),
+        ("rms_error_moving", "um", 1e6),
+        ("settle_time", "ms", 1e3),
+        ("profile_duration", "ms", 1e3),
+        ("saturated_samples", "", 1),
+    ):
+        value = data.get(key)
+        if isinstance(value, int | float):
+            parts.append(f"{key}={value * scale:.3f}{unit}" if unit else f"{key}={value}")
+    return " ".join(parts)
+
+
+def _cmd_move(args: argparse.Namespace) -> int:
+    with _client(args) as client:
+        if not args.no_wait:
+            client.watch_events()
+        reply = client.move(
+            args.target,
+            profile=args.profile,
+            duration=args.duration,
+            vmax=args.vmax,
+            amax=args.amax,
+            jmax=args.jmax,
+        )
+        if not reply.ok or args.no_wait:
+            return _print_reply(reply, args.json)
+        move_id = reply.data.get("move_id")
+        if not args.json:
+            print(f"move {move_id} {reply.reason} (target {args.target * 1e3:.4g} mm)")
+        ev = client.wait_move(str(move_id), timeout=args.wait_timeout)
+    if ev is None:
+        print(f"move {move_id}: no end event within {args.wait_timeout:g} s", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps({"ok": ev.kind == "move_done", "event": ev.kind, "data": ev.data}))
+    elif ev.kind == "move_done":
+        print(f"move {move_id} done: {ev.message}; {_fmt_metrics(ev.data)}")
+    else:
+        print(f"move {move_id} ended by {ev.kind}: {ev.message}", file=sys.stderr)
+    return 0 if ev.kind == "move_done" and ev.data.get("settled", True) else 1
+
+
+def _simple(op: str) -> Handler:
+    def run(args: argparse.Namespace) -> int:
+        with _client(args) as client:
+            if op == "status":
+                reply = client.status(args.role)
+                if reply.ok and not args.json:
+                    print(json.dumps(reply.data, indent=2, default=str))
+                    return 0
+            else:
+                reply = getattr(client, op)()
+        return _print_reply(reply, args.json)
+
+    return run
+
+
+def _op_common(p: argparse.ArgumentParser) -> None:
+    _common(p)
+    p.add_argument("--timeout", type=float, default=None, help="reply timeout [s]")
+    p.add_argument("--json", action="store_true", help="print the reply as JSON")
+
+
+# ----------------------------------------------------------------------------- registration
+def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
+    """Register the runtime sub-commands on ``vcmrig``'s sub-parser action."""
+    p = sub.add_parser("rig", help="rig emulator process (owns the sample clock)")
+    _common(p)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--lockstep", action="store_true", help="advance only when each command arrives")
+    g.add_argument("--realtime", action="store_true", help="own the clock (default)")
+    p.add_argument("--rate", type=float, help="sample rate [Hz] (default: rig.rate_hz)")
+    p.add_argument("--seed", type=int, help="noise seed (default: rig.seed)")
+    p.add_argument("--scenario", help="scenario (name or path): overrides + plant schedule")
+    p.add_argument("--steps", type=int, help="stop after this many samples")
+    p.add_argument("--record", help="write every published sample (k,t,y,u,flags) to this CSV")
+    p.set_defaults(func=_guard(_cmd_rig))
+
+    p = sub.add_parser("controller", help="real-time controller process")
+    _common(p)
+    p.add_argument("--rate", type=float, help="sample rate [Hz] (must match the rig)")
+    p.add_argument("--scenario", help="scenario: issue its moves at the planned samples")
+    p.set_defaults(func=_guard(_cmd_controller))
+
+    p = sub.add_parser("estimator", help="on-line estimator process")
+    _common(p)
+    p.add_argument("--rate", type=float, help="sample rate [Hz] (must match the rig)")
+    p.set_defaults(func=_guard(_cmd_estimator))
+
+    p = sub.add_parser("up", help="start and supervise rig, controller, estimator on loopback")
+    _common(p, network=False)
+    p.add_argument("--port", type=int, help="peer-mode base port (default: zenoh.port)")
+    p.add_argument("--lockstep", action="store_true", help="run the rig in lock-step mode")
+    p.add_argument("--rate", type=float, help="sample rate [Hz]")
+    p.add_argument("--no-estimator", action="store_true", help="do not start the estimator")
+    p.add_argument("--api", action=argparse.BooleanOptionalAction, default=None,
+                   help="start the API too (default: when installed)")  # fmt: skip
+    p.add_argument("--restart", action="store_true", help="restart children that die")
+    p.set_defaults(func=_guard(_cmd_up))
+
+    p = sub.add_parser("router", help="Zenoh router (zenoh-python, router mode)")
+    _common(p, network=False)
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="listen endpoint (default: zenoh.router)")  # fmt: skip
+    p.set_defaults(func=_guard(_cmd_router))
+
+    p = sub.add_parser("tap", help="external logger: print or record decoded samples")
+    _common(p)
+    p.add_argument("keyexpr", nargs="?", help="key expression (default: vcmrig/<rig>/**)")
+    p.add_argument("--out", help="write JSON Lines to this file instead of stdout")
+    p.add_argument("--count", type=int, help="stop after this many samples")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--quiet", action="store_true", help="count only (summary at exit)")
+    p.set_defaults(func=_guard(_cmd_tap))
+
+    p = sub.add_parser("move", help="start a point-to-point move and report its metrics")
+    _op_common(p)
+    p.add_argument("--target", type=float, required=True, help="target position [m]")
+    p.add_argument("--profile", choices=("cubic", "quintic", "trapezoid", "scurve"))
+    p.add_argument("--duration", type=float, help="move time [s]")
+    p.add_argument("--vmax", type=float, help="velocity limit [m/s] (instead of --duration)")
+    p.add_argument("--amax", type=float, help="acceleration limit [m/s^2]")
+    p.add_argument("--jmax", type=float, help="jerk limit [m/s^3] (scurve)")
+    p.add_argument("--no-wait", action="store_true", help="return once the move is accepted")
+    p.add_argument("--wait-timeout", type=float, default=30.0, help="wait for the end [s]")
+    p.set_defaults(func=_guard(_cmd_move))
+
+    for op, text in (
+        ("abort", "stop the active move (decelerate) and clear the queue"),
+        ("estop", "e-stop: rig output forced to zero and controller stopped, latched"),
+        ("reset", "clear latched faults (rig watchdog/e-stop, controller faults)"),
+    ):
+        p = sub.add_parser(op, help=text)
+        _op_common(p)
+        p.set_defaults(func=_guard(_simple(op)))
+
+    p = sub.add_parser("status", help="status of a runtime process (JSON)")
+    _op_common(p)
+    p.add_argument("--role", default="controller", choices=("controller", "rig", "estimator"))
+    p.set_defaults(func=_guard(_simple("status")))

@@ -1,0 +1,206 @@
+"""``vcmrig up``: start and supervise the local stack (rig, controller, estimator[, API]).
+
+Peer mode on loopback, multicast scouting off, explicit endpoints (``zenoh.port`` + offset per
+role). Children are ``python -m vcmrig <role>`` with the same ``--config`` and the overrides passed
+as ``VCMRIG_<SECTION>__<KEY>`` environment variables; each must print ``READY <role>`` on stdout.
+
+- A child that dies is reported (the rig's watchdog puts the axis in its safe state); with
+  ``--restart`` it is started again (it rejoins; faults stay latched until ``vcmrig reset``).
+- SIGINT/SIGTERM stop every child (SIGTERM, then SIGKILL after a grace period); children also get
+  SIGTERM from the kernel if the supervisor itself dies (PR_SET_PDEATHSIG), so nothing is orphaned.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from types import FrameType
+
+from vcmrig.runtime.session import role_endpoint
+from vcmrig.runtime.timing import set_parent_death_signal, setup_process
+from vcmrig.settings import Settings
+
+GRACE_S = 5.0
+
+
+def _child_init() -> None:
+    set_parent_death_signal(signal.SIGTERM)
+
+
+@dataclass
+class Child:
+    role: str
+    argv: list[str]
+    env: dict[str, str]
+    proc: subprocess.Popen[str] | None = None
+    ready: threading.Event = field(default_factory=threading.Event)
+    tail: deque[str] = field(default_factory=lambda: deque(maxlen=200))
+    restarts: int = 0
+    next_start: float = 0.0
+    reported: bool = False
+
+    def start(self) -> None:
+        self.ready.clear()
+        self.reported = False
+        self.proc = subprocess.Popen(
+            self.argv,
+            env=self.env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            preexec_fn=_child_init,  # noqa: PLW1509 (spawned from the main thread only)
+        )
+        threading.Thread(target=self._relay, args=(self.proc,), daemon=True).start()
+
+    def _relay(self, proc: subprocess.Popen[str]) -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            self.tail.append(line)
+            if line.startswith(f"READY {self.role}"):
+                self.ready.set()
+            sys.stdout.write(f"[{self.role:<10}] {line}")
+            sys.stdout.flush()
+
+    @property
+    def pid(self) -> int:
+        return -1 if self.proc is None else self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+
+def api_available() -> bool:
+    try:
+        return importlib.util.find_spec("vcmrig.api.cli") is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def child_env(env_overrides: dict[str, str]) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(env_overrides)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _cpus(pid: int) -> str:
+    try:
+        return ",".join(map(str, sorted(os.sched_getaffinity(pid))))
+    except (AttributeError, OSError):
+        return "?"
+
+
+def describe(settings: Settings, children: Sequence[Child]) -> str:
+    z = settings.zenoh
+    head = (
+        f"vcmrig up: rig {settings.rig.id!r}, {settings.rig.mode} at {settings.rig.rate_hz:g} Hz, "
+        f"zenoh {z.mode} on {z.host} (multicast scouting off)"
+    )
+    rows = [head, f"  {'role':<11}{'pid':>8}  {'listen':<24}{'cpus':<8}"]
+    for ch in children:
+        listen = role_endpoint(settings, ch.role) if z.mode == "peer" else f"-> {z.router}"
+        rows.append(f"  {ch.role:<11}{ch.pid:>8}  {listen:<24}{_cpus(ch.pid):<8}")
+    rows.append("  stop with Ctrl-C; `vcmrig move --target 0.005` starts a move")
+    return "\n".join(rows)
+
+
+def main(
+    settings: Settings,
+    *,
+    config: str | None,
+    env_overrides: dict[str, str],
+    roles: Sequence[str] = ("rig", "controller", "estimator"),
+    restart: bool = False,
+    ready_timeout: float = 30.0,
+) -> int:
+    """Start ``roles`` in order, wait for each to be ready, supervise until stopped."""
+    setup_process("supervisor", settings.runtime, realtime=False)
+    stop = threading.Event()
+
+    def _stop(signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    env = child_env(env_overrides)
+    base = [sys.executable, "-m", "vcmrig"]
+    children = []
+    for role in roles:
+        argv = [*base, role] + (["--config", config] if config else [])
+        children.append(Child(role, argv, env))
+    code = 0
+    try:
+        for ch in children:  # the rig first: it owns the clock
+            ch.start()
+            if not _wait_ready(ch, stop, ready_timeout):
+                if stop.is_set():
+                    return 130
+                print(f"[up] {ch.role} did not become ready within {ready_timeout:g} s", flush=True)
+                return 1
+        print(describe(settings, children), flush=True)
+        code = _supervise(children, stop, restart)
+    finally:
+        _shutdown(children)
+    return code
+
+
+def _wait_ready(ch: Child, stop: threading.Event, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not stop.is_set():
+        if ch.ready.wait(0.05):
+            return True
+        if not ch.alive():
+            print(f"[up] {ch.role} exited during start-up (code {ch.proc and ch.proc.poll()})")
+            return False
+    return False
+
+
+def _supervise(children: list[Child], stop: threading.Event, restart: bool) -> int:
+    while not stop.wait(0.2):
+        for ch in children:
+            if ch.alive() or ch.proc is None:
+                continue
+            if not ch.reported:
+                rc = ch.proc.poll()
+                note = {
+                    "controller": "the rig's watchdog has put the axis in its safe state",
+                    "rig": "nothing drives the axis; the controller idles",
+                    "estimator": "the controller continues on the last valid parameters (degraded)",
+                }.get(ch.role, "")
+                print(f"[up] {ch.role} (pid {ch.pid}) exited with code {rc}; {note}", flush=True)
+                ch.reported = True
+                ch.next_start = time.monotonic() + min(10.0, 1.0 + ch.restarts)
+            if restart and time.monotonic() >= ch.next_start:
+                ch.restarts += 1
+                print(f"[up] restarting {ch.role} (restart {ch.restarts})", flush=True)
+                ch.start()
+        if not restart and all(not ch.alive() for ch in children):
+            print("[up] every process has exited", flush=True)
+            return 1
+    return 0
+
+
+def _shutdown(children: list[Child]) -> None:
+    for ch in reversed(children):
+        if ch.alive() and ch.proc is not None:
+            ch.proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + GRACE_S
+    for ch in children:
+        if ch.proc is None:
+            continue
+        try:
+            ch.proc.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            print(f"[up] {ch.role} did not stop in {GRACE_S:g} s: killing it", flush=True)
+            ch.proc.kill()
+            ch.proc.wait()
+    print("[up] stopped", flush=True)

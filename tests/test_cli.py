@@ -1,0 +1,142 @@
+"""The offline command line: simulate, identify, paper — run as real subprocesses."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vcmrig.csvio import write_columns
+from vcmrig.scenario import load_scenario
+from vcmrig.settings import load_settings
+from vcmrig.simulate import run_scenario
+
+
+def _vcmrig(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "vcmrig", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=cwd,
+        check=False,
+    )
+
+
+def test_simulate_json_csv_png(tmp_path: Path) -> None:
+    out = tmp_path / "sim"
+    p = _vcmrig("simulate", "--out", str(out), "--json")
+    assert p.returncode == 0, p.stderr
+    summary = json.loads(p.stdout)
+    assert summary["samples"] == 1200
+    assert len(summary["moves"]) >= 7
+    for m in summary["moves"]:
+        assert {"rms_error", "max_error", "settling_time", "overshoot", "final_error"} <= set(m)
+    assert summary["estimates"]["default"]["valid"]
+    header = (out / "samples.csv").read_text().splitlines()[0].split(",")
+    assert header[:5] == ["k", "t", "y", "u", "r"]
+    assert len((out / "samples.csv").read_text().splitlines()) == 1201
+    for png in ("tracking.png", "parameters.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_simulate_bad_scenario_and_config(tmp_path: Path) -> None:
+    p = _vcmrig("simulate", "--scenario", "no_such_scenario", "--out", str(tmp_path))
+    assert p.returncode == 2 and "unknown scenario" in p.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[plant]\nm = -3\n")
+    p = _vcmrig("simulate", "--config", str(bad), "--out", str(tmp_path / "x"))
+    assert p.returncode == 2 and "plant.m" in p.stderr
+    assert not (tmp_path / "x").exists()
+    sc = tmp_path / "sc.toml"
+    sc.write_text('[[moves]]\ntarget = 0.01\nprofile = "zigzag"\n')
+    p = _vcmrig("simulate", "--scenario", str(sc), "--out", str(tmp_path / "y"))
+    assert p.returncode == 2 and "moves.0.profile" in p.stderr
+
+
+@pytest.fixture(scope="module")
+def recorded_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    run = run_scenario(load_settings(environ={}), load_scenario("default"))
+    res = run.result
+    path = tmp_path_factory.mktemp("rec") / "rec.csv"
+    write_columns(path, {"t": res.t, "u": res.u, "y": res.y, "r": res.r})
+    return path
+
+
+def test_identify_json_recovers_mass(recorded_csv: Path) -> None:
+    p = _vcmrig("identify", str(recorded_csv), "--json")
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    for key in ("a1", "a2", "b1", "b2", "K", "Tm", "m", "b"):
+        assert isinstance(res[key], float), key
+    assert res["m"] == pytest.approx(0.5, rel=0.02)
+    assert res["b"] == pytest.approx(5.0, rel=0.10)
+    assert res["T"] == pytest.approx(1e-3)
+    rls = json.loads(_vcmrig("identify", str(recorded_csv), "--json", "--method", "rls").stdout)
+    assert rls["method"] == "rls"
+    assert abs(rls["b"] - 5.0) > abs(res["b"] - 5.0)
+
+
+def test_identify_without_reference_column(tmp_path: Path, recorded_csv: Path) -> None:
+    lines = recorded_csv.read_text().splitlines()
+    path = tmp_path / "noref.csv"
+    path.write_text("\n".join(",".join(line.split(",")[:3]) for line in lines) + "\n")
+    p = _vcmrig("identify", str(path), "--json")
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    assert res["notes"] and "reference" in res["notes"][0]
+    assert res["m"] == pytest.approx(0.5, rel=0.1)
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("t,u\n0,1\n", "missing column"),
+        ("t,u,y\n" + "".join(f"{k * 1e-3},0,0\n" for k in range(5)), "data rows"),
+        (
+            "t,u,y\n" + "".join(f"{k * 1e-3},0,{'nan' if k == 30 else 0}\n" for k in range(50)),
+            "non-finite",
+        ),
+        (
+            "t,u,y\n" + "".join(f"{k * 1e-3},0,{'x' if k == 30 else 0}\n" for k in range(50)),
+            "not a number",
+        ),
+        ("t,u,y\n" + "".join(f"{(k + (k > 25)) * 1e-3},0,0\n" for k in range(50)), "non-uniform"),
+        ("", "empty file"),
+    ],
+)
+def test_identify_bad_files_exit_2(tmp_path: Path, content: str, message: str) -> None:
+    path = tmp_path / "bad.csv"
+    path.write_text(content)
+    p = _vcmrig("identify", str(path), "--json")
+    assert p.returncode == 2
+    assert message in p.stderr
+    assert p.stdout == ""
+
+
+def test_identify_bad_arguments(recorded_csv: Path, tmp_path: Path) -> None:
+    assert _vcmrig("identify", str(tmp_path / "missing.csv")).returncode == 2
+    p = _vcmrig("identify", str(recorded_csv), "--method", "magic")
+    assert p.returncode == 2 and "unknown method" in p.stderr
+    p = _vcmrig("identify", str(recorded_csv), "--lambda", "1.5")
+    assert p.returncode == 2 and "lam" in p.stderr
+    p = _vcmrig("identify", str(recorded_csv), "--ka", "-1")
+    assert p.returncode == 2 and "--ka" in p.stderr
+
+
+@pytest.mark.slow
+def test_paper_regenerates_figures_and_table(tmp_path: Path) -> None:
+    p = _vcmrig("paper", "--out", str(tmp_path), "--quick")
+    assert p.returncode == 0, p.stderr
+    for name in ("fig5_convergence.png", "fig6_tracking.png", "payload_step.png", "paper.md"):
+        assert (tmp_path / name).exists(), name
+    data = json.loads((tmp_path / "paper.json").read_text())
+    comp = data["compensation_rms_error_m"]
+    assert comp["true-parameter feedforward"] < comp["PID only"] / 20
+    white = data["estimators"]["white 1 um"]
+    assert abs(white["default"]["b_err_pct_mean"]) < abs(white["rls"]["b_err_pct_mean"])
+    assert np.isfinite(white["default"]["m_err_pct_maxabs"])

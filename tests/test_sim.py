@@ -1,0 +1,106 @@
+"""The in-process closed loop: timing convention, determinism, adaptation through the guard."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vcmrig import build
+from vcmrig.core.model import zoh_theta
+from vcmrig.core.sim import PlannedMove, run_closed_loop
+from vcmrig.scenario import load_scenario
+from vcmrig.settings import load_settings
+from vcmrig.simulate import plan_moves, run_scenario
+
+
+def _linear_settings():  # no friction, no noise, no quantisation: the plant is exactly G(z)
+    return load_settings(
+        environ={},
+        plant={"coulomb_pos": 0.0, "coulomb_neg": 0.0, "breakaway": 0.0, "encoder_resolution": 0.0},
+        noise={"kind": "none", "sigma": 0.0},
+        estimators=[{"name": "default", "preset": "default"}],
+    )
+
+
+def test_timing_convention_one_sample_delay_and_zoh() -> None:
+    """y(k) depends on u(k-1), u(k-2) through the ZOH model; u(k) is the command computed at k-1."""
+    s = _linear_settings()
+    plant = build.build_plant(s)
+    servo = build.build_servo(s)
+    res = run_closed_loop(
+        plant,
+        servo,
+        [],
+        [PlannedMove(5, build.move_request(0.005, "cubic", 0.05))],
+        200,
+        Ka=1.0,
+        Kf=10.0,
+        Kbemf=10.0,
+    )
+    # one-sample computational delay: the applied command is the previous sample's output
+    assert res.u[0] == 0.0
+    np.testing.assert_allclose(res.u[1:], np.clip(res.u_cmd[:-1], -10, 10))
+    a1, a2, b1, b2 = zoh_theta(s.plant.kf / (s.plant.b + 100.0), s.plant.m / 105.0, 1e-3)
+    pred = -a1 * res.y[1:-1] - a2 * res.y[:-2] + b1 * res.u[1:-1] + b2 * res.u[:-2]
+    np.testing.assert_allclose(res.y[2:], pred, atol=1e-12)
+    assert np.max(np.abs(res.y)) > 0.004  # it really moved
+
+
+def test_same_seed_same_samples_different_seed_differs() -> None:
+    s = load_settings(environ={})
+    sc = load_scenario("default")
+    a = run_scenario(s, sc).result
+    b = run_scenario(s, sc).result
+    for key, col in a.columns().items():
+        np.testing.assert_array_equal(col, b.columns()[key], err_msg=key)
+    c = run_scenario(load_settings(environ={}, rig={"seed": 2}), sc).result
+    assert not np.array_equal(a.y, c.y)
+
+
+def test_moves_complete_and_track() -> None:
+    s = load_settings(environ={})
+    run = run_scenario(s, load_scenario("default"))
+    n = run.result.n
+    issued = [e for e in plan_moves(s, load_scenario("default")) if e.k_request < n]
+    finished = [e for e in issued if e.k_end + 30 < n]
+    done = [e for e in run.result.events if e["type"] == "move_done"]
+    started = [e for e in run.result.events if e["type"] == "move_started"]
+    assert len(started) == len(issued)
+    assert len(done) >= len(finished) >= 7
+    late = run.metrics[-4:]
+    assert all(m["rms_error"] < 20e-6 for m in late), [m["rms_error"] for m in late]
+
+
+def test_adaptation_only_through_guard_and_after_warmup() -> None:
+    """A wrong nominal model gives large errors without adaptation and much smaller ones with it."""
+    wrong = {"m": 0.3, "b": 3.0, "coulomb": 0.0}
+    sc = load_scenario("default")
+    fixed = run_scenario(
+        load_settings(environ={}, model=wrong, compensation={"adaptive": False}), sc
+    )
+    adapt = run_scenario(
+        load_settings(environ={}, model=wrong, compensation={"adaptive": True}), sc
+    )
+    e_fixed = np.mean([m["rms_error"] for m in fixed.metrics[-3:]])
+    e_adapt = np.mean([m["rms_error"] for m in adapt.metrics[-3:]])
+    assert e_adapt < 0.5 * e_fixed, (e_adapt, e_fixed)
+
+
+def test_unknown_compensation_source_and_bad_counts() -> None:
+    s = _linear_settings()
+    with pytest.raises(ValueError, match="compensation_source"):
+        run_closed_loop(
+            build.build_plant(s),
+            build.build_servo(s),
+            [],
+            [],
+            10,
+            Ka=1,
+            Kf=10,
+            Kbemf=10,
+            compensation_source="nope",
+        )
+    with pytest.raises(ValueError, match="n_samples"):
+        run_closed_loop(
+            build.build_plant(s), build.build_servo(s), [], [], -1, Ka=1, Kf=10, Kbemf=10
+        )

@@ -1,0 +1,200 @@
+// Live charts: reference vs measured position, tracking error, control effort (PID and
+// feedforward parts) and parameter convergence (m, b, K, Tm per estimator, truth overlaid).
+import { Buffer, COLORS, StreamChart, SYNC_KEY, TRUTH_COLOR } from "./charts.js";
+
+const PARAMS = [
+  { key: "m", el: "ch-m", label: "m [kg]", scale: 1, digits: 4 },
+  { key: "b", el: "ch-b", label: "b [N s/m]", scale: 1, digits: 3 },
+  { key: "K", el: "ch-K", label: "K [m/(V s)]", scale: 1, digits: 5 },
+  { key: "Tm", el: "ch-Tm", label: "Tm [ms]", scale: 1e3, digits: 3 },
+];
+
+export class LiveCharts {
+  constructor() {
+    this.windowS = 5;
+    this.paused = false;
+    this.view = null; // null: follow the newest sample; {x0, x1}: frozen (paused or zoomed)
+    this.estimators = [];
+    this.lastParams = {}; // name -> {m, b, K, Tm}
+    this.lastTruth = null;
+    this.samples = 0;
+    this.frames = 0;
+    this.lastT = NaN;
+    this.renders = 0;
+    this._dirty = true;
+    const onZoom = (x0, x1) => this.zoom(x0, x1);
+    this.position = new StreamChart({
+      el: document.getElementById("ch-position"),
+      yLabel: "mm",
+      ariaLabel: "Reference and measured position",
+      sync: SYNC_KEY,
+      onZoom,
+      digits: 4,
+      series: [
+        { label: "reference r", stroke: "#d84315", dash: [6, 3], width: 1.5, scale: 1e3 },
+        { label: "measured y", stroke: "#1f5fbf", width: 1.25, scale: 1e3 },
+      ],
+    });
+    this.error = new StreamChart({
+      el: document.getElementById("ch-error"),
+      yLabel: "µm",
+      ariaLabel: "Tracking error",
+      sync: SYNC_KEY,
+      onZoom,
+      digits: 2,
+      series: [{ label: "r − y", stroke: "#6a1b9a", scale: 1e6 }],
+    });
+    this.effort = new StreamChart({
+      el: document.getElementById("ch-effort"),
+      yLabel: "V",
+      ariaLabel: "Control effort split into PID and feedforward",
+      sync: SYNC_KEY,
+      onZoom,
+      series: [
+        { label: "u total", stroke: "#111111", width: 1.5 },
+        { label: "PID", stroke: "#1f5fbf" },
+        { label: "feedforward", stroke: "#2e7d32" },
+        { label: "ff inertia", stroke: "#00838f", dash: [4, 3], show: false },
+        { label: "ff viscous", stroke: "#ef6c00", dash: [4, 3], show: false },
+        { label: "ff Coulomb", stroke: "#5d4037", dash: [4, 3], show: false },
+      ],
+    });
+    this.streams = [this.position, this.error, this.effort];
+    this.paramCharts = {};
+    this._onZoom = onZoom;
+    this.setEstimators([]);
+    this._raf = this._raf.bind(this);
+    requestAnimationFrame(this._raf);
+  }
+
+  setEstimators(names) {
+    const list = [...names];
+    if (list.length === this.estimators.length && list.every((n, i) => n === this.estimators[i]) && Object.keys(this.paramCharts).length) return;
+    this.estimators = list;
+    for (const p of PARAMS) {
+      const old = this.paramCharts[p.key];
+      if (old) old.destroy();
+      const el = document.getElementById(p.el);
+      el.replaceChildren();
+      this.paramCharts[p.key] = new StreamChart({
+        el,
+        yLabel: p.label,
+        ariaLabel: `Estimated ${p.key} per estimator with the emulator's truth`,
+        sync: SYNC_KEY,
+        onZoom: this._onZoom,
+        height: p.key === "m" ? 170 : 150,
+        digits: p.digits,
+        points: false,
+        series: [
+          ...list.map((n, i) => ({ label: n, stroke: COLORS[i % COLORS.length], width: 1.5, scale: p.scale })),
+          { label: "truth", stroke: TRUTH_COLOR, dash: [5, 4], width: 1.5, scale: p.scale },
+        ],
+      });
+    }
+    this._dirty = true;
+  }
+
+  allCharts() {
+    return [...this.streams, ...Object.values(this.paramCharts)];
+  }
+
+  clear() {
+    for (const c of this.allCharts()) c.buf.clear();
+    this._dirty = true;
+  }
+
+  setWindow(s) {
+    this.windowS = s;
+    if (this.view) this.view = { x0: this.view.x1 - s, x1: this.view.x1 };
+    this._dirty = true;
+  }
+
+  _setPausedUi(on) {
+    const btn = document.getElementById("btn-pause");
+    btn.setAttribute("aria-pressed", String(on));
+    btn.textContent = on ? "Resume" : "Pause";
+    document.getElementById("charts-panel").dataset.paused = String(on);
+  }
+
+  pause(on) {
+    this.paused = on;
+    this.view = on ? { x0: this.lastT - this.windowS, x1: this.lastT } : null;
+    this._setPausedUi(on);
+    this._dirty = true;
+  }
+
+  zoom(x0, x1) {
+    if (!(x1 > x0)) return;
+    this.paused = true;
+    this.view = { x0, x1 };
+    this._setPausedUi(true);
+    this._dirty = true;
+  }
+
+  live() {
+    this.pause(false);
+  }
+
+  // One telemetry frame (see api/hub.py for the format).
+  ingest(frame) {
+    this.frames++;
+    const t = frame.t || [];
+    const n = t.length;
+    if (n) {
+      this.samples += n;
+      this.lastT = t[n - 1];
+      const pos = frame.position || {};
+      const ref = frame.reference || {};
+      const err = frame.error || {};
+      const cmd = frame.command || {};
+      const pid = frame.pid || {};
+      const ff = frame.feedforward || {};
+      this.position.buf.pushColumns(t, [ref.r, pos.y]);
+      this.error.buf.pushColumns(t, [err.error]);
+      this.effort.buf.pushColumns(t, [cmd.u, pid.u_pid, ff.u_ff, ff.u_ff_inertia, ff.u_ff_viscous, ff.u_ff_coulomb]);
+    }
+    // parameters: sample-and-hold of each estimator's newest value on the frame's clock
+    const params = frame.params || {};
+    let newNames = false;
+    for (const [name, cols] of Object.entries(params)) {
+      if (!this.estimators.includes(name)) newNames = true;
+      const len = (cols.t || cols.k || []).length;
+      if (!len) continue;
+      const last = {};
+      for (const p of PARAMS) last[p.key] = (cols[p.key] || [])[len - 1];
+      this.lastParams[name] = last;
+      if (Number.isNaN(this.lastT) && cols.t) this.lastT = cols.t[len - 1];
+    }
+    if (newNames) this.setEstimators([...this.estimators, ...Object.keys(params).filter((nm) => !this.estimators.includes(nm))]);
+    const truth = frame.truth;
+    if (truth && (truth.t || []).length) {
+      const i = truth.t.length - 1;
+      this.lastTruth = { m: truth.m[i], b: truth.b[i], K: truth.K[i], Tm: truth.Tm[i] };
+      if (Number.isNaN(this.lastT)) this.lastT = truth.t[i];
+    }
+    const tp = n ? t[n - 1] : this.lastT;
+    if (!Number.isNaN(tp) && (Object.keys(params).length || truth)) {
+      for (const p of PARAMS) {
+        const row = this.estimators.map((nm) => {
+          const v = this.lastParams[nm] ? this.lastParams[nm][p.key] : null;
+          return v ?? null;
+        });
+        row.push(this.lastTruth ? this.lastTruth[p.key] ?? null : null);
+        const buf = this.paramCharts[p.key].buf;
+        if (!buf.len || tp > buf.lastX()) buf.pushRow(tp, row);
+      }
+    }
+  }
+
+  _raf() {
+    requestAnimationFrame(this._raf);
+    if (document.hidden) return;
+    if (this.paused && !this._dirty) return;
+    const x1 = this.view ? this.view.x1 : this.lastT;
+    const x0 = this.view ? this.view.x0 : this.lastT - this.windowS;
+    let drew = false;
+    for (const c of this.allCharts()) drew = c.render(x0, x1) || drew;
+    this._dirty = false;
+    if (drew) this.renders++;
+  }
+}
