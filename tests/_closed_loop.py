@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-
 from vcmrig.core.control import PID, Feedforward, FeedforwardParams, PIDGains
 from vcmrig.core.plant import MassStep, PlantParams, VoiceCoilPlant
 from vcmrig.core.profiles import make_profile
@@ -98,7 +97,7 @@ def closed_loop(
     schedule: Sequence[MassStep] = (),
     gains: PIDGains = GAINS,
 ) -> LoopData:
-    """Closed loop: PID (D on error) + nominal feedforward (inertia, viscous, Coulomb), cubic moves."""
+    """Closed loop: the servo's PID (D on error) + nominal feedforward, cubic moves."""
     plant = VoiceCoilPlant(params, np.random.default_rng(seed), schedule)
     pid = PID(gains, T, -params.u_max, params.u_max)
     ff = Feedforward(
@@ -126,7 +125,7 @@ def closed_loop(
 
 
 def open_loop_prbs(
-    n: int, seed: int, params: PlantParams, amp: float = 0.5, carrier: float = 1.5
+    n: int, seed: int, params: PlantParams, amp: float = 1.0, carrier: float = 0.0
 ) -> LoopData:
     """Open loop: PRBS +-amp [V] (hold 5..20 samples) on a +-carrier [V] square wave at 5 Hz.
 

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
-
 from vcmrig.core.control import (
     PID,
     Feedforward,
@@ -220,8 +219,7 @@ def test_antiwindup_reduces_recovery_overshoot(step: float, u_max: float) -> Non
 # ------------------------------------------------------------------------------------------
 def test_feedforward_params_from_physical() -> None:
     p = FeedforwardParams.from_physical(0.5, 5.0, 1.0, 10.0, 10.0, Fc=0.3)
-    assert p.K == pytest.approx(K0)
-    assert p.Tm == pytest.approx(TM0)
+    assert (p.K, p.Tm) == pytest.approx((K0, TM0))
     assert p.coulomb_volts == pytest.approx(0.03)
     for bad in ({"K": 0.0, "Tm": 1e-3}, {"K": 1.0, "Tm": -1.0}, {"K": math.inf, "Tm": 1e-3}):
         with pytest.raises(ValueError):
@@ -311,7 +309,7 @@ def test_guard_follows_a_persistent_jump() -> None:
         assert not g.offer(K0 * 2.0, TM0).accepted
     d = g.offer(K0 * 2.0 * 1.01, TM0)
     assert d.accepted and "consistent" in d.reason
-    assert g.current.K == pytest.approx(K0 * 2.02)
+    assert (g.current.K, g.current.Tm) == pytest.approx((K0 * 2.02, TM0))
     # an inconsistent run restarts the count
     g2 = _guard(persist=3)
     g2.offer(K0 * 2.0, TM0)

@@ -21,7 +21,7 @@ from vcmrig.settings import Settings
 log = logging.getLogger("vcmrig.api")
 
 
-class RigUnavailable(ApiError):
+class RigUnavailableError(ApiError):
     """The process answering a request is not reachable (503)."""
 
     def __init__(self, detail: str) -> None:
@@ -58,7 +58,7 @@ class ApiContext:
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
-        session = self._session
+        session: Any = self._session
         if session is None:
             from vcmrig.runtime.session import open_session, plan_session
 
@@ -88,7 +88,7 @@ class ApiContext:
     @property
     def session(self) -> Any:
         if self._session is None:
-            raise RigUnavailable("the API has no Zenoh session")
+            raise RigUnavailableError("the API has no Zenoh session")
         return self._session
 
     # ------------------------------------------------------------------ storage
@@ -110,8 +110,7 @@ class ApiContext:
         return (
             reason.startswith("no reply from")
             or (reason.startswith("no ") and "is running" in reason)
-            or " error: " in reason
-            and not self.live.alive.get(role, False)
+            or (" error: " in reason and not self.live.alive.get(role, False))
         )
 
     async def call(
@@ -122,10 +121,10 @@ class ApiContext:
         status: int = 409,
         what: str = "",
     ) -> m.Reply:
-        """Run a :class:`RigClient` call in a thread; map refusals to ``status``, no answer to 503."""
+        """Run a :class:`RigClient` call in a thread: refusal -> ``status``, no answer -> 503."""
         reply = await asyncio.to_thread(fn, self.client)
         if reply.ok:
             return reply
         if self._unavailable(role, reply):
-            raise RigUnavailable(f"{reply.reason} (start the stack with `vcmrig up`)")
+            raise RigUnavailableError(f"{reply.reason} (start the stack with `vcmrig up`)")
         raise ApiError(status, f"{what or reply.op or role} refused: {reply.reason}")

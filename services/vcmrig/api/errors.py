@@ -104,12 +104,12 @@ class BodySizeLimit:
                 received += len(message.get("body", b""))
                 if received > self.max_bytes:
                     rejected = True
-                    raise _BodyTooLarge(received)
+                    raise _BodyTooLargeError(received)
             return message
 
         try:
             await self.app(scope, limited_receive, send)
-        except _BodyTooLarge as exc:
+        except _BodyTooLargeError as exc:
             await self._reject(send, self._message(exc.size, streamed=True), 413)
 
     def _message(self, size: int, streamed: bool = False) -> str:
@@ -134,7 +134,7 @@ class BodySizeLimit:
         await send({"type": "http.response.body", "body": body})
 
 
-class _BodyTooLarge(Exception):
+class _BodyTooLargeError(Exception):
     def __init__(self, size: int) -> None:
         super().__init__(size)
         self.size = size

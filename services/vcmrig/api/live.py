@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any, Final
 
 import numpy as np
-
+from vcmrig.recorder.recorder import unwrap_event_data
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC, MalformedPayloadError
@@ -378,18 +378,6 @@ class LiveState:
             "alive": alive,
             "since": self.alive_changed.get(role),
         }
-
-
-def unwrap_event_data(data: Mapping[str, Any]) -> dict[str, Any]:
-    """Event data, with a nested ``{"data": {...}}`` (as some publishers send) flattened."""
-    out = dict(data)
-    inner = out.get("data")
-    if isinstance(inner, Mapping) and len(out) == 1:
-        return dict(inner)
-    if isinstance(inner, Mapping):
-        out.pop("data")
-        return {**dict(inner), **out}
-    return out
 
 
 class LiveLink:

@@ -222,7 +222,18 @@ class PID:
         return self._i
 
     def set_limits(self, u_min: float, u_max: float) -> None:
-        """Set the limits [V] of the total command; requires ``u_min < u_max``."""
+        """Set the limits of the total command.
+
+        Parameters
+        ----------
+        u_min, u_max : float
+            Limits [V]; ``u_min < u_max``.
+
+        Raises
+        ------
+        ValueError
+            On non-finite limits or an empty interval.
+        """
         lo = _finite("u_min", u_min)
         hi = _finite("u_max", u_max)
         if not lo < hi:
@@ -458,7 +469,13 @@ class Feedforward:
         return self._eps
 
     def set_params(self, params: FeedforwardParams) -> None:
-        """Use new model parameters from the next :meth:`compute` on."""
+        """Use new model parameters from the next :meth:`compute` on.
+
+        Parameters
+        ----------
+        params : FeedforwardParams
+            K [m/s/V], Tm [s], Coulomb command [V].
+        """
         self._params = params
         self._a_gain = params.Tm / params.K
         self._v_gain = 1.0 / params.K
@@ -706,6 +723,15 @@ def closed_loop_poles(
     (1 = the command computed from ``y(k)`` is applied at ``k+1``, CONTRACTS.md), and
     :math:`C(z) = k_p + k_iT/(z-1) + k_d/(T_f+T)\\,(z-1)/(z-g)`, :math:`g = T_f/(T_f+T)`.
 
+    Parameters
+    ----------
+    gains : PIDGains
+        Controller gains.
+    K, Tm, T : float
+        Plant velocity gain [m/s/V], time constant [s], sample period [s].
+    delay_samples : int
+        Computational delay [samples].
+
     Returns
     -------
     numpy.ndarray
@@ -836,7 +862,8 @@ def design_pid(
 
     gives the gains. The remaining :math:`d+1` poles are not placed; the design warns when one
     of them is slower than :math:`z_0` (the requested pole frequency is then too high for this
-    T and delay; for the default plant at T = 1 ms this happens above ≈ 40 Hz). Because
+    T and delay; for the default plant at T = 1 ms this happens above ≈ 43 Hz with
+    :math:`T_f = 0`, ≈ 37 Hz with :math:`T_f = 0.25` ms). Because
     the design accounts for the delay it stays valid up to the limit, unlike continuous
     pole placement which goes unstable near 40 Hz at T = 1 ms.
 

@@ -55,18 +55,32 @@ replaces ``z`` by noise-free instruments (paper eqs. 9-10):
 
 * ``instrument="aux"``: the paper's u-driven auxiliary model.  Consistent in **open loop**.  In
   closed loop the PID feeds the noise into ``u``, so ``u``-based instruments correlate with the
-  equation error and the estimate is biased.
+  equation error; with the prefilter below this residual bias is far below the noise-induced
+  scatter at the servo's bandwidth (measured: ``tests/test_estimator_accuracy.py``).
 * ``instrument="reference"``: the instruments are generated from the reference ``r`` by simulating
   the current model in closed loop with a *copy of the controller* (:class:`InstrumentController`,
   built-in :class:`PIDInstrumentController`).  They depend on ``r`` only, hence are uncorrelated
   with the noise: consistent in closed loop whatever the noise colour.  Without ``r``
-  (``update(y, u)``) the loop is taken to be open and the measured ``u`` drives the model.
+  (``update(y, u)``) the loop is taken to be open and the measured ``u`` drives the model.  The
+  copy simulates a smoothed, always-physical ``(K, Tm)`` model (``ref_model_gain``), because a
+  closed loop around a transiently wrong model oscillates and ruins the instruments.  Price: the
+  ``b1 - b2`` direction is excited only by the noise-driven part of ``u``, which these instruments
+  lack, so ``P`` is poorly conditioned and the scatter is ~5x that of ``"aux"`` on 1.2 s of data.
 * ``integrator_preserving``: the auxiliary/instrument model uses :math:`a_1 = -(1 + a_2)` so its
   integrator pole stays exactly at ``z = 1``; otherwise a root slightly above 1 makes ``x`` drift.
+* ``known_integrator``: regress in the velocity form
+  :math:`\Delta y(k) = a_2 \Delta y(k-1) + b_1 u(k-1) + b_2 u(k-2)` (:math:`a_1 = -(1 + a_2)`
+  exactly).  The plant *is* an integrator; the constraint removes the nearly collinear
+  ``-y(k-1), -y(k-2)`` pair (position offsets and drift of ``y`` or of the auxiliary model drop
+  out) and one parameter.
 * ``prefilter_tau``: the first-order low-pass :math:`L(q) = (1-\alpha)/(1 - \alpha q^{-1})`,
   :math:`\alpha = e^{-T/T_f}`, applied identically to ``y``, ``u`` (and the instruments).  Since
   :math:`A (L y) = B (L u) + A L n`, the input-output model is unchanged while the noise above the
-  band of interest is attenuated.
+  band of interest is attenuated.  The filter starts "at rest" (``y_f = y(0)``, ``u_f`` from 0),
+  and the first ``5 Tf/T`` samples after a (re)start are not regressed: a filter started from an
+  inconsistent state (e.g. ``u_f = u(0) != 0``) adds a transient equation error that biased ``m``
+  by +15 % in open loop.  Long filters smear the friction nonlinearity: ``Tf = 20 ms`` (4 Tm)
+  biases ``m`` by +1.5 % on the closed-loop test data, ``Tf = 5 ms`` (~Tm) does not.
 * ``coulomb``: the plant's Coulomb force ``Fc sign(v)`` is an input disturbance
   :math:`-F_{cv} \operatorname{sign}(v)` in volts (:math:`F_{cv} = F_c/(K_a K_f)`).  It is
   strongly correlated with ``u`` (both follow the velocity), so symmetric moves do **not** cancel
@@ -74,7 +88,12 @@ replaces ``z`` by noise-free instruments (paper eqs. 9-10):
   fifth regressor :math:`-\tfrac12(s(k-1) + s(k-2))`, :math:`s = \operatorname{sign}(v)` with a
   dead band, and parameter :math:`\theta_5 = (b_1 + b_2) F_{cv}` are added; ``s`` is taken from the
   reference velocity when ``r`` is given (noise free), else from the auxiliary model (IV) or from
-  ``y`` (RLS).  :attr:`RecursiveEstimator.coulomb_volts` returns :math:`F_{cv}`.
+  ``y`` (RLS).  :attr:`RecursiveEstimator.coulomb_volts` returns :math:`F_{cv}`.  (In the
+  known-integrator layout the Coulomb parameter is the fourth of four.)
+* ``motion_gate``: regress only when the velocity sign has been constant and non-zero for that
+  many samples, i.e. skip dwells, stiction and reversals where the sign model of the friction is
+  wrong.  It removes the remaining friction bias when tracking is poor, but it also discards the
+  move starts, which carry most of the information on ``Tm``: off by default.
 
 Dual rate
 ---------
@@ -88,24 +107,47 @@ Dual rate
 
 whose :math:`\sum h_i = K N T (1 - E)` gives ``K`` and ``Tm = -N T / ln E``.
 
+The default (:data:`DEFAULT_ESTIMATOR`)
+--------------------------------------
+RIVE, u-driven auxiliary model with integrator-preserving structure, known-integrator regression,
+Coulomb term, prefilter ``Tf = 5 ms`` (~Tm), ``lam = 0.999`` (memory ~1 s at 1 kHz), no gate.
+On 1.2 s of closed-loop cubic moves (servo gains, 1 um white / AR(1) noise or 1 um quantisation)
+it recovers ``m`` within ~0.7 % and ``b`` within ~1 % over eight seeds, where plain RLS and the
+paper's RIVE are off by +20..30 % in ``b`` (Coulomb friction) and RLS by -13 % in ``m`` at 3 um
+noise; open-loop PRBS gives ``m`` within 0.2 %.  The reference-driven instruments are consistent
+in theory but, on the same data, scatter 5-10x more; the gate slows re-convergence after a
+payload change from ~100 to ~250+ updates (``lam = 0.98``).
+
 Health
 ------
-A step that produces a non-finite ``theta``/``P``, a trace above ``trace_limit`` or a non-positive
-diagonal of ``P`` is rejected: ``P`` is reset to ``p0 I`` keeping the last good ``theta``, and the
-event is counted in :attr:`RecursiveEstimator.health`.  Non-finite input samples are skipped.
+A step that produces a non-finite ``theta``/``P`` (or a vanishing ``d``), a trace above
+``trace_limit`` or, for RLS, a non-positive diagonal of ``P`` is rejected: ``P`` is reset to
+``p0 I`` keeping the last good ``theta``, and the event is counted in
+:attr:`RecursiveEstimator.health`.  (An IV ``P`` is the inverse of the non-symmetric
+:math:`\sum z \phi^T`; its diagonal can legitimately be negative in weakly excited directions,
+so the diagonal test applies to RLS only.)  Non-finite input samples are skipped and restart the
+signal history.
+
+Implementation
+--------------
+:meth:`RecursiveEstimator._update_generic` is the reference implementation of every option
+(numpy for the regression step).  Single-rate RLS / auxiliary-model RIVE with four parameters run
+in the hand-unrolled kernel of :mod:`vcmrig.core.estimators_fast` (same results to ~1e-10), and
+:class:`~vcmrig.core.estimators_fast.BatchEstimator` runs many such estimators at once.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any, Final, Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from vcmrig.core.control import PID, PIDGains
+from vcmrig.core.estimators_fast import STATE_FIELDS, KernelParams, initial_state, run_kernel4
 from vcmrig.core.model import ModelEstimate, theta_to_model, zoh_theta
 
 __all__ = [
@@ -174,7 +216,7 @@ class EstimatorConfig:
     method : {"rls", "rive"}
         Least squares (``z = phi``) or instrumental variables.
     lam : float
-        Forgetting factor :math:`\\lambda \\in (0, 1]` [-]; memory ~ ``1/(1-lam)`` estimator samples.
+        Forgetting factor :math:`\\lambda \\in (0, 1]` [-]; memory ~ ``1/(1-lam)`` regression steps.
     p0 : float
         Initial covariance ``P(0) = p0 I`` in scaled units (> 0).
     prefilter_tau : float or None
@@ -186,12 +228,18 @@ class EstimatorConfig:
         Use of the fast-rate input when ``N > 1`` (block mean or exact lifted regression).
     integrator_preserving : bool
         Auxiliary/instrument model with :math:`a_1 = -(1 + a_2)` (integrator pole exactly at 1).
+    known_integrator : bool
+        Regress in the velocity form with :math:`a_1 = -(1 + a_2)` imposed (3 parameters + the
+        optional Coulomb term); single rate and block-mean decimation.
     instrument : {"aux", "reference"}
         RIVE instrument: u-driven auxiliary model, or reference-driven closed-loop copy.
     coulomb : bool
         Estimate a Coulomb-friction input term as a fifth parameter.
     coulomb_deadband : float
         Velocity [m/s] below which ``sign(v)`` counts as 0 for the Coulomb regressor.
+    motion_gate : int
+        Regress only after the velocity sign has been constant and non-zero for this many
+        samples (at least ``2 N + 1``); 0 = off.
     scale : float
         Internal position scale (1e6: micrometres).
     theta0 : tuple of 4 float or None
@@ -203,13 +251,17 @@ class EstimatorConfig:
         Covariance blow-up limit on ``trace(P)``; ``None`` = ``100 * n * p0``.
     ref_kp, ref_ki, ref_kd : float
         Gains of the built-in controller copy [V/m, V/(m s), V s/m] (``instrument="reference"``);
-        set them to the servo's gains.
+        defaults = ``vcmrig.core.servo.DEFAULT_GAINS``; set them to the servo's gains.
     ref_d_tau : float
         Derivative filter time constant of the controller copy [s].
+    ref_kaw : float
+        Back-calculation anti-windup gain of the controller copy [1/s].
     ref_feedforward : bool
         The controller copy adds the model feedforward :math:`(T_m/K) a_r + v_r / K`.
     ref_u_max : float
         Saturation of the controller copy [V].
+    ref_model_gain : float
+        Smoothing gain in (0, 1] of the copy's ``(log K, log Tm)`` model per regression step.
     fast : bool
         Allow the hand-unrolled fast path (:mod:`vcmrig.core.estimators_fast`) when the
         configuration is supported by it.
@@ -278,21 +330,19 @@ class EstimatorConfig:
         _integer("warmup", self.warmup, 0)
         if self.trace_limit is not None:
             _positive("trace_limit", self.trace_limit)
-        for g in ("ref_kp", "ref_ki", "ref_kd", "ref_d_tau", "ref_kaw"):
-            _nonneg(g, getattr(self, g))
+        for gain in ("ref_kp", "ref_ki", "ref_kd", "ref_d_tau", "ref_kaw"):
+            _nonneg(gain, getattr(self, gain))
         _positive("ref_u_max", self.ref_u_max)
-        g = _positive("ref_model_gain", self.ref_model_gain)
-        if g > 1.0:
+        if _positive("ref_model_gain", self.ref_model_gain) > 1.0:
             raise ValueError(f"ref_model_gain must be in (0, 1], got {self.ref_model_gain!r}")
 
     @property
     def n_params(self) -> int:
-        """Number of regression parameters (4, +1 with Coulomb; ``2N + 1`` (+1) when lifted)."""
+        """Regression parameters: 4 (3 with a known integrator; ``2N + 1`` lifted), +1 Coulomb."""
+        extra = 1 if self.coulomb else 0
         if self.lifted:
-            n = 2 * self.decimation + 1
-        else:
-            n = 3 if self.known_integrator else 4
-        return n + (1 if self.coulomb else 0)
+            return 2 * self.decimation + 1 + extra
+        return (3 if self.known_integrator else 4) + extra
 
     @property
     def lifted(self) -> bool:
@@ -300,24 +350,38 @@ class EstimatorConfig:
         return self.decimation > 1 and self.dual_rate_mode == "lifted"
 
 
-#: The chosen default: reference-driven RIVE with prefilter, integrator-preserving instrument model
-#: and a Coulomb regressor -- consistent in closed loop (see the module docstring and
-#: ``tests/test_estimator_accuracy.py``).
+#: The chosen default (see "The default" in the module docstring and
+#: ``tests/test_estimator_accuracy.py``): RIVE with the integrator-preserving auxiliary model,
+#: known-integrator regression, Coulomb term and a 5 ms prefilter; runs in the fast kernel.
 DEFAULT_ESTIMATOR: Final = EstimatorConfig(
     name="default",
     method="rive",
-    instrument="reference",
-    prefilter_tau=0.02,
+    lam=0.999,
+    instrument="aux",
     integrator_preserving=True,
+    known_integrator=True,
     coulomb=True,
+    prefilter_tau=0.005,
 )
 
 #: Named presets (``config/vcmrig.toml`` ``[[estimators]] preset = ...``).
 PRESETS: Final[dict[str, EstimatorConfig]] = {
     "default": DEFAULT_ESTIMATOR,
-    "rls": EstimatorConfig(name="rls", method="rls"),
+    # the biased baseline: plain RLS of the paper's regression
+    "rls": EstimatorConfig(name="rls", method="rls", lam=0.999),
+    # the paper's RIVE: u-driven auxiliary model, free integrator, no prefilter, no friction term
     "rive_paper": EstimatorConfig(
-        name="rive_paper", method="rive", instrument="aux", integrator_preserving=False
+        name="rive_paper", method="rive", lam=0.999, instrument="aux", integrator_preserving=False
+    ),
+    # closed-loop instruments from the reference through a copy of the servo's PID
+    "rive_reference": replace(DEFAULT_ESTIMATOR, name="rive_reference", instrument="reference"),
+    # exact lifted dual-rate regression, Ts = 5 T
+    "dual_rate": replace(
+        DEFAULT_ESTIMATOR,
+        name="dual_rate",
+        decimation=5,
+        dual_rate_mode="lifted",
+        known_integrator=False,
     ),
 }
 
@@ -368,6 +432,8 @@ class EstimatorHealth:
         ``|d| = |lam + phi^T P z|`` vanishing.
     rejected_samples : int
         Input samples skipped because ``y``, ``u`` or ``r`` was not finite.
+    gated_samples : int
+        Regression steps skipped by the motion gate.
     last_event : str
         Description of the last event ("" if none).
     """
@@ -380,6 +446,7 @@ class EstimatorHealth:
     indefinite_events: int
     singular_events: int
     rejected_samples: int
+    gated_samples: int
     last_event: str
 
 
@@ -496,8 +563,7 @@ def regression_step(
 
 def _lifted_coeffs(K: float, Tm: float, T: float, N: int) -> tuple[float, FloatArray]:
     """``(E, h)`` of the lifted regression for model ``(K, Tm)`` at fast period ``T``."""
-    a1, a2, b1, b2 = (float(v) for v in zoh_theta(K, Tm, T))
-    e = a2
+    _, e, b1, b2 = (float(v) for v in zoh_theta(K, Tm, T))
     s1 = np.ones(N)
     se = e ** np.arange(N)
     h = np.convolve(np.convolve([b1, b2], s1), se)  # coefficients of q^-1 .. q^-2N
@@ -523,6 +589,14 @@ def lifted_theta(K: float, Tm: float, T: float, N: int) -> FloatArray:
     """
     E, h = _lifted_coeffs(K, Tm, T, N)
     return np.concatenate(([E], h))
+
+
+_I_NUP: Final = STATE_FIELDS.index("nup")
+_I_GEN: Final = STATE_FIELDS.index("gen")
+_I_FA: Final = STATE_FIELDS.index("fa1")
+_I_REJ: Final = STATE_FIELDS.index("rejected")
+_I_GATED: Final = STATE_FIELDS.index("gated")
+_I_OK: Final = STATE_FIELDS.index("ok")
 
 
 def _sgn(v: float, db: float) -> float:
@@ -557,7 +631,6 @@ class _Counters:
     gated: int = 0
     last_event: str = ""
     ok: bool = True
-    extra: dict[str, int] = field(default_factory=dict)
 
 
 class RecursiveEstimator:
@@ -598,6 +671,26 @@ class RecursiveEstimator:
         self._gate_window = max(cfg.motion_gate, 2 * self.N + 1)
         self._need_sign = cfg.coulomb or self._gate
         self._db = cfg.coulomb_deadband * cfg.scale * self.T
+        settle = 0 if cfg.prefilter_tau is None else math.ceil(5.0 * cfg.prefilter_tau / self.T)
+        self._min_fill = 2 * self.N + settle
+        self._kp: KernelParams | None = None
+        if cfg.fast and self.fast_path_supported(cfg):
+            self._kp = KernelParams(
+                lam=cfg.lam,
+                p0=cfg.p0,
+                alpha=self._alpha,
+                scale=cfg.scale,
+                db=self._db,
+                integrator_layout=cfg.known_integrator,
+                iv=self._iv,
+                coulomb=cfg.coulomb,
+                need_sign=self._need_sign,
+                gate_window=self._gate_window if self._gate else 0,
+                min_fill=self._min_fill,
+                warmup=cfg.warmup,
+                preserving=cfg.integrator_preserving,
+                trace_limit=self._trace_limit,
+            )
         self._ref = self._iv and cfg.instrument == "reference"
         self.controller: InstrumentController | None = None
         if self._ref:
@@ -615,6 +708,24 @@ class RecursiveEstimator:
                 cfg.ref_feedforward,
             )
         self.reset()
+
+    @staticmethod
+    def fast_path_supported(cfg: EstimatorConfig) -> bool:
+        """Whether :func:`~vcmrig.core.estimators_fast.run_kernel4` implements ``cfg``.
+
+        Single rate, RLS or auxiliary-model RIVE, and either the paper's layout without Coulomb
+        term or the known-integrator layout with it (4 parameters).
+        """
+        if cfg.decimation != 1:
+            return False
+        if cfg.method == "rive" and cfg.instrument != "aux":
+            return False
+        return cfg.known_integrator == cfg.coulomb
+
+    @property
+    def uses_fast_path(self) -> bool:
+        """True when updates run in the hand-unrolled kernel."""
+        return self._kp is not None
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -642,11 +753,36 @@ class RecursiveEstimator:
         self._dec = 0
         self._gen_on = False
         self._n_updates = 0
-        self._since_reset = 0
-        self._grace = 10 * self.n_params
         self._c = _Counters()
         if self.controller is not None:
             self.controller.reset()
+        self._fs: list[float] = []
+        self._events: list[tuple[str, str]] = []
+        if self._kp is not None:
+            self._fs = initial_state(self._theta.tolist(), self.cfg.p0, self._theta_fast.tolist())
+
+    def _sync(self) -> None:
+        """Copy the fast kernel's state into the attributes used by the read-outs."""
+        if self._kp is None:
+            return
+        st = self._fs
+        self._theta = np.array(st[0:4])
+        self._P = np.array(st[4:20]).reshape(4, 4)
+        self._n_updates = int(st[_I_NUP])
+        self._gen_on = bool(st[_I_GEN])
+        self._theta_fast = np.array(st[_I_FA : _I_FA + 5])
+        c = self._c
+        c.rejected = int(st[_I_REJ])
+        c.gated = int(st[_I_GATED])
+        c.ok = bool(st[_I_OK])
+
+    def _drain_events(self) -> None:
+        c = self._c
+        for kind, msg in self._events:
+            setattr(c, kind, getattr(c, kind) + 1)
+            c.resets += 1
+            c.last_event = msg
+        self._events.clear()
 
     def _theta_from_si4(self, th4: FloatArray) -> FloatArray:
         s = self.cfg.scale
@@ -678,6 +814,7 @@ class RecursiveEstimator:
     @property
     def theta(self) -> FloatArray:
         """``[a1, a2, b1, b2]`` in SI (``b`` in m/V) at the estimator period ``Ts``."""
+        self._sync()
         if self.cfg.lifted:
             K, Tm = self._lifted_KTm()
             if K is None or Tm is None:
@@ -690,16 +827,19 @@ class RecursiveEstimator:
     @property
     def theta_internal(self) -> FloatArray:
         """The raw regression parameters (scaled units; lifted: ``[E, h..]``, Coulomb last)."""
+        self._sync()
         return self._theta.copy()
 
     @property
     def P(self) -> FloatArray:
         """Covariance matrix of :attr:`theta_internal` (scaled units, copy)."""
+        self._sync()
         return self._P.copy()
 
     @property
     def covariance_diag(self) -> FloatArray:
         """Diagonal of :attr:`P`."""
+        self._sync()
         return np.diag(self._P).copy()
 
     @property
@@ -707,6 +847,7 @@ class RecursiveEstimator:
         r"""Estimated Coulomb level :math:`F_{cv} = F_c/(K_a K_f)` [V] (NaN without ``coulomb``)."""
         if not self.cfg.coulomb:
             return math.nan
+        self._sync()
         th = self._theta
         if self.cfg.lifted:
             bsum = float(np.sum(th[1:-1]))
@@ -718,11 +859,13 @@ class RecursiveEstimator:
     @property
     def n_updates(self) -> int:
         """Accepted regression steps so far."""
+        self._sync()
         return self._n_updates
 
     @property
     def health(self) -> EstimatorHealth:
         """Health counters (see :class:`EstimatorHealth`)."""
+        self._sync()
         c = self._c
         return EstimatorHealth(
             ok=c.ok,
@@ -733,6 +876,7 @@ class RecursiveEstimator:
             indefinite_events=c.indefinite,
             singular_events=c.singular,
             rejected_samples=c.rejected,
+            gated_samples=c.gated,
             last_event=c.last_event,
         )
 
@@ -756,6 +900,7 @@ class RecursiveEstimator:
         Kbemf : float
             Back-emf constant [V s/m].
         """
+        self._sync()
         if self.cfg.lifted:
             K, Tm = self._lifted_KTm()
             if K is None or Tm is None:
@@ -780,7 +925,15 @@ class RecursiveEstimator:
         r : float, optional
             Reference ``r(k)`` [m] (closed loop); ``None`` = open loop.
         """
-        return self._update_generic(y, u, r)
+        kp = self._kp
+        if kp is None:
+            return self._update_generic(y, u, r)
+        st = self._fs
+        n0 = st[_I_NUP]
+        run_kernel4(st, kp, (y,), (u,), None if r is None else (r,), self._events)
+        if self._events:
+            self._drain_events()
+        return st[_I_NUP] != n0
 
     def update_many(
         self, y: npt.ArrayLike, u: npt.ArrayLike, r: npt.ArrayLike | None = None
@@ -792,18 +945,25 @@ class RecursiveEstimator:
         int
             Number of regression steps taken.
         """
-        ya = np.asarray(y, dtype=float).tolist()
-        ua = np.asarray(u, dtype=float).tolist()
+        ya = np.asarray(y, dtype=float).reshape(-1).tolist()
+        ua = np.asarray(u, dtype=float).reshape(-1).tolist()
         if len(ya) != len(ua):
             raise ValueError("y and u must have the same length")
+        ra = None if r is None else np.asarray(r, dtype=float).reshape(-1).tolist()
+        if ra is not None and len(ra) != len(ya):
+            raise ValueError("r must have the same length as y")
+        if self._kp is not None:
+            st = self._fs
+            n0 = st[_I_NUP]
+            run_kernel4(st, self._kp, ya, ua, ra, self._events)
+            if self._events:
+                self._drain_events()
+            return int(st[_I_NUP] - n0)
         n = 0
         if r is None:
             for yk, uk in zip(ya, ua, strict=True):
                 n += self._update_generic(yk, uk, None)
-        else:
-            ra = np.asarray(r, dtype=float).tolist()
-            if len(ra) != len(ya):
-                raise ValueError("r must have the same length as y")
+        elif ra is not None:
             for yk, uk, rk in zip(ya, ua, ra, strict=True):
                 n += self._update_generic(yk, uk, rk)
         return n
@@ -815,7 +975,6 @@ class RecursiveEstimator:
         c.ok = False
         c.last_event = f"update {self._n_updates}: {msg}"
         self._P = np.eye(self.n_params) * self.cfg.p0
-        self._since_reset = 0
 
     def _step(self, phi: FloatArray, z: FloatArray, target: float) -> bool:
         cfg = self.cfg
@@ -839,7 +998,6 @@ class RecursiveEstimator:
             self._event("indefinite", "non-positive diagonal of P")
             return False
         self._theta, self._P = th_new, P_new
-        self._since_reset += 1
         self._c.ok = True
         return True
 
@@ -880,7 +1038,7 @@ class RecursiveEstimator:
         if self.cfg.lifted:
             K, Tm = self._lifted_KTm()
             return (None, None) if K is None or Tm is None else (K * self.cfg.scale, Tm)
-        a1, a2, b1, b2 = self._theta4s()
+        _, a2, b1, b2 = self._theta4s()
         if not (0.0 < a2 < 1.0 and b1 + b2 > 0.0):
             return None, None
         return (b1 + b2) / (self.Ts * (1.0 - a2)), -self.Ts / math.log(a2)
@@ -915,7 +1073,9 @@ class RecursiveEstimator:
         b = 1.0 - a
         first = self._filled == 0
         if first:
-            yf, uf = ys, u
+            # filter state = "at rest before this sample": exact when it was; otherwise the
+            # start-up transient is skipped (``_settle`` samples)
+            yf, uf = ys, (b * u if self._alpha > 0.0 else u)
             self._y1 = self._y2 = ys
             self._u1 = self._u2 = u
         else:
@@ -940,7 +1100,7 @@ class RecursiveEstimator:
             db = self._db
             if r is not None and self._r1 is not None:
                 sk = _sgn((r - self._r1) * s, db)
-            elif gen and not getattr(self, "_dbg_ysign", False):
+            elif gen:
                 sk = _sgn(xp - self._xr1, db)
             else:
                 sk = _sgn(ys - self._y1, db)
@@ -980,7 +1140,7 @@ class RecursiveEstimator:
         self._r1 = r
         self._filled += 1
         N = self.N
-        if self._filled > 2 * N:
+        if self._filled > self._min_fill:
             self._dec += 1
             if self._dec >= N:
                 self._dec = 0
@@ -1018,10 +1178,7 @@ class RecursiveEstimator:
         yh = self._yf.v
         phi = self._vectors(yh, self._uf.v, self._sf.v)
         target = yh[0] - yh[N] if (cfg.lifted or cfg.known_integrator) else yh[0]
-        if self._gen_on:
-            z = self._vectors(self._xf.v, self._ufh.v, self._sf.v)
-        else:
-            z = phi
+        z = self._vectors(self._xf.v, self._ufh.v, self._sf.v) if self._gen_on else phi
         ok = self._step(phi, z, target)
         if ok:
             self._n_updates += 1

@@ -24,10 +24,16 @@ Breakaway (open loop)
         \phi_s(\tau) = \tau - T_m(1 - e^{-\tau/T_m}),\quad
         \phi_r(\tau) = \tfrac12\tau^2 - T_m\tau + T_m^2(1 - e^{-\tau/T_m}),
 
-    where :math:`A \ge 0` is the ramp term (net force growing linearly) and :math:`B \ge 0` the
-    step term (stiction drop :math:`F_s - F_c`), linear given the onset time :math:`t_0`, which is
-    found by a grid + golden-section search. :math:`u_{onset}` is the command applied at
-    :math:`t_0`.
+    where :math:`A \ge 0` is the ramp term (net force growing linearly; :math:`A = K\alpha` when
+    the nominal K is given, recommended) and :math:`B \ge 0` the step term (stiction drop
+    :math:`F_s - F_c`), linear given the onset time :math:`t_0`, which is found by a grid +
+    golden-section search. :math:`u_{onset}` is the command of the sample boundary at or just
+    before :math:`t_0`.
+
+    Observability: with stiction the axis jumps away and the onset is sharp. Without stiction it
+    creeps (:math:`x \propto (t-t_0)^2`) and :math:`t_0` is determined only to a few ms, i.e.
+    to :math:`\alpha\cdot` (a few ms) in command: choose the ramp rate accordingly (reaching
+    the breakaway level after ≳ 0.5 s keeps the error below 2 % in the tests).
 
 Viscous (closed loop, constant velocities)
     For each constant-velocity run the steady-state window gives a point
@@ -242,9 +248,20 @@ def _onset_basis(tau: FloatArray, Tm: float) -> tuple[FloatArray, FloatArray]:
     return ramp, step
 
 
-def _fit_onset(t0: float, t: FloatArray, d: FloatArray, Tm: float) -> tuple[float, float, float]:
-    """Non-negative LS of ``d ≈ A·ramp + B·step`` for a given onset; returns (sse, A, B)."""
+def _fit_onset(
+    t0: float, t: FloatArray, d: FloatArray, Tm: float, A: float | None
+) -> tuple[float, float, float]:
+    """Non-negative LS of ``d ≈ A·ramp + B·step`` for a given onset; returns (sse, A, B).
+
+    With ``A`` given (known ramp response ``K·alpha``) only ``B >= 0`` is fitted.
+    """
     ramp, step = _onset_basis(t - t0, Tm)
+    if A is not None:
+        res = d - A * ramp
+        nn = float(step @ step)
+        B = max(float(step @ res) / nn, 0.0) if nn > 0.0 else 0.0
+        r = res - B * step
+        return float(r @ r), A, B
     X = np.column_stack([ramp, step])
     best = (math.inf, 0.0, 0.0)
     coef, *_ = np.linalg.lstsq(X, d, rcond=None)
@@ -256,11 +273,11 @@ def _fit_onset(t0: float, t: FloatArray, d: FloatArray, Tm: float) -> tuple[floa
         nn = float(col @ col)
         c = max(float(col @ d) / nn, 0.0) if nn > 0.0 else 0.0
         candidates.append((c, 0.0) if j == 0 else (0.0, c))
-    for A, B in candidates:
-        r = d - A * ramp - B * step
+    for a_, b_ in candidates:
+        r = d - a_ * ramp - b_ * step
         sse = float(r @ r)
         if sse < best[0]:
-            best = (sse, A, B)
+            best = (sse, a_, b_)
     return best
 
 
@@ -274,6 +291,7 @@ def detect_breakaway(
     persist: int = 3,
     rest_band: float | None = None,
     Tm: float | None = None,
+    K: float | None = None,
     fit_span: float | None = None,
 ) -> BreakawayOnset:
     r"""Find motion onset in an open-loop ramp record and the command at onset.
@@ -295,6 +313,10 @@ def detect_breakaway(
         detection (default ``threshold/3``).
     Tm : float, optional
         Mechanical time constant [s]; enables the bias-free onset fit (module docstring).
+    K : float, optional
+        Velocity gain [m/s/V] (nominal is fine); fixes the ramp term :math:`A = K\alpha` of the
+        fit (α = ramp rate measured from ``u``), which removes its trade-off against the
+        stiction step B and the onset time. Recommended; used only with ``Tm``.
     fit_span : float, optional
         Fit the samples up to this displacement [m] (default ``10·threshold``).
 
@@ -351,35 +373,44 @@ def detect_breakaway(
     disp = s * (ya - y0)
     beyond = np.nonzero(disp[i_det:] > span)[0]
     i_end = i_det + (int(beyond[0]) if beyond.size else ya.size - 1 - i_det)
-    # Start the fit well before the candidate onset so the flat part constrains t0.
-    i_start = max(n_ref, i_rest - max(20, math.ceil(4.0 * Tm / dt)))
+    # Start the fit well before the candidate onset so the flat part constrains t0. A slow creep
+    # (x ~ tau^2) is still below the rest band long after the true onset: go back 4x the time it
+    # took from the rest band to the threshold.
+    back = max(20, math.ceil(4.0 * Tm / dt), 4 * (i_det - i_rest))
+    i_start = max(n_ref, i_rest - back)
     if i_end - i_start < 8:
         return result
     tf = ta[i_start : i_end + 1]
     df = disp[i_start : i_end + 1]
+    A: float | None = None
+    if K is not None:
+        alpha = abs(float(ua[i_end] - ua[i_start])) / float(ta[i_end] - ta[i_start])
+        A = _positive("K", K) * alpha
     lo, hi = float(ta[i_start]), float(ta[i_det])
     grid = np.linspace(lo, hi, max(40, 4 * (i_det - i_start)))
-    sses = [_fit_onset(float(g), tf, df, Tm)[0] for g in grid]
+    sses = [_fit_onset(float(g), tf, df, Tm, A)[0] for g in grid]
     ib = int(np.argmin(sses))
     a, b = float(grid[max(ib - 1, 0)]), float(grid[min(ib + 1, grid.size - 1)])
     # golden-section refinement on [a, b]
     c1 = b - _GOLDEN * (b - a)
     c2 = a + _GOLDEN * (b - a)
-    f1 = _fit_onset(c1, tf, df, Tm)[0]
-    f2 = _fit_onset(c2, tf, df, Tm)[0]
+    f1 = _fit_onset(c1, tf, df, Tm, A)[0]
+    f2 = _fit_onset(c2, tf, df, Tm, A)[0]
     for _ in range(60):
         if f1 < f2:
             b, c2, f2 = c2, c1, f1
             c1 = b - _GOLDEN * (b - a)
-            f1 = _fit_onset(c1, tf, df, Tm)[0]
+            f1 = _fit_onset(c1, tf, df, Tm, A)[0]
         else:
             a, c1, f1 = c1, c2, f2
             c2 = a + _GOLDEN * (b - a)
-            f2 = _fit_onset(c2, tf, df, Tm)[0]
+            f2 = _fit_onset(c2, tf, df, Tm, A)[0]
     t0 = 0.5 * (a + b)
-    sse, _A, B = _fit_onset(t0, tf, df, Tm)
-    # Command in force at t0: u[j] holds over [t_j, t_{j+1}).
-    j0 = int(np.clip(np.searchsorted(ta, t0, side="right") - 1, 0, ua.size - 1))
+    sse, _A, B = _fit_onset(t0, tf, df, Tm, A)
+    # Command at onset: breakaway happens at a sample boundary (the command is constant within a
+    # period). A staircase ramp starting at a boundary acts like a continuous ramp starting half
+    # a period later, a stiction step right at it: take the boundary at or just before t0.
+    j0 = int(np.clip(math.floor((t0 - float(ta[0])) / dt + 0.25), 0, ua.size - 1))
     return BreakawayOnset(
         direction=s,
         index_detect=i_det,
@@ -421,6 +452,19 @@ def breakaway_levels(
     onset_pos: BreakawayOnset, onset_neg: BreakawayOnset, Ka: float, Kf: float
 ) -> BreakawayResult:
     """Combine the two ramp analyses into forces :math:`F = K_aK_f|u_{onset}|`.
+
+    Parameters
+    ----------
+    onset_pos, onset_neg : BreakawayOnset
+        Results of :func:`detect_breakaway` for the positive and the negative ramp.
+    Ka : float
+        Amplifier gain [A/V].
+    Kf : float
+        Force constant [N/A].
+
+    Returns
+    -------
+    BreakawayResult
 
     Raises
     ------
@@ -471,6 +515,21 @@ def steady_state_point(
     The velocity is the LS slope of ``y(t)`` (robust to white position noise, unlike finite
     differences); the command mean uses the samples whose hold interval
     :math:`[t_j, t_{j+1})` lies within the window.
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times [s].
+    y : array_like
+        Measured positions [m] at ``t``.
+    u : array_like
+        Commands [V]; ``u[j]`` applied over :math:`[t_j, t_{j+1})`.
+    t_start, t_end : float
+        Window [s] (same time base as ``t``).
+
+    Returns
+    -------
+    VelocityPoint
 
     Raises
     ------
@@ -663,7 +722,19 @@ def fit_friction(
 def fit_friction_points(
     points: Sequence[VelocityPoint], Ka: float, Kf: float, Kbemf: float
 ) -> FrictionFit:
-    """:func:`fit_friction` on the results of :func:`steady_state_point`."""
+    """:func:`fit_friction` on the results of :func:`steady_state_point`.
+
+    Parameters
+    ----------
+    points : sequence of VelocityPoint
+        One point per constant-velocity run.
+    Ka, Kf, Kbemf : float
+        Amplifier gain [A/V], force constant [N/A], back-emf constant [V·s/m].
+
+    Returns
+    -------
+    FrictionFit
+    """
     return fit_friction([p.velocity for p in points], [p.u_mean for p in points], Ka, Kf, Kbemf)
 
 
@@ -689,7 +760,8 @@ class VelocitySegment:
         Phase lengths [s]: ``duration = 2 t_accel + t_cruise``.
     window_start, window_end : float
         Steady-state measuring window [s] relative to the segment start: from
-        ``t_accel + settle_time`` to ``t_accel + t_cruise``.
+        ``t_accel + settle_time`` to ``t_accel + t_cruise - end_guard`` (the feedforward leads
+        the position reference, so the last commands of the cruise already decelerate).
     """
 
     velocity: float
@@ -703,12 +775,16 @@ class VelocitySegment:
     window_end: float
 
     def sample(self, t: float) -> tuple[float, float, float]:
-        """Reference ``(p, v, a)`` [m, m/s, m/s²] at ``t`` [s] since the segment start."""
+        """Reference ``(p, v, a)`` [m, m/s, m/s²] at ``t`` [s] since the segment start.
+
+        Same conventions as :meth:`vcmrig.core.profiles.Profile.sample`: holds outside the
+        segment, right-continuous acceleration.
+        """
         s = 1.0 if self.velocity > 0.0 else -1.0
         vm = abs(self.velocity)
         a = self.accel
         ta = self.t_accel
-        if t <= 0.0:
+        if t < 0.0:
             return self.start, 0.0, 0.0
         if t < ta:
             return self.start + s * 0.5 * a * t * t, s * a * t, s * a
@@ -753,14 +829,16 @@ def velocity_sweep_plan(
     settle_time: float = 0.02,
     min_window: float = 0.02,
     pause: float = 0.1,
+    end_guard: float = 0.005,
 ) -> SweepPlan:
     r"""Constant-velocity segments that fit inside the travel.
 
     For each speed :math:`v` (magnitude) a positive run from :math:`x_{lo}+m` to
     :math:`x_{hi}-m` and a negative run back, with trapezoidal velocity at acceleration *a*.
     The cruise lasts :math:`t_c = (L - v^2/a)/v`, :math:`L = x_{hi} - x_{lo} - 2m`; the measuring
-    window skips ``settle_time`` after reaching speed (loop transient) and must be at least
-    ``min_window`` long, otherwise the speed is skipped with a reason.
+    window skips ``settle_time`` after reaching speed (loop transient) and ``end_guard`` before
+    the deceleration, and must be at least ``min_window`` long, otherwise the speed is skipped
+    with a reason.
 
     Parameters
     ----------
@@ -778,6 +856,8 @@ def velocity_sweep_plan(
         Shortest acceptable window [s].
     pause : float
         Rest [s] between segments (counted in ``total_duration``).
+    end_guard : float
+        Time [s] cut from the end of the cruise.
 
     Returns
     -------
@@ -792,8 +872,8 @@ def velocity_sweep_plan(
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
         raise ValueError(f"travel must be finite with lo < hi, got {travel}")
     accel = _positive("accel", accel)
-    if margin < 0.0 or settle_time < 0.0 or min_window <= 0.0 or pause < 0.0:
-        raise ValueError("margin, settle_time, pause must be >= 0 and min_window > 0")
+    if min(margin, settle_time, pause, end_guard) < 0.0 or min_window <= 0.0:
+        raise ValueError("margin, settle_time, pause, end_guard must be >= 0, min_window > 0")
     a0, b0 = lo + margin, hi - margin
     L = b0 - a0
     if L <= 0.0:
@@ -804,8 +884,8 @@ def velocity_sweep_plan(
     for vm in mags:
         ta = vm / accel
         t_c = (L - vm * vm / accel) / vm
-        if t_c - settle_time < min_window:
-            need = vm * vm / accel + vm * (settle_time + min_window)
+        if t_c - settle_time - end_guard < min_window:
+            need = vm * vm / accel + vm * (settle_time + end_guard + min_window)
             skipped.append((vm, f"needs {need * 1e3:.2f} mm of travel, only {L * 1e3:.2f} mm"))
             continue
         for sgn, start, end in ((1.0, a0, b0), (-1.0, b0, a0)):
@@ -819,7 +899,7 @@ def velocity_sweep_plan(
                     t_cruise=t_c,
                     duration=2.0 * ta + t_c,
                     window_start=ta + settle_time,
-                    window_end=ta + t_c,
+                    window_end=ta + t_c - end_guard,
                 )
             )
     total = sum(s.duration for s in segs) + pause * max(len(segs) - 1, 0)

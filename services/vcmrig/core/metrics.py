@@ -158,7 +158,7 @@ def _rms(x: FloatArray) -> float:
     return float(np.sqrt(np.mean(x * x)))
 
 
-def compute_move_metrics(  # noqa: PLR0917 - the documented signature
+def compute_move_metrics(
     t: ArrayLike,
     r: ArrayLike,
     y: ArrayLike,

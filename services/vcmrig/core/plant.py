@@ -623,7 +623,7 @@ class VoiceCoilPlant:
         self._next_sched_k = nxt
 
     # ------------------------------------------------------------------ integration
-    def _segment(  # noqa: PLR0917  (hot path: positional arguments are cheapest)
+    def _segment(
         self, x: float, v: float, fext: float, h: float, eh: float, gh: float
     ) -> tuple[float, float]:
         """Advance ``(x, v)`` exactly over ``h`` [s] with constant external force ``fext`` [N].

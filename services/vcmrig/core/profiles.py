@@ -836,7 +836,7 @@ def _check_kind(kind: object) -> str:
     return kind
 
 
-def make_profile(  # noqa: PLR0917 - the documented signature
+def make_profile(
     kind: str,
     start: float,
     target: float,

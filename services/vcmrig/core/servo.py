@@ -15,10 +15,17 @@ one sample of delay plus half a sample for the zero-order hold, i.e. the mid-poi
 interval the command will be applied in). ``v_ref``/``a_ref`` in :class:`ServoOutput` are
 :math:`\dot p(\tau(k))`, :math:`\ddot p(\tau(k))`, aligned with ``r``.
 
+Control law
+-----------
+:math:`u = \operatorname{sat}(u_{pid} + u_{ff})` with the PID of :mod:`vcmrig.core.control`;
+the servo passes :math:`(r(k) - r(k-1))/T` as the D term's reference velocity, so the derivative
+acts on the velocity *error* (no kick: references are continuous profiles), and the limits and
+anti-windup see the total command.
+
 Per-sample cost
 ---------------
 Profiles are sampled once, vectorised, when a move is accepted; ``step`` only indexes Python
-lists and does float arithmetic (no numpy), so a step costs ~2 µs.
+lists and does float arithmetic (no numpy): ~1.5–2 µs per step on an idle core.
 
 States
 ------

@@ -109,6 +109,7 @@ def _columns_from_samples(name: str, samples: Iterable[tuple[int, dict[str, Any]
     for k, sample in samples:
         flat = flatten(sample)
         flat.pop("k", None)
+        flat.pop("v", None)  # wire schema version, not data
         ks.append(k)
         rows.append(flat)
         for col in flat:

@@ -338,12 +338,13 @@ class MoveRecorder:
             }
             if rec is not None:
                 rec.outcome = outcome
-                rec.reason = str(data.get("reason") or message or "") or None
+                if outcome != "done":
+                    rec.reason = str(data.get("reason") or message or "") or None
                 rec.controller_metrics = controller_metrics
             else:
                 w.create_move(move_id, rig_id=self.cfg.rig_id, state=outcome, period=self.cfg.T)
                 fields: dict[str, Any] = {"state": outcome}
-                if data.get("reason") or message:
+                if outcome != "done" and (data.get("reason") or message):
                     fields["reason"] = str(data.get("reason") or message)
                 row = w.get_move(move_id)
                 if row is not None and controller_metrics:
@@ -507,6 +508,17 @@ class MoveRecorder:
                 rec.close_at = min(rec.close_at, self.last_k.get(STREAM_STATE, rec.close_at))
             self._close(rec)
         self._flush(force=True)
+
+
+def unwrap_event_data(data: Mapping[str, Any]) -> dict[str, Any]:
+    """Event data, with a nested ``{"data": {...}}`` (as some publishers send) flattened."""
+    out = dict(data)
+    inner = out.pop("data", None)
+    if isinstance(inner, Mapping):
+        return {**dict(inner), **out}
+    if inner is not None:
+        out["data"] = inner
+    return out
 
 
 def _float_or_none(value: Any) -> float | None:
@@ -708,7 +720,7 @@ def _handle(rec: MoveRecorder, stream: str, payload: bytes) -> None:
         return
     if stream == "events":
         raw_data = data.get("data")
-        event_data = dict(raw_data) if isinstance(raw_data, dict) else {}
+        event_data = unwrap_event_data(raw_data) if isinstance(raw_data, dict) else {}
         k_raw = data.get("k", -1)
         rec.on_event(
             str(data.get("kind", "")),

@@ -140,6 +140,35 @@ export function decimate(buf, i0, i1, buckets, scales) {
   return out;
 }
 
+// y range that never collapses below `minSpan` (idle noise is not blown up to full height).
+export function spanRange(minSpan) {
+  return (u, min, max) => {
+    if (min === null || max === null || !Number.isFinite(min) || !Number.isFinite(max)) return [-minSpan / 2, minSpan / 2];
+    let span = max - min;
+    if (span < minSpan) {
+      const mid = (min + max) / 2;
+      min = mid - minSpan / 2;
+      max = mid + minSpan / 2;
+      span = minSpan;
+    }
+    const pad = span * 0.06;
+    return [min - pad, max + pad];
+  };
+}
+
+// Axis width from its longest tick label (from the uPlot demos).
+export function autoSize(self, values, axisIdx, cycleNum) {
+  const axis = self.axes[axisIdx];
+  if (cycleNum > 1) return axis._size;
+  let size = axis.ticks.size + axis.gap + (axis.labelSize ?? 0);
+  const longest = (values ?? []).reduce((acc, v) => (v.length > acc.length ? v : acc), "");
+  if (longest !== "") {
+    self.ctx.font = axis.font[0];
+    size += self.ctx.measureText(longest).width / devicePixelRatio;
+  }
+  return Math.ceil(size) + 2;
+}
+
 function fmt(v, digits = 3) {
   if (v === null || v === undefined || Number.isNaN(v)) return "–";
   const a = Math.abs(v);
@@ -154,7 +183,7 @@ export class StreamChart {
     this.series = opts.series;
     this.buf = opts.buffer || new Buffer(opts.series.length, opts.capacity, opts.maxCapacity);
     this.scales = opts.series.map((s) => s.scale ?? 1);
-    this.height = opts.height || 170;
+    this.height = opts.height || 140;
     this.digits = opts.digits ?? 3;
     this.onZoom = opts.onZoom;
     this._drawnVersion = -1;
@@ -172,17 +201,10 @@ export class StreamChart {
           sync: opts.sync ? { key: opts.sync, setSeries: false } : undefined,
           drag: { x: true, y: false, setScale: false },
         },
-        scales: { x: { time: false } },
+        scales: { x: { time: false }, y: { range: spanRange(opts.minSpan ?? 1e-9) } },
         axes: [
-          { label: opts.xLabel ?? "t [s]", labelSize: 14, size: 32, font: "11px sans-serif", labelFont: "11px sans-serif" },
-          {
-            label: opts.yLabel,
-            labelSize: 14,
-            size: 56,
-            font: "11px sans-serif",
-            labelFont: "11px sans-serif",
-            values: (u, splits) => splits.map((v) => fmt(v, Math.max(0, 2))),
-          },
+          { label: opts.xLabel ?? "t [s]", labelSize: 14, size: 30, font: "11px sans-serif", labelFont: "11px sans-serif" },
+          { label: opts.yLabel, labelSize: 14, size: autoSize, font: "11px sans-serif", labelFont: "11px sans-serif" },
         ],
         series: [
           { label: "t", value: (u, v) => (v === null ? "–" : v.toFixed(3)) },
@@ -244,6 +266,8 @@ export class StreamChart {
     this.plot.batch(() => {
       this.plot.setData(data, false);
       this.plot.setScale("x", { min: x0, max: x1 });
+      // legend: the newest values while the mouse is not over the chart
+      if (this.plot.cursor.left < 0 && data[0].length) this.plot.setLegend({ idx: data[0].length - 1 }, false);
     });
     return true;
   }
@@ -271,8 +295,8 @@ export function staticChart(el, { series, xLabel, yLabel, height = 200, data, po
       cursor: { drag: { x: true, y: false, setScale: true } },
       scales: { x: { time: false } },
       axes: [
-        { label: xLabel, labelSize: 14, size: 32, font: "11px sans-serif", labelFont: "11px sans-serif" },
-        { label: yLabel, labelSize: 14, size: 56, font: "11px sans-serif", labelFont: "11px sans-serif" },
+        { label: xLabel, labelSize: 14, size: 30, font: "11px sans-serif", labelFont: "11px sans-serif" },
+        { label: yLabel, labelSize: 14, size: autoSize, font: "11px sans-serif", labelFont: "11px sans-serif" },
       ],
       series: [
         { label: xLabel },

@@ -3,10 +3,10 @@
 import { Buffer, COLORS, StreamChart, SYNC_KEY, TRUTH_COLOR } from "./charts.js";
 
 const PARAMS = [
-  { key: "m", el: "ch-m", label: "m [kg]", scale: 1, digits: 4 },
-  { key: "b", el: "ch-b", label: "b [N s/m]", scale: 1, digits: 3 },
-  { key: "K", el: "ch-K", label: "K [m/(V s)]", scale: 1, digits: 5 },
-  { key: "Tm", el: "ch-Tm", label: "Tm [ms]", scale: 1e3, digits: 3 },
+  { key: "m", el: "ch-m", label: "m [kg]", scale: 1, digits: 4, minSpan: 0.05 },
+  { key: "b", el: "ch-b", label: "b [N s/m]", scale: 1, digits: 3, minSpan: 0.5 },
+  { key: "K", el: "ch-K", label: "K [m/(V s)]", scale: 1, digits: 5, minSpan: 0.005 },
+  { key: "Tm", el: "ch-Tm", label: "Tm [ms]", scale: 1e3, digits: 3, minSpan: 0.5 },
 ];
 
 export class LiveCharts {
@@ -30,6 +30,7 @@ export class LiveCharts {
       sync: SYNC_KEY,
       onZoom,
       digits: 4,
+      minSpan: 0.01,
       series: [
         { label: "reference r", stroke: "#d84315", dash: [6, 3], width: 1.5, scale: 1e3 },
         { label: "measured y", stroke: "#1f5fbf", width: 1.25, scale: 1e3 },
@@ -42,6 +43,7 @@ export class LiveCharts {
       sync: SYNC_KEY,
       onZoom,
       digits: 2,
+      minSpan: 1,
       series: [{ label: "r − y", stroke: "#6a1b9a", scale: 1e6 }],
     });
     this.effort = new StreamChart({
@@ -50,13 +52,14 @@ export class LiveCharts {
       ariaLabel: "Control effort split into PID and feedforward",
       sync: SYNC_KEY,
       onZoom,
+      minSpan: 0.2,
       series: [
-        { label: "u total", stroke: "#111111", width: 1.5 },
+        { label: "u", stroke: "#111111", width: 1.5 },
         { label: "PID", stroke: "#1f5fbf" },
-        { label: "feedforward", stroke: "#2e7d32" },
-        { label: "ff inertia", stroke: "#00838f", dash: [4, 3], show: false },
-        { label: "ff viscous", stroke: "#ef6c00", dash: [4, 3], show: false },
-        { label: "ff Coulomb", stroke: "#5d4037", dash: [4, 3], show: false },
+        { label: "ff", stroke: "#2e7d32" },
+        { label: "ff·a", stroke: "#00838f", dash: [4, 3], show: false },
+        { label: "ff·v", stroke: "#ef6c00", dash: [4, 3], show: false },
+        { label: "ff·Fc", stroke: "#5d4037", dash: [4, 3], show: false },
       ],
     });
     this.streams = [this.position, this.error, this.effort];
@@ -82,7 +85,8 @@ export class LiveCharts {
         ariaLabel: `Estimated ${p.key} per estimator with the emulator's truth`,
         sync: SYNC_KEY,
         onZoom: this._onZoom,
-        height: p.key === "m" ? 170 : 150,
+        height: p.key === "m" ? 140 : 118,
+        minSpan: p.minSpan,
         digits: p.digits,
         points: false,
         series: [

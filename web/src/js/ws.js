@@ -18,11 +18,10 @@ export class Telemetry {
 
   url() {
     const proto = window.location.protocol === "https:" ? "wss:" : "ws:";
-    const q = new URLSearchParams();
+    const q = new URLSearchParams({ channels: this.channels.join(","), rate_hz: String(this.rateHz) });
     const token = getToken();
     if (token) q.set("token", token);
-    const qs = q.toString();
-    return `${proto}//${window.location.host}/ws/telemetry${qs ? `?${qs}` : ""}`;
+    return `${proto}//${window.location.host}/ws/telemetry?${q}`;
   }
 
   start() {
@@ -41,7 +40,6 @@ export class Telemetry {
     this.onState("connecting");
     ws.onopen = () => {
       this.backoff = 250;
-      ws.send(JSON.stringify({ channels: this.channels, rate_hz: this.rateHz }));
       this.onState("open");
     };
     ws.onmessage = (ev) => {

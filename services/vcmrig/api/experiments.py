@@ -1,0 +1,567 @@
+"""Experiment jobs run by the API through the controller's queryables (never inside the loop).
+
+``friction``
+    The paper's friction characterisation (§II, Fig. 2), planned and analysed by
+    :mod:`vcmrig.core.friction`:
+
+    * *breakaway both ways*: a slow creep move in each direction from rest (closed loop: the
+      runtime has no open-loop ramp request yet, so the command ramps through the PID integrator);
+      the command at motion onset gives the breakaway (static) force ``Ka Kf |u_onset|``;
+    * *constant-velocity sweep*: trapezoid moves at each speed, both ways; the steady-state window
+      of each gives a point (v, Ka Kf u); :func:`~vcmrig.core.friction.fit_friction` fits the
+      Coulomb levels (per direction) and the total damping c, and ``b = c - Ka Kf Kbemf``.
+
+    The compensation is switched off during the runs (and restored), so ``u`` is the PID output
+    holding the axis at constant velocity. Result: the Fig. 2 data (force vs velocity points and
+    fitted lines), the fit, the breakaway levels and, on the emulator, the truth to compare with.
+
+``ab``
+    The same move sequence with compensation off then on (or estimator A then B): both metric sets
+    per move and their means.
+
+Jobs run one at a time (a second one waits); progress and results are kept in memory (the last
+``api.experiments_max``) and written to ``<data_dir>/experiments/<id>.json``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import secrets
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from vcmrig.api.errors import ApiError
+from vcmrig.core import friction as fr
+from vcmrig.core.metrics import compute_move_metrics
+from vcmrig.runtime import messages as m
+
+if TYPE_CHECKING:
+    from vcmrig.api.context import ApiContext
+
+log = logging.getLogger("vcmrig.api.experiments")
+
+DEFAULT_SPEEDS = (0.01, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2)
+CREEP_SPEED = 5e-4  # [m/s] breakaway creep
+CREEP_DISTANCE = 5e-4  # [m]
+
+
+class ExperimentError(RuntimeError):
+    """An experiment step failed (the message says which and why)."""
+
+
+class CancelledError(Exception):
+    pass
+
+
+@dataclass
+class Job:
+    id: str
+    kind: str
+    request: dict[str, Any]
+    state: str = "queued"
+    progress: float = 0.0
+    step: str = "waiting"
+    created_at: float = field(default_factory=time.time)
+    finished_at: float | None = None
+    error: str | None = None
+    result: dict[str, Any] | None = None
+    task: asyncio.Task[None] | None = None
+    cancel: bool = False
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "kind": self.kind,
+            "state": self.state,
+            "progress": self.progress,
+            "step": self.step,
+            "created_at": self.created_at,
+            "finished_at": self.finished_at,
+            "error": self.error,
+            "request": self.request,
+            "result": self.result,
+        }
+
+
+@dataclass
+class Capture:
+    """Status samples captured while a move runs (filled from a Zenoh thread)."""
+
+    k: list[int] = field(default_factory=list)
+    y: list[float] = field(default_factory=list)
+    r: list[float] = field(default_factory=list)
+    u: list[float] = field(default_factory=list)
+    u_pid: list[float] = field(default_factory=list)
+    u_ff: list[float] = field(default_factory=list)
+    sat: list[bool] = field(default_factory=list)
+    state: list[str] = field(default_factory=list)
+    move: list[str] = field(default_factory=list)
+
+    def __call__(self, st: m.ControllerStatus) -> None:
+        self.k.append(st.k)
+        self.y.append(st.y)
+        self.r.append(st.r)
+        self.u.append(st.u)
+        self.u_pid.append(st.u_pid)
+        self.u_ff.append(st.u_ff)
+        self.sat.append(st.saturated)
+        self.state.append(st.state)
+        self.move.append(str(st.move_id))
+
+    def select(self, move_id: str) -> dict[str, np.ndarray]:
+        """The samples of one move, from its first running sample to the end of the capture."""
+        n = min(len(self.k), len(self.move), len(self.state))
+        idx = [i for i in range(n) if self.move[i] == move_id]
+        if not idx:
+            return {}
+        lo = idx[0]
+        sl = slice(lo, n)
+        out = {
+            "k": np.asarray(self.k[sl], dtype=np.int64),
+            "y": np.asarray(self.y[sl], dtype=np.float64),
+            "r": np.asarray(self.r[sl], dtype=np.float64),
+            "u": np.asarray(self.u[sl], dtype=np.float64),
+            "u_pid": np.asarray(self.u_pid[sl], dtype=np.float64),
+            "u_ff": np.asarray(self.u_ff[sl], dtype=np.float64),
+            "sat": np.asarray(self.sat[sl], dtype=bool),
+        }
+        states = self.state[sl]
+        moves = self.move[sl]
+        settle = [
+            i
+            for i, (s, mv) in enumerate(zip(states, moves, strict=True))
+            if s == "settling" and mv == move_id
+        ]
+        ends = [
+            i
+            for i, (s, mv) in enumerate(zip(states, moves, strict=True))
+            if mv != move_id or s not in ("moving", "settling")
+        ]
+        out["i_ref_end"] = np.asarray([settle[0] if settle else (ends[0] if ends else n - lo - 1)])
+        out["i_end"] = np.asarray([ends[0] if ends else n - lo - 1])
+        return out
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, np.floating):
+        return _json_safe(float(x))
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.ndarray):
+        return [_json_safe(v) for v in x.tolist()]
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+class ExperimentManager:
+    def __init__(self, ctx: ApiContext) -> None:
+        self.ctx = ctx
+        self.jobs: dict[str, Job] = {}
+        self._lock = asyncio.Lock()
+        self.dir = Path(ctx.settings.data_dir()) / "experiments"
+
+    # ------------------------------------------------------------------ jobs
+    def submit(self, kind: str, request: dict[str, Any]) -> Job:
+        running = [j for j in self.jobs.values() if j.state in ("queued", "running")]
+        if len(running) >= 4:
+            raise ApiError(409, f"{len(running)} experiments are already waiting or running")
+        job = Job(id=f"x{int(time.time())}-{secrets.token_hex(3)}", kind=kind, request=request)
+        self.jobs[job.id] = job
+        self._trim()
+        job.task = asyncio.create_task(self._run(job), name=f"experiment-{job.id}")
+        return job
+
+    def _trim(self) -> None:
+        keep = self.ctx.settings.api.experiments_max
+        done = [j for j in self.jobs.values() if j.state not in ("queued", "running")]
+        for job in sorted(done, key=lambda j: j.created_at)[: max(0, len(self.jobs) - keep)]:
+            self.jobs.pop(job.id, None)
+
+    def get(self, job_id: str) -> Job:
+        job = self.jobs.get(job_id)
+        if job is None:
+            path = self.dir / f"{job_id}.json"
+            if path.exists() and job_id.replace("-", "").isalnum():
+                data = json.loads(path.read_text())
+                return Job(**{k: v for k, v in data.items() if k in Job.__dataclass_fields__})
+            raise ApiError(404, f"no experiment with id {job_id!r}")
+        return job
+
+    def cancel(self, job_id: str) -> Job:
+        job = self.get(job_id)
+        if job.state in ("queued", "running"):
+            job.cancel = True
+        return job
+
+    async def stop(self) -> None:
+        for job in self.jobs.values():
+            if job.task is not None and not job.task.done():
+                job.cancel = True
+                job.task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await job.task
+
+    async def _run(self, job: Job) -> None:
+        async with self._lock:
+            if job.cancel:
+                job.state = "cancelled"
+                job.finished_at = time.time()
+                return
+            job.state = "running"
+            try:
+                if job.kind == "friction":
+                    job.result = await self._friction(job)
+                else:
+                    job.result = await self._ab(job)
+                job.state = "done"
+                job.progress = 1.0
+                job.step = "done"
+            except CancelledError:
+                job.state = "cancelled"
+                job.step = "cancelled"
+            except (ExperimentError, ApiError, ValueError) as exc:
+                job.state = "failed"
+                job.error = str(getattr(exc, "detail", None) or exc)
+                log.warning("experiment %s failed: %s", job.id, job.error)
+            finally:
+                job.finished_at = time.time()
+                self._save(job)
+
+    def _save(self, job: Job) -> None:
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+            data = _json_safe({k: v for k, v in job.as_dict().items()})
+            (self.dir / f"{job.id}.json").write_text(json.dumps(data))
+        except OSError as exc:
+            log.warning("cannot save experiment %s: %s", job.id, exc)
+
+    # ------------------------------------------------------------------ helpers
+    def _check(self, job: Job) -> None:
+        if job.cancel:
+            raise CancelledError
+
+    async def _call(self, role: str, fn: Callable[[Any], m.Reply], what: str) -> m.Reply:
+        return await self.ctx.call(role, fn, what=what)
+
+    async def _run_move(
+        self,
+        job: Job,
+        target: float,
+        *,
+        profile: str,
+        duration: float | None = None,
+        vmax: float | None = None,
+        amax: float | None = None,
+        post_s: float = 0.0,
+    ) -> tuple[str, dict[str, np.ndarray], dict[str, Any]]:
+        """Run one move to its end and return (id, captured samples, controller end event)."""
+        self._check(job)
+        cap = Capture()
+        live = self.ctx.live
+        live.status_listeners.append(cap)
+        try:
+            reply = await self._call(
+                "controller",
+                lambda c: c.move(target, profile=profile, duration=duration, vmax=vmax, amax=amax),
+                "move",
+            )
+            mid = str(reply.data.get("move_id"))
+            live.register_move(mid, {"target": target, "profile": profile}, None, 0)
+            expected = duration or 1.0
+            if vmax:
+                expected = abs(target - (live.latest_status.r if live.latest_status else 0.0))
+                expected = expected / vmax + vmax / (amax or 1.0)
+            T = self.ctx.settings.rig.T
+            deadline = time.monotonic() + 30.0 + 20.0 * expected
+            while True:
+                self._check(job)
+                mv = live.moves.get(mid)
+                if mv is not None and mv.state in ("done", "aborted", "failed"):
+                    break
+                if time.monotonic() > deadline:
+                    raise ExperimentError(f"move {mid} did not finish in time")
+                await asyncio.sleep(0.01)
+            if mv.state != "done":
+                raise ExperimentError(f"move {mid} {mv.state}: {mv.reason or 'no reason'}")
+            k_stop = (mv.k_end or 0) + int(post_s / T)
+            deadline = time.monotonic() + 5.0 + post_s * 20
+            while cap.k and cap.k[-1] < k_stop and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)
+        finally:
+            with contextlib.suppress(ValueError):
+                live.status_listeners.remove(cap)
+        return mid, cap.select(mid), dict(mv.controller_metrics)
+
+    async def _compensation(self) -> dict[str, bool]:
+        reply = await self._call("controller", lambda c: c.status("controller"), "status")
+        comp = reply.data.get("compensation") or {}
+        return {k: bool(comp.get(k, True)) for k in ("inertia", "viscous", "coulomb", "adaptive")}
+
+    async def _set_compensation(self, flags: dict[str, bool]) -> None:
+        await self._call("controller", lambda c: c.set_compensation(**flags), "compensation")
+
+    def _metrics(self, data: dict[str, np.ndarray], target: float) -> dict[str, Any]:
+        if not data or len(data["k"]) < 2:
+            return {"error": "no samples captured"}
+        T = self.ctx.settings.rig.T
+        k = data["k"]
+        t = (k - k[0]) * T
+        i_ref = int(data["i_ref_end"][0])
+        try:
+            res = compute_move_metrics(
+                t=t,
+                r=data["r"],
+                y=data["y"],
+                u=data["u"],
+                target=target,
+                move_end_time=float(t[min(i_ref, len(t) - 1)]),
+                saturated=data["sat"],
+                band=self.ctx.settings.controller.settle_band,
+                u_pid=data["u_pid"],
+                u_ff=data["u_ff"],
+            )
+        except ValueError as exc:
+            return {"error": str(exc)}
+        return res.to_dict()
+
+    # ------------------------------------------------------------------ friction
+    async def _friction(self, job: Job) -> dict[str, Any]:
+        s = self.ctx.settings
+        req = job.request
+        p = s.plant
+        KaKf = p.ka * p.kf
+        T = s.rig.T
+        lim = s.controller.soft_limit
+        speeds = req.get("velocities") or list(DEFAULT_SPEEDS)
+        dist = float(req.get("distance", 0.02))
+        accel = float(req.get("accel", 2.0))
+        half = min(dist / 2 + 1e-3, lim)
+        plan = fr.velocity_sweep_plan(speeds, (-half, half), accel, margin=1e-3)
+        if not plan.segments:
+            raise ExperimentError(
+                f"no sweep speed fits {dist * 1e3:.1f} mm of travel: {plan.skipped}"
+            )
+        saved = await self._compensation()
+        n_steps = len(plan.segments) + (2 if req.get("breakaway", True) else 0) + 1
+        done = 0
+
+        def step(text: str) -> None:
+            nonlocal done
+            job.step = text
+            job.progress = done / n_steps
+            done += 1
+
+        try:
+            if req.get("compensation_off", True):
+                await self._set_compensation(
+                    {"inertia": False, "viscous": False, "coulomb": False, "adaptive": False}
+                )
+            breakaway: dict[str, Any] | None = None
+            if req.get("breakaway", True):
+                breakaway = await self._breakaway(job, step, KaKf)
+            step("moving to the sweep start")
+            first = plan.segments[0]
+            await self._run_move(job, first.start, profile="quintic", duration=0.3)
+            points: list[dict[str, Any]] = []
+            vps: list[fr.VelocityPoint] = []
+            for seg in plan.segments:
+                step(f"constant velocity {seg.velocity * 1e3:+.1f} mm/s")
+                _, data, _ = await self._run_move(
+                    job, seg.end, profile="trapezoid", vmax=abs(seg.velocity), amax=seg.accel
+                )
+                if not data:
+                    raise ExperimentError(f"no samples captured at v={seg.velocity:g} m/s")
+                k = data["k"]
+                # reference time: r(k) = p((k - k0 - 1) T); command applied over [t_k, t_k+1)
+                # is the one computed at k-1.
+                t = (k - k[0] - 1) * T
+                u_applied = np.concatenate([[data["u"][0]], data["u"][:-1]])
+                try:
+                    vp = fr.steady_state_point(
+                        t, data["y"], u_applied, seg.window_start, seg.window_end
+                    )
+                except ValueError as exc:
+                    raise ExperimentError(f"v={seg.velocity:g} m/s: {exc}") from exc
+                vps.append(vp)
+                points.append(
+                    {
+                        "velocity_set": seg.velocity,
+                        "velocity": vp.velocity,
+                        "u_mean": vp.u_mean,
+                        "u_std": vp.u_std,
+                        "force": KaKf * vp.u_mean,
+                        "n": vp.n,
+                    }
+                )
+            step("fitting")
+            fit = fr.fit_friction_points(vps, p.ka, p.kf, p.kbemf)
+        finally:
+            with contextlib.suppress(ApiError):
+                await self._set_compensation(saved)
+        truth = self.ctx.live.latest_truth
+        result: dict[str, Any] = {
+            "points": points,
+            "fit": {
+                "coulomb_pos": fit.coulomb_pos,
+                "coulomb_neg": fit.coulomb_neg,
+                "coulomb_volts_pos": fit.coulomb_volts_pos,
+                "coulomb_volts_neg": fit.coulomb_volts_neg,
+                "c_total": fit.c_total,
+                "b": fit.b,
+                "slope_pos": fit.slope_pos,
+                "slope_neg": fit.slope_neg,
+                "c_total_se": fit.c_total_se,
+                "coulomb_pos_se": fit.coulomb_pos_se,
+                "coulomb_neg_se": fit.coulomb_neg_se,
+                "r2": fit.r2,
+                "residual_rms": fit.residual_rms,
+                "n_points": fit.n_points,
+            },
+            "fig2": {
+                "velocity": fit.plot.velocity,
+                "force": fit.plot.force,
+                "line_pos": {"velocity": fit.plot.line_pos_v, "force": fit.plot.line_pos_f},
+                "line_neg": {"velocity": fit.plot.line_neg_v, "force": fit.plot.line_neg_f},
+            },
+            "breakaway": breakaway,
+            "skipped": [{"speed": v, "reason": why} for v, why in plan.skipped],
+            "units": {
+                "velocity": "m/s",
+                "force": "N",
+                "u": "V",
+                "b": "N s/m",
+                "c_total": "N s/m",
+                "coulomb": "N",
+            },
+            "truth": None
+            if truth is None
+            else {
+                "coulomb_pos": truth.coulomb_pos,
+                "coulomb_neg": truth.coulomb_neg,
+                "b": truth.b,
+                "c_total": truth.b + KaKf * p.kbemf,
+            },
+        }
+        return _json_safe(result)
+
+    async def _breakaway(
+        self, job: Job, step: Callable[[str], None], KaKf: float
+    ) -> dict[str, Any]:
+        s = self.ctx.settings
+        T = s.rig.T
+        threshold = max(3 * s.plant.encoder_resolution, 3 * s.noise.sigma, 2e-6)
+        out: dict[str, Any] = {"method": "closed-loop creep", "threshold": threshold}
+        for sign, name in ((1.0, "pos"), (-1.0, "neg")):
+            step(f"breakaway {'+' if sign > 0 else '-'}")
+            st = self.ctx.live.latest_status
+            y0 = st.y if st is not None else 0.0
+            target = max(-0.02, min(0.02, y0 + sign * CREEP_DISTANCE))
+            _, data, _ = await self._run_move(
+                job, target, profile="trapezoid", vmax=CREEP_SPEED, amax=0.05
+            )
+            if not data:
+                raise ExperimentError("no samples captured during the breakaway creep")
+            t = (data["k"] - data["k"][0]) * T
+            u_applied = np.concatenate([[data["u"][0]], data["u"][:-1]])
+            try:
+                onset = fr.detect_breakaway(t, u_applied, data["y"], threshold)
+            except ValueError as exc:
+                out[name] = {"error": str(exc)}
+                continue
+            out[name] = {
+                "force": KaKf * abs(onset.u_onset),
+                "volts": abs(onset.u_onset),
+                "t_onset": onset.t_onset,
+            }
+        return out
+
+    # ------------------------------------------------------------------ A/B
+    async def _ab(self, job: Job) -> dict[str, Any]:
+        req = job.request
+        moves = req["moves"]
+        repeats = int(req.get("repeats", 1))
+        compare = req.get("compare", "compensation")
+        if compare == "estimator":
+            raise ExperimentError(
+                "compare='estimator' needs the controller to switch its compensation source at "
+                "run time (CompensationRequest.source), which the runtime does not offer yet"
+            )
+        saved = await self._compensation()
+        variants = [
+            ("A", {"inertia": False, "viscous": False, "coulomb": False}),
+            ("B", {"inertia": True, "viscous": True, "coulomb": True}),
+        ]
+        total = len(variants) * (repeats * len(moves) + 1)
+        n = 0
+        out: dict[str, Any] = {"compare": compare, "variants": {}}
+        st = self.ctx.live.latest_status
+        start = st.r if st is not None else 0.0
+        try:
+            for name, flags in variants:
+                await self._set_compensation(flags)
+                rows: list[dict[str, Any]] = []
+                if req.get("return_to_start", True):
+                    job.step = f"{name}: back to the start"
+                    await self._run_move(job, start, profile="quintic", duration=0.2)
+                    n += 1
+                for rep in range(repeats):
+                    for i, mv in enumerate(moves):
+                        job.step = f"{name}: move {i + 1}/{len(moves)} (repeat {rep + 1})"
+                        job.progress = n / total
+                        mid, data, ctl = await self._run_move(
+                            job,
+                            mv["target"],
+                            profile=mv.get("profile") or self.ctx.settings.profile.kind,
+                            duration=mv.get("duration") or self.ctx.settings.profile.duration,
+                            post_s=0.02,
+                        )
+                        metrics = self._metrics(data, mv["target"])
+                        rows.append(
+                            {
+                                "move_id": mid,
+                                "index": i,
+                                "repeat": rep,
+                                **metrics,
+                                "controller": ctl,
+                            }
+                        )
+                        n += 1
+                out["variants"][name] = {
+                    "compensation": flags,
+                    "moves": rows,
+                    "mean": _means(rows),
+                }
+        finally:
+            with contextlib.suppress(ApiError):
+                await self._set_compensation(saved)
+        a, b = out["variants"]["A"]["mean"], out["variants"]["B"]["mean"]
+        out["improvement"] = {
+            key: (a[key] / b[key]) if a.get(key) and b.get(key) else None
+            for key in ("rms_error", "max_error")
+        }
+        return _json_safe(out)
+
+
+def _means(rows: list[dict[str, Any]]) -> dict[str, float | None]:
+    out: dict[str, float | None] = {}
+    for key in ("rms_error", "max_error", "settling_time", "overshoot", "final_error", "rms_u"):
+        vals = [
+            abs(r[key]) if key == "final_error" else r[key]
+            for r in rows
+            if isinstance(r.get(key), int | float) and math.isfinite(r[key])
+        ]
+        out[key] = float(np.mean(vals)) if vals else None
+    return out

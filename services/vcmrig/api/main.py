@@ -1,0 +1,140 @@
+"""The operator service: ``create_app`` (FastAPI app factory with a lifespan) and ``serve``.
+
+Layout: ``/api/...`` REST (OpenAPI at ``/docs`` and ``/openapi.json``), ``/ws/telemetry``
+WebSocket, and the dashboard's static files at ``/`` when ``web/dist`` (or ``web/``) exists.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import AsyncIterator, Mapping
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
+from vcmrig import __version__
+from vcmrig.api.auth import check_bind, dashboard_url, resolve_token
+from vcmrig.api.context import ApiContext
+from vcmrig.api.errors import BodySizeLimit, install_error_handlers
+from vcmrig.api.routes import (
+    controller,
+    estimator,
+    experiments,
+    moves,
+    params,
+    profiles,
+    rig,
+    telemetry,
+)
+from vcmrig.settings import REPO_ROOT, Settings, load_settings
+
+log = logging.getLogger("vcmrig.api")
+
+DESCRIPTION = """Operator API of the vcmrig voice-coil test rig.
+
+* Units are SI everywhere (m, s, V, N, kg) and named in every field description.
+* Writes (POST/PUT) need `Authorization: Bearer <token>`; reads are open to loopback clients.
+* Errors are JSON: `{"detail": "..."}` (422 validation errors also carry `message`).
+* The API is never in the control loop: requests go to the controller's Zenoh queryables.
+"""
+
+
+def static_dir(settings: Settings) -> Path | None:
+    """The dashboard folder to serve at ``/`` (``None`` if there is none)."""
+    if settings.api.static_dir:
+        p = Path(settings.api.static_dir).expanduser()
+        return p if p.is_dir() else None
+    for candidate in (REPO_ROOT / "web" / "dist", REPO_ROOT / "web"):
+        if (candidate / "index.html").is_file():
+            return candidate
+    return None
+
+
+def create_app(
+    settings: Settings | None = None,
+    *,
+    token: str | None = None,
+    session: Any | None = None,
+    db_path: Path | None = None,
+    environ: Mapping[str, str] | None = None,
+) -> FastAPI:
+    """Build the app. ``session``: reuse a Zenoh session (tests); else one is opened at start-up."""
+    s = settings or load_settings()
+    if token is None:
+        token, _ = resolve_token(s.api.token, os.environ if environ is None else environ)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        ctx = ApiContext(s, token, session=session, db_path=db_path)
+        await ctx.start()
+        app.state.ctx = ctx
+        try:
+            yield
+        finally:
+            await ctx.stop()
+
+    app = FastAPI(
+        title="vcmrig operator API",
+        version=__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        docs_url="/docs",
+        redoc_url=None,
+        openapi_url="/openapi.json",
+    )
+    install_error_handlers(app)
+    app.add_middleware(BodySizeLimit, max_bytes=s.api.max_body_bytes)
+    for r in (moves, profiles, controller, estimator, params, rig, experiments, telemetry):
+        app.include_router(r.router)
+
+    @app.get("/api/health", tags=["rig"], summary="Liveness of the API itself")
+    async def health() -> dict[str, Any]:
+        return {"ok": True, "version": __version__, "rig_id": s.rig.id}
+
+    folder = static_dir(s)
+    if folder is not None:
+        app.mount("/", StaticFiles(directory=folder, html=True), name="dashboard")
+    return app
+
+
+def serve(settings: Settings, *, host: str | None = None, port: int | None = None) -> int:
+    """Run the API with uvicorn until SIGINT/SIGTERM (prints READY api and the dashboard URL)."""
+    import uvicorn
+
+    host = host or settings.api.host
+    port = settings.api.port if port is None else port
+    check_bind(host, settings.api.allow_remote)
+    token, source = resolve_token(settings.api.token, os.environ)
+    app = create_app(settings, token=token)
+    config = uvicorn.Config(
+        app, host=host, port=port, log_level="warning", lifespan="on", ws_ping_interval=20
+    )
+    server = uvicorn.Server(config)
+
+    original_startup = server.startup
+
+    async def startup(sockets: Any = None) -> None:
+        await original_startup(sockets)
+        bound = port
+        for srv in getattr(server, "servers", []):
+            for sock in srv.sockets:
+                bound = sock.getsockname()[1]
+        shown = (
+            token
+            if source == "generated"
+            else "<VCMRIG_API_TOKEN>"
+            if source == "env"
+            else "<api.token>"
+        )
+        print(f"vcmrig api: dashboard {dashboard_url(host, bound, shown)}", flush=True)
+        if source == "generated":
+            print(f"vcmrig api: token {token} (set VCMRIG_API_TOKEN to choose one)", flush=True)
+        print(f"vcmrig api: OpenAPI docs http://{host}:{bound}/docs", flush=True)
+        print(f"READY api port={bound} pid={os.getpid()}", flush=True)
+
+    server.startup = startup  # type: ignore[method-assign]
+    server.run()
+    return 0

@@ -1,0 +1,62 @@
+"""``/api/experiments``: friction characterisation (Fig. 2) and A/B runs as jobs with progress."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from vcmrig.api.deps import ContextDep, ReadAuth, WriteAuth
+from vcmrig.api.routes.moves import WRITE_ERRORS
+from vcmrig.api.schemas import (
+    ABExperimentCreate,
+    ExperimentList,
+    ExperimentOut,
+    FrictionExperimentCreate,
+)
+
+router = APIRouter(prefix="/api/experiments", tags=["experiments"])
+
+
+@router.post(
+    "/friction",
+    status_code=202,
+    response_model=ExperimentOut,
+    dependencies=[WriteAuth],
+    responses=WRITE_ERRORS,
+)
+async def friction(body: FrictionExperimentCreate, ctx: ContextDep) -> ExperimentOut:
+    """Breakaway both ways + constant-velocity sweep; poll the job for the Fig. 2 data."""
+    job = ctx.experiments.submit("friction", body.model_dump())
+    return ExperimentOut.model_validate(job.as_dict())
+
+
+@router.post(
+    "/ab",
+    status_code=202,
+    response_model=ExperimentOut,
+    dependencies=[WriteAuth],
+    responses=WRITE_ERRORS,
+)
+async def ab(body: ABExperimentCreate, ctx: ContextDep) -> ExperimentOut:
+    """The same move sequence with compensation off (A) and on (B); both metric sets."""
+    job = ctx.experiments.submit("ab", body.model_dump())
+    return ExperimentOut.model_validate(job.as_dict())
+
+
+@router.get("", response_model=ExperimentList, dependencies=[ReadAuth])
+async def list_experiments(ctx: ContextDep) -> ExperimentList:
+    jobs = sorted(ctx.experiments.jobs.values(), key=lambda j: j.created_at, reverse=True)
+    return ExperimentList(items=[ExperimentOut.model_validate(j.as_dict()) for j in jobs])
+
+
+@router.get("/{job_id}", response_model=ExperimentOut, dependencies=[ReadAuth])
+async def get_experiment(job_id: str, ctx: ContextDep) -> ExperimentOut:
+    return ExperimentOut.model_validate(ctx.experiments.get(job_id).as_dict())
+
+
+@router.post(
+    "/{job_id}/cancel",
+    response_model=ExperimentOut,
+    dependencies=[WriteAuth],
+    responses=WRITE_ERRORS,
+)
+async def cancel(job_id: str, ctx: ContextDep) -> ExperimentOut:
+    return ExperimentOut.model_validate(ctx.experiments.cancel(job_id).as_dict())

@@ -1,0 +1,366 @@
+"""``/api/moves``: create, list, inspect, abort moves; export their recordings (CSV, .rrd).
+
+Rig state policy (documented in docs/API.md):
+
+* faulted or e-stopped controller/rig -> 409, nothing is queued (``POST /api/rig/reset`` first);
+* a move already running -> ``api.busy_policy``: ``queue`` (default; up to
+  ``controller.max_queue`` moves wait, then 409) or ``refuse`` (409);
+* bad input (out-of-travel target, unknown profile, non-positive duration, NaN, wrong types,
+  inconsistent limits) -> 422 with the reason, nothing moves.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+from fastapi import APIRouter, Query
+from fastapi.responses import FileResponse, StreamingResponse
+from vcmrig.api.deps import ContextDep, ReadAuth, ReaderDep, WriteAuth
+from vcmrig.api.errors import ApiError
+from vcmrig.api.live import LiveMove
+from vcmrig.api.schemas import (
+    AbortOut,
+    MoveAccepted,
+    MoveCreate,
+    MoveList,
+    MoveMetrics,
+    MoveOut,
+    Recording,
+)
+from vcmrig.core.profiles import make_profile
+from vcmrig.recorder.export import iter_csv_text, load_move_data, move_rrd
+from vcmrig.recorder.store import MoveRow, StoreReader
+
+router = APIRouter(prefix="/api/moves", tags=["moves"])
+
+FAULT_STATES = ("fault", "estop")
+BUSY_STATES = ("moving", "settling")
+_VALIDATION_HINTS = ("soft limit", "invalid profile", "max_move_duration", "target", "profile")
+WRITE_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"description": "Missing or wrong bearer token; nothing changed."},
+    409: {"description": "Refused because of the rig state (fault, e-stop, busy)."},
+    503: {"description": "The controller is not running or not answering."},
+}
+
+
+def links(move_id: str) -> dict[str, str]:
+    base = f"/api/moves/{move_id}"
+    return {
+        "self": base,
+        "data_csv": f"{base}/data.csv",
+        "data_rrd": f"{base}/data.rrd",
+        "abort": f"{base}/abort",
+    }
+
+
+def _metrics(raw: dict[str, Any] | None, live: LiveMove | None) -> MoveMetrics | None:
+    if raw:
+        return MoveMetrics.model_validate(raw)
+    if live is not None and live.controller_metrics:
+        c = live.controller_metrics
+        return MoveMetrics(
+            max_error=c.get("max_abs_error"),
+            rms_error=c.get("rms_error_moving"),
+            settling_time=c.get("settle_time"),
+            settled=c.get("settled"),
+            controller=c,
+        )
+    return None
+
+
+def move_out(row: MoveRow | None, live: LiveMove | None) -> MoveOut:
+    """Merge the recorder's row (authoritative once final) with the API's live knowledge."""
+    if row is None and live is None:
+        raise ValueError("nothing known about the move")
+    if row is not None:
+        state = row.state
+        if (
+            live is not None
+            and state in ("queued", "running")
+            and live.state
+            not in (
+                "queued",
+                "running",
+            )
+        ):
+            state = live.state  # the recorder has not caught up (or missed the end)
+        recording = Recording(
+            status=row.recording,
+            complete=row.recording == "complete",
+            incomplete_reason=row.incomplete_reason,
+            k_first=row.rec_k_first,
+            k_last=row.rec_k_last,
+            samples=row.counts,
+            gaps=row.gaps,
+        )
+        request = {**(live.request if live else {}), **row.request}
+        return MoveOut(
+            id=row.id,
+            state=state,
+            created_at=min(row.created_at, live.created_at) if live else row.created_at,
+            request=request,
+            k_start=row.k_start if row.k_start is not None else (live.k_start if live else None),
+            k_end=row.k_end if row.k_end is not None else (live.k_end if live else None),
+            period=row.period,
+            reason=row.reason or (live.reason if live else None),
+            metrics=_metrics(row.metrics, live),
+            recording=recording,
+            links=links(row.id),
+        )
+    assert live is not None
+    status = "pending" if live.state in ("queued", "running") else "not_recorded"
+    return MoveOut(
+        id=live.id,
+        state=live.state,
+        created_at=live.created_at,
+        request=live.request,
+        k_start=live.k_start,
+        k_end=live.k_end,
+        period=None,
+        reason=live.reason,
+        metrics=_metrics(None, live),
+        recording=Recording(status=status, complete=False),
+        links=links(live.id),
+    )
+
+
+def _is_validation(reason: str) -> bool:
+    """Controller refusals that are about the request itself (422), not the rig state (409)."""
+    text = reason.lower()
+    return any(h in text for h in _VALIDATION_HINTS) and "queue full" not in text
+
+
+def _planned_start(ctx: Any) -> float:
+    st = ctx.live.latest_status
+    return float(st.r) if st is not None and math.isfinite(st.r) else 0.0
+
+
+@router.post(
+    "",
+    status_code=202,
+    response_model=MoveAccepted,
+    dependencies=[WriteAuth],
+    responses={
+        **WRITE_ERRORS,
+        422: {"description": "Invalid move: the reason names the field; nothing moves."},
+    },
+    summary="Start (or queue) a point-to-point move",
+)
+async def create_move(body: MoveCreate, ctx: ContextDep) -> MoveAccepted:
+    s = ctx.settings
+    limit = s.controller.soft_limit
+    if abs(body.target) > limit:
+        raise ApiError(
+            422,
+            f"target {body.target:.6g} m is outside the travel limits ±{limit:g} m "
+            "(controller.soft_limit)",
+        )
+    kind = body.profile or s.profile.kind
+    duration = body.duration
+    if duration is None and body.v_max is None:
+        duration = s.profile.duration
+    start = _planned_start(ctx)
+    try:
+        prof = make_profile(kind, start, body.target, duration, body.v_max, body.a_max, body.j_max)
+    except ValueError as exc:
+        raise ApiError(422, f"invalid profile parameters: {exc}") from exc
+    st = ctx.live.latest_status
+    if st is not None and st.state in FAULT_STATES:
+        raise ApiError(
+            409,
+            f"the controller is in {st.state} ({st.fault or 'no reason given'}): "
+            "POST /api/rig/reset first",
+        )
+    if s.api.busy_policy == "refuse" and st is not None and st.state in BUSY_STATES:
+        raise ApiError(409, f"a move ({st.move_id}) is running and api.busy_policy is 'refuse'")
+    t_posted = time.monotonic()
+    try:
+        reply = await ctx.call(
+            "controller",
+            lambda c: c.move(
+                body.target,
+                profile=kind,
+                duration=duration,
+                vmax=body.v_max,
+                amax=body.a_max,
+                jmax=body.j_max,
+            ),
+            status=409,
+            what="move",
+        )
+    except ApiError as exc:
+        if exc.status == 409 and _is_validation(exc.detail):
+            raise ApiError(422, exc.detail) from exc
+        raise
+    data = reply.data
+    move_id = str(data.get("move_id"))
+    request = {
+        "target": body.target,
+        "profile": kind,
+        "duration": duration,
+        "v_max": body.v_max,
+        "a_max": body.a_max,
+        "j_max": body.j_max,
+    }
+    request = {k: v for k, v in request.items() if v is not None}
+    k = data.get("k")
+    pos = int(data.get("queued_position", 0) or 0)
+    live = ctx.live.register_move(
+        move_id, request, k if isinstance(k, int) else None, pos, t_posted
+    )
+    return MoveAccepted(
+        id=move_id,
+        state="running" if live.state == "running" else "queued",
+        queued_position=pos,
+        target=body.target,
+        profile=kind,
+        start=start,
+        duration=prof.duration,
+        k_queued=k if isinstance(k, int) else None,
+        links=links(move_id),
+    )
+
+
+@router.get("", response_model=MoveList, dependencies=[ReadAuth], summary="Moves, newest first")
+async def list_moves(
+    ctx: ContextDep,
+    reader: ReaderDep,
+    limit: int = Query(50, ge=1, le=500, description="Page size."),
+    cursor: int | None = Query(None, ge=0, description="next_cursor of the previous page."),
+    state: Literal["queued", "running", "done", "aborted", "failed"] | None = Query(None),
+) -> MoveList:
+    rows = reader.list_moves(limit=limit, before_seq=cursor, state=state)
+    recorded = {r.id for r in rows}
+    items: list[MoveOut] = []
+    if cursor is None:
+        # moves the recorder has not written yet (queued, or no recorder running)
+        all_ids = {r.id for r in reader.list_moves(limit=1000)} | recorded
+        for mid in reversed(ctx.live.move_order):
+            mv = ctx.live.moves.get(mid)
+            if mv is None or mid in all_ids or (state is not None and mv.state != state):
+                continue
+            if reader.get_move(mid) is None:
+                items.append(move_out(None, mv))
+    items.extend(move_out(r, ctx.live.moves.get(r.id)) for r in rows)
+    next_cursor = rows[-1].seq if len(rows) == limit else None
+    return MoveList(items=items, next_cursor=next_cursor, total=reader.count_moves(state))
+
+
+def _find(ctx: Any, reader: StoreReader, move_id: str) -> MoveOut:
+    row = reader.get_move(move_id)
+    live = ctx.live.moves.get(move_id)
+    if row is None and live is None:
+        raise ApiError(404, f"no move with id {move_id!r}")
+    return move_out(row, live)
+
+
+@router.get("/{move_id}", response_model=MoveOut, dependencies=[ReadAuth], summary="One move")
+async def get_move(move_id: str, ctx: ContextDep, reader: ReaderDep) -> MoveOut:
+    return _find(ctx, reader, move_id)
+
+
+@router.post(
+    "/{move_id}/abort",
+    response_model=AbortOut,
+    dependencies=[WriteAuth],
+    responses={**WRITE_ERRORS, 404: {"description": "Unknown move."}},
+    summary="Abort a running (or queued) move: decelerate to rest, clear the queue",
+)
+async def abort_move(move_id: str, ctx: ContextDep, reader: ReaderDep) -> AbortOut:
+    move = _find(ctx, reader, move_id)
+    if move.state not in ("queued", "running"):
+        raise ApiError(409, f"move {move_id} is already {move.state}")
+    reply = await ctx.call("controller", lambda c: c.abort(), what="abort")
+    return AbortOut(aborted=bool(reply.data.get("aborted", True)), reason=reply.reason)
+
+
+@router.post(
+    "/abort",
+    response_model=AbortOut,
+    dependencies=[WriteAuth],
+    responses=WRITE_ERRORS,
+    summary="Abort whatever move runs and clear the queue",
+    include_in_schema=True,
+)
+async def abort_current(ctx: ContextDep) -> AbortOut:
+    reply = await ctx.call("controller", lambda c: c.abort(), what="abort")
+    return AbortOut(aborted=bool(reply.data.get("aborted", True)), reason=reply.reason)
+
+
+def _recorded(reader: StoreReader, move_id: str) -> MoveRow:
+    row = reader.get_move(move_id)
+    if row is None:
+        raise ApiError(
+            404, f"move {move_id!r} has no recording (unknown, or no recorder was running)"
+        )
+    return row
+
+
+@router.get(
+    "/{move_id}/data.csv",
+    dependencies=[ReadAuth],
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"text/csv": {}}, "description": "Columns: see docs/API.md."},
+        404: {"description": "No recording for this move."},
+    },
+    summary="Recorded samples of a move as CSV (SI units)",
+)
+async def move_csv(move_id: str, ctx: ContextDep) -> StreamingResponse:
+    reader = ctx.open_reader()
+    try:
+        row = _recorded(reader, move_id)
+        data = await asyncio.to_thread(load_move_data, reader, move_id)
+    finally:
+        reader.close()
+    if data is None:
+        raise ApiError(404, f"no move with id {move_id!r}")
+    headers = {
+        "Content-Disposition": f'attachment; filename="move-{move_id}.csv"',
+        "X-Recording-Status": row.recording,
+        "X-Recording-Gaps": str(sum(int(g.get("n", 0)) for g in row.gaps)),
+    }
+    return StreamingResponse(iter_csv_text(data), media_type="text/csv", headers=headers)
+
+
+@router.get(
+    "/{move_id}/data.rrd",
+    dependencies=[ReadAuth],
+    response_class=FileResponse,
+    responses={
+        200: {"content": {"application/octet-stream": {}}, "description": "Rerun recording."},
+        404: {"description": "No recording for this move."},
+    },
+    summary="Recorded samples of a move as a Rerun .rrd file",
+)
+async def move_rrd_file(move_id: str, ctx: ContextDep) -> FileResponse:
+    reader = ctx.open_reader()
+    try:
+        row = _recorded(reader, move_id)
+        data = await asyncio.to_thread(load_move_data, reader, move_id)
+    finally:
+        reader.close()
+    if data is None:
+        raise ApiError(404, f"no move with id {move_id!r}")
+    out_dir = Path(ctx.settings.data_dir()) / "exports"
+    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in move_id)
+    path = out_dir / f"move-{safe}.rrd"
+    fresh = (
+        path.exists()
+        and path.stat().st_mtime >= row.updated_at
+        and row.state
+        in (
+            "done",
+            "aborted",
+            "failed",
+        )
+    )
+    if not fresh:
+        tmp = out_dir / f".move-{safe}.{time.monotonic_ns()}.rrd"
+        await asyncio.to_thread(move_rrd, data, tmp, f"vcmrig/{row.rig_id}")
+        tmp.replace(path)
+    return FileResponse(path, media_type="application/octet-stream", filename=f"move-{safe}.rrd")

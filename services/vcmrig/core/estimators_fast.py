@@ -1,0 +1,793 @@
+r"""Fast paths of :mod:`vcmrig.core.estimators`: a hand-unrolled scalar kernel and a numpy batch.
+
+* :func:`run_kernel4` -- one estimator with four regression parameters at the input rate
+  (``decimation = 1``), RLS or RIVE with the u-driven auxiliary model, in plain Python floats with
+  every state in a local variable (no numpy, no attribute access in the loop).  It reproduces the
+  reference implementation (:meth:`RecursiveEstimator._update_generic`) operation for operation
+  (the tests compare them to ~1e-12).  Layouts:
+
+  - ``free``:   ``theta = [a1, a2, b1, b2]``, ``phi = [-y(k-1), -y(k-2), u(k-1), u(k-2)]``,
+    target ``y(k)`` (the paper's regression);
+  - ``int``:    ``theta = [a2, b1, b2, c]``,
+    ``phi = [dy(k-1), u(k-1), u(k-2), -(s(k-1) + s(k-2))/2]``, target ``dy(k) = y(k) - y(k-1)``
+    (integrator known, Coulomb term ``c = (b1 + b2) F_cv``).
+
+* :class:`BatchEstimator` -- ``n`` estimators updated at once with numpy arrays of shape
+  ``(n, 4)`` and ``(n, 4, 4)``: ``n`` streams, or one stream shared by estimators that differ in
+  ``lam``/``p0``.  Same recursion as the scalar path (RLS or auxiliary-model RIVE, prefilter,
+  Coulomb term, integrator-preserving auxiliary model, health resets per row).
+
+Both implement the standard covariance update
+:math:`d = \lambda + \phi^T P z`, :math:`\theta \mathrel{+}= P z \varepsilon / d`,
+:math:`P \leftarrow (P - P z \phi^T P / d) / \lambda` (see :mod:`vcmrig.core.estimators` for why
+the paper's eq. 8 is wrong).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["STATE_FIELDS", "BatchEstimator", "KernelParams", "initial_state", "run_kernel4"]
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Layout of the scalar kernel's state list (``theta``, ``P`` row-major, then the signal chain).
+STATE_FIELDS: tuple[str, ...] = (
+    *(f"t{i}" for i in range(1, 5)),
+    *(f"p{i}{j}" for i in range(1, 5) for j in range(1, 5)),
+    # filtered histories: y(k), y(k-1), y(k-2); u likewise; s(k-1), s(k-2); aux x likewise
+    "yfa", "yfb", "yfc", "ufa", "ufb", "ufc", "sfa", "sfb", "xfa", "xfb", "xfc",
+    # raw histories (scaled y), aux model raw states, last sign, sign run length
+    "y1", "y2", "u1", "u2", "xr1", "xr2", "ur1", "ur2", "s1", "run",
+    # theta of the auxiliary model
+    "fa1", "fa2", "fb1", "fb2", "fc",
+    # previous reference and its validity, counters and flags
+    "r1", "r1ok", "filled", "nup", "gen", "rejected", "gated", "ok",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class KernelParams:
+    """Constants of one scalar kernel (derived from an ``EstimatorConfig``).
+
+    Attributes
+    ----------
+    lam, p0 : float
+        Forgetting factor and initial covariance scale.
+    alpha : float
+        Prefilter pole :math:`e^{-T/T_f}` (0 = off).
+    scale : float
+        Internal position scale.
+    db : float
+        Sign dead band in scaled position units per sample.
+    integrator_layout : bool
+        ``int`` layout (else ``free``).
+    iv : bool
+        RIVE (else RLS).
+    coulomb : bool
+        Coulomb parameter present (``int`` layout only).
+    need_sign : bool
+        The velocity sign is needed (Coulomb term or motion gate).
+    gate_window : int
+        Minimum run of equal non-zero signs for a regression step (0 = no gate).
+    min_fill : int
+        Samples needed after a (re)start before the first regression step.
+    warmup : int
+        RLS bootstrap steps of a RIVE estimator.
+    preserving : bool
+        Integrator-preserving auxiliary model.
+    trace_limit : float
+        Covariance blow-up limit on ``trace(P)``.
+    """
+
+    lam: float
+    p0: float
+    alpha: float
+    scale: float
+    db: float
+    integrator_layout: bool
+    iv: bool
+    coulomb: bool
+    need_sign: bool
+    gate_window: int
+    min_fill: int
+    warmup: int
+    preserving: bool
+    trace_limit: float
+
+
+def initial_state(theta: Sequence[float], p0: float, theta_fast: Sequence[float]) -> list[float]:
+    """State list for :func:`run_kernel4` (``theta`` scaled, ``P = p0 I``, empty histories)."""
+    st = [0.0] * len(STATE_FIELDS)
+    st[0:4] = [float(v) for v in theta]
+    for i in range(4):
+        st[4 + 5 * i] = float(p0)
+    i0 = STATE_FIELDS.index("fa1")
+    st[i0 : i0 + 5] = [float(v) for v in theta_fast]
+    st[STATE_FIELDS.index("ok")] = 1.0
+    return st
+
+
+# The kernel is written once as a template and specialised per configuration (as ``dataclasses``
+# generates ``__init__``): ``#?FLAG code`` keeps ``code`` when FLAG is set, ``#?!FLAG code`` when
+# it is not.  Flags: R (reference given), PF (prefilter), SIGN (velocity sign needed), IV (RIVE),
+# INT (known-integrator layout), COUL (Coulomb term), GATE (motion gate), PRES (integrator-
+# preserving auxiliary model).  Removing the untaken branches is what makes it fast.
+_KERNEL_TEMPLATE = """
+def kernel(st, kp, ys, us, rs, events):
+    (
+        t1, t2, t3, t4,
+        p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33, p34, p41, p42, p43, p44,
+        yfa, yfb, yfc, ufa, ufb, ufc, sfa, sfb, xfa, xfb, xfc,
+        y1, y2, u1, u2, xr1, xr2, ur1, ur2, s1, run,
+        fa1, fa2, fb1, fb2, fc,
+        r1, r1ok, filled, nup, gen_on, rejected, gated, okf,
+    ) = st
+    lam = kp.lam
+    il = 1.0 / lam
+    p0 = kp.p0
+    al = kp.alpha
+    bb = 1.0 - al
+    sc = kp.scale
+    db = kp.db
+    gw = kp.gate_window
+    min_fill = kp.min_fill
+    warmup = kp.warmup
+    tlim = kp.trace_limit
+    nup0 = nup
+    #?!R rs = ys
+    for y, u, r in zip(ys, us, rs):
+        #?R if (y - y) != 0.0 or (u - u) != 0.0 or (r - r) != 0.0:
+        #?!R if (y - y) != 0.0 or (u - u) != 0.0:
+            rejected += 1
+            filled = 0
+            r1ok = 0.0
+            continue
+        ys_ = y * sc
+        if filled == 0:
+            yf = ys_
+            #?PF uf = bb * u
+            #?!PF uf = u
+            y1 = y2 = ys_
+            u1 = u2 = u
+            sk = 0.0
+            #?PF sf = 0.0
+            #?IV if gen_on:
+                #?IV xr1 = xr2 = ys_
+                #?IV ur1 = ur2 = u
+                #?IV xf = yf
+            #?IV else:
+                #?IV xf = 0.0
+        else:
+            #?PF yf = al * yfa + bb * ys_
+            #?PF uf = al * ufa + bb * u
+            #?!PF yf = ys_
+            #?!PF uf = u
+            #?!SIGN sk = 0.0
+            #?IV if gen_on:
+                #?IV xp = -fa1 * xr1 - fa2 * xr2 + fb1 * ur1 + fb2 * ur2 - fc * s1
+                #?IV #?SIGN #?R v = (r - r1) * sc if r1ok else xp - xr1
+                #?IV #?SIGN #?!R v = xp - xr1
+            #?SIGN #?IV else:
+                #?SIGN #?IV #?R v = (r - r1) * sc if r1ok else ys_ - y1
+                #?SIGN #?IV #?!R v = ys_ - y1
+            #?SIGN #?!IV #?R v = (r - r1) * sc if r1ok else ys_ - y1
+            #?SIGN #?!IV #?!R v = ys_ - y1
+            #?SIGN sk = 1.0 if v > db else (-1.0 if v < -db else 0.0)
+            #?PF sf = al * sfa + bb * sk
+            #?IV if gen_on:
+                #?IV xr = xp - fc * 0.5 * (sk - s1)
+                #?IV #?PF xf = al * xfa + bb * xr
+                #?IV #?!PF xf = xr
+                #?IV xr2 = xr1
+                #?IV xr1 = xr
+                #?IV ur2 = ur1
+                #?IV ur1 = u
+            #?IV else:
+                #?IV xf = 0.0
+        #?!PF sf = sk
+        #?GATE if sk == 0.0:
+            #?GATE run = 0
+        #?GATE elif sk == s1:
+            #?GATE run += 1
+        #?GATE else:
+            #?GATE run = 1
+        s1 = sk
+        yfc = yfb
+        yfb = yfa
+        yfa = yf
+        ufc = ufb
+        ufb = ufa
+        ufa = uf
+        sfb = sfa
+        sfa = sf
+        #?IV xfc = xfb
+        #?IV xfb = xfa
+        #?IV xfa = xf
+        y2 = y1
+        y1 = ys_
+        u2 = u1
+        u1 = u
+        #?R r1 = r
+        #?R r1ok = 1.0
+        filled += 1
+        if filled <= min_fill:
+            continue
+        #?GATE if run < gw:
+            #?GATE gated += 1
+            #?GATE continue
+        #?INT f1 = yfb - yfc
+        #?INT f2 = ufb
+        #?INT f3 = ufc
+        #?INT #?COUL f4 = -0.5 * (sfa + sfb)
+        #?INT #?!COUL f4 = 0.0
+        #?INT target = yfa - yfb
+        #?!INT f1 = -yfb
+        #?!INT f2 = -yfc
+        #?!INT f3 = ufb
+        #?!INT f4 = ufc
+        #?!INT target = yfa
+        #?IV if gen_on:
+            #?IV #?INT z1 = xfb - xfc
+            #?IV #?!INT z1 = -xfb
+            #?IV #?!INT z2 = -xfc
+        #?IV else:
+            #?IV z1 = f1
+            #?IV #?!INT z2 = f2
+        #?IV #?INT z2 = f2
+        #?!IV z1 = f1
+        #?!IV z2 = f2
+        z3 = f3
+        z4 = f4
+        g1 = p11 * z1 + p12 * z2 + p13 * z3 + p14 * z4
+        g2 = p21 * z1 + p22 * z2 + p23 * z3 + p24 * z4
+        g3 = p31 * z1 + p32 * z2 + p33 * z3 + p34 * z4
+        g4 = p41 * z1 + p42 * z2 + p43 * z3 + p44 * z4
+        d = lam + f1 * g1 + f2 * g2 + f3 * g3 + f4 * g4
+        kind = ""
+        if (d - d) != 0.0 or not abs(d) > 1e-300:
+            kind = "singular"
+        else:
+            #?IV h1 = f1 * p11 + f2 * p21 + f3 * p31 + f4 * p41
+            #?IV h2 = f1 * p12 + f2 * p22 + f3 * p32 + f4 * p42
+            #?IV h3 = f1 * p13 + f2 * p23 + f3 * p33 + f4 * p43
+            #?IV h4 = f1 * p14 + f2 * p24 + f3 * p34 + f4 * p44
+            #?!IV h1 = g1
+            #?!IV h2 = g2
+            #?!IV h3 = g3
+            #?!IV h4 = g4
+            e = (target - (f1 * t1 + f2 * t2 + f3 * t3 + f4 * t4)) / d
+            k1 = g1 / d
+            k2 = g2 / d
+            k3 = g3 / d
+            k4 = g4 / d
+            q11 = (p11 - k1 * h1) * il
+            q12 = (p12 - k1 * h2) * il
+            q13 = (p13 - k1 * h3) * il
+            q14 = (p14 - k1 * h4) * il
+            q22 = (p22 - k2 * h2) * il
+            q23 = (p23 - k2 * h3) * il
+            q24 = (p24 - k2 * h4) * il
+            q33 = (p33 - k3 * h3) * il
+            q34 = (p34 - k3 * h4) * il
+            q44 = (p44 - k4 * h4) * il
+            #?IV q21 = (p21 - k2 * h1) * il
+            #?IV q31 = (p31 - k3 * h1) * il
+            #?IV q32 = (p32 - k3 * h2) * il
+            #?IV q41 = (p41 - k4 * h1) * il
+            #?IV q42 = (p42 - k4 * h2) * il
+            #?IV q43 = (p43 - k4 * h3) * il
+            #?!IV q21 = q12
+            #?!IV q31 = q13
+            #?!IV q32 = q23
+            #?!IV q41 = q14
+            #?!IV q42 = q24
+            #?!IV q43 = q34
+            tr = q11 + q22 + q33 + q44
+            chk = e + tr
+            if (chk - chk) != 0.0:
+                kind = "nan"
+            elif tr > tlim:
+                kind = "blowup"
+            #?!IV elif not (q11 > 0.0 and q22 > 0.0 and q33 > 0.0 and q44 > 0.0):
+                #?!IV kind = "indefinite"
+            else:
+                t1 += g1 * e
+                t2 += g2 * e
+                t3 += g3 * e
+                t4 += g4 * e
+                p11 = q11
+                p12 = q12
+                p13 = q13
+                p14 = q14
+                p21 = q21
+                p22 = q22
+                p23 = q23
+                p24 = q24
+                p31 = q31
+                p32 = q32
+                p33 = q33
+                p34 = q34
+                p41 = q41
+                p42 = q42
+                p43 = q43
+                p44 = q44
+                okf = 1.0
+                nup += 1
+        if kind:
+            okf = 0.0
+            events.append((kind, _event_message(kind, d, nup)))
+            p11 = p22 = p33 = p44 = p0
+            p12 = p13 = p14 = p21 = p23 = p24 = p31 = p32 = p34 = p41 = p42 = p43 = 0.0
+        #?IV #?INT c2 = t1
+        #?IV #?INT c3 = t2
+        #?IV #?INT c4 = t3
+        #?IV #?!INT c2 = t2
+        #?IV #?!INT c3 = t3
+        #?IV #?!INT c4 = t4
+        #?IV #?PRES if 0.0 < c2 < 1.0 and c3 + c4 > 0.0:
+            #?IV #?PRES fa1 = -(1.0 + c2)
+            #?IV #?PRES fa2 = c2
+            #?IV #?PRES fb1 = c3
+            #?IV #?PRES fb2 = c4
+            #?IV #?PRES #?COUL fc = t4
+        #?IV #?!PRES #?INT fa1 = -(1.0 + c2)
+        #?IV #?!PRES #?!INT fa1 = t1
+        #?IV #?!PRES fa2 = c2
+        #?IV #?!PRES fb1 = c3
+        #?IV #?!PRES fb2 = c4
+        #?IV #?!PRES #?COUL fc = t4
+        #?IV if not gen_on and nup >= warmup:
+            #?IV gen_on = 1.0
+            #?IV xr1 = y1
+            #?IV xr2 = y2
+            #?IV ur1 = u1
+            #?IV ur2 = u2
+            #?IV xfa = yfa
+            #?IV xfb = yfb
+            #?IV xfc = yfc
+    st[:] = [
+        t1, t2, t3, t4,
+        p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33, p34, p41, p42, p43, p44,
+        yfa, yfb, yfc, ufa, ufb, ufc, sfa, sfb, xfa, xfb, xfc,
+        y1, y2, u1, u2, xr1, xr2, ur1, ur2, s1, run,
+        fa1, fa2, fb1, fb2, fc,
+        r1, r1ok, filled, nup, gen_on, rejected, gated, okf,
+    ]
+    return nup - nup0
+"""
+
+_TAG = re.compile(r"#\?(!?)([A-Z]+) ")
+_FLAGS = ("R", "PF", "SIGN", "IV", "INT", "COUL", "GATE", "PRES")
+_KERNELS: dict[tuple[bool, ...], Callable[..., float]] = {}
+
+
+def _specialise(flags: dict[str, bool]) -> str:
+    """Source of the kernel for one flag set (see the template comment)."""
+    out = []
+    for line in _KERNEL_TEMPLATE.splitlines():
+        body = line.lstrip(" ")
+        indent = line[: len(line) - len(body)]
+        keep = True
+        while True:
+            m = _TAG.match(body)
+            if m is None:
+                break
+            want = m.group(1) != "!"
+            if flags[m.group(2)] != want:
+                keep = False
+            body = body[m.end() :]
+        if keep:
+            out.append(indent + body)
+    src = "\n".join(out)
+    # an ``if`` whose whole body was removed would not compile: drop blocks left empty
+    return _drop_empty_blocks(src)
+
+
+def _drop_empty_blocks(src: str) -> str:
+    lines = src.splitlines()
+    changed = True
+    while changed:
+        changed = False
+        res: list[str] = []
+        for i, line in enumerate(lines):
+            stripped = line.strip()
+            if stripped.endswith(":") and stripped.split(" ")[0] in ("if", "elif", "else:", "else"):
+                ind = len(line) - len(line.lstrip())
+                nxt = next((ln for ln in lines[i + 1 :] if ln.strip()), "")
+                if len(nxt) - len(nxt.lstrip()) <= ind:
+                    changed = True
+                    continue
+            res.append(line)
+        lines = res
+    return "\n".join(lines)
+
+
+def _kernel(kp: KernelParams, has_r: bool) -> Callable[..., float]:
+    flags = {
+        "R": has_r,
+        "PF": kp.alpha > 0.0,
+        "SIGN": kp.need_sign,
+        "IV": kp.iv,
+        "INT": kp.integrator_layout,
+        "COUL": kp.coulomb,
+        "GATE": kp.gate_window > 0,
+        "PRES": kp.preserving,
+    }
+    key = tuple(flags[f] for f in _FLAGS)
+    cached = _KERNELS.get(key)
+    if cached is not None:
+        return cached
+    namespace: dict[str, object] = {"_event_message": _event_message}
+    exec(compile(_specialise(flags), "<estimators_fast kernel>", "exec"), namespace)
+    fn: Callable[..., float] = namespace["kernel"]  # type: ignore[assignment]
+    _KERNELS[key] = fn
+    return fn
+
+
+def run_kernel4(
+    st: list[float],
+    kp: KernelParams,
+    ys: Sequence[float],
+    us: Sequence[float],
+    rs: Sequence[float] | None,
+    events: list[tuple[str, str]],
+) -> int:
+    """Run the scalar fast path over samples, updating the state list ``st`` in place.
+
+    Parameters
+    ----------
+    st : list of float
+        State (layout :data:`STATE_FIELDS`), modified in place.
+    kp : KernelParams
+        Constants.
+    ys, us : sequence of float
+        Measured positions ``y(k)`` [m] and applied commands ``u(k)`` [V].
+    rs : sequence of float or None
+        References ``r(k)`` [m] (closed loop) or ``None``.
+    events : list
+        Health events ``(kind, message)`` are appended here.
+
+    Returns
+    -------
+    int
+        Number of accepted regression steps.
+
+    Notes
+    -----
+    The loop is generated from a template for the configuration's flags (prefilter, sign, RLS or
+    RIVE, layout, gate, ...) and compiled once per flag set; it keeps every state in a local
+    variable.  For RLS ``P`` is kept symmetric (``phi^T P = (P phi)^T``), so only 10 of the 16
+    entries are computed.  The finiteness check is on ``eps/d`` and ``trace(P)``: a non-finite
+    gain or ``phi^T P`` entry ``i`` makes the new diagonal entry ``i`` non-finite (``inf * 0`` is
+    NaN), so with finite inputs only an overflow of an off-diagonal entry could escape it, and
+    the trace limit comes first.
+    """
+    fn = _kernel(kp, rs is not None)
+    return int(fn(st, kp, ys, us, rs, events))
+
+
+def _event_message(kind: str, d: float, nup: float) -> str:
+    text = {
+        "singular": f"d = {d!r}",
+        "nan": "non-finite theta or P",
+        "blowup": "trace(P) > limit",
+        "indefinite": "non-positive diagonal of P",
+    }[kind]
+    return f"update {int(nup)}: {text}"
+
+
+class BatchEstimator:
+    r"""``n`` estimators updated together with numpy (``theta`` ``(n, 4)``, ``P`` ``(n, 4, 4)``).
+
+    Same recursion and signal chain as the scalar fast path (:func:`run_kernel4`): RLS or RIVE
+    with the u-driven auxiliary model, single rate, ``free`` or ``int`` (+ Coulomb) layout,
+    prefilter, integrator-preserving auxiliary model, RLS warm-up and per-row health resets.
+    The rows may differ in ``lam`` and ``p0``.
+
+    Parameters
+    ----------
+    kp : KernelParams
+        Common constants (``gate_window`` must be 0: the motion gate is not vectorised).
+    n : int
+        Number of estimators.
+    lam, p0 : array_like, optional
+        Per-row forgetting factors / initial covariances (default: ``kp.lam``, ``kp.p0``).
+    theta0 : array_like, optional
+        Initial parameters, shape ``(4,)`` or ``(n, 4)``, scaled units.
+
+    Notes
+    -----
+    :meth:`update` accepts scalars (one stream shared by all rows) or arrays of shape ``(n,)``
+    (``n`` streams).  Rows whose input sample is not finite are left unchanged, except that their
+    signal history restarts, exactly as in the scalar path.  Internally the rows are the last,
+    contiguous axis (``theta`` is stored ``(4, n)`` and ``P`` ``(4, 4, n)``), so every operation
+    is a long vector operation.
+    """
+
+    _STATE = (
+        "_th", "_P", "yfa", "yfb", "yfc", "ufa", "ufb", "ufc", "sfa", "sfb", "xfa", "xfb",
+        "xfc", "y1", "y2", "u1", "u2", "xr1", "xr2", "ur1", "ur2", "s1", "_fth", "r1", "r1ok",
+        "filled", "n_updates", "gen_on", "resets",
+    )  # fmt: skip
+
+    def __init__(
+        self,
+        kp: KernelParams,
+        n: int,
+        lam: npt.ArrayLike | None = None,
+        p0: npt.ArrayLike | None = None,
+        theta0: npt.ArrayLike | None = None,
+    ) -> None:
+        if kp.gate_window:
+            raise ValueError("motion_gate: the batch estimator does not implement the gate")
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n must be a positive integer, got {n!r}")
+        self.kp = kp
+        self.n = n
+        self.lam = np.broadcast_to(np.asarray(kp.lam if lam is None else lam, float), (n,)).copy()
+        if not ((self.lam > 0.0) & (self.lam <= 1.0)).all():
+            raise ValueError("lam must be in (0, 1]")
+        self._il = 1.0 / self.lam
+        self.p0 = np.broadcast_to(np.asarray(kp.p0 if p0 is None else p0, float), (n,)).copy()
+        if not (self.p0 > 0.0).all():
+            raise ValueError("p0 must be > 0")
+        self._theta0 = np.zeros((n, 4))
+        if theta0 is not None:
+            self._theta0[:] = np.asarray(theta0, float)
+        self.reset()
+
+    def reset(self) -> None:
+        """Initial state for every row."""
+        n = self.n
+        self._th = np.ascontiguousarray(self._theta0.T)
+        self._P = np.zeros((4, 4, n))
+        for i in range(4):
+            self._P[i, i] = self.p0
+        z = np.zeros
+        self.yfa, self.yfb, self.yfc = z(n), z(n), z(n)
+        self.ufa, self.ufb, self.ufc = z(n), z(n), z(n)
+        self.sfa, self.sfb = z(n), z(n)
+        self.xfa, self.xfb, self.xfc = z(n), z(n), z(n)
+        self.y1, self.y2, self.u1, self.u2 = z(n), z(n), z(n), z(n)
+        self.xr1, self.xr2, self.ur1, self.ur2 = z(n), z(n), z(n), z(n)
+        self.s1 = z(n)
+        self._fth = np.zeros((5, n))
+        self.r1 = z(n)
+        self.r1ok = np.zeros(n, dtype=bool)
+        self.filled = np.zeros(n, dtype=np.int64)
+        self.n_updates = np.zeros(n, dtype=np.int64)
+        self.gen_on = np.zeros(n, dtype=bool)
+        self.resets = np.zeros(n, dtype=np.int64)
+        self.rejected = np.zeros(n, dtype=np.int64)
+        self._zeros = np.zeros(n)
+        # Python-level summaries of the row masks (avoid mask work in the steady state)
+        self._any_first = True
+        self._all_do = False
+        self._gen_any = False
+        self._gen_all = False
+
+    @property
+    def theta(self) -> FloatArray:
+        """Parameters, shape ``(n, 4)`` (scaled units, copy)."""
+        return self._th.T.copy()
+
+    @property
+    def P(self) -> FloatArray:
+        """Covariances, shape ``(n, 4, 4)`` (copy)."""
+        return np.moveaxis(self._P, 2, 0).copy()
+
+    def update(self, y: npt.ArrayLike, u: npt.ArrayLike, r: npt.ArrayLike | None = None) -> None:
+        """One sample for every row: ``y`` [m], ``u`` [V], ``r`` [m] scalars or shape ``(n,)``."""
+        kp, n = self.kp, self.n
+        Y = np.broadcast_to(np.asarray(y, float), (n,))
+        U = np.broadcast_to(np.asarray(u, float), (n,))
+        R = None if r is None else np.broadcast_to(np.asarray(r, float), (n,))
+        valid = np.isfinite(Y + U if R is None else Y + U + R)
+        all_valid = bool(valid.all())
+        saved = None if all_valid else {k: np.copy(getattr(self, k)) for k in self._STATE}
+        al, sc = kp.alpha, kp.scale
+        bb = 1.0 - al
+        ys = Y * sc
+        any_first = self._any_first
+        first = self.filled == 0 if any_first else None
+        if al > 0.0:
+            yf = al * self.yfa + bb * ys
+            uf = al * self.ufa + bb * U
+        else:
+            yf = ys.copy()
+            uf = U.copy()
+        if any_first:
+            yf[first] = ys[first]
+            uf[first] = (bb * U if al > 0.0 else U)[first]
+            self.y1[first] = ys[first]
+            self.y2[first] = ys[first]
+            self.u1[first] = U[first]
+            self.u2[first] = U[first]
+        iv = kp.iv
+        gen_on = self.gen_on
+        any_gen = iv and self._gen_any
+        if any_gen:
+            f = self._fth
+            xp = f[0] * self.xr1
+            xp += f[1] * self.xr2
+            np.negative(xp, out=xp)
+            xp += f[2] * self.ur1
+            xp += f[3] * self.ur2
+            xp -= f[4] * self.s1
+        if kp.need_sign:
+            v = ys - self.y1
+            if any_gen:
+                if first is None:
+                    v = xp - self.xr1 if self._gen_all else np.where(gen_on, xp - self.xr1, v)
+                else:
+                    v = np.where(gen_on & ~first, xp - self.xr1, v)
+            if R is not None:
+                v = np.where(self.r1ok, (R - self.r1) * sc, v)
+            sk = (v > kp.db).astype(float)
+            sk -= v < -kp.db
+            if any_first:
+                sk[first] = 0.0
+        else:
+            sk = self._zeros
+        if al > 0.0:
+            sf = al * self.sfa + bb * sk
+            if any_first:
+                sf[first] = 0.0
+        else:
+            sf = sk
+        if iv:
+            if any_gen:
+                xr = xp - self._fth[4] * 0.5 * (sk - self.s1)
+                xf = al * self.xfa + bb * xr if al > 0.0 else xr
+                if any_first:
+                    anchor = gen_on & first
+                    xf[anchor] = yf[anchor]
+                    xr[anchor] = ys[anchor]
+                if not self._gen_all:
+                    xf[~gen_on] = 0.0
+                    xr = np.where(gen_on, xr, self.xr1)
+                    self.xr2 = np.where(gen_on, self.xr1, self.xr2)
+                    self.ur2 = np.where(gen_on, self.ur1, self.ur2)
+                    self.ur1 = np.where(gen_on, U, self.ur1)
+                else:
+                    self.xr2 = self.xr1
+                    self.ur2 = self.ur1
+                    self.ur1 = U.copy()
+                if any_first:
+                    anchor = gen_on & first
+                    self.xr2[anchor] = ys[anchor]
+                    self.ur2[anchor] = U[anchor]
+                self.xr1 = xr
+            else:
+                xf = self._zeros
+            self.xfc, self.xfb, self.xfa = self.xfb, self.xfa, xf
+        self.s1 = sk
+        self.yfc, self.yfb, self.yfa = self.yfb, self.yfa, yf
+        self.ufc, self.ufb, self.ufa = self.ufb, self.ufa, uf
+        self.sfb, self.sfa = self.sfa, sf
+        self.y2, self.y1 = self.y1, ys
+        self.u2, self.u1 = self.u1, U.copy()
+        if R is not None:
+            self.r1 = R.copy()
+        self.r1ok = np.full(n, R is not None)
+        self.filled += 1
+        self._any_first = False
+        if self._all_do:
+            self._regress(None)
+        else:
+            do = self.filled > kp.min_fill
+            if bool(do.all()):
+                self._all_do = True
+                self._regress(None)
+            elif bool(do.any()):
+                self._regress(do)
+        if saved is not None:
+            bad = ~valid
+            for k, old in saved.items():
+                cur = getattr(self, k)
+                cur[..., bad] = old[..., bad]
+                setattr(self, k, cur)
+            self.filled[bad] = 0
+            self.rejected[bad] += 1
+            self.r1ok[bad] = False
+            self._any_first = True
+            self._all_do = False
+            self._gen_any = bool(self.gen_on.any())
+            self._gen_all = bool(self.gen_on.all())
+
+    def _regress(self, do: npt.NDArray[np.bool_] | None) -> None:
+        """Regression step for the rows in ``do`` (``None``: all rows)."""
+        kp = self.kp
+        if kp.integrator_layout:
+            f1 = self.yfb - self.yfc
+            f2, f3 = self.ufb, self.ufc
+            f4 = -0.5 * (self.sfa + self.sfb) if kp.coulomb else self._zeros
+            target = self.yfa - self.yfb
+        else:
+            f1, f2, f3, f4 = -self.yfb, -self.yfc, self.ufb, self.ufc
+            target = self.yfa
+        phi = np.stack((f1, f2, f3, f4))
+        if kp.iv and self._gen_any:
+            zz = phi.copy()
+            on = self.gen_on
+            if kp.integrator_layout:
+                zz[0] = self.xfb - self.xfc
+                if not self._gen_all:
+                    zz[0] = np.where(on, zz[0], f1)
+            else:
+                zz[0] = -self.xfb
+                zz[1] = -self.xfc
+                if not self._gen_all:
+                    zz[0] = np.where(on, zz[0], f1)
+                    zz[1] = np.where(on, zz[1], f2)
+        else:
+            zz = phi
+        P = self._P
+        g = (P * zz[None, :, :]).sum(axis=1)
+        d = (phi * g).sum(axis=0)
+        d += self.lam
+        h = (P * phi[:, None, :]).sum(axis=0)
+        with np.errstate(all="ignore"):
+            e = (target - (phi * self._th).sum(axis=0)) / d
+            k = g / d
+            Pn = k[:, None, :] * h[None, :, :]
+            np.subtract(P, Pn, out=Pn)
+            Pn *= self._il
+            tr = Pn[0, 0] + Pn[1, 1] + Pn[2, 2] + Pn[3, 3]
+            ok = np.isfinite(e + tr) & (np.abs(d) > 1e-300) & (tr <= kp.trace_limit)
+        if not kp.iv:
+            ok &= (Pn[0, 0] > 0.0) & (Pn[1, 1] > 0.0) & (Pn[2, 2] > 0.0) & (Pn[3, 3] > 0.0)
+        acc = ok if do is None else ok & do
+        if bool(acc.all()):
+            self._th += g * e
+            self._P = Pn
+        else:
+            self._th = np.where(acc, self._th + g * e, self._th)
+            Pn = np.where(acc, Pn, P)
+            bad = ~ok if do is None else do & ~ok
+            if bool(bad.any()):
+                Pn[:, :, bad] = 0.0
+                for i in range(4):
+                    Pn[i, i, bad] = self.p0[bad]
+                self.resets[bad] += 1
+            self._P = Pn
+        self.n_updates += acc
+        if kp.iv:
+            th = self._th
+            if kp.integrator_layout:
+                c2, c3, c4 = th[0], th[1], th[2]
+                c1 = -(1.0 + c2)
+            else:
+                c1, c2, c3, c4 = th[0], th[1], th[2], th[3]
+            c5 = th[3] if kp.coulomb else self._zeros
+            if kp.preserving:
+                c1 = -(1.0 + c2)
+                upd = (c2 > 0.0) & (c2 < 1.0) & (c3 + c4 > 0.0)
+                if do is not None:
+                    upd &= do
+            else:
+                upd = np.ones(self.n, dtype=bool) if do is None else do
+            new = np.stack((c1, c2, c3, c4, c5))
+            self._fth = new if bool(upd.all()) else np.where(upd, new, self._fth)
+            if self._gen_all:
+                return
+            sw = ~self.gen_on & (self.n_updates >= kp.warmup)
+            if do is not None:
+                sw &= do
+            if bool(sw.any()):
+                self.gen_on = self.gen_on | sw
+                self._gen_any = True
+                self._gen_all = bool(self.gen_on.all())
+                self.xr1 = np.where(sw, self.y1, self.xr1)
+                self.xr2 = np.where(sw, self.y2, self.xr2)
+                self.ur1 = np.where(sw, self.u1, self.ur1)
+                self.ur2 = np.where(sw, self.u2, self.ur2)
+                self.xfa = np.where(sw, self.yfa, self.xfa)
+                self.xfb = np.where(sw, self.yfb, self.xfb)
+                self.xfc = np.where(sw, self.yfc, self.xfc)

@@ -1,0 +1,223 @@
+"""Real-stack helpers for the API tests: rig + controller + estimator (``vcmrig up``), recorder and
+the API as separate processes on 127.0.0.1 with their own ports and a tmp data directory.
+
+Nothing is mocked; synchronisation is by READY lines and polling with deadlines.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+TOKEN = "test-token-0123456789"
+READY_TIMEOUT = 60.0
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_base_port(n: int = 4) -> int:
+    """A base port with ``n`` consecutive free ports (peer mode uses base + 0..3)."""
+    seed = (os.getpid() * 7919) % 20000
+    for i in range(400):
+        base = 21000 + (seed + i * 37) % 20000
+        if all(_port_free(base + j) for j in range(n)):
+            return base
+    raise RuntimeError("no free port range")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_until(fn: Callable[[], Any], timeout: float, what: str, interval: float = 0.02) -> Any:
+    """Poll ``fn`` until it returns a truthy value (returned) or fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    last: Any = None
+    while time.monotonic() < deadline:
+        last = fn()
+        if last:
+            return last
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what} (last: {last!r})")
+
+
+class Proc:
+    """A child process whose output is collected; ``ready`` is set on its READY line."""
+
+    def __init__(self, name: str, argv: list[str], env: dict[str, str], ready_prefix: str) -> None:
+        self.name = name
+        self.argv = argv
+        self.env = env
+        self.ready_prefix = ready_prefix
+        self.lines: deque[str] = deque(maxlen=2000)
+        self.ready = threading.Event()
+        self.ready_line = ""
+        self.proc = subprocess.Popen(
+            argv,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+        )
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line)
+            if self.ready_prefix in line and not self.ready.is_set():
+                self.ready_line = line
+                self.ready.set()
+
+    def wait_ready(self, timeout: float = READY_TIMEOUT) -> None:
+        deadline = time.monotonic() + timeout
+        while not self.ready.wait(0.05):
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"{self.name} exited: {self.output()[-3000:]}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(
+                    f"{self.name} not ready in {timeout:g} s: {self.output()[-3000:]}"
+                )
+
+    def output(self) -> str:
+        return "".join(self.lines)
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 15.0) -> int:
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(10)
+        return int(self.proc.returncode)
+
+
+class Stack:
+    """rig + controller + estimator (one ``vcmrig up``), recorder, API."""
+
+    def __init__(
+        self, tmp: Path, *, mode: str = "realtime", extra_env: dict[str, str] | None = None
+    ):
+        self.tmp = tmp
+        self.base = free_base_port()
+        self.api_port = free_port()
+        self.data = tmp / "data"
+        self.env = dict(os.environ)
+        self.env.update(
+            {
+                "PYTHONUNBUFFERED": "1",
+                "VCMRIG_ZENOH__PORT": str(self.base),
+                "VCMRIG_RECORDER__DATA_DIR": str(self.data),
+                "VCMRIG_API_TOKEN": TOKEN,
+                "VCMRIG_RIG__MODE": mode,
+                "VCMRIG_RUNTIME__WATCHDOG_MS": "200",
+            }
+        )
+        self.env.update(extra_env or {})
+        self.py = [sys.executable, "-m", "vcmrig"]
+        self.procs: dict[str, Proc] = {}
+        self.url = f"http://127.0.0.1:{self.api_port}"
+        self.auth = {"Authorization": f"Bearer {TOKEN}"}
+
+    # -- processes ----------------------------------------------------------------------
+    def start_core(self) -> None:
+        up = ["up", "--no-api", "--port", str(self.base)]
+        if self.env["VCMRIG_RIG__MODE"] == "lockstep":
+            up.append("--lockstep")
+        self.procs["up"] = Proc("up", [*self.py, *up], self.env, "vcmrig up: rig")
+
+    def start_recorder(self) -> Proc:
+        p = self.procs["recorder"] = Proc(
+            "recorder", [*self.py, "recorder"], self.env, "READY recorder"
+        )
+        return p
+
+    def start_api(self) -> Proc:
+        p = self.procs["api"] = Proc(
+            "api", [*self.py, "api", "--port", str(self.api_port)], self.env, "READY api"
+        )
+        return p
+
+    def start(self) -> None:
+        self.start_core()
+        self.procs["up"].wait_ready()
+        self.start_recorder().wait_ready()
+        self.start_api().wait_ready()
+        self.wait_operational()
+
+    def stop(self) -> None:
+        for name in ("api", "recorder", "up"):
+            p = self.procs.get(name)
+            if p is not None:
+                p.stop()
+
+    # -- http ---------------------------------------------------------------------------
+    def client(self) -> httpx.Client:
+        return httpx.Client(base_url=self.url, timeout=10.0)
+
+    def rig(self) -> dict[str, Any]:
+        with self.client() as c:
+            return dict(c.get("/api/rig").json())
+
+    def wait_operational(self, timeout: float = 30.0) -> None:
+        """Every process alive, faults cleared (start-up watchdog trips are reset), idle."""
+        with self.client() as c:
+
+            def ok() -> bool:
+                r = c.get("/api/rig").json()
+                procs = r["processes"]
+                if not all(
+                    procs[p]["alive"] for p in ("rig", "controller", "estimator", "recorder")
+                ):
+                    return False
+                if r["faults"] or r["estop"] or r["controller_state"] in (None, "fault", "estop"):
+                    c.post("/api/rig/reset", headers=self.auth)
+                    return False
+                return r["controller_state"] == "idle"
+
+            wait_until(ok, timeout, "an operational, idle stack", interval=0.1)
+
+    def move(self, c: httpx.Client, **body: Any) -> dict[str, Any]:
+        r = c.post("/api/moves", json=body, headers=self.auth)
+        assert r.status_code == 202, r.text
+        return dict(r.json())
+
+    def wait_move(
+        self, c: httpx.Client, move_id: str, timeout: float = 20.0, recorded: bool = True
+    ) -> dict[str, Any]:
+        def done() -> dict[str, Any] | None:
+            m = c.get(f"/api/moves/{move_id}").json()
+            if m["state"] in ("done", "aborted", "failed") and (
+                not recorded or m["recording"]["status"] in ("complete", "incomplete")
+            ):
+                return dict(m)
+            return None
+
+        return dict(wait_until(done, timeout, f"move {move_id} to finish", interval=0.05))

@@ -1,0 +1,472 @@
+"""The operator API against the real stack: rig, controller, estimator, recorder, API processes."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import signal
+import sqlite3
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+import websockets
+from apistack import TOKEN, Proc, Stack, wait_until
+from vcmrig.recorder.export import read_csv
+from vcmrig.recorder.store import StoreReader, decode_sample
+
+pytestmark = pytest.mark.integration
+
+
+def _db(stack: Stack) -> Path:
+    return stack.data / "vcmrig.sqlite"
+
+
+def _moves_total(c: httpx.Client) -> int:
+    return int(c.get("/api/moves").json()["total"])
+
+
+# ---------------------------------------------------------------------------------- moves
+def test_move_end_to_end_with_metrics_and_complete_recording(stack: Stack) -> None:
+    with stack.client() as c:
+        acc = stack.move(c, target=0.004, profile="quintic", duration=0.05)
+        assert acc["state"] in ("queued", "running")
+        assert acc["links"]["data_csv"] == f"/api/moves/{acc['id']}/data.csv"
+        seen_running = False
+
+        def finished() -> dict[str, Any] | None:
+            nonlocal seen_running
+            m = c.get(f"/api/moves/{acc['id']}").json()
+            seen_running |= m["state"] == "running"
+            if m["state"] == "done" and m["recording"]["status"] == "complete":
+                return dict(m)
+            return None
+
+        move = wait_until(finished, 20, "the move to be done and recorded", interval=0.005)
+    assert move["request"]["target"] == 0.004 and move["request"]["profile"] == "quintic"
+    metrics = move["metrics"]
+    for key in ("rms_error", "max_error", "settling_time", "overshoot", "final_error"):
+        assert key in metrics and metrics[key] is not None, key
+    assert metrics["settled"] is True
+    assert abs(metrics["final_error"]) < 2e-5
+    rec = move["recording"]
+    assert rec["complete"] and rec["gaps"] == []
+    n = rec["k_last"] - rec["k_first"] + 1
+    T = move["period"]
+    # window = pre-trigger + move + settle + post-settle, every sample of the dense streams
+    assert rec["k_first"] == move["k_start"] - round(0.02 / T)
+    assert rec["k_last"] == move["k_end"] + round(0.05 / T)
+    for stream in ("state", "command", "status"):
+        assert rec["samples"][stream] == n, stream
+    assert seen_running or move["k_end"] - move["k_start"] < 100
+
+
+def test_moves_list_is_newest_first_and_paginated(stack: Stack) -> None:
+    with stack.client() as c:
+        ids = [stack.move(c, target=t, duration=0.03)["id"] for t in (0.001, 0.002, 0.003)]
+        for mid in ids:
+            stack.wait_move(c, mid)
+        page = c.get("/api/moves", params={"limit": 2}).json()
+        assert [m["id"] for m in page["items"][:2]] == [ids[2], ids[1]]
+        assert page["next_cursor"] is not None
+        page2 = c.get("/api/moves", params={"limit": 2, "cursor": page["next_cursor"]}).json()
+        assert page2["items"][0]["id"] == ids[0]
+
+
+BAD_BODIES: list[tuple[str, Any, str]] = [
+    ("out of travel", {"target": 0.5, "duration": 0.05}, "travel"),
+    ("unknown profile", {"target": 0.001, "profile": "sine", "duration": 0.05}, "profile"),
+    ("negative duration", {"target": 0.001, "duration": -0.05}, "duration"),
+    ("zero duration", {"target": 0.001, "duration": 0}, "duration"),
+    ("string target", {"target": "0.001", "duration": 0.05}, "target"),
+    ("bool target", {"target": True}, "target"),
+    ("missing target", {"duration": 0.05}, "target"),
+    ("unknown field", {"target": 0.001, "speed": 3}, "speed"),
+    ("both duration and limits", {"target": 0.001, "duration": 0.05, "v_max": 0.1}, "either"),
+    ("half the limits", {"target": 0.001, "v_max": 0.1}, "a_max"),
+    (
+        "jerk on cubic",
+        {"target": 0.001, "profile": "cubic", "v_max": 0.1, "a_max": 1, "j_max": 5},
+        "j_max",
+    ),
+    (
+        "scurve without jerk",
+        {"target": 0.001, "profile": "scurve", "v_max": 0.1, "a_max": 1},
+        "j_max",
+    ),
+    ("not an object", [1, 2], "object"),
+]
+
+
+@pytest.mark.parametrize(("name", "body", "word"), BAD_BODIES, ids=[b[0] for b in BAD_BODIES])
+def test_invalid_moves_are_422_with_reason_and_nothing_moves(
+    stack: Stack, name: str, body: Any, word: str
+) -> None:
+    with stack.client() as c:
+        before = _moves_total(c)
+        k0 = c.get("/api/rig").json()["loop"].get("k", 0)
+        r = c.post("/api/moves", json=body, headers=stack.auth)
+        assert r.status_code == 422, (name, r.text)
+        text = json.dumps(r.json()).lower()
+        assert word.lower() in text, (name, r.text)
+        assert "detail" in r.json()
+        time.sleep(0)  # no wait needed: a refused request never reaches the controller
+        st = c.get("/api/rig").json()
+        assert st["controller_state"] == "idle", name
+        assert st["loop"].get("k", 0) >= k0
+        assert _moves_total(c) == before
+
+
+@pytest.mark.parametrize(
+    "raw", [b'{"target": NaN, "duration": 0.05}', b'{"target": Infinity}', b"{", b""]
+)
+def test_non_finite_and_malformed_json_are_422(stack: Stack, raw: bytes) -> None:
+    with stack.client() as c:
+        r = c.post(
+            "/api/moves",
+            content=raw,
+            headers={**stack.auth, "Content-Type": "application/json"},
+        )
+        assert r.status_code == 422, r.text
+        assert r.json()["message"]
+
+
+def test_oversize_body_is_413(stack: Stack) -> None:
+    with stack.client() as c:
+        body = b'{"target": 0.001, "pad": "' + b"x" * 70_000 + b'"}'
+        r = c.post(
+            "/api/moves", content=body, headers={**stack.auth, "Content-Type": "application/json"}
+        )
+        assert r.status_code == 413
+        assert "too large" in r.json()["detail"]
+
+
+def test_writes_need_the_token(stack: Stack) -> None:
+    with stack.client() as c:
+        before = _moves_total(c)
+        for headers in ({}, {"Authorization": "Bearer wrong-token-xyz"}, {"Authorization": TOKEN}):
+            r = c.post("/api/moves", json={"target": 0.001, "duration": 0.05}, headers=headers)
+            assert r.status_code == 401, r.text
+            assert r.headers["www-authenticate"] == "Bearer"
+            assert "token" in r.json()["detail"]
+        for path in ("/api/rig/estop", "/api/rig/reset", "/api/moves/abort"):
+            assert c.post(path).status_code == 401
+        assert c.put("/api/controller/gains", json={"kp": 1.0}).status_code == 401
+        assert _moves_total(c) == before
+        assert c.get("/api/rig").json()["controller_state"] == "idle"
+        # reads are open on loopback
+        assert c.get("/api/moves").status_code == 200
+
+
+def test_busy_rig_queues_and_abort(stack: Stack) -> None:
+    with stack.client() as c:
+        a = stack.move(c, target=0.01, profile="cubic", duration=1.0)
+        b = stack.move(c, target=0.0, profile="cubic", duration=0.05)
+        assert b["queued_position"] >= 1 and b["state"] == "queued"
+        wait_until(
+            lambda: c.get(f"/api/moves/{a['id']}").json()["state"] == "running", 10, "running"
+        )
+        r = c.post(f"/api/moves/{a['id']}/abort", headers=stack.auth)
+        assert r.status_code == 200, r.text
+        ma = stack.wait_move(c, a["id"])
+        mb = c.get(f"/api/moves/{b['id']}").json()
+        assert ma["state"] == "aborted"
+        assert mb["state"] == "aborted"  # cleared from the queue
+        stack.wait_operational()
+        m = stack.wait_move(c, stack.move(c, target=0.0, duration=0.3)["id"])
+        assert m["state"] == "done"
+
+
+# ---------------------------------------------------------------------------------- export
+def test_csv_export_round_trip_matches_the_database(stack: Stack) -> None:
+    with stack.client() as c:
+        mid = stack.move(c, target=0.002, profile="trapezoid", duration=0.04)["id"]
+        move = stack.wait_move(c, mid)
+        r = c.get(f"/api/moves/{mid}/data.csv")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    assert r.headers["x-recording-status"] == "complete"
+    header, rows = read_csv(r.text)
+    col = {h: i for i, h in enumerate(header)}
+    rec = move["recording"]
+    assert len(rows) == rec["k_last"] - rec["k_first"] + 1
+    reader = StoreReader(_db(stack))
+    state = dict(reader.iter_samples(mid, "state"))
+    status = dict(reader.iter_samples(mid, "status"))
+    command = dict(reader.iter_samples(mid, "command"))
+    for row in rows:
+        k = int(row[col["k"]])
+        assert row[col["state.y"]] == state[k]["y"]
+        assert row[col["state.u"]] == state[k]["u"]
+        assert row[col["command.u"]] == command[k]["u"]
+        assert row[col["status.r"]] == status[k]["r"]
+        assert row[col["status.error"]] == status[k]["error"]
+        assert row[col["t"]] == k * move["period"]
+    # stored blobs are the wire payloads: decode to the same map
+    raw = (
+        sqlite3.connect(_db(stack))
+        .execute("SELECT data FROM samples WHERE move_id=? AND stream='state' LIMIT 1", (mid,))
+        .fetchone()[0]
+    )
+    assert decode_sample(raw)["k"] in state
+
+
+def test_rrd_export_is_readable_by_rerun(stack: Stack, tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+    from vcmrig.rerun_support import rrd_stats
+
+    with stack.client() as c:
+        mid = stack.move(c, target=0.0, duration=0.05)["id"]
+        move = stack.wait_move(c, mid)
+        r = c.get(f"/api/moves/{mid}/data.rrd")
+    assert r.status_code == 200
+    path = tmp_path / "m.rrd"
+    path.write_bytes(r.content)
+    assert "num_rows" in rrd_stats(path)
+    chunks = {ch.entity_path: ch for ch in RrdReader(path).stream().to_chunks()}
+    y = chunks["/vcmrig/rig1/state/y"]
+    n = move["recording"]["k_last"] - move["recording"]["k_first"] + 1
+    assert y.num_rows == n
+    assert "/vcmrig/rig1/status/error" in chunks
+
+
+def test_unknown_move_is_404(stack: Stack) -> None:
+    with stack.client() as c:
+        for path in ("/api/moves/nope", "/api/moves/nope/data.csv", "/api/moves/nope/data.rrd"):
+            r = c.get(path)
+            assert r.status_code == 404 and "nope" in r.json()["detail"]
+
+
+# ---------------------------------------------------------------------------------- reads
+def test_profiles_controller_params_rig(stack: Stack) -> None:
+    with stack.client() as c:
+        kinds = c.get("/api/profiles").json()
+        assert [k["kind"] for k in kinds] == ["cubic", "quintic", "trapezoid", "scurve"]
+        pv = c.get(
+            "/api/profiles/scurve/preview",
+            params={"target": 0.01, "v_max": 0.2, "a_max": 5, "j_max": 500},
+        ).json()
+        assert pv["p"][0] == 0.0 and math.isclose(pv["p"][-1], 0.01)
+        assert max(abs(v) for v in pv["v"]) <= 0.2 + 1e-12
+        bad = c.get("/api/profiles/cubic/preview", params={"target": 0.01, "duration": -1})
+        assert bad.status_code == 422
+        ctl = c.get("/api/controller").json()
+        assert ctl["gains"]["kp"] > 0 and ctl["compensation"]["inertia"] in (True, False)
+        wait_until(lambda: c.get("/api/params").json()["estimators"], 10, "parameters")
+        params = c.get("/api/params").json()
+        assert params["truth"]["m"] == pytest.approx(0.5)
+        hist = c.get("/api/params/history", params={"estimator": "default"}).json()
+        assert len(hist["k"]) > 0 and len(hist["m"]) == len(hist["k"])
+        proposed = c.get("/api/controller/proposed-gains", params={"nominal": True}).json()
+        assert proposed["gains"]["kp"] > 0
+        rig = c.get("/api/rig").json()
+        assert rig["processes"]["recorder"]["alive"] and rig["mode"] == "realtime"
+        assert rig["late_command_rate"] is not None
+
+
+def test_gains_and_compensation_round_trip(stack: Stack) -> None:
+    with stack.client() as c:
+        before = c.get("/api/controller").json()
+        kp = before["gains"]["kp"]
+        r = c.put("/api/controller/gains", json={"kp": kp * 1.01}, headers=stack.auth)
+        assert r.status_code == 200, r.text
+        assert c.get("/api/controller").json()["gains"]["kp"] == pytest.approx(kp * 1.01)
+        assert (
+            c.put("/api/controller/gains", json={"kp": kp}, headers=stack.auth).status_code == 200
+        )
+        assert (
+            c.put("/api/controller/gains", json={"kp": -1}, headers=stack.auth).status_code == 422
+        )
+        r = c.put("/api/controller/compensation", json={"coulomb": False}, headers=stack.auth)
+        assert r.status_code == 200
+        assert c.get("/api/controller").json()["compensation"]["coulomb"] is False
+        c.put("/api/controller/compensation", json={"coulomb": True}, headers=stack.auth)
+
+
+def test_estimator_reconfigure_and_reset(stack: Stack) -> None:
+    with stack.client() as c:
+        ests = c.get("/api/estimators").json()["estimators"]
+        assert {"default", "rls"} <= {e["name"] for e in ests}
+        r = c.post("/api/estimators/rls/reset", headers=stack.auth)
+        assert r.status_code == 200, r.text
+        r = c.put("/api/estimators/nosuch", json={"lam": 0.99}, headers=stack.auth)
+        assert r.status_code == 409 and "nosuch" in r.json()["detail"]
+        r = c.put("/api/estimators/rls", json={"lam": 1.5}, headers=stack.auth)
+        assert r.status_code == 422
+
+
+# ---------------------------------------------------------------------------------- websocket
+async def _frames(url: str, n: int, timeout: float = 10.0) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    async with websockets.connect(url) as ws:
+        hello = json.loads(await asyncio.wait_for(ws.recv(), timeout))
+        assert hello["type"] == "hello"
+        while len(out) < n:
+            msg = json.loads(await asyncio.wait_for(ws.recv(), timeout))
+            if msg.get("type") == "telemetry":
+                out.append(msg)
+    return out
+
+
+def test_websocket_frames_channels_and_rate(stack: Stack) -> None:
+    ws = stack.url.replace("http", "ws") + "/ws/telemetry"
+    t0 = time.monotonic()
+    frames = asyncio.run(_frames(f"{ws}?channels=position,error,params&rate_hz=20", 20))
+    elapsed = time.monotonic() - t0
+    assert 0.6 < elapsed < 5.0  # ~20 frames at 20 Hz
+    f = frames[-1]
+    assert set(f) >= {"k", "t", "position", "error", "params", "seq", "dropped"}
+    assert "command" not in f and "truth" not in f
+    ks = [k for fr in frames for k in fr["k"]]
+    assert ks == sorted(ks) and len(ks) > 500  # batched: every sample, ~50 per frame at 1 kHz
+    assert len(f["position"]["y"]) == len(f["k"])
+    dec = asyncio.run(_frames(f"{ws}?channels=position&rate_hz=25&decimate=10", 5))
+    steps = {b - a for fr in dec for a, b in zip(fr["k"], fr["k"][1:], strict=False)}
+    assert steps <= {10}
+
+
+def test_websocket_bad_parameters_close_with_reason(stack: Stack) -> None:
+    ws = stack.url.replace("http", "ws") + "/ws/telemetry?channels=bogus"
+
+    async def run() -> str:
+        async with websockets.connect(ws) as conn:
+            try:
+                await asyncio.wait_for(conn.recv(), 5)
+            except websockets.ConnectionClosed as exc:
+                return str(exc.rcvd.reason if exc.rcvd else "")
+        return ""
+
+    assert "bogus" in asyncio.run(run())
+
+
+def test_slow_websocket_client_does_not_slow_others(stack: Stack) -> None:
+    ws = stack.url.replace("http", "ws") + "/ws/telemetry?rate_hz=50"
+
+    async def run() -> tuple[int, float]:
+        slow = await websockets.connect(ws, max_size=None)  # never reads
+        try:
+            t0 = time.monotonic()
+            frames = await _frames(ws, 50)
+            return len(frames), time.monotonic() - t0
+        finally:
+            await slow.close()
+
+    n, elapsed = asyncio.run(run())
+    assert n == 50 and elapsed < 3.0
+    with stack.client() as c:
+        wait_until(
+            lambda: c.get("/api/rig").json()["telemetry"]["ws_dropped"] > 0, 10, "drops counted"
+        )
+
+
+# ---------------------------------------------------------------------------------- experiments
+def test_friction_characterisation_recovers_coulomb_and_b(stack: Stack) -> None:
+    body = {"velocities": [0.02, 0.05, 0.1, 0.2], "distance": 0.04, "breakaway": True}
+    with stack.client() as c:
+        r = c.post("/api/experiments/friction", json=body, headers=stack.auth)
+        assert r.status_code == 202, r.text
+        jid = r.json()["id"]
+        progress = []
+
+        def done() -> dict[str, Any] | None:
+            j = c.get(f"/api/experiments/{jid}").json()
+            progress.append(j["progress"])
+            return dict(j) if j["state"] in ("done", "failed", "cancelled") else None
+
+        job = wait_until(done, 120, "the friction experiment", interval=0.2)
+    assert job["state"] == "done", job["error"]
+    res = job["result"]
+    fit, truth = res["fit"], res["truth"]
+    assert fit["coulomb_pos"] == pytest.approx(truth["coulomb_pos"], rel=0.10)
+    assert fit["coulomb_neg"] == pytest.approx(truth["coulomb_neg"], rel=0.10)
+    assert fit["b"] == pytest.approx(truth["b"], rel=0.10)
+    assert len(res["fig2"]["velocity"]) == len(res["points"]) == 8
+    assert progress == sorted(progress)
+    ctl = stack.client().get("/api/controller").json()
+    assert ctl["compensation"]["inertia"] is True  # restored
+
+
+def test_ab_experiment_returns_both_metric_sets(stack: Stack) -> None:
+    body = {
+        "compare": "compensation",
+        "moves": [{"target": 0.005, "duration": 0.05}, {"target": 0.0, "duration": 0.05}],
+    }
+    with stack.client() as c:
+        r = c.post("/api/experiments/ab", json=body, headers=stack.auth)
+        assert r.status_code == 202, r.text
+        jid = r.json()["id"]
+        job = wait_until(
+            lambda: (
+                (j := c.get(f"/api/experiments/{jid}").json())["state"] in ("done", "failed") and j
+            ),
+            60,
+            "the A/B experiment",
+            interval=0.1,
+        )
+    assert job["state"] == "done", job["error"]
+    a, b = job["result"]["variants"]["A"], job["result"]["variants"]["B"]
+    assert len(a["moves"]) == len(b["moves"]) == 2
+    # feedforward compensation reduces the tracking error clearly
+    assert b["mean"]["rms_error"] < 0.7 * a["mean"]["rms_error"]
+
+
+# ---------------------------------------------------------------------------------- rerun logger
+def test_rerun_logger_writes_batched_live_rrd(stack: Stack, tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    out = tmp_path / "live.rrd"
+    logger = Proc(
+        "rerun",
+        [*stack.py, "rerun-logger", "--address", "", "--save", str(out)],
+        stack.env,
+        "READY rerun",
+    )
+    try:
+        logger.wait_ready()
+        with stack.client() as c:
+            stack.wait_move(c, stack.move(c, target=0.003, duration=0.05)["id"], recorded=False)
+            rig = c.get("/api/rig").json()
+            assert rig["processes"]["rerun"]["alive"]
+    finally:
+        assert logger.stop(signal.SIGTERM) == 0, logger.output()
+    chunks = RrdReader(out).stream().to_chunks()
+    paths = {ch.entity_path for ch in chunks}
+    assert "/vcmrig/rig1/controller/status/error" in paths
+    err = [ch for ch in chunks if ch.entity_path == "/vcmrig/rig1/controller/status/error"]
+    assert len(err) >= 1 and sum(ch.num_rows for ch in err) > 50
+
+
+# ---------------------------------------------------------------------------------- restarts
+def test_recordings_survive_an_api_restart(stack: Stack) -> None:
+    with stack.client() as c:
+        mid = stack.move(c, target=0.001, duration=0.05)["id"]
+        before = stack.wait_move(c, mid)
+    assert stack.procs["api"].stop() == 0
+    stack.start_api().wait_ready()
+    with stack.client() as c:
+        after = c.get(f"/api/moves/{mid}").json()
+        assert after["recording"] == before["recording"]
+        assert after["metrics"] == before["metrics"]
+        assert c.get(f"/api/moves/{mid}/data.csv").status_code == 200
+
+
+def test_move_in_progress_when_recorder_dies_is_marked_incomplete(stack: Stack) -> None:
+    with stack.client() as c:
+        mid = stack.move(c, target=0.01, duration=2.0)["id"]
+        wait_until(
+            lambda: c.get(f"/api/moves/{mid}").json()["recording"]["status"] == "recording",
+            10,
+            "the recording to start",
+        )
+        stack.procs["recorder"].stop(signal.SIGKILL)
+        stack.start_recorder().wait_ready()
+        move = stack.wait_move(c, mid, timeout=20)
+        assert move["recording"]["status"] == "incomplete"
+        assert "restart" in move["recording"]["incomplete_reason"]
+        assert move["recording"]["samples"]["state"] > 0
+        stack.wait_operational()
+        # the restarted recorder records the next move completely
+        nxt = stack.wait_move(c, stack.move(c, target=0.0, duration=0.05)["id"])
+        assert nxt["recording"]["status"] == "complete"

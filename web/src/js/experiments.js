@@ -1,0 +1,291 @@
+// Experiments: the friction characterisation with the paper's Fig. 2 (friction force vs velocity
+// with the fitted lines) and an A/B comparison (compensation off vs on), run as API jobs.
+/* global uPlot */
+import { get, post } from "./api.js";
+import { destroyChart } from "./charts.js";
+import { $, checkbox, field, h, num, si } from "./dom.js";
+import { toast } from "./feedback.js";
+
+const POLL_MS = 500;
+
+export class ExperimentsPanel {
+  constructor(app) {
+    this.app = app;
+    this.fig2 = null;
+    this.jobs = {};
+    this._build();
+  }
+
+  _build() {
+    const ff = $("friction-form");
+    ff.appendChild(field("fx-velocities", "sweep speeds [mm/s] (comma-separated; empty = default 8)", { type: "text", placeholder: "10, 20, 40, 60, 80, 100, 150, 200" }, "field full"));
+    ff.appendChild(field("fx-distance", "travel per run [mm]", { type: "number", step: "1", min: "1", value: "20" }));
+    ff.appendChild(field("fx-accel", "acceleration [m/s²]", { type: "number", step: "0.5", min: "0.1", value: "2" }));
+    ff.appendChild(h("div", { class: "checks full" }, checkbox("fx-breakaway", "also measure the breakaway (static) force", true), checkbox("fx-compoff", "compensation off during the runs (restored after)", true)));
+    ff.appendChild(h("div", { class: "actions full" }, h("button", { type: "submit", class: "primary write", id: "btn-friction", text: "Run friction characterisation" }), h("button", { type: "button", class: "write", id: "btn-friction-cancel", text: "Cancel", disabled: true })));
+    ff.addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      this.runFriction();
+    });
+    $("btn-friction-cancel").addEventListener("click", () => this.cancel("friction"));
+
+    const af = $("ab-form");
+    af.appendChild(field("ab-targets", "targets [mm] (comma-separated)", { type: "text", value: "5, -5" }, "field full"));
+    af.appendChild(field("ab-duration", "duration [ms]", { type: "number", step: "5", min: "1", value: "50" }));
+    af.appendChild(field("ab-repeats", "repeats", { type: "number", step: "1", min: "1", max: "20", value: "1" }));
+    af.appendChild(h("p", { class: "small muted full", text: "A: compensation off, B: compensation on (the estimator-vs-estimator variant is not offered by the runtime yet)." }));
+    af.appendChild(h("div", { class: "actions full" }, h("button", { type: "submit", class: "primary write", id: "btn-ab", text: "Run A/B comparison" }), h("button", { type: "button", class: "write", id: "btn-ab-cancel", text: "Cancel", disabled: true })));
+    af.addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      this.runAB();
+    });
+    $("btn-ab-cancel").addEventListener("click", () => this.cancel("ab"));
+    this._fig2([], { pos: [[], []], neg: [[], []] });
+  }
+
+  async load() {
+    try {
+      const r = await get("/api/experiments");
+      for (const kind of ["friction", "ab"]) {
+        const job = r.items.find((j) => j.kind === kind);
+        if (job) this._show(job);
+        if (job && (job.state === "queued" || job.state === "running")) this._poll(job.id, kind);
+      }
+    } catch (err) {
+      toast("error", `Experiments unavailable: ${err.message}`);
+    }
+  }
+
+  async runFriction() {
+    if (!this.app.writable()) return;
+    const body = {};
+    try {
+      const raw = $("fx-velocities").value.trim();
+      if (raw) {
+        body.velocities = raw.split(/[,\s]+/).filter(Boolean).map((x) => {
+          const v = Number(x);
+          if (!Number.isFinite(v)) throw new Error(`sweep speed ${JSON.stringify(x)} is not a number`);
+          return v / 1e3;
+        });
+      }
+      const d = num("fx-distance");
+      if (d !== null) body.distance = d / 1e3;
+      const a = num("fx-accel");
+      if (a !== null) body.accel = a;
+    } catch (err) {
+      toast("error", `Friction experiment not sent: ${err.message}`);
+      return;
+    }
+    body.breakaway = $("fx-breakaway").checked;
+    body.compensation_off = $("fx-compoff").checked;
+    await this._submit("friction", "/api/experiments/friction", body);
+  }
+
+  async runAB() {
+    if (!this.app.writable()) return;
+    let moves;
+    let repeats;
+    try {
+      const dur = num("ab-duration");
+      moves = $("ab-targets").value.split(/[,\s]+/).filter(Boolean).map((x) => {
+        const v = Number(x);
+        if (!Number.isFinite(v)) throw new Error(`target ${JSON.stringify(x)} is not a number`);
+        const mv = { target: v / 1e3 };
+        if (dur !== null) mv.duration = dur / 1e3;
+        return mv;
+      });
+      if (!moves.length) throw new Error("give at least one target");
+      repeats = num("ab-repeats") ?? 1;
+    } catch (err) {
+      toast("error", `A/B not sent: ${err.message}`);
+      return;
+    }
+    await this._submit("ab", "/api/experiments/ab", { compare: "compensation", moves, repeats: Math.round(repeats) });
+  }
+
+  async _submit(kind, path, body) {
+    try {
+      const job = await post(path, body);
+      toast("ok", `${kind === "ab" ? "A/B comparison" : "Friction characterisation"} ${job.id} accepted (${job.state})`);
+      this._show(job);
+      this._poll(job.id, kind);
+    } catch (err) {
+      toast("error", `${kind === "ab" ? "A/B comparison" : "Friction experiment"} refused (${err.status || "no answer"}): ${err.reason || err.message}`);
+    }
+  }
+
+  async cancel(kind) {
+    const id = this.jobs[kind];
+    if (!id) return;
+    try {
+      const job = await post(`/api/experiments/${encodeURIComponent(id)}/cancel`);
+      toast("warn", `Experiment ${id}: ${job.state}`);
+      this._show(job);
+    } catch (err) {
+      toast("error", `Cancel refused: ${err.reason || err.message}`);
+    }
+  }
+
+  _poll(id, kind) {
+    this.jobs[kind] = id;
+    clearTimeout(this[`_timer_${kind}`]);
+    const tick = async () => {
+      if (this.jobs[kind] !== id) return;
+      try {
+        const job = await get(`/api/experiments/${encodeURIComponent(id)}`);
+        this._show(job);
+        if (job.state === "queued" || job.state === "running") {
+          this[`_timer_${kind}`] = setTimeout(tick, POLL_MS);
+        } else if (job.state === "done") {
+          toast("ok", `${kind === "ab" ? "A/B comparison" : "Friction characterisation"} ${id} finished`);
+        } else {
+          toast("error", `Experiment ${id} ${job.state}: ${job.error || "no reason given"}`);
+        }
+      } catch (err) {
+        toast("error", `Experiment ${id}: ${err.message}`);
+      }
+    };
+    this[`_timer_${kind}`] = setTimeout(tick, POLL_MS);
+  }
+
+  _show(job) {
+    const box = $(job.kind === "ab" ? "ab-job" : "friction-job");
+    const running = job.state === "queued" || job.state === "running";
+    $(job.kind === "ab" ? "btn-ab-cancel" : "btn-friction-cancel").disabled = !running || !this.app.writable();
+    const pct = Math.round((job.progress || 0) * 100);
+    const parts = [
+      h("div", {}, h("b", { text: `${job.id} ` }), h("span", { class: `status-${job.state}`, "data-state": job.state, text: job.state }), ` · ${pct} % · ${job.step || ""}`),
+      h("progress", { max: "100", value: String(pct), "aria-label": `Progress of ${job.id}`, style: "width: 100%" }),
+    ];
+    if (job.error) parts.push(h("div", { style: "color: var(--bad)", text: job.error }));
+    box.replaceChildren(h("div", { class: "job", "data-job-id": job.id, "data-state": job.state }, ...parts));
+    if (job.state === "done" && job.result) {
+      if (job.kind === "friction") this._friction(job.result, box);
+      else this._ab(job.result, box);
+    }
+  }
+
+  _friction(res, box) {
+    const fit = res.fit || {};
+    const truth = res.truth;
+    const rows = [
+      ["Coulomb + [N]", fit.coulomb_pos, truth?.coulomb_pos, 3],
+      ["Coulomb − [N]", fit.coulomb_neg, truth?.coulomb_neg, 3],
+      ["total damping c [N s/m]", fit.c_total, truth?.c_total, 2],
+      ["viscous b = c − Ka Kf Kbemf [N s/m]", fit.b, truth?.b, 2],
+    ];
+    const ba = res.breakaway;
+    if (ba) {
+      rows.push(["breakaway + [N]", ba.pos?.force, null, 3]);
+      rows.push(["breakaway − [N]", ba.neg?.force, null, 3]);
+    }
+    box.appendChild(
+      h(
+        "table",
+        { "aria-label": "Friction fit" },
+        h("thead", {}, h("tr", {}, h("th", { class: "l", text: "" }), h("th", { text: "fitted" }), h("th", { text: "truth" }))),
+        h("tbody", {}, rows.map(([label, v, t, d]) => h("tr", {}, h("td", { class: "l", text: label }), h("td", { text: si(v, 1, d) }), h("td", { text: si(t, 1, d) })))),
+      ),
+    );
+    box.appendChild(h("div", { class: "small muted", text: `R² ${si(fit.r2, 1, 4)}, residual RMS ${si(fit.residual_rms, 1, 4)} N, ${fit.n_points ?? 0} points${res.skipped?.length ? `; skipped: ${res.skipped.map((s) => `${s.speed} m/s (${s.reason})`).join(", ")}` : ""}` }));
+    const f2 = res.fig2 || {};
+    this._fig2(
+      (f2.velocity || []).map((v, i) => [v, f2.force[i]]),
+      {
+        pos: [f2.line_pos?.velocity || [], f2.line_pos?.force || []],
+        neg: [f2.line_neg?.velocity || [], f2.line_neg?.force || []],
+      },
+    );
+  }
+
+  // Fig. 2: measured points (scatter) and the two fitted lines, on one velocity axis.
+  _fig2(points, lines) {
+    const el = $("ch-friction");
+    destroyChart(this.fig2);
+    el.replaceChildren();
+    const xs = new Set();
+    for (const [v] of points) xs.add(v);
+    for (const v of lines.pos[0]) xs.add(v);
+    for (const v of lines.neg[0]) xs.add(v);
+    const x = [...xs].sort((a, b) => a - b);
+    const at = (pairs) => {
+      const m = new Map(pairs);
+      return x.map((v) => (m.has(v) ? m.get(v) : null));
+    };
+    const data = [
+      x,
+      at(points),
+      at(lines.pos[0].map((v, i) => [v, lines.pos[1][i]])),
+      at(lines.neg[0].map((v, i) => [v, lines.neg[1][i]])),
+    ];
+    const width = Math.max(300, el.clientWidth || 500);
+    this.fig2 = new uPlot(
+      {
+        width,
+        height: 300,
+        scales: { x: { time: false } },
+        axes: [
+          { label: "velocity [m/s]", labelSize: 14, size: 32, font: "11px sans-serif" },
+          { label: "friction force [N]", labelSize: 14, size: 50, font: "11px sans-serif" },
+        ],
+        series: [
+          { label: "v [m/s]" },
+          { label: "measured", stroke: "#1f5fbf", paths: () => null, points: { show: true, size: 7, fill: "#1f5fbf" } },
+          { label: "fit v > 0", stroke: "#d84315", width: 1.5, spanGaps: true, points: { show: false } },
+          { label: "fit v < 0", stroke: "#2e7d32", width: 1.5, spanGaps: true, points: { show: false } },
+        ],
+      },
+      data,
+      el,
+    );
+    this.fig2.root.setAttribute("role", "img");
+    this.fig2.root.setAttribute("aria-label", "Friction force versus velocity with the fitted lines (Fig. 2)");
+    const ro = new ResizeObserver(() => {
+      const w = Math.floor(el.clientWidth);
+      if (w > 50 && this.fig2 && Math.abs(w - this.fig2.width) > 1) this.fig2.setSize({ width: w, height: 300 });
+    });
+    ro.observe(el);
+    this.fig2._ro = ro;
+  }
+
+  _ab(res, box) {
+    const A = res.variants?.A;
+    const B = res.variants?.B;
+    if (!A || !B) return;
+    const keys = [
+      ["rms_error", "RMS error [µm]", 1e6, 2],
+      ["max_error", "max error [µm]", 1e6, 2],
+      ["settling_time", "settling [ms]", 1e3, 1],
+      ["overshoot", "overshoot [µm]", 1e6, 2],
+      ["final_error", "|final error| [µm]", 1e6, 2],
+      ["rms_u", "RMS u [V]", 1, 3],
+    ];
+    box.appendChild(
+      h(
+        "table",
+        { "aria-label": "A/B comparison means" },
+        h("thead", {}, h("tr", {}, h("th", { class: "l", text: "mean" }), h("th", { text: "A (comp. off)" }), h("th", { text: "B (comp. on)" }), h("th", { text: "A / B" }))),
+        h(
+          "tbody",
+          {},
+          keys.map(([k, label, s, d]) => {
+            const a = A.mean?.[k];
+            const b = B.mean?.[k];
+            const ratio = Number.isFinite(a) && Number.isFinite(b) && b !== 0 ? `${(a / b).toFixed(2)}×` : "–";
+            return h("tr", {}, h("td", { class: "l", text: label }), h("td", { text: si(a, s, d) }), h("td", { text: si(b, s, d) }), h("td", { text: ratio }));
+          }),
+        ),
+      ),
+    );
+    const per = h("table", { "aria-label": "A/B per move" }, h("thead", {}, h("tr", {}, h("th", { class: "l", text: "variant" }), h("th", { class: "l", text: "move" }), h("th", { text: "RMS e [µm]" }), h("th", { text: "max e [µm]" }), h("th", { text: "settle [ms]" }))));
+    const tb = h("tbody");
+    for (const [name, v] of [["A", A], ["B", B]]) {
+      for (const r of v.moves || []) {
+        tb.appendChild(h("tr", {}, h("td", { class: "l", text: name }), h("td", { class: "l", text: r.move_id }), h("td", { text: si(r.rms_error, 1e6, 2) }), h("td", { text: si(r.max_error, 1e6, 2) }), h("td", { text: si(r.settling_time, 1e3, 1) })));
+      }
+    }
+    per.appendChild(tb);
+    box.appendChild(h("h3", { text: "Per move" }));
+    box.appendChild(per);
+  }
+}

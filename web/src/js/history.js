@@ -1,0 +1,290 @@
+// History: every recorded move with its metrics (sortable); open one for its full-rate traces
+// (from the CSV export); tick two to compare (overlaid traces, metric deltas); CSV / .rrd downloads.
+import { get } from "./api.js";
+import { getToken } from "./auth.js";
+import { COLORS, destroyChart, staticChart } from "./charts.js";
+import { $, h, si } from "./dom.js";
+import { toast } from "./feedback.js";
+
+// [key, header, getter(move) -> number|string, scale, digits, title]
+const COLUMNS = [
+  ["id", "Move", (m) => m.id, null, 0, "Move id"],
+  ["state", "State", (m) => m.state, null, 0, "Final state"],
+  ["created_at", "Time", (m) => m.created_at, null, 0, "When the move was requested"],
+  ["target", "Target [mm]", (m) => m.request?.target, 1e3, 3, "Target position"],
+  ["profile", "Profile", (m) => m.request?.profile, null, 0, "Profile kind"],
+  ["duration", "T [ms]", (m) => m.request?.duration, 1e3, 1, "Move duration"],
+  ["rms_error", "RMS e [µm]", (m) => m.metrics?.rms_error, 1e6, 2, "RMS tracking error during the move"],
+  ["max_error", "max |e| [µm]", (m) => m.metrics?.max_error, 1e6, 2, "Largest tracking error during the move"],
+  ["settling_time", "settle [ms]", (m) => m.metrics?.settling_time, 1e3, 1, "Settling time after the reference stops"],
+  ["overshoot_pct", "OS [%]", (m) => m.metrics?.overshoot_pct, 1, 2, "Overshoot in % of the distance"],
+  ["final_error", "final e [µm]", (m) => m.metrics?.final_error, 1e6, 2, "y − target at the end of the record"],
+  ["rms_u", "RMS u [V]", (m) => m.metrics?.rms_u, 1, 3, "RMS command"],
+  ["recording", "Rec.", (m) => m.recording?.status, null, 0, "Recording status"],
+];
+const METRIC_KEYS = ["rms_error", "max_error", "settling_time", "overshoot_pct", "final_error", "rms_u"];
+
+export function parseCsv(text) {
+  const lines = text.split("\n").filter((l) => l.length);
+  const header = lines[0].split(",");
+  const cols = Object.fromEntries(header.map((name) => [name, new Array(lines.length - 1)]));
+  for (let i = 1; i < lines.length; i++) {
+    const cells = lines[i].split(",");
+    for (let j = 0; j < header.length; j++) {
+      const c = cells[j];
+      const v = c === undefined || c === "" ? null : Number(c);
+      cols[header[j]][i - 1] = Number.isNaN(v) ? null : v;
+    }
+  }
+  return { header, cols, n: lines.length - 1 };
+}
+
+export class HistoryPanel {
+  constructor(app) {
+    this.app = app;
+    this.moves = [];
+    this.sortKey = "created_at";
+    this.sortDir = -1;
+    this.selected = new Set();
+    this.openId = null;
+    this.charts = [];
+    this.cache = new Map();
+    $("btn-hist-refresh").addEventListener("click", () => this.load(true));
+    $("btn-compare").addEventListener("click", () => this.compare());
+    this._header();
+  }
+
+  _header() {
+    const tr = h("tr", {}, h("th", { scope: "col", class: "l" }, h("span", { class: "small", text: "Cmp" })));
+    for (const [key, label, , , , title] of COLUMNS) {
+      const th = h("th", { scope: "col", "data-key": key, title, class: ["id", "state", "profile", "recording"].includes(key) ? "l" : "" });
+      th.appendChild(h("button", { type: "button", text: label, "aria-label": `Sort by ${label}`, onclick: () => this.sortBy(key) }));
+      tr.appendChild(th);
+    }
+    tr.appendChild(h("th", { scope: "col", text: "" }));
+    $("hist-table").tHead.replaceChildren(tr);
+  }
+
+  sortBy(key) {
+    if (this.sortKey === key) this.sortDir = -this.sortDir;
+    else {
+      this.sortKey = key;
+      this.sortDir = key === "created_at" ? -1 : 1;
+    }
+    this.render();
+  }
+
+  async load(announce = false) {
+    try {
+      const r = await get("/api/moves?limit=500");
+      this.moves = r.items;
+      $("hist-count").textContent = `${r.total} recorded${r.items.length > r.total ? `, ${r.items.length - r.total} not (yet) recorded` : ""}`;
+      this.render();
+      if (announce) toast("ok", `History: ${r.items.length} moves`);
+    } catch (err) {
+      toast("error", `History unavailable: ${err.message}`);
+    }
+  }
+
+  render() {
+    const col = COLUMNS.find((c) => c[0] === this.sortKey);
+    const getter = col ? col[2] : (m) => m.created_at;
+    const rows = [...this.moves].sort((a, b) => {
+      const va = getter(a);
+      const vb = getter(b);
+      if (va === vb) return 0;
+      if (va === null || va === undefined) return 1;
+      if (vb === null || vb === undefined) return -1;
+      return (va < vb ? -1 : 1) * this.sortDir;
+    });
+    for (const th of $("hist-table").tHead.querySelectorAll("th[data-key]")) {
+      if (th.dataset.key === this.sortKey) th.setAttribute("aria-sort", this.sortDir > 0 ? "ascending" : "descending");
+      else th.removeAttribute("aria-sort");
+    }
+    const body = $("hist-table").tBodies[0];
+    body.replaceChildren();
+    if (!rows.length) {
+      body.appendChild(h("tr", {}, h("td", { colspan: COLUMNS.length + 2, class: "l muted", text: "No moves yet: start one on the Live tab." })));
+    }
+    for (const m of rows) {
+      const tr = h("tr", { "data-move-id": m.id, class: m.id === this.openId ? "open" : "" });
+      const cb = h("input", { type: "checkbox", "aria-label": `Select ${m.id} for comparison` });
+      cb.checked = this.selected.has(m.id);
+      cb.addEventListener("change", () => {
+        if (cb.checked) this.selected.add(m.id);
+        else this.selected.delete(m.id);
+        while (this.selected.size > 2) this.selected.delete(this.selected.values().next().value);
+        this.render();
+      });
+      tr.appendChild(h("td", { class: "l" }, cb));
+      for (const [key, , fn, scale, digits] of COLUMNS) {
+        const v = fn(m);
+        let text;
+        if (key === "created_at") text = v ? new Date(v * 1000).toLocaleTimeString() : "–";
+        else if (scale === null) text = v ?? "–";
+        else text = si(v, scale, digits);
+        const td = h("td", { class: scale === null ? "l" : "", "data-col": key });
+        if (key === "state") td.appendChild(h("span", { class: `state-${v}`, text, title: m.reason || "" }));
+        else td.textContent = text;
+        tr.appendChild(td);
+      }
+      tr.appendChild(h("td", {}, h("button", { type: "button", text: "Open", "aria-label": `Open move ${m.id}`, onclick: () => this.open(m.id) })));
+      body.appendChild(tr);
+    }
+    $("btn-compare").disabled = this.selected.size !== 2;
+  }
+
+  async traces(m) {
+    if (this.cache.has(m.id) && ["done", "aborted", "failed"].includes(m.state) && m.recording?.status !== "recording") return this.cache.get(m.id);
+    const token = getToken();
+    const res = await fetch(m.links.data_csv, { headers: token ? { Authorization: `Bearer ${token}` } : {} });
+    if (!res.ok) {
+      let why = `${res.status}`;
+      try {
+        why = (await res.json()).detail || why;
+      } catch {
+        /* not json */
+      }
+      throw new Error(why);
+    }
+    const csv = parseCsv(await res.text());
+    const c = csv.cols;
+    const t = c.t || [];
+    const period = m.period || (t.length > 1 ? t[1] - t[0] : 1e-3);
+    const t0 = m.k_start !== null && m.k_start !== undefined ? m.k_start * period : t[0];
+    const pick = (...names) => names.map((n) => c[n]).find((x) => x) || new Array(csv.n).fill(null);
+    const tr = {
+      n: csv.n,
+      t: t.map((x) => (x === null ? null : x - t0)),
+      r: pick("status.r"),
+      y: pick("status.y", "state.y"),
+      e: pick("status.error"),
+      u: pick("status.u", "state.u"),
+      u_pid: pick("status.u_pid"),
+      u_ff: pick("status.u_ff"),
+    };
+    // keep rows that have the status stream (dense), drop sparse-only rows
+    const keep = tr.y.map((v, i) => v !== null && tr.t[i] !== null);
+    for (const k of ["t", "r", "y", "e", "u", "u_pid", "u_ff"]) tr[k] = tr[k].filter((_, i) => keep[i]);
+    tr.n = tr.t.length;
+    this.cache.set(m.id, tr);
+    return tr;
+  }
+
+  _clearCharts() {
+    for (const c of this.charts) destroyChart(c);
+    this.charts = [];
+    for (const id of ["hch-position", "hch-error", "hch-effort"]) $(id).replaceChildren();
+  }
+
+  _downloads(moves) {
+    const box = $("hist-downloads");
+    box.replaceChildren();
+    for (const m of moves) {
+      box.appendChild(h("a", { href: m.links.data_csv, download: `move-${m.id}.csv`, class: "button", role: "button", text: `CSV ${m.id}` }));
+      box.appendChild(h("a", { href: m.links.data_rrd, download: `move-${m.id}.rrd`, class: "button", role: "button", text: `.rrd ${m.id}` }));
+    }
+  }
+
+  _metricsTable(moves) {
+    const box = $("hist-metrics");
+    const head = h("tr", {}, h("th", { class: "l", text: "metric" }), ...moves.map((m) => h("th", { text: m.id })));
+    if (moves.length === 2) head.appendChild(h("th", { text: "Δ (B − A)" }));
+    const rows = METRIC_KEYS.map((key) => {
+      const col = COLUMNS.find((c) => c[0] === key);
+      const vals = moves.map((m) => col[2](m));
+      const tr = h("tr", {}, h("td", { class: "l", text: col[1] }), ...vals.map((v) => h("td", { text: si(v, col[3], col[4]) })));
+      if (moves.length === 2) {
+        const [a, b] = vals;
+        const d = Number.isFinite(a) && Number.isFinite(b) ? b - a : null;
+        const pct = d !== null && a ? ` (${((100 * d) / Math.abs(a)).toFixed(0)} %)` : "";
+        const cls = d === null || d === 0 ? "" : (key === "final_error" ? Math.abs(b) - Math.abs(a) : d) > 0 ? "delta-pos" : "delta-neg";
+        tr.appendChild(h("td", { class: cls, text: d === null ? "–" : `${si(d, col[3], col[4])}${pct}` }));
+      }
+      return tr;
+    });
+    box.replaceChildren(h("table", { "aria-label": "Move metrics", class: "metrics" }, h("thead", {}, head), h("tbody", {}, rows)));
+  }
+
+  _plot(sets) {
+    // sets: [{label, tr}]; one or two moves
+    const single = sets.length === 1;
+    const x = (tr) => tr.t.map((v) => v * 1e3);
+    const mk = (id, yLabel, series, ys) => {
+      if (single) {
+        return staticChart($(id), { xLabel: "t − t_start [ms]", yLabel, height: 170, series, data: [x(sets[0].tr), ...ys(sets[0].tr)] });
+      }
+      // two moves: align both on their own start time; uPlot needs one x, so join them
+      const a = sets[0].tr;
+      const b = sets[1].tr;
+      const xa = x(a);
+      const xb = x(b);
+      const all = [...new Set([...xa, ...xb])].sort((p, q) => p - q);
+      const ia = new Map(xa.map((v, i) => [v, i]));
+      const ib = new Map(xb.map((v, i) => [v, i]));
+      const ya = ys(a);
+      const yb = ys(b);
+      const data = [all, ...ya.map((col) => all.map((v) => (ia.has(v) ? col[ia.get(v)] : null))), ...yb.map((col) => all.map((v) => (ib.has(v) ? col[ib.get(v)] : null)))];
+      const ser = [
+        ...series.map((s) => ({ ...s, label: `${sets[0].label} ${s.label}`, spanGaps: true })),
+        ...series.map((s) => ({ ...s, label: `${sets[1].label} ${s.label}`, dash: [6, 3], spanGaps: true })),
+      ];
+      return staticChart($(id), { xLabel: "t − t_start [ms]", yLabel, height: 170, series: ser, data });
+    };
+    this.charts.push(
+      mk("hch-position", "mm", single ? [{ label: "r", stroke: "#d84315", dash: [6, 3] }, { label: "y", stroke: "#1f5fbf" }] : [{ label: "y", stroke: "#1f5fbf" }], (tr) =>
+        single ? [tr.r.map((v) => (v === null ? null : v * 1e3)), tr.y.map((v) => (v === null ? null : v * 1e3))] : [tr.y.map((v) => (v === null ? null : v * 1e3))],
+      ),
+      mk("hch-error", "µm", [{ label: "r − y", stroke: "#6a1b9a" }], (tr) => [tr.e.map((v) => (v === null ? null : v * 1e6))]),
+      mk(
+        "hch-effort",
+        "V",
+        single
+          ? [{ label: "u", stroke: "#111" }, { label: "PID", stroke: COLORS[0] }, { label: "feedforward", stroke: COLORS[2] }]
+          : [{ label: "u", stroke: "#111" }],
+        (tr) => (single ? [tr.u, tr.u_pid, tr.u_ff] : [tr.u]),
+      ),
+    );
+  }
+
+  async open(id) {
+    const m = this.moves.find((x) => x.id === id);
+    if (!m) return;
+    this.openId = id;
+    this.render();
+    $("hist-detail-title").textContent = `Move ${m.id} — ${m.state}`;
+    const req = m.request || {};
+    $("hist-detail-hint").textContent = `${req.profile ?? ""} to ${si(req.target, 1e3, 3)} mm${req.duration ? ` in ${si(req.duration, 1e3, 1)} ms` : ""}; recording ${m.recording?.status}${m.recording?.gaps?.length ? ` (${m.recording.gaps.length} gaps)` : ""}${m.reason ? `; ${m.reason}` : ""}`;
+    this._downloads([m]);
+    this._metricsTable([m]);
+    this._clearCharts();
+    try {
+      const tr = await this.traces(m);
+      if (this.openId !== id) return;
+      this._plot([{ label: m.id, tr }]);
+      toast("ok", `Move ${m.id}: ${tr.n} samples loaded`, { timeout: 2500 });
+    } catch (err) {
+      toast("error", `Traces of ${m.id} unavailable: ${err.message}`);
+    }
+  }
+
+  async compare() {
+    const ids = [...this.selected];
+    if (ids.length !== 2) return;
+    const moves = ids.map((id) => this.moves.find((x) => x.id === id)).filter(Boolean);
+    this.openId = null;
+    $("hist-detail-title").textContent = `Compare ${ids[0]} (A) vs ${ids[1]} (B)`;
+    $("hist-detail-hint").textContent = "Solid: A, dashed: B; both aligned on their own start. Δ is B − A (red: B worse).";
+    this._downloads(moves);
+    this._metricsTable(moves);
+    this._clearCharts();
+    try {
+      const trs = await Promise.all(moves.map((m) => this.traces(m)));
+      this._plot(moves.map((m, i) => ({ label: m.id, tr: trs[i] })));
+      toast("ok", `Comparing ${ids[0]} and ${ids[1]}`, { timeout: 2500 });
+    } catch (err) {
+      toast("error", `Comparison failed: ${err.message}`);
+    }
+    this.render();
+  }
+}

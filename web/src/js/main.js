@@ -1,0 +1,201 @@
+// vcmrig dashboard entry point: token, tabs, telemetry, and the panels.
+import { get } from "./api.js";
+import { hasToken, initToken } from "./auth.js";
+import { $ } from "./dom.js";
+import { ExperimentsPanel } from "./experiments.js";
+import { logActivity, toast } from "./feedback.js";
+import { HistoryPanel } from "./history.js";
+import { LiveCharts } from "./live.js";
+import { MovePanel } from "./move.js";
+import { SettingsPanel } from "./settings.js";
+import { StatusBar } from "./status.js";
+import { Telemetry } from "./ws.js";
+
+const CHANNELS = ["position", "reference", "error", "command", "pid", "feedforward", "params", "truth", "status"];
+const FINAL = new Set(["done", "aborted", "failed"]);
+
+class App {
+  constructor() {
+    initToken();
+    this.latestReference = NaN;
+    this.lastStatus = null;
+    this.knownMoves = new Map(); // id -> state, to announce transitions
+    this.movesTimer = null;
+    this.status = new StatusBar(this);
+    this.charts = new LiveCharts();
+    this.move = new MovePanel(this);
+    this.settings = new SettingsPanel(this);
+    this.history = new HistoryPanel(this);
+    this.experiments = new ExperimentsPanel(this);
+    this._tabs();
+    this._toolbar();
+    this.applyWritable();
+    this.telemetry = new Telemetry({
+      channels: CHANNELS,
+      rateHz: 30,
+      onFrame: (f) => this.onFrame(f),
+      onState: (s, why) => this.onWsState(s, why),
+    });
+    this.telemetry.start();
+    this._statsLoop();
+    this.status.poll();
+    setInterval(() => this.status.poll(), 1000);
+    this.pollMoves();
+    this._initEstimators();
+    this.move.updatePreview();
+    window.vcmrig = this; // for tests and the console
+  }
+
+  writable() {
+    if (hasToken()) return true;
+    toast("warn", "Read-only: open the URL with ?token=… (printed by make run) to do this");
+    return false;
+  }
+
+  applyWritable() {
+    const ok = hasToken();
+    $("readonly-banner").classList.toggle("hidden", ok);
+    const badge = $("auth-badge");
+    badge.textContent = ok ? "operator (token)" : "read-only";
+    badge.classList.toggle("ro", !ok);
+    document.body.dataset.readonly = String(!ok);
+    for (const e of document.querySelectorAll(".write, #btn-estop, #btn-reset")) {
+      e.disabled = !ok;
+      if (!ok) e.title = "Read-only: the page was opened without the token";
+      else if (e.title.startsWith("Read-only")) e.title = "";
+    }
+  }
+
+  async _initEstimators() {
+    try {
+      const p = await get("/api/params");
+      const names = Object.keys(p.estimators);
+      if (names.length) this.charts.setEstimators(names);
+      this.settings.truth = p.truth;
+    } catch {
+      /* the telemetry frames name the estimators as they arrive */
+    }
+  }
+
+  _tabs() {
+    const tabs = [...document.querySelectorAll('[role="tab"]')];
+    const show = (tab) => {
+      for (const t of tabs) {
+        const on = t === tab;
+        t.setAttribute("aria-selected", String(on));
+        t.tabIndex = on ? 0 : -1;
+        $(t.getAttribute("aria-controls")).classList.toggle("active", on);
+      }
+      const id = tab.id.replace("tabbtn-", "");
+      if (id === "settings") this.settings.load();
+      if (id === "history") this.history.load();
+      if (id === "experiments") this.experiments.load();
+      if (id === "live") for (const c of this.charts.allCharts()) c._drawnKey = "";
+      window.location.hash = id === "live" ? "" : id;
+    };
+    for (const t of tabs) {
+      t.addEventListener("click", () => show(t));
+      t.addEventListener("keydown", (ev) => {
+        const i = tabs.indexOf(t);
+        let j = null;
+        if (ev.key === "ArrowRight") j = (i + 1) % tabs.length;
+        if (ev.key === "ArrowLeft") j = (i - 1 + tabs.length) % tabs.length;
+        if (j !== null) {
+          tabs[j].focus();
+          show(tabs[j]);
+        }
+      });
+    }
+    const initial = window.location.hash.replace("#", "");
+    const tab = tabs.find((t) => t.id === `tabbtn-${initial}`);
+    if (tab) show(tab);
+  }
+
+  _toolbar() {
+    $("btn-pause").addEventListener("click", () => this.charts.pause(!this.charts.paused));
+    $("btn-live").addEventListener("click", () => this.charts.live());
+    $("btn-clear").addEventListener("click", () => this.charts.clear());
+    $("sel-window").addEventListener("change", (ev) => this.charts.setWindow(Number(ev.target.value)));
+  }
+
+  onWsState(state, why) {
+    if (state === "open") logActivity("ok", "telemetry connected");
+    if (state === "closed") logActivity("warn", `telemetry closed (${why}); reconnecting`);
+    this.wsState = state;
+  }
+
+  onFrame(f) {
+    if (f.type === "error") {
+      toast("error", `Telemetry: ${f.detail}`);
+      return;
+    }
+    if (f.type !== "telemetry") return;
+    this.charts.ingest(f);
+    const r = f.reference?.r;
+    if (r && r.length && r[r.length - 1] !== null) this.latestReference = r[r.length - 1];
+    if (f.status) {
+      const prev = this.lastStatus;
+      this.lastStatus = f.status;
+      this.move.setActive(f.status);
+      if (!prev || prev.state !== f.status.state || prev.move_id !== f.status.move_id) this.pollMoves();
+    }
+  }
+
+  onMoveAccepted(r) {
+    this.knownMoves.set(r.id, r.state);
+    this.pollMoves();
+  }
+
+  async pollMoves() {
+    clearTimeout(this.movesTimer);
+    try {
+      const res = await get("/api/moves?limit=30", { timeoutMs: 4000 });
+      this.move.setMoves(res.items);
+      let finished = false;
+      for (const m of res.items) {
+        const before = this.knownMoves.get(m.id);
+        if (before !== undefined && before !== m.state && FINAL.has(m.state)) {
+          finished = true;
+          const e = m.metrics?.rms_error;
+          const kind = m.state === "done" ? "ok" : "error";
+          toast(kind, `Move ${m.id} ${m.state}${m.reason ? `: ${m.reason}` : ""}${Number.isFinite(e) ? ` — RMS error ${(e * 1e6).toFixed(2)} µm` : ""}`);
+        }
+        this.knownMoves.set(m.id, m.state);
+      }
+      if (finished && $("tab-history").classList.contains("active")) this.history.load();
+      const active = res.items.some((m) => !FINAL.has(m.state) || m.recording?.status === "recording");
+      this.movesTimer = setTimeout(() => this.pollMoves(), active ? 500 : 3000);
+    } catch {
+      this.movesTimer = setTimeout(() => this.pollMoves(), 3000);
+    }
+  }
+
+  _statsLoop() {
+    let last = performance.now();
+    let frames = 0;
+    let samples = 0;
+    let renders = 0;
+    setInterval(() => {
+      const now = performance.now();
+      const dt = (now - last) / 1000;
+      last = now;
+      const df = this.charts.frames - frames;
+      const ds = this.charts.samples - samples;
+      const dr = this.charts.renders - renders;
+      frames = this.charts.frames;
+      samples = this.charts.samples;
+      renders = this.charts.renders;
+      const ws = this.wsState === "open" ? "live" : this.wsState || "connecting";
+      $("telemetry-info").textContent = `${ws} · ${(df / dt).toFixed(0)} frames/s · ${(ds / dt).toFixed(0)} samples/s · ${(dr / dt).toFixed(0)} redraws/s · dropped ${this.telemetry.dropped}`;
+    }, 1000);
+  }
+}
+
+window.addEventListener("DOMContentLoaded", () => {
+  try {
+    new App();
+  } catch (err) {
+    document.body.prepend(Object.assign(document.createElement("pre"), { textContent: `dashboard failed to start: ${err.stack || err}`, role: "alert" }));
+    throw err;
+  }
+});

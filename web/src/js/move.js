@@ -1,0 +1,200 @@
+// Move panel: target, profile, duration or limits, a preview of the profile (from the API, nothing
+// moves), start / abort, and the queue of pending moves.
+/* global uPlot */
+import { get, post } from "./api.js";
+import { $, h, num, si } from "./dom.js";
+import { toast } from "./feedback.js";
+
+const PREVIEW_H = 120;
+
+export class MovePanel {
+  constructor(app) {
+    this.app = app;
+    this.form = $("move-form");
+    this.previewSeq = 0;
+    this.previewTimer = null;
+    this.queue = [];
+    this.preview = this._makePreviewChart();
+    this.form.addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      this.start();
+    });
+    $("btn-abort").addEventListener("click", () => this.abort());
+    this.form.addEventListener("input", () => this.schedulePreview());
+    this.form.addEventListener("change", () => {
+      this._specUi();
+      this.schedulePreview();
+    });
+    this._specUi();
+  }
+
+  _makePreviewChart() {
+    const el = $("preview-chart");
+    const width = Math.max(200, el.clientWidth || 270);
+    const plot = new uPlot(
+      {
+        width,
+        height: PREVIEW_H,
+        legend: { show: false },
+        cursor: { drag: { x: false, y: false } },
+        scales: { x: { time: false }, v: {} },
+        axes: [
+          { size: 22, font: "10px sans-serif" },
+          { scale: "mm", size: 42, font: "10px sans-serif", stroke: "#1f5fbf" },
+          { scale: "v", side: 1, size: 40, font: "10px sans-serif", stroke: "#2e7d32", grid: { show: false } },
+        ],
+        series: [
+          { label: "t [ms]" },
+          { label: "position [mm]", stroke: "#1f5fbf", width: 1.5, scale: "mm" },
+          { label: "velocity [m/s]", stroke: "#2e7d32", width: 1.25, scale: "v" },
+        ],
+      },
+      [[], [], []],
+      el,
+    );
+    plot.root.setAttribute("role", "img");
+    plot.root.setAttribute("aria-label", "Preview of the move profile: position and velocity");
+    new ResizeObserver(() => {
+      const w = Math.floor(el.clientWidth);
+      if (w > 50 && Math.abs(w - plot.width) > 1) plot.setSize({ width: w, height: PREVIEW_H });
+    }).observe(el);
+    return plot;
+  }
+
+  spec() {
+    return this.form.querySelector('input[name="spec"]:checked').value;
+  }
+
+  _specUi() {
+    const limits = this.spec() === "limits";
+    const kind = $("mv-profile").value;
+    for (const e of this.form.querySelectorAll(".spec-duration")) e.classList.toggle("hidden", limits);
+    for (const e of this.form.querySelectorAll(".spec-limits")) e.classList.toggle("hidden", !limits);
+    for (const e of this.form.querySelectorAll(".spec-jerk")) e.classList.toggle("hidden", !limits || kind !== "scurve");
+  }
+
+  // The request body for POST /api/moves (SI units).
+  body() {
+    const target = num("mv-target");
+    if (target === null) throw new Error("Target [mm]: enter a value");
+    const b = { target: target / 1e3, profile: $("mv-profile").value };
+    if (this.spec() === "duration") {
+      const d = num("mv-duration");
+      if (d !== null) b.duration = d / 1e3;
+    } else {
+      b.v_max = num("mv-vmax");
+      b.a_max = num("mv-amax");
+      if (b.profile === "scurve") b.j_max = num("mv-jmax");
+      for (const k of ["v_max", "a_max", "j_max"]) if (b[k] === null) delete b[k];
+    }
+    return b;
+  }
+
+  // Planned start of the next move: the API plans from the controller's current reference.
+  plannedStart() {
+    const r = this.app.latestReference;
+    return Number.isFinite(r) ? r : 0;
+  }
+
+  schedulePreview() {
+    clearTimeout(this.previewTimer);
+    this.previewTimer = setTimeout(() => this.updatePreview(), 150);
+  }
+
+  async updatePreview() {
+    const seq = ++this.previewSeq;
+    const info = $("preview-info");
+    let b;
+    try {
+      b = this.body();
+    } catch (err) {
+      info.textContent = err.message;
+      info.dataset.state = "invalid";
+      return;
+    }
+    const q = new URLSearchParams({ target: String(b.target), start: String(this.plannedStart()), max_points: "400" });
+    for (const k of ["duration", "v_max", "a_max", "j_max"]) if (b[k] !== undefined) q.set(k, String(b[k]));
+    try {
+      const p = await get(`/api/profiles/${encodeURIComponent(b.profile)}/preview?${q}`);
+      if (seq !== this.previewSeq) return;
+      this.preview.setData([p.t.map((t) => t * 1e3), p.p.map((x) => x * 1e3), p.v]);
+      const jerk = p.peak_jerk === null ? "unbounded (a steps)" : `${si(p.peak_jerk, 1, 0)} m/s³`;
+      info.textContent = `${p.kind}: ${si(p.start, 1e3, 2)} → ${si(p.target, 1e3, 2)} mm in ${si(p.duration, 1e3, 1)} ms; v̂ ${si(p.peak_velocity, 1, 3)} m/s, â ${si(p.peak_acceleration, 1, 1)} m/s², ĵ ${jerk}`;
+      info.dataset.state = "ok";
+    } catch (err) {
+      if (seq !== this.previewSeq) return;
+      this.preview.setData([[], [], []]);
+      info.textContent = `Preview: ${err.message}`;
+      info.dataset.state = "invalid";
+    }
+  }
+
+  async start() {
+    if (!this.app.writable()) return;
+    let b;
+    try {
+      b = this.body();
+    } catch (err) {
+      toast("error", `Move not sent: ${err.message}`);
+      return;
+    }
+    const btn = $("btn-move");
+    btn.disabled = true;
+    try {
+      const r = await post("/api/moves", b);
+      const where = r.queued_position > 0 ? `queued (${r.queued_position} ahead)` : r.state;
+      toast("ok", `Move ${r.id} accepted: ${r.profile} to ${si(r.target, 1e3, 3)} mm in ${si(r.duration, 1e3, 1)} ms, ${where}`);
+      this.app.onMoveAccepted(r);
+    } catch (err) {
+      toast("error", `Move refused (${err.status || "no answer"}): ${err.reason || err.message}`);
+    } finally {
+      btn.disabled = !this.app.writable();
+    }
+  }
+
+  async abort() {
+    if (!this.app.writable()) return;
+    try {
+      const r = await post("/api/moves/abort");
+      toast(r.aborted ? "ok" : "warn", r.aborted ? `Abort: ${r.reason || "decelerating to rest, queue cleared"}` : `Nothing to abort: ${r.reason || "no move running"}`);
+    } catch (err) {
+      toast("error", `Abort failed: ${err.reason || err.message}`);
+    }
+    this.app.pollMoves();
+  }
+
+  // Moves from GET /api/moves (newest first): show queued and running ones.
+  setMoves(items) {
+    const pending = items.filter((m) => m.state === "queued" || m.state === "running").reverse();
+    const list = $("queue-list");
+    list.replaceChildren();
+    if (!pending.length) {
+      list.appendChild(h("li", { class: "muted", text: "empty" }));
+    }
+    for (const m of pending) {
+      const req = m.request || {};
+      const how = req.duration ? `${si(req.duration, 1e3, 0)} ms` : req.v_max ? `v≤${req.v_max} a≤${req.a_max}` : "";
+      list.appendChild(
+        h(
+          "li",
+          { "data-state": m.state, "data-move-id": m.id },
+          h("span", { text: `${m.id}  → ${si(req.target, 1e3, 3)} mm ${req.profile || ""} ${how}` }),
+          h("span", { class: "st", text: m.state }),
+        ),
+      );
+    }
+  }
+
+  setActive(status) {
+    const el = $("active-move");
+    if (!status) {
+      el.textContent = "No controller status yet.";
+      return;
+    }
+    const s = status.state;
+    el.dataset.state = s;
+    el.textContent = status.move_id
+      ? `Move ${status.move_id}: ${s}${status.degraded ? " (feedforward degraded)" : ""}`
+      : `Servo ${s}${status.fault ? ` — ${status.fault}` : ""}`;
+  }
+}

@@ -1,0 +1,101 @@
+// Status bar: process liveliness, mode, sample rate, late-command rate, faults; e-stop and reset.
+import { post, get } from "./api.js";
+import { $, h } from "./dom.js";
+import { toast } from "./feedback.js";
+
+const ORDER = ["rig", "controller", "estimator", "recorder", "api", "rerun"];
+const OPTIONAL = new Set(["rerun"]); // shown only when it is running
+
+export class StatusBar {
+  constructor(app) {
+    this.app = app;
+    this.rig = null;
+    this.error = null;
+    $("btn-estop").addEventListener("click", () => this.estop());
+    $("btn-reset").addEventListener("click", () => this.reset());
+  }
+
+  async estop() {
+    try {
+      const r = await post("/api/rig/estop");
+      toast(r.ok ? "ok" : "error", r.ok ? `E-stop: ${r.reason || "rig in the safe state"}` : `E-stop refused: ${r.reason}`);
+    } catch (err) {
+      toast("error", `E-stop failed: ${err.message}`);
+    }
+    this.poll();
+  }
+
+  async reset() {
+    try {
+      const r = await post("/api/rig/reset");
+      toast(r.ok ? "ok" : "error", r.ok ? `Fault reset: ${r.reason || "done"}` : `Reset refused: ${r.reason}`);
+    } catch (err) {
+      toast("error", `Reset failed: ${err.message}`);
+    }
+    this.poll();
+  }
+
+  async poll() {
+    try {
+      this.rig = await get("/api/rig", { timeoutMs: 4000 });
+      this.error = null;
+    } catch (err) {
+      this.error = err.message;
+    }
+    this.render();
+    return this.rig;
+  }
+
+  render() {
+    const r = this.rig;
+    const procs = $("procs");
+    procs.replaceChildren();
+    if (this.error) {
+      procs.appendChild(h("li", { class: "proc", "data-alive": "false", "data-role": "api", title: this.error, text: "api unreachable" }));
+    }
+    if (!r) return;
+    $("rig-id").textContent = `${r.rig_id}${r.hardware ? " (hardware)" : " (emulator)"}`;
+    const roles = [...ORDER, ...Object.keys(r.processes).filter((k) => !ORDER.includes(k))];
+    for (const role of roles) {
+      const p = r.processes[role];
+      if (!p) continue;
+      if (OPTIONAL.has(role) && !p.alive) continue;
+      const since = p.since ? new Date(p.since * 1000).toLocaleTimeString() : "never seen";
+      procs.appendChild(
+        h("li", {
+          class: "proc",
+          "data-role": role,
+          "data-alive": String(!!p.alive),
+          title: `${role}: ${p.alive ? "alive" : "not alive"} (since ${since})`,
+          "aria-label": `${role} ${p.alive ? "alive" : "not alive"}`,
+          text: role,
+        }),
+      );
+    }
+    $("st-mode").textContent = r.mode === "lockstep" ? "lock-step" : r.mode === "realtime" ? "real-time" : (r.mode ?? "–");
+    $("st-rate").textContent = r.rate_hz ? `${r.rate_hz >= 1000 ? `${r.rate_hz / 1000} kHz` : `${r.rate_hz} Hz`}` : "–";
+    const late = $("st-late");
+    if (r.late_command_rate === null || r.late_command_rate === undefined) {
+      late.textContent = "–";
+      late.className = "v";
+    } else {
+      const pct = r.late_command_rate * 100;
+      late.textContent = `${pct < 0.01 && pct > 0 ? pct.toExponential(1) : pct.toFixed(2)} %`;
+      late.className = `v ${pct > 1 ? "bad" : pct > 0.2 ? "warn" : "ok"}`;
+      const loop = r.loop || {};
+      late.title = `held ${loop.held ?? "?"} of ${loop.ticks ?? "?"} ticks (late ${loop.late ?? "?"}, missing ${loop.missing ?? "?"}); rtt p99 ${loop.rtt_p99_us !== undefined ? loop.rtt_p99_us.toFixed(0) : "?"} µs`;
+    }
+    const servo = $("st-servo");
+    servo.textContent = r.controller_state ?? "–";
+    servo.className = `v ${["fault", "estop"].includes(r.controller_state) ? "bad" : ["moving", "settling"].includes(r.controller_state) ? "warn" : "ok"}`;
+    const faults = [...(r.faults || [])];
+    if (r.estop && !faults.some((f) => f.includes("estop") || f.includes("e-stop"))) faults.unshift("e-stop latched");
+    const ft = $("fault-text");
+    ft.textContent = faults.length ? faults.join("; ") : "none";
+    ft.title = ft.textContent;
+    ft.className = `v ${faults.length ? "bad" : "ok"}`;
+    $("btn-estop").dataset.latched = String(!!r.estop);
+    document.body.dataset.estop = String(!!r.estop);
+    document.body.dataset.fault = String(faults.length > 0);
+  }
+}
