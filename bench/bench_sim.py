@@ -11,32 +11,17 @@ Prints:
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import numpy as np
 from vcmrig.scenario import load_scenario
-from vcmrig.settings import Settings, load_settings
+from vcmrig.settings import load_settings, with_overrides
 from vcmrig.simulate import run_scenario
-
-
-def _with(s: Settings, **sections: dict[str, Any]) -> Settings:
-    data = s.model_dump()
-    for sec, vals in sections.items():
-        if isinstance(vals, dict) and isinstance(data.get(sec), dict):
-            data[sec] = {**data[sec], **vals}
-        else:
-            data[sec] = vals
-    return Settings.model_validate(data)
-
-
-def _rms(run: Any) -> float:
-    return float(np.mean([m["rms_error"] for m in run.metrics]))
 
 
 def main() -> None:
     base = load_settings(environ={})
     sc = load_scenario("default")
-    one = _with(base, estimators=[{"name": "default", "preset": "default"}])
+    one = with_overrides(base, estimators=[{"name": "default", "preset": "default"}])
     rows = []
     for label, s in (("1 estimator (default)", one), ("3 estimators", base)):
         best = 0.0
@@ -50,20 +35,41 @@ def main() -> None:
     for label, v in rows:
         print(f"{label:40s} {v:12,.0f} {v / base.rig.rate_hz:12.1f}")
 
+    # Tracking: 6 rounds of the default moves; "converged" = mean over the last round (3 moves).
+    long_sc = sc.model_copy(
+        update={"repeat": 6, "scenario": sc.scenario.model_copy(update={"duration": None})}
+    )
     wrong = {"m": base.plant.m * 0.6, "b": base.plant.b * 0.6, "coulomb": 0.0}
     truth = {"m": base.plant.m, "b": base.plant.b, "coulomb": base.plant.coulomb_pos}
     off = {"inertia": False, "viscous": False, "coulomb": False, "adaptive": False}
+    adaptive = {"adaptive": True}
+    fixed = {"adaptive": False}
     cases = {
-        "PID only": _with(one, compensation=off),
-        "adaptive (nominal 40 % off)": _with(one, model=wrong, compensation={"adaptive": True}),
-        "true-parameter feedforward": _with(one, model=truth, compensation={"adaptive": False}),
+        "PID only": with_overrides(one, compensation=off),
+        "fixed feedforward, nominal 40 % off": with_overrides(one, model=wrong, compensation=fixed),
+        "adaptive (nominal 40 % off)": with_overrides(one, model=wrong, compensation=adaptive),
+        "true-parameter feedforward": with_overrides(one, model=truth, compensation=fixed),
     }
-    rms = {k: _rms(run_scenario(s, sc)) for k, s in cases.items()}
+    rms_all: dict[str, float] = {}
+    rms_last: dict[str, float] = {}
+    for name, st in cases.items():
+        run = run_scenario(st, long_sc)
+        errs = [m["rms_error"] for m in run.metrics]
+        rms_all[name] = float(np.mean(errs))
+        rms_last[name] = float(np.mean(errs[-3:]))
     print()
-    print(f"{'tracking (default scenario)':40s} {'RMS err um':>12s} {'PID/case':>12s}")
-    for k, v in rms.items():
-        print(f"{k:40s} {v * 1e6:12.3f} {rms['PID only'] / v:12.1f}")
-    ratio = rms["adaptive (nominal 40 % off)"] / rms["true-parameter feedforward"]
+    print(
+        f"{'tracking, 10 mm / 50 ms cubic moves':40s} {'RMS all um':>11s} {'RMS conv um':>12s} "
+        f"{'PID/case':>9s}"
+    )
+    for name in cases:
+        print(
+            f"{name:40s} {rms_all[name] * 1e6:11.3f} {rms_last[name] * 1e6:12.3f} "
+            f"{rms_last['PID only'] / rms_last[name]:9.1f}"
+        )
+    ratio = rms_last["adaptive (nominal 40 % off)"] / rms_last["true-parameter feedforward"]
+    gain = rms_last["PID only"] / rms_last["adaptive (nominal 40 % off)"]
+    print(f"adaptive vs PID only: {gain:.1f}x better (goal >= 20x)")
     print(f"adaptive / true-parameter feedforward = {ratio:.2f} (goal <= 1.5)")
 
 

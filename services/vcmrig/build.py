@@ -27,7 +27,7 @@ from vcmrig.core.plant import (
 )
 from vcmrig.core.servo import MoveRequest, ServoConfig, ServoController
 from vcmrig.scenario import Scenario
-from vcmrig.settings import ConfigError, Settings
+from vcmrig.settings import ConfigError, Settings, with_overrides
 
 
 def plant_params(s: Settings) -> PlantParams:
@@ -181,15 +181,12 @@ def move_request(
 
 def scenario_settings(s: Settings, scenario: Scenario) -> Settings:
     """Settings with the scenario's ``[overrides]`` applied (validated)."""
-    from vcmrig.settings import _deep_merge
-
     if not scenario.overrides:
         return s
-    data = _deep_merge(s.model_dump(), scenario.overrides)
     try:
-        return Settings.model_validate(data)
-    except ValueError as exc:
-        raise ConfigError(f"scenario {scenario.name} overrides: {exc}") from exc
+        return with_overrides(s, **scenario.overrides)
+    except ConfigError as exc:
+        raise ConfigError(f"scenario {scenario.name}: {exc}") from exc
 
 
 def names(objs: Sequence[RecursiveEstimator]) -> list[str]:

@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from vcmrig.scenario import load_scenario
-from vcmrig.settings import Settings
+from vcmrig.settings import Settings, with_overrides
 from vcmrig.simulate import SimulationRun, run_scenario
 
 
@@ -34,16 +34,6 @@ class PaperReport:
     table: str
     files: list[str] = field(default_factory=list)
     data: dict[str, Any] = field(default_factory=dict)
-
-
-def _with(s: Settings, **sections: dict[str, Any]) -> Settings:
-    data = s.model_dump()
-    for sec, vals in sections.items():
-        if isinstance(vals, dict) and isinstance(data.get(sec), dict):
-            data[sec] = {**data[sec], **vals}
-        else:
-            data[sec] = vals
-    return Settings.model_validate(data)
 
 
 def _final_errors(run: SimulationRun) -> dict[str, dict[str, float]]:
@@ -122,7 +112,7 @@ def regenerate(settings: Settings, out: Path, quick: bool = False) -> PaperRepor
     for label, noise in noise_cases.items():
         acc: dict[str, list[tuple[float, float]]] = {}
         for seed in seeds:
-            s = _with(settings, noise=noise, rig={"seed": seed})
+            s = with_overrides(settings, noise=noise, rig={"seed": seed})
             errs = _final_errors(run_scenario(s, default))
             for name, e in errs.items():
                 acc.setdefault(name, []).append((e["m_err_pct"], e["b_err_pct"]))
@@ -145,17 +135,17 @@ def regenerate(settings: Settings, out: Path, quick: bool = False) -> PaperRepor
         "coulomb": settings.plant.coulomb_pos,
     }
     cases = {
-        "PID only": _with(
+        "PID only": with_overrides(
             settings,
             compensation={"inertia": False, "viscous": False, "coulomb": False, "adaptive": False},
         ),
-        "fixed feedforward, 40 % wrong model": _with(
+        "fixed feedforward, 40 % wrong model": with_overrides(
             settings, model=wrong, compensation={"adaptive": False}
         ),
-        "adaptive (starts 40 % wrong)": _with(
+        "adaptive (starts 40 % wrong)": with_overrides(
             settings, model=wrong, compensation={"adaptive": True}
         ),
-        "true-parameter feedforward": _with(
+        "true-parameter feedforward": with_overrides(
             settings, model=truth_model, compensation={"adaptive": False}
         ),
     }

@@ -234,6 +234,19 @@ class Settings(_Section):
         return Path(self.recorder.data_dir).expanduser().resolve()
 
 
+def with_overrides(settings: Settings, **sections: Any) -> Settings:
+    """A copy of ``settings`` with whole sections updated, validated like a file.
+
+    ``with_overrides(s, noise={"kind": "ar1"}, estimators=[...])``: dictionaries are merged into the
+    section, anything else (lists) replaces it.
+    """
+    data = _deep_merge(settings.model_dump(), sections)
+    try:
+        return Settings.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_error(exc, "overrides")) from exc
+
+
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for key, value in over.items():

@@ -123,7 +123,7 @@ class Stack:
     """rig + controller + estimator (one ``vcmrig up``), recorder, API."""
 
     def __init__(
-        self, tmp: Path, *, mode: str = "realtime", extra_env: dict[str, str] | None = None
+        self, tmp: Path, *, mode: str = "lockstep", extra_env: dict[str, str] | None = None
     ):
         self.tmp = tmp
         self.base = free_base_port()
@@ -138,6 +138,9 @@ class Stack:
                 "VCMRIG_API_TOKEN": TOKEN,
                 "VCMRIG_RIG__MODE": mode,
                 "VCMRIG_RUNTIME__WATCHDOG_MS": "200",
+                # lock-step with adaptation on waits for each parameter update; the API tests
+                # exercise the API, not the adaptation, so they run on the nominal model
+                "VCMRIG_COMPENSATION__ADAPTIVE": "false",
             }
         )
         self.env.update(extra_env or {})

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import math
+import os
 import signal
+import socket
 import sqlite3
 import time
 from pathlib import Path
@@ -19,6 +22,12 @@ from vcmrig.recorder.export import read_csv
 from vcmrig.recorder.store import StoreReader, decode_sample
 
 pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(autouse=True)
+def _operational(stack: Stack) -> None:
+    """Each test starts on an idle, fault-free stack (a failed test must not cascade)."""
+    stack.wait_operational()
 
 
 def _db(stack: Stack) -> Path:
@@ -36,16 +45,22 @@ def test_move_end_to_end_with_metrics_and_complete_recording(stack: Stack) -> No
         assert acc["state"] in ("queued", "running")
         assert acc["links"]["data_csv"] == f"/api/moves/{acc['id']}/data.csv"
         seen_running = False
+        last: dict[str, Any] = {}
 
         def finished() -> dict[str, Any] | None:
-            nonlocal seen_running
-            m = c.get(f"/api/moves/{acc['id']}").json()
-            seen_running |= m["state"] == "running"
-            if m["state"] == "done" and m["recording"]["status"] == "complete":
-                return dict(m)
+            nonlocal seen_running, last
+            last = c.get(f"/api/moves/{acc['id']}").json()
+            seen_running |= last["state"] == "running"
+            if last["state"] in ("done", "aborted", "failed") and last["recording"]["status"] in (
+                "complete",
+                "incomplete",
+            ):
+                return last
             return None
 
         move = wait_until(finished, 20, "the move to be done and recorded", interval=0.005)
+        assert move["state"] == "done", move
+        assert move["recording"]["status"] == "complete", move
     assert move["request"]["target"] == 0.004 and move["request"]["profile"] == "quintic"
     metrics = move["metrics"]
     for key in ("rms_error", "max_error", "settling_time", "overshoot", "final_error"):
@@ -262,7 +277,7 @@ def test_profiles_controller_params_rig(stack: Stack) -> None:
         proposed = c.get("/api/controller/proposed-gains", params={"nominal": True}).json()
         assert proposed["gains"]["kp"] > 0
         rig = c.get("/api/rig").json()
-        assert rig["processes"]["recorder"]["alive"] and rig["mode"] == "realtime"
+        assert rig["processes"]["recorder"]["alive"] and rig["mode"] == "lockstep"
         assert rig["late_command_rate"] is not None
 
 
@@ -341,24 +356,45 @@ def test_websocket_bad_parameters_close_with_reason(stack: Stack) -> None:
     assert "bogus" in asyncio.run(run())
 
 
+def _stalled_ws_client(stack: Stack, path: str) -> socket.socket:
+    """A WebSocket client that completes the handshake and then never reads (tiny buffer)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
+    sock.connect(("127.0.0.1", stack.api_port))
+    key = base64.b64encode(os.urandom(16)).decode()
+    sock.sendall(
+        (
+            f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\n"
+            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+            "Sec-WebSocket-Version: 13\r\n\r\n"
+        ).encode()
+    )
+    assert b"101" in sock.recv(1024)
+    return sock
+
+
 def test_slow_websocket_client_does_not_slow_others(stack: Stack) -> None:
-    ws = stack.url.replace("http", "ws") + "/ws/telemetry?rate_hz=50"
-
-    async def run() -> tuple[int, float]:
-        slow = await websockets.connect(ws, max_size=None)  # never reads
-        try:
-            t0 = time.monotonic()
-            frames = await _frames(ws, 50)
-            return len(frames), time.monotonic() - t0
-        finally:
-            await slow.close()
-
-    n, elapsed = asyncio.run(run())
-    assert n == 50 and elapsed < 3.0
-    with stack.client() as c:
-        wait_until(
-            lambda: c.get("/api/rig").json()["telemetry"]["ws_dropped"] > 0, 10, "drops counted"
-        )
+    path = "/ws/telemetry?rate_hz=50"
+    ws = stack.url.replace("http", "ws") + path
+    slow = _stalled_ws_client(stack, path)
+    try:
+        with stack.client() as c:
+            wait_until(
+                lambda: c.get("/api/rig").json()["telemetry"]["ws_dropped"] > 0,
+                30,
+                "frames dropped for the stalled client",
+                interval=0.1,
+            )
+        t0 = time.monotonic()
+        frames = asyncio.run(_frames(ws, 50))
+        elapsed = time.monotonic() - t0
+        assert len(frames) == 50 and elapsed < 2.5, elapsed
+        assert frames[-1]["dropped"] == 0  # the healthy client loses nothing
+        with stack.client() as c:
+            rig = c.get("/api/rig").json()
+        assert rig["telemetry"]["ws_dropped"] > 0
+    finally:
+        slow.close()
 
 
 # ---------------------------------------------------------------------------------- experiments
@@ -391,7 +427,7 @@ def test_friction_characterisation_recovers_coulomb_and_b(stack: Stack) -> None:
 def test_ab_experiment_returns_both_metric_sets(stack: Stack) -> None:
     body = {
         "compare": "compensation",
-        "moves": [{"target": 0.005, "duration": 0.05}, {"target": 0.0, "duration": 0.05}],
+        "moves": [{"target": 0.002, "duration": 0.1}, {"target": 0.0, "duration": 0.1}],
     }
     with stack.client() as c:
         r = c.post("/api/experiments/ab", json=body, headers=stack.auth)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -39,11 +40,30 @@ def summarize_validation(errors: list[Any]) -> str:
     return "; ".join(parts) or "invalid request"
 
 
+def _json_safe_input(value: Any, depth: int = 0) -> Any:
+    """The offending input as JSON: non-finite floats as strings, big values truncated."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if depth > 4:
+        return "..."
+    if isinstance(value, dict):
+        return {str(k): _json_safe_input(v, depth + 1) for k, v in list(value.items())[:50]}
+    if isinstance(value, list | tuple):
+        return [_json_safe_input(v, depth + 1) for v in list(value)[:50]]
+    if isinstance(value, str) and len(value) > 200:
+        return value[:200] + "..."
+    if isinstance(value, bytes):
+        return value[:200].decode("utf-8", "replace")
+    return value
+
+
 async def _validation_handler(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, RequestValidationError)
     errors = []
     for err in exc.errors():
-        clean = {k: v for k, v in err.items() if k in {"type", "loc", "msg", "input"}}
+        clean = {k: v for k, v in err.items() if k in {"type", "loc", "msg"}}
+        if "input" in err:
+            clean["input"] = _json_safe_input(err["input"])
         if "ctx" in err:
             clean["ctx"] = {k: str(v) for k, v in err["ctx"].items()}
         errors.append(clean)

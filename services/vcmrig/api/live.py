@@ -92,7 +92,7 @@ class Ring:
 
     def since(self, cursor: int) -> tuple[int, np.ndarray]:
         """Rows written after ``cursor`` (at most the capacity) and the new cursor."""
-        lo = max(cursor, self.total - self.capacity)
+        lo = max(cursor, self.total - self.capacity, 0)
         n = self.total - lo
         if n <= 0:
             return self.total, self.data[:, :0]

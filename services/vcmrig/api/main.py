@@ -6,8 +6,10 @@ WebSocket, and the dashboard's static files at ``/`` when ``web/dist`` (or ``web
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import signal
 from collections.abc import AsyncIterator, Mapping
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -136,5 +138,14 @@ def serve(settings: Settings, *, host: str | None = None, port: int | None = Non
         print(f"READY api port={bound} pid={os.getpid()}", flush=True)
 
     server.startup = startup  # type: ignore[method-assign]
+
+    # uvicorn re-raises SIGTERM/SIGINT after a graceful shutdown (exit status -15); a supervised
+    # service should exit 0 after shutting down cleanly, so we handle the signals ourselves.
+    def _exit(signum: int, _frame: Any) -> None:
+        server.should_exit = True
+
+    server.capture_signals = contextlib.nullcontext  # type: ignore[method-assign,assignment]
+    signal.signal(signal.SIGTERM, _exit)
+    signal.signal(signal.SIGINT, _exit)
     server.run()
     return 0

@@ -112,11 +112,13 @@ The default (:data:`DEFAULT_ESTIMATOR`)
 RIVE, u-driven auxiliary model with integrator-preserving structure, known-integrator regression,
 Coulomb term, prefilter ``Tf = 5 ms`` (~Tm), ``lam = 0.999`` (memory ~1 s at 1 kHz), no gate.
 On 1.2 s of closed-loop cubic moves (servo gains, 1 um white / AR(1) noise or 1 um quantisation)
-it recovers ``m`` within ~0.7 % and ``b`` within ~1 % over eight seeds, where plain RLS and the
-paper's RIVE are off by +20..30 % in ``b`` (Coulomb friction) and RLS by -13 % in ``m`` at 3 um
-noise; open-loop PRBS gives ``m`` within 0.2 %.  The reference-driven instruments are consistent
-in theory but, on the same data, scatter 5-10x more; the gate slows re-convergence after a
-payload change from ~100 to ~250+ updates (``lam = 0.98``).
+it recovers ``m`` within ~0.5 % and ``b`` within ~1 % (``K`` within 0.05 %), where plain RLS and
+the paper's RIVE are off by +21..32 % in ``b`` (Coulomb friction) and RLS by -9..-21 % in ``m`` at
+3 um noise; open-loop PRBS gives ``m`` within 0.2 %.  With ``lam = 0.98`` it is back within 5 %
+of a new payload mass after 50-145 regression steps (< 3 memory lengths), with a +1..2 % friction
+bias at that short memory.  The reference-driven instruments are consistent in theory but, on
+the same data, scatter 5-10x more; the gate slows re-convergence after a payload change from
+~100 to ~250+ updates (``lam = 0.98``).
 
 Health
 ------
@@ -132,7 +134,8 @@ Implementation
 --------------
 :meth:`RecursiveEstimator._update_generic` is the reference implementation of every option
 (numpy for the regression step).  Single-rate RLS / auxiliary-model RIVE with four parameters run
-in the hand-unrolled kernel of :mod:`vcmrig.core.estimators_fast` (same results to ~1e-10), and
+in the hand-unrolled kernel of :mod:`vcmrig.core.estimators_fast` (the same arithmetic up to
+rounding: ~1e-8 relative after 1200 samples), and
 :class:`~vcmrig.core.estimators_fast.BatchEstimator` runs many such estimators at once.
 """
 
@@ -979,14 +982,15 @@ class RecursiveEstimator:
     def _step(self, phi: FloatArray, z: FloatArray, target: float) -> bool:
         cfg = self.cfg
         th, P = self._theta, self._P
-        Pz = P @ z
-        d = cfg.lam + float(phi @ Pz)
-        if not (math.isfinite(d) and abs(d) > 1e-300):
-            self._event("singular", f"d = {d!r}")
-            return False
-        eps = target - float(phi @ th)
-        th_new = th + Pz * (eps / d)
-        P_new = (P - np.outer(Pz, phi @ P) / d) / cfg.lam
+        with np.errstate(all="ignore"):  # overflow is detected below and handled as an event
+            Pz = P @ z
+            d = cfg.lam + float(phi @ Pz)
+            if not (math.isfinite(d) and abs(d) > 1e-300):
+                self._event("singular", f"d = {d!r}")
+                return False
+            eps = target - float(phi @ th)
+            th_new = th + Pz * (eps / d)
+            P_new = (P - np.outer(Pz, phi @ P) / d) / cfg.lam
         if not (np.isfinite(th_new).all() and np.isfinite(P_new).all()):
             self._event("nan", "non-finite theta or P")
             return False

@@ -2,9 +2,9 @@ r"""Fast paths of :mod:`vcmrig.core.estimators`: a hand-unrolled scalar kernel a
 
 * :func:`run_kernel4` -- one estimator with four regression parameters at the input rate
   (``decimation = 1``), RLS or RIVE with the u-driven auxiliary model, in plain Python floats with
-  every state in a local variable (no numpy, no attribute access in the loop).  It reproduces the
-  reference implementation (:meth:`RecursiveEstimator._update_generic`) operation for operation
-  (the tests compare them to ~1e-12).  Layouts:
+  every state in a local variable (no numpy, no attribute access in the loop).  It implements
+  the arithmetic of the reference implementation (``RecursiveEstimator._update_generic``) up to
+  rounding (the tests compare them to 1e-6 relative; ~1e-8 is typical).  Layouts:
 
   - ``free``:   ``theta = [a1, a2, b1, b2]``, ``phi = [-y(k-1), -y(k-2), u(k-1), u(k-2)]``,
     target ``y(k)`` (the paper's regression);
@@ -117,7 +117,8 @@ def initial_state(theta: Sequence[float], p0: float, theta_fast: Sequence[float]
 # generates ``__init__``): ``#?FLAG code`` keeps ``code`` when FLAG is set, ``#?!FLAG code`` when
 # it is not.  Flags: R (reference given), PF (prefilter), SIGN (velocity sign needed), IV (RIVE),
 # INT (known-integrator layout), COUL (Coulomb term), GATE (motion gate), PRES (integrator-
-# preserving auxiliary model).  Removing the untaken branches is what makes it fast.
+# preserving auxiliary model), L1 (lam = 1: ``@IL@``, the 1/lam factor, is dropped).  Removing
+# the untaken branches is what makes it fast.
 _KERNEL_TEMPLATE = """
 def kernel(st, kp, ys, us, rs, events):
     (
@@ -139,11 +140,14 @@ def kernel(st, kp, ys, us, rs, events):
     min_fill = kp.min_fill
     warmup = kp.warmup
     tlim = kp.trace_limit
+    inf = float("inf")
     nup0 = nup
     #?!R rs = ys
+    #?!R if len(ys):
+        #?!R r1ok = 0.0  # the generic path forgets r(k-1) on a sample without r
     for y, u, r in zip(ys, us, rs):
-        #?R if (y - y) != 0.0 or (u - u) != 0.0 or (r - r) != 0.0:
-        #?!R if (y - y) != 0.0 or (u - u) != 0.0:
+        #?R if y - y + u - u + r - r != 0.0:
+        #?!R if y - y + u - u != 0.0:
             rejected += 1
             filled = 0
             r1ok = 0.0
@@ -159,7 +163,6 @@ def kernel(st, kp, ys, us, rs, events):
             #?PF sf = 0.0
             #?IV if gen_on:
                 #?IV xr1 = xr2 = ys_
-                #?IV ur1 = ur2 = u
                 #?IV xf = yf
             #?IV else:
                 #?IV xf = 0.0
@@ -170,14 +173,13 @@ def kernel(st, kp, ys, us, rs, events):
             #?!PF uf = u
             #?!SIGN sk = 0.0
             #?IV if gen_on:
-                #?IV xp = -fa1 * xr1 - fa2 * xr2 + fb1 * ur1 + fb2 * ur2 - fc * s1
-                #?IV #?SIGN #?R v = (r - r1) * sc if r1ok else xp - xr1
-                #?IV #?SIGN #?!R v = xp - xr1
+                #?IV xp = -fa1 * xr1 - fa2 * xr2 + fb1 * u1 + fb2 * u2 - fc * s1
+                #?IV #?SIGN v = xp - xr1
             #?SIGN #?IV else:
-                #?SIGN #?IV #?R v = (r - r1) * sc if r1ok else ys_ - y1
-                #?SIGN #?IV #?!R v = ys_ - y1
-            #?SIGN #?!IV #?R v = (r - r1) * sc if r1ok else ys_ - y1
-            #?SIGN #?!IV #?!R v = ys_ - y1
+                #?SIGN #?IV v = ys_ - y1
+            #?SIGN #?!IV v = ys_ - y1
+            #?SIGN #?R if r1ok:
+                #?SIGN #?R v = (r - r1) * sc
             #?SIGN sk = 1.0 if v > db else (-1.0 if v < -db else 0.0)
             #?PF sf = al * sfa + bb * sk
             #?IV if gen_on:
@@ -186,8 +188,6 @@ def kernel(st, kp, ys, us, rs, events):
                 #?IV #?!PF xf = xr
                 #?IV xr2 = xr1
                 #?IV xr1 = xr
-                #?IV ur2 = ur1
-                #?IV ur1 = u
             #?IV else:
                 #?IV xf = 0.0
         #?!PF sf = sk
@@ -250,7 +250,7 @@ def kernel(st, kp, ys, us, rs, events):
         g4 = p41 * z1 + p42 * z2 + p43 * z3 + p44 * z4
         d = lam + f1 * g1 + f2 * g2 + f3 * g3 + f4 * g4
         kind = ""
-        if (d - d) != 0.0 or not abs(d) > 1e-300:
+        if not 1e-300 < abs(d) < inf:
             kind = "singular"
         else:
             #?IV h1 = f1 * p11 + f2 * p21 + f3 * p31 + f4 * p41
@@ -261,62 +261,53 @@ def kernel(st, kp, ys, us, rs, events):
             #?!IV h2 = g2
             #?!IV h3 = g3
             #?!IV h4 = g4
-            e = (target - (f1 * t1 + f2 * t2 + f3 * t3 + f4 * t4)) / d
-            k1 = g1 / d
-            k2 = g2 / d
-            k3 = g3 / d
-            k4 = g4 / d
-            q11 = (p11 - k1 * h1) * il
-            q12 = (p12 - k1 * h2) * il
-            q13 = (p13 - k1 * h3) * il
-            q14 = (p14 - k1 * h4) * il
-            q22 = (p22 - k2 * h2) * il
-            q23 = (p23 - k2 * h3) * il
-            q24 = (p24 - k2 * h4) * il
-            q33 = (p33 - k3 * h3) * il
-            q34 = (p34 - k3 * h4) * il
-            q44 = (p44 - k4 * h4) * il
-            #?IV q21 = (p21 - k2 * h1) * il
-            #?IV q31 = (p31 - k3 * h1) * il
-            #?IV q32 = (p32 - k3 * h2) * il
-            #?IV q41 = (p41 - k4 * h1) * il
-            #?IV q42 = (p42 - k4 * h2) * il
-            #?IV q43 = (p43 - k4 * h3) * il
-            #?!IV q21 = q12
-            #?!IV q31 = q13
-            #?!IV q32 = q23
-            #?!IV q41 = q14
-            #?!IV q42 = q24
-            #?!IV q43 = q34
-            tr = q11 + q22 + q33 + q44
-            chk = e + tr
-            if (chk - chk) != 0.0:
-                kind = "nan"
-            elif tr > tlim:
-                kind = "blowup"
-            #?!IV elif not (q11 > 0.0 and q22 > 0.0 and q33 > 0.0 and q44 > 0.0):
-                #?!IV kind = "indefinite"
+            di = 1.0 / d
+            e = (target - (f1 * t1 + f2 * t2 + f3 * t3 + f4 * t4)) * di
+            k1 = g1 * di
+            k2 = g2 * di
+            k3 = g3 * di
+            k4 = g4 * di
+            # P is updated in place: a rejected step resets it to p0 I anyway
+            p11 = (p11 - k1 * h1)@IL@
+            p12 = (p12 - k1 * h2)@IL@
+            p13 = (p13 - k1 * h3)@IL@
+            p14 = (p14 - k1 * h4)@IL@
+            p22 = (p22 - k2 * h2)@IL@
+            p23 = (p23 - k2 * h3)@IL@
+            p24 = (p24 - k2 * h4)@IL@
+            p33 = (p33 - k3 * h3)@IL@
+            p34 = (p34 - k3 * h4)@IL@
+            p44 = (p44 - k4 * h4)@IL@
+            #?IV p21 = (p21 - k2 * h1)@IL@
+            #?IV p31 = (p31 - k3 * h1)@IL@
+            #?IV p32 = (p32 - k3 * h2)@IL@
+            #?IV p41 = (p41 - k4 * h1)@IL@
+            #?IV p42 = (p42 - k4 * h2)@IL@
+            #?IV p43 = (p43 - k4 * h3)@IL@
+            #?!IV p21 = p12
+            #?!IV p31 = p13
+            #?!IV p32 = p23
+            #?!IV p41 = p14
+            #?!IV p42 = p24
+            #?!IV p43 = p34
+            tr = p11 + p22 + p33 + p44
+            #?IV if not (e - e == 0.0 and tr <= tlim):
+            #?!IV if not (
+                #?!IV e - e == 0.0 and tr <= tlim and p11 > 0.0 and p22 > 0.0 and p33 > 0.0
+                #?!IV and p44 > 0.0
+            #?!IV ):
+                chk = e + tr
+                if chk - chk != 0.0:
+                    kind = "nan"
+                elif tr > tlim:
+                    kind = "blowup"
+                else:
+                    kind = "indefinite"
             else:
                 t1 += g1 * e
                 t2 += g2 * e
                 t3 += g3 * e
                 t4 += g4 * e
-                p11 = q11
-                p12 = q12
-                p13 = q13
-                p14 = q14
-                p21 = q21
-                p22 = q22
-                p23 = q23
-                p24 = q24
-                p31 = q31
-                p32 = q32
-                p33 = q33
-                p34 = q34
-                p41 = q41
-                p42 = q42
-                p43 = q43
-                p44 = q44
                 okf = 1.0
                 nup += 1
         if kind:
@@ -324,30 +315,30 @@ def kernel(st, kp, ys, us, rs, events):
             events.append((kind, _event_message(kind, d, nup)))
             p11 = p22 = p33 = p44 = p0
             p12 = p13 = p14 = p21 = p23 = p24 = p31 = p32 = p34 = p41 = p42 = p43 = 0.0
-        #?IV #?INT c2 = t1
-        #?IV #?INT c3 = t2
-        #?IV #?INT c4 = t3
-        #?IV #?!INT c2 = t2
-        #?IV #?!INT c3 = t3
-        #?IV #?!INT c4 = t4
-        #?IV #?PRES if 0.0 < c2 < 1.0 and c3 + c4 > 0.0:
-            #?IV #?PRES fa1 = -(1.0 + c2)
-            #?IV #?PRES fa2 = c2
-            #?IV #?PRES fb1 = c3
-            #?IV #?PRES fb2 = c4
-            #?IV #?PRES #?COUL fc = t4
-        #?IV #?!PRES #?INT fa1 = -(1.0 + c2)
-        #?IV #?!PRES #?!INT fa1 = t1
-        #?IV #?!PRES fa2 = c2
-        #?IV #?!PRES fb1 = c3
-        #?IV #?!PRES fb2 = c4
-        #?IV #?!PRES #?COUL fc = t4
+        #?IV #?INT #?PRES if 0.0 < t1 < 1.0 and t2 + t3 > 0.0:
+            #?IV #?INT #?PRES fa1 = -(1.0 + t1)
+            #?IV #?INT #?PRES fa2 = t1
+            #?IV #?INT #?PRES fb1 = t2
+            #?IV #?INT #?PRES fb2 = t3
+            #?IV #?INT #?PRES #?COUL fc = t4
+        #?IV #?!INT #?PRES if 0.0 < t2 < 1.0 and t3 + t4 > 0.0:
+            #?IV #?!INT #?PRES fa1 = -(1.0 + t2)
+            #?IV #?!INT #?PRES fa2 = t2
+            #?IV #?!INT #?PRES fb1 = t3
+            #?IV #?!INT #?PRES fb2 = t4
+        #?IV #?INT #?!PRES fa1 = -(1.0 + t1)
+        #?IV #?INT #?!PRES fa2 = t1
+        #?IV #?INT #?!PRES fb1 = t2
+        #?IV #?INT #?!PRES fb2 = t3
+        #?IV #?INT #?!PRES #?COUL fc = t4
+        #?IV #?!INT #?!PRES fa1 = t1
+        #?IV #?!INT #?!PRES fa2 = t2
+        #?IV #?!INT #?!PRES fb1 = t3
+        #?IV #?!INT #?!PRES fb2 = t4
         #?IV if not gen_on and nup >= warmup:
             #?IV gen_on = 1.0
             #?IV xr1 = y1
             #?IV xr2 = y2
-            #?IV ur1 = u1
-            #?IV ur2 = u2
             #?IV xfa = yfa
             #?IV xfb = yfb
             #?IV xfc = yfc
@@ -363,7 +354,7 @@ def kernel(st, kp, ys, us, rs, events):
 """
 
 _TAG = re.compile(r"#\?(!?)([A-Z]+) ")
-_FLAGS = ("R", "PF", "SIGN", "IV", "INT", "COUL", "GATE", "PRES")
+_FLAGS = ("R", "PF", "SIGN", "IV", "INT", "COUL", "GATE", "PRES", "L1")
 _KERNELS: dict[tuple[bool, ...], Callable[..., float]] = {}
 
 
@@ -384,7 +375,7 @@ def _specialise(flags: dict[str, bool]) -> str:
             body = body[m.end() :]
         if keep:
             out.append(indent + body)
-    src = "\n".join(out)
+    src = "\n".join(out).replace("@IL@", "" if flags["L1"] else " * il")
     # an ``if`` whose whole body was removed would not compile: drop blocks left empty
     return _drop_empty_blocks(src)
 
@@ -418,6 +409,7 @@ def _kernel(kp: KernelParams, has_r: bool) -> Callable[..., float]:
         "COUL": kp.coulomb,
         "GATE": kp.gate_window > 0,
         "PRES": kp.preserving,
+        "L1": kp.lam == 1.0,
     }
     key = tuple(flags[f] for f in _FLAGS)
     cached = _KERNELS.get(key)

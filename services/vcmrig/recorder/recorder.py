@@ -135,7 +135,8 @@ class MoveRecorder:
         self.metrics_fn = metrics_fn
         self.clock = clock
         self.ring: dict[str, deque[tuple[int, bytes]]] = {}
-        self.ring_len = cfg.pre_n + 64
+        # generous: the streams arrive with different lags (state runs ahead of status)
+        self.ring_len = cfg.pre_n + 4096
         self.active: dict[str, Recording] = {}
         self.pending: list[tuple[str, str, int, bytes]] = []
         self.pending_params: list[tuple[str, int, float, bytes]] = []
@@ -424,6 +425,9 @@ class MoveRecorder:
         self._flush(force=True)
         w = self.writer
         k_last = rec.close_at if rec.close_at is not None else rec.k_first
+        with w.transaction():
+            # samples of streams running ahead of the end of the window
+            w.delete_samples_after(rec.move_id, k_last)
         counts = w.sample_counts(rec.move_id)
         gaps: list[Gap] = []
         for stream in self._checked_streams():

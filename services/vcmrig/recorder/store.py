@@ -472,6 +472,13 @@ class StoreWriter(_Base):
         )
         return self._conn.total_changes - before
 
+    def delete_samples_after(self, move_id: str, k_last: int) -> int:
+        """Drop a move's samples with ``k > k_last`` (outside its window)."""
+        cur = self._conn.execute(
+            "DELETE FROM samples WHERE move_id = ? AND k > ?", (move_id, k_last)
+        )
+        return cur.rowcount
+
     def add_event(
         self,
         kind: str,

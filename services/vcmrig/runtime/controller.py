@@ -67,6 +67,7 @@ class Controller:
         self.profile_kind: str = settings.profile.kind
         self.profile_duration = settings.profile.duration
         self.adaptive = settings.compensation.adaptive
+        self.min_updates = settings.compensation.min_updates
         self._lock = threading.RLock()
         self._params_cv = threading.Condition()
         self._params_by_k: dict[int, m.EstimatorParams] = {}
@@ -225,10 +226,13 @@ class Controller:
             self._params_cv.notify_all()
 
     def _offer(self, servo: ServoController, msg: m.EstimatorParams, k: int) -> None:
+        # the same rule as vcmrig simulate (core/sim.py): valid, enough updates, Coulomb if finite
         if not (msg.valid and math.isfinite(msg.K) and math.isfinite(msg.Tm)):
             return
-        # coulomb_volts=None keeps the nominal Coulomb level, exactly as vcmrig simulate does
-        if servo.offer_params(msg.K, msg.Tm, None, k):
+        if msg.updates < self.min_updates:
+            return
+        cv = msg.coulomb_volts
+        if servo.offer_params(msg.K, msg.Tm, cv if math.isfinite(cv) else None, k):
             self.params_accepted += 1
             self.params_in_use_from = msg.name
             self.params_k = msg.k
@@ -277,7 +281,16 @@ class Controller:
             )
 
     def _on_estimator_alive(self, alive: bool) -> None:
+        was = self.estimator_alive
         self.estimator_alive = alive
+        if was and not alive and self.source:
+            self.degraded = True
+            self.node.event(
+                "degraded",
+                "estimator lost: feedforward keeps the last valid parameters",
+                severity="warning",
+                k=self.last_k,
+            )
         with self._params_cv:
             self._params_cv.notify_all()
 

@@ -162,6 +162,7 @@ class EstimatorProcess:
                 m=e.m,
                 b=e.b,
                 coulomb=cv * self.Ka * self.Kf if math.isfinite(cv) else math.nan,
+                coulomb_volts=cv,
                 cov_diag=[float(x) for x in est.covariance_diag],
                 valid=bool(e.valid),
                 reason=e.reason,

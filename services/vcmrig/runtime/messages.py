@@ -134,6 +134,7 @@ class EstimatorParams(Msg):
     m: float  # moving mass [kg] (nan if invalid)
     b: float  # viscous friction [N s/m] (nan if invalid)
     coulomb: float  # Coulomb friction level [N] (nan if not estimated)
+    coulomb_volts: float  # the same as a command level Fc/(Ka Kf) [V] (nan if not estimated)
     cov_diag: list[float]  # diagonal of the covariance matrix P (estimator units)
     valid: bool  # the physical parameters are plausible
     reason: str = ""  # why not valid

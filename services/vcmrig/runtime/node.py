@@ -83,6 +83,7 @@ class Node:
         self._keep: list[Any] = []  # declared entities (kept alive until close)
         self._events = self.publisher(keys.events, Event)
         self.token: zenoh.LivelinessToken | None = None
+        self.closing = False
 
     # -- lifecycle -----------------------------------------------------------------------
     def announce(self) -> None:
@@ -97,14 +98,18 @@ class Node:
         signal.signal(signal.SIGINT, _stop)
 
     def close(self) -> None:
+        """Stop callbacks (subscribers, queryables, liveliness) before the session closes;
+        publishers are released by the session itself (a callback may still be using one)."""
+        self.closing = True
         if self.token is not None:
-            self.token.undeclare()
+            with contextlib.suppress(zenoh.ZError, RuntimeError):
+                self.token.undeclare()
             self.token = None
         for ent in reversed(self._keep):
-            undeclare = getattr(ent, "undeclare", None)
-            if undeclare is not None:
-                with contextlib.suppress(zenoh.ZError):
-                    undeclare()
+            if isinstance(ent, zenoh.Publisher):
+                continue
+            with contextlib.suppress(zenoh.ZError, RuntimeError):
+                ent.undeclare()
         self._keep.clear()
 
     # -- publish -------------------------------------------------------------------------
@@ -165,6 +170,9 @@ class Node:
                 handler(msg)
             except HANDLER_ERRORS as exc:
                 counter.count(str(sample.key_expr), exc)
+            except zenoh.ZError:
+                if not self.closing:
+                    raise
 
         sub = self.session.declare_subscriber(key, _cb)
         self._keep.append(sub)

@@ -39,6 +39,7 @@ from vcmrig.settings import Settings
 
 log = logging.getLogger("vcmrig.runtime.rig")
 RING = 4096  # publish times kept for round-trip measurement (power of 2)
+LOCKSTEP_WATCHDOG_NS = 2_000_000_000
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,8 @@ class Rig:
         )
         rt = settings.runtime
         self.watchdog_ns = int(rt.watchdog_ms * 1e6)
+        if self.lockstep:  # the plant is frozen while the rig waits: only a long silence is a fault
+            self.watchdog_ns = max(self.watchdog_ns, LOCKSTEP_WATCHDOG_NS)
         self.truth_every = max(1, round(settings.rig.rate_hz / rt.truth_rate_hz))
         self.status_every = max(1, round(settings.rig.rate_hz / rt.rig_status_rate_hz))
         # command slot: written by the zenoh callback, read by the loop (tuple assignment is atomic)
@@ -95,6 +98,8 @@ class Rig:
         self._truth_pub = node.publisher(keys.truth, m.RigTruth)
         node.subscribe(keys.command, m.Command, self._on_command)
         node.watch_alive("controller", self._on_controller_alive)
+        self.estimator_alive = False
+        node.watch_alive("estimator", self._on_estimator_alive)
         node.serve(keys.request("rig", "scenario"), m.ScenarioRequest, self._req_scenario)
         node.serve(keys.request("rig", "estop"), m.Empty, self._req_estop)
         node.serve(keys.request("rig", "reset"), m.Empty, self._req_reset)
@@ -116,6 +121,9 @@ class Rig:
         if alive and self.lockstep and self._last_state:
             # a (re)joining controller needs the pending sample to answer
             self._state_pub.put(self._last_state)
+
+    def _on_estimator_alive(self, alive: bool) -> None:
+        self.estimator_alive = alive
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, msg: m.Command) -> None:
@@ -353,8 +361,15 @@ class Rig:
         self._publish_status()
 
     def run_lockstep(self) -> None:
+        """Wait for the controller (and the estimators, up to 10 s, so that they see sample 0),
+        publish sample 0, then let command callbacks drive the ticks."""
         stop = self.node.stop
-        while not stop.is_set() and not self.controller_alive:
+        want_est = bool(self.s.estimators)
+        est_deadline = time.monotonic() + 10.0
+        while not stop.is_set():
+            est_ok = not want_est or self.estimator_alive or time.monotonic() > est_deadline
+            if self.controller_alive and est_ok:
+                break
             stop.wait(0.01)
             self._drain_ops()
         if stop.is_set():
@@ -372,11 +387,8 @@ class Rig:
                     last_k, last_change = k, now
                 elif now - last_change > self.watchdog_ns and self._last_state:
                     if self.armed:
-                        self._latch(
-                            m.FLAG_WATCHDOG,
-                            f"no command for {self.s.runtime.watchdog_ms:g} ms",
-                            "watchdog",
-                        )
+                        wd_ms = self.watchdog_ns / 1e6
+                        self._latch(m.FLAG_WATCHDOG, f"no command for {wd_ms:g} ms", "watchdog")
                     self._state_pub.put(self._last_state)  # re-offer the pending sample
                     last_change = now
         self._publish_status()

@@ -141,8 +141,16 @@ export function decimate(buf, i0, i1, buckets, scales) {
 }
 
 // y range that never collapses below `minSpan` (idle noise is not blown up to full height).
-export function spanRange(minSpan) {
+// `clip()` may return [lo, hi] limits (e.g. around the truth) so one wild estimate does not
+// squash the rest of the chart; the legend still shows the actual value.
+export function spanRange(minSpan, clip) {
   return (u, min, max) => {
+    const lim = clip ? clip() : null;
+    if (lim && Number.isFinite(min) && Number.isFinite(max)) {
+      min = Math.max(min, lim[0]);
+      max = Math.min(max, lim[1]);
+      if (!(max > min)) [min, max] = lim;
+    }
     if (min === null || max === null || !Number.isFinite(min) || !Number.isFinite(max)) return [-minSpan / 2, minSpan / 2];
     let span = max - min;
     if (span < minSpan) {
@@ -201,7 +209,7 @@ export class StreamChart {
           sync: opts.sync ? { key: opts.sync, setSeries: false } : undefined,
           drag: { x: true, y: false, setScale: false },
         },
-        scales: { x: { time: false }, y: { range: spanRange(opts.minSpan ?? 1e-9) } },
+        scales: { x: { time: false }, y: { range: spanRange(opts.minSpan ?? 1e-9, opts.clip) } },
         axes: [
           { label: opts.xLabel ?? "t [s]", labelSize: 14, size: 30, font: "11px sans-serif", labelFont: "11px sans-serif" },
           { label: opts.yLabel, labelSize: 14, size: autoSize, font: "11px sans-serif", labelFont: "11px sans-serif" },

@@ -61,3 +61,12 @@ export function si(v, scale = 1, digits = 3) {
   if (a !== 0 && (a >= 1e5 || a < 1e-3)) return x.toExponential(2);
   return x.toFixed(digits);
 }
+
+// n significant digits (engineering display of peaks, gains).
+export function sig(v, n = 3) {
+  if (v === null || v === undefined || !Number.isFinite(v)) return "–";
+  if (v === 0) return "0";
+  const a = Math.abs(v);
+  if (a >= 1e6 || a < 1e-3) return v.toExponential(n - 1);
+  return String(Number(v.toPrecision(n)));
+}

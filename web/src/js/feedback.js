@@ -29,7 +29,7 @@ export function toast(kind, message, { timeout } = {}) {
 export function logActivity(kind, message) {
   const list = document.getElementById("activity");
   if (!list) return;
-  const li = el("li", kind, `${new Date().toLocaleTimeString()}  ${message}`);
+  const li = el("li", kind, `${new Date().toLocaleTimeString([], { hour12: false })}  ${message}`);
   list.prepend(li);
   while (list.children.length > MAX_LOG) list.lastElementChild.remove();
 }

@@ -13,7 +13,7 @@ const COLUMNS = [
   ["created_at", "Time", (m) => m.created_at, null, 0, "When the move was requested"],
   ["target", "Target [mm]", (m) => m.request?.target, 1e3, 3, "Target position"],
   ["profile", "Profile", (m) => m.request?.profile, null, 0, "Profile kind"],
-  ["duration", "T [ms]", (m) => m.request?.duration, 1e3, 1, "Move duration"],
+  ["duration", "T [ms]", (m) => m.request?.duration, 1e3, 0, "Move duration"],
   ["rms_error", "RMS e [µm]", (m) => m.metrics?.rms_error, 1e6, 2, "RMS tracking error during the move"],
   ["max_error", "max |e| [µm]", (m) => m.metrics?.max_error, 1e6, 2, "Largest tracking error during the move"],
   ["settling_time", "settle [ms]", (m) => m.metrics?.settling_time, 1e3, 1, "Settling time after the reference stops"],
@@ -58,7 +58,7 @@ export class HistoryPanel {
     const tr = h("tr", {}, h("th", { scope: "col", class: "l" }, h("span", { class: "small", text: "Cmp" })));
     for (const [key, label, , , , title] of COLUMNS) {
       const th = h("th", { scope: "col", "data-key": key, title, class: ["id", "state", "profile", "recording"].includes(key) ? "l" : "" });
-      th.appendChild(h("button", { type: "button", text: label, "aria-label": `Sort by ${label}`, onclick: () => this.sortBy(key) }));
+      th.appendChild(h("button", { type: "button", text: label, title: `Sort by ${title.toLowerCase()}`, onclick: () => this.sortBy(key) }));
       tr.appendChild(th);
     }
     tr.appendChild(h("th", { scope: "col", text: "" }));
@@ -74,10 +74,18 @@ export class HistoryPanel {
     this.render();
   }
 
+  visible() {
+    return $("tab-history").classList.contains("active");
+  }
+
   async load(announce = false) {
+    clearTimeout(this._timer);
     try {
       const r = await get("/api/moves?limit=500");
       this.moves = r.items;
+      // refresh while a move or its recording is still open (metrics arrive when it closes)
+      const open = r.items.some((m) => !["done", "aborted", "failed"].includes(m.state) || ["pending", "recording"].includes(m.recording?.status));
+      if (open && this.visible()) this._timer = setTimeout(() => this.load(), 1000);
       $("hist-count").textContent = `${r.total} recorded${r.items.length > r.total ? `, ${r.items.length - r.total} not (yet) recorded` : ""}`;
       this.render();
       if (announce) toast("ok", `History: ${r.items.length} moves`);
@@ -120,7 +128,7 @@ export class HistoryPanel {
       for (const [key, , fn, scale, digits] of COLUMNS) {
         const v = fn(m);
         let text;
-        if (key === "created_at") text = v ? new Date(v * 1000).toLocaleTimeString() : "–";
+        if (key === "created_at") text = v ? new Date(v * 1000).toLocaleTimeString([], { hour12: false }) : "–";
         else if (scale === null) text = v ?? "–";
         else text = si(v, scale, digits);
         const td = h("td", { class: scale === null ? "l" : "", "data-col": key });
@@ -181,8 +189,8 @@ export class HistoryPanel {
     const box = $("hist-downloads");
     box.replaceChildren();
     for (const m of moves) {
-      box.appendChild(h("a", { href: m.links.data_csv, download: `move-${m.id}.csv`, class: "button", role: "button", text: `CSV ${m.id}` }));
-      box.appendChild(h("a", { href: m.links.data_rrd, download: `move-${m.id}.rrd`, class: "button", role: "button", text: `.rrd ${m.id}` }));
+      box.appendChild(h("a", { href: m.links.data_csv, download: `move-${m.id}.csv`, class: "button", text: `CSV ${m.id}` }));
+      box.appendChild(h("a", { href: m.links.data_rrd, download: `move-${m.id}.rrd`, class: "button", text: `.rrd ${m.id}` }));
     }
   }
 

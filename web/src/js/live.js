@@ -87,6 +87,12 @@ export class LiveCharts {
         onZoom: this._onZoom,
         height: p.key === "m" ? 140 : 118,
         minSpan: p.minSpan,
+        clip: () => {
+          const t = this.lastTruth ? this.lastTruth[p.key] : null;
+          if (!Number.isFinite(t) || t === 0) return null;
+          const a = Math.abs(t) * p.scale;
+          return [Math.min(0, t * p.scale) - a, Math.max(0, t * p.scale) + 2 * a];
+        },
         digits: p.digits,
         points: false,
         series: [

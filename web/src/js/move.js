@@ -2,7 +2,7 @@
 // moves), start / abort, and the queue of pending moves.
 /* global uPlot */
 import { get, post } from "./api.js";
-import { $, h, num, si } from "./dom.js";
+import { $, h, num, si, sig } from "./dom.js";
 import { toast } from "./feedback.js";
 
 const PREVIEW_H = 120;
@@ -118,8 +118,8 @@ export class MovePanel {
       const p = await get(`/api/profiles/${encodeURIComponent(b.profile)}/preview?${q}`);
       if (seq !== this.previewSeq) return;
       this.preview.setData([p.t.map((t) => t * 1e3), p.p.map((x) => x * 1e3), p.v]);
-      const jerk = p.peak_jerk === null ? "unbounded (a steps)" : `${si(p.peak_jerk, 1, 0)} m/s³`;
-      info.textContent = `${p.kind}: ${si(p.start, 1e3, 2)} → ${si(p.target, 1e3, 2)} mm in ${si(p.duration, 1e3, 1)} ms; v̂ ${si(p.peak_velocity, 1, 3)} m/s, â ${si(p.peak_acceleration, 1, 1)} m/s², ĵ ${jerk}`;
+      const jerk = p.peak_jerk === null ? "unbounded (a steps)" : `${sig(p.peak_jerk)} m/s³`;
+      info.textContent = `${p.kind}: ${si(p.start, 1e3, 2)} → ${si(p.target, 1e3, 2)} mm in ${si(p.duration, 1e3, 1)} ms; peak v ${sig(p.peak_velocity)} m/s, a ${sig(p.peak_acceleration)} m/s², jerk ${jerk}`;
       info.dataset.state = "ok";
     } catch (err) {
       if (seq !== this.previewSeq) return;

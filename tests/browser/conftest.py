@@ -1,0 +1,140 @@
+"""Fixtures for the browser tests: the real stack (rig, controller, estimator, recorder, API as
+separate processes on 127.0.0.1, see ``tests/api/apistack.py``) and Debian's chromium driven by
+Playwright (sync API) with a fresh profile.
+
+Chromium missing: the tests skip with the reason on a developer machine, but fail in CI
+(``CI=true``), where ``make browser`` must have installed it.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "api"))
+
+from apistack import TOKEN, Stack
+from browserkit import CHROMIUM, CHROMIUM_ARGS, REPO, VIEWPORT, in_ci, stack_mode
+
+
+def _require_chromium() -> None:
+    if CHROMIUM.exists():
+        return
+    reason = f"{CHROMIUM} is missing: `make browser` (apt-get install -y chromium) installs it"
+    if in_ci():
+        pytest.fail(reason, pytrace=False)
+    pytest.skip(reason)
+
+
+def _require_dashboard() -> Path:
+    """web/dist must be built (``make web``); build it here if npm already installed uPlot."""
+    dist = REPO / "web" / "dist"
+    if not (dist / "index.html").is_file() or not (dist / "vendor" / "uPlot.iife.min.js").is_file():
+        if (REPO / "web" / "node_modules" / "uplot").is_dir() and shutil.which("node"):
+            subprocess.run(["node", "build.mjs"], cwd=REPO / "web", check=True)
+        else:
+            pytest.fail("web/dist is not built: run `make web` (npm ci + npm run build in web/)")
+    return dist
+
+
+@pytest.fixture(scope="session")
+def dashboard_dir() -> Path:
+    return _require_dashboard()
+
+
+@pytest.fixture(scope="session")
+def stack(tmp_path_factory: pytest.TempPathFactory, dashboard_dir: Path) -> Iterator[Stack]:
+    _require_chromium()
+    # the defaults of `make run` (adaptive compensation on), in lock-step mode unless
+    # VCMRIG_BROWSER_MODE=realtime: on a shared 2-core VM the real-time loop misses deadlines
+    # under load (following-error faults), lock-step is deterministic; the page is the same
+    s = Stack(
+        tmp_path_factory.mktemp("browser-stack"),
+        mode=stack_mode(),
+        extra_env={
+            "VCMRIG_API__STATIC_DIR": str(dashboard_dir),
+            "VCMRIG_COMPENSATION__ADAPTIVE": "true",
+        },
+    )
+    try:
+        s.start()
+        yield s
+    finally:
+        s.stop()
+
+
+def _aux_cpus() -> set[int] | None:
+    """CPUs other than the loop CPU (runtime.loop_cpus = [] means the last one)."""
+    try:
+        cpus = os.sched_getaffinity(0)
+    except (AttributeError, OSError):
+        return None
+    if len(cpus) < 2:
+        return None
+    return cpus - {max(cpus)}
+
+
+@pytest.fixture(scope="session")
+def browser_context(tmp_path_factory: pytest.TempPathFactory, stack: Stack) -> Iterator[Any]:
+    from playwright.sync_api import sync_playwright
+
+    profile = tmp_path_factory.mktemp("chromium-profile")
+    # keep chromium (it inherits the affinity) off the core that runs the rig and controller
+    saved = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    aux = _aux_cpus()
+    if aux:
+        os.sched_setaffinity(0, aux)
+    try:
+        with sync_playwright() as pw:
+            ctx = pw.chromium.launch_persistent_context(
+                str(profile),
+                executable_path=str(CHROMIUM),
+                headless=True,
+                args=CHROMIUM_ARGS,
+                viewport=VIEWPORT,
+            )
+            if saved is not None:
+                os.sched_setaffinity(0, saved)  # only the browser stays on the aux CPUs
+            ctx.set_default_timeout(15_000)
+            try:
+                yield ctx
+            finally:
+                ctx.close()
+    finally:
+        if saved is not None:
+            os.sched_setaffinity(0, saved)
+
+
+class PageErrors(list[str]):
+    """Uncaught page errors and console errors collected during a test."""
+
+
+@pytest.fixture
+def page(browser_context: Any, stack: Stack) -> Iterator[Any]:
+    pg = browser_context.new_page()
+    errors = PageErrors()
+    pg.on("pageerror", lambda exc: errors.append(f"pageerror: {exc}"))
+    pg.on(
+        "console",
+        lambda msg: (
+            errors.append(f"console.{msg.type}: {msg.text}") if msg.type == "error" else None
+        ),
+    )
+    pg.errors = errors  # type: ignore[attr-defined]
+    try:
+        yield pg
+    finally:
+        pg.close()
+
+
+@pytest.fixture
+def operator_url(stack: Stack) -> str:
+    """The URL printed at start-up (with the token)."""
+    return f"{stack.url}/?token={TOKEN}"

@@ -1,0 +1,251 @@
+"""The dashboard in a real browser (Debian chromium, headless) against the real stack.
+
+Every wait is an explicit condition with a timeout (Playwright ``expect`` / ``wait_for_function``);
+no fixed sleeps. Screenshots go to ``artifacts/screenshots/`` (git-ignored).
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import httpx
+import pytest
+from apistack import TOKEN, Stack
+from browserkit import PROCESSES, screenshot, stack_mode
+from playwright.sync_api import expect
+
+pytestmark = pytest.mark.browser
+
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+def _open(page: Any, url: str) -> None:
+    page.goto(url)
+    expect(page.locator("#telemetry-info")).to_contain_text("live", timeout=15_000)
+
+
+def _wait_idle(stack: Stack) -> None:
+    """Controller idle, no fault (resets a fault left by an earlier test)."""
+    stack.wait_operational(timeout=30.0)
+
+
+def _move_id_from_toast(page: Any) -> str:
+    toast = page.locator(".toast.ok", has_text="accepted").last
+    expect(toast).to_be_visible()
+    m = re.search(r"Move (\S+) accepted", toast.inner_text())
+    assert m, toast.inner_text()
+    return m.group(1)
+
+
+def test_page_loads_with_every_process_alive(page: Any, operator_url: str, stack: Stack) -> None:
+    _open(page, operator_url)
+    for role in PROCESSES:
+        expect(page.locator(f'#procs li[data-role="{role}"]')).to_have_attribute(
+            "data-alive", "true", timeout=15_000
+        )
+    shown = {"realtime": "real-time", "lockstep": "lock-step"}[stack_mode()]
+    expect(page.locator("#st-mode")).to_have_text(shown)
+    expect(page.locator("#st-rate")).to_have_text("1 kHz")
+    expect(page.locator("#st-late")).to_have_text(re.compile(r"%$"))
+    # the token is kept for the session and taken out of the address bar
+    assert "token=" not in page.url
+    expect(page.locator("#auth-badge")).to_have_text("operator (token)")
+    expect(page.locator("#readonly-banner")).to_be_hidden()
+    # the parameter charts name every estimator of the stack (legend)
+    for name in ("default", "rls", "rive_paper"):
+        expect(page.locator("#ch-m .u-legend")).to_contain_text(name)
+    # accessible names on the main controls
+    for label in ("Emergency stop", "Reset fault", "Time window"):
+        expect(page.get_by_label(label, exact=True)).to_be_visible()
+    expect(page.get_by_label("Target [mm]", exact=True)).to_be_visible()
+    screenshot(page, "01-live-idle")
+    assert not page.errors, page.errors
+
+
+def test_without_token_the_page_is_read_only(page: Any, stack: Stack) -> None:
+    page.goto(stack.url + "/")
+    page.evaluate("() => sessionStorage.clear()")
+    page.reload()
+    expect(page.locator("#readonly-banner")).to_be_visible()
+    expect(page.locator("#readonly-banner")).to_contain_text("Read-only")
+    expect(page.locator("#auth-badge")).to_have_text("read-only")
+    expect(page.get_by_role("button", name="Start move")).to_be_disabled()
+    expect(page.get_by_label("Emergency stop", exact=True)).to_be_disabled()
+    # reads still work: the status bar fills in
+    expect(page.locator('#procs li[data-role="rig"]')).to_have_attribute("data-alive", "true")
+    screenshot(page, "02-read-only")
+
+
+def test_move_from_the_form_runs_updates_the_chart_and_lands_in_history(
+    page: Any, operator_url: str, stack: Stack
+) -> None:
+    _wait_idle(stack)
+    _open(page, operator_url)
+    page.get_by_label("Target [mm]", exact=True).fill("4")
+    page.get_by_label("Profile", exact=True).select_option("quintic")
+    page.get_by_label("Duration [ms]", exact=True).fill("1200")
+    # the preview comes from the API before anything moves
+    expect(page.locator("#preview-info")).to_contain_text("quintic", timeout=10_000)
+    expect(page.locator("#preview-info")).to_contain_text("1200.0 ms")
+    n_before = page.evaluate("() => vcmrig.charts.position.buf.len")
+    page.get_by_role("button", name="Start move").click()
+    move_id = _move_id_from_toast(page)
+    # it appears running (queue list from the API, servo state from the telemetry)
+    expect(page.locator(f'#queue-list li[data-move-id="{move_id}"]')).to_have_attribute(
+        "data-state", "running", timeout=10_000
+    )
+    expect(page.locator("#active-move")).to_contain_text(move_id)
+    # the position chart follows the move: new samples, measured y on its way to 4 mm
+    page.wait_for_function(
+        """([n0]) => {
+            const b = vcmrig.charts.position.buf;
+            return b.len > n0 + 200 && b.ys[1][b.len - 1] > 0.001;
+        }""",
+        arg=[n_before],
+        timeout=15_000,
+    )
+    screenshot(page, "03-live-moving")
+    # it finishes and lands in history with its metrics
+    expect(page.locator(".toast", has_text=f"Move {move_id} done")).to_be_visible(timeout=20_000)
+    page.get_by_role("tab", name="History").click()
+    row = page.locator(f'#hist-table tr[data-move-id="{move_id}"]')
+    expect(row).to_be_visible(timeout=10_000)
+    expect(row.locator('td[data-col="state"]')).to_have_text("done")
+    # the table refreshes itself until the recorder has closed the recording
+    expect(row.locator('td[data-col="recording"]')).to_have_text("complete", timeout=20_000)
+    rms = row.locator('td[data-col="rms_error"]')
+    expect(rms).to_have_text(re.compile(r"^\d+\.\d+$"))
+    assert float(rms.inner_text()) > 0
+    # open it: full-rate traces from the CSV export, downloads offered
+    row.get_by_role("button", name=f"Open move {move_id}").click()
+    expect(page.locator(".toast", has_text=f"Move {move_id}:")).to_contain_text("samples loaded")
+    expect(page.get_by_role("link", name=f"CSV {move_id}")).to_have_attribute(
+        "href", f"/api/moves/{move_id}/data.csv"
+    )
+    expect(page.locator("#hch-position .u-legend")).to_contain_text("y")
+    screenshot(page, "04-history-open")
+    assert not page.errors, page.errors
+
+
+def test_refused_move_shows_the_api_reason(page: Any, operator_url: str, stack: Stack) -> None:
+    _wait_idle(stack)
+    _open(page, operator_url)
+    page.get_by_label("Target [mm]", exact=True).fill("30")  # soft limit is 24 mm
+    page.get_by_role("button", name="Start move").click()
+    toast = page.locator(".toast.error", has_text="Move refused")
+    expect(toast).to_be_visible()
+    expect(toast).to_contain_text("422")
+    expect(toast).to_contain_text("outside the travel limits")
+    expect(toast).to_have_attribute("role", "alert")
+    # the preview says so too, before anything is sent
+    expect(page.locator("#preview-info")).to_have_attribute("data-state", "ok")
+    screenshot(page, "05-refused-move")
+
+
+def test_parameter_charts_converge_to_the_truth(page: Any, operator_url: str, stack: Stack) -> None:
+    _wait_idle(stack)
+    _open(page, operator_url)
+    # excite the loop: a few moves back and forth (through the API, the form is tested above)
+    with httpx.Client(base_url=stack.url, timeout=10.0) as c:
+        for target in (0.004, -0.004, 0.006, 0.0):
+            stack.move(c, target=target, duration=0.08)
+    # the default (consistent) estimator's m, b, K, Tm are shown and close to the truth line
+    page.wait_for_function(
+        """() => {
+            const ch = vcmrig.charts.paramCharts;
+            const names = vcmrig.charts.estimators;
+            const i = names.indexOf("default");
+            if (i < 0) return false;
+            for (const key of ["m", "b", "K", "Tm"]) {
+                const b = ch[key].buf;
+                if (b.len < 10) return false;
+                const est = b.ys[i][b.len - 1];
+                const truth = b.ys[names.length][b.len - 1];
+                if (!Number.isFinite(est) || !Number.isFinite(truth)) return false;
+                if (Math.abs(est - truth) > 0.25 * Math.abs(truth)) return false;
+            }
+            return true;
+        }""",
+        timeout=45_000,
+    )
+    legend = page.locator("#ch-m .u-legend")
+    expect(legend).to_contain_text("truth")
+    expect(legend).to_contain_text("0.5")
+    screenshot(page, "06-parameters-converged")
+    assert not page.errors, page.errors
+
+
+def test_settings_actions_give_feedback(page: Any, operator_url: str, stack: Stack) -> None:
+    _wait_idle(stack)
+    _open(page, operator_url)
+    page.get_by_role("tab", name="Settings").click()
+    coulomb = page.get_by_label("Coulomb feedforward Fc·sign(v_ref)", exact=True)
+    expect(coulomb).to_be_checked(timeout=10_000)
+    coulomb.uncheck()
+    expect(page.locator(".toast.ok", has_text="Compensation coulomb off")).to_be_visible()
+    coulomb.check()
+    expect(page.locator(".toast.ok", has_text="Compensation coulomb on")).to_be_visible()
+    # a gain outside the API's bounds is refused with the field named
+    page.get_by_label("kp [V/m]", exact=True).fill("-5")
+    page.get_by_role("button", name="Apply gains").click()
+    refused = page.locator(".toast.error", has_text="Gains refused")
+    expect(refused).to_contain_text("kp")
+    # model-based proposal
+    page.get_by_label("model from", exact=True).select_option("__nominal__")
+    page.get_by_role("button", name="Propose gains from the model").click()
+    expect(page.locator("#proposal")).to_contain_text("phase margin")
+    # emulator: a payload change is accepted (and reverted)
+    page.get_by_label("moving mass m [kg] (payload)", exact=True).fill("0.6")
+    page.get_by_role("button", name="Apply to emulator").click()
+    expect(page.locator(".toast.ok", has_text="Emulator scenario")).to_be_visible()
+    screenshot(page, "07-settings")
+    with httpx.Client(base_url=stack.url, timeout=10.0) as c:
+        r = c.post("/api/rig/scenario", json={"m": 0.5}, headers=AUTH)
+        assert r.status_code == 200, r.text
+
+
+def test_friction_experiment_shows_fig2(page: Any, operator_url: str, stack: Stack) -> None:
+    _wait_idle(stack)
+    _open(page, operator_url)
+    page.get_by_role("tab", name="Experiments").click()
+    page.get_by_label("sweep speeds [mm/s] (comma-separated; empty = default 8)", exact=True).fill(
+        "20, 60, 120"
+    )
+    page.get_by_label("travel per run [mm]", exact=True).fill("12")
+    page.get_by_label("also measure the breakaway (static) force", exact=True).uncheck()
+    page.get_by_role("button", name="Run friction characterisation").click()
+    expect(page.locator(".toast.ok", has_text="Friction characterisation")).to_be_visible()
+    job = page.locator("#friction-job .job")
+    expect(job).to_have_attribute("data-state", "done", timeout=90_000)
+    fit = page.get_by_role("table", name="Friction fit")
+    expect(fit).to_contain_text("Coulomb +")
+    expect(page.locator("#ch-friction .u-legend")).to_contain_text("fit v > 0")
+    n_points = page.evaluate(
+        "() => vcmrig.experiments.fig2.data[1].filter((v) => v !== null).length"
+    )
+    assert n_points == 6  # 3 speeds, both ways
+    screenshot(page, "08-experiments-friction")
+
+
+def test_estop_button_puts_the_rig_in_the_safe_state(
+    page: Any, operator_url: str, stack: Stack
+) -> None:
+    _wait_idle(stack)
+    _open(page, operator_url)
+    page.get_by_label("Emergency stop", exact=True).click()
+    expect(page.locator(".toast.ok", has_text="E-stop")).to_be_visible()
+    expect(page.locator("#st-servo")).to_have_text("estop", timeout=10_000)
+    expect(page.locator("body")).to_have_attribute("data-estop", "true")
+    expect(page.locator("#fault-text")).not_to_have_text("none")
+    # the rig itself reports the safe state
+    assert stack.rig()["estop"] is True
+    # a move is refused while e-stopped, with the reason
+    page.get_by_label("Target [mm]", exact=True).fill("2")
+    page.get_by_role("button", name="Start move").click()
+    expect(page.locator(".toast.error", has_text="Move refused")).to_contain_text("estop")
+    screenshot(page, "09-estop")
+    page.get_by_label("Reset fault", exact=True).click()
+    expect(page.locator(".toast", has_text="reset")).to_be_visible()
+    _wait_idle(stack)
+    expect(page.locator("#st-servo")).to_have_text("idle", timeout=10_000)

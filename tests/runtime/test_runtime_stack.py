@@ -1,0 +1,375 @@
+"""Real processes, real Zenoh on 127.0.0.1: the distributed runtime end to end."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import pytest
+import zenoh
+from rtstack import ROOT, Collector, Stack, free_port_block, wait_for
+from vcmrig.runtime import messages as m
+from vcmrig.runtime.keys import Keys
+
+pytestmark = pytest.mark.integration
+
+
+def rig_running(client: Any) -> bool:
+    r = client.status("rig")
+    return bool(r.ok and r.data.get("state") == "running")
+
+
+def contiguous(ks: list[int]) -> bool:
+    return bool(ks) and all(b == a + 1 for a, b in itertools.pairwise(ks))
+
+
+def independent_session(port: int) -> zenoh.Session:
+    """A session configured from docs/PROTOCOL.md alone (no vcmrig code)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", "[]")
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    return zenoh.open(conf)
+
+
+# ----------------------------------------------------------------------------- real time
+def test_realtime_moves_metrics_counters_and_independent_logger(
+    stack: Stack, client_of: Any
+) -> None:
+    stack.services()
+    keys = Keys(stack.rig_id)
+    c = client_of()
+    wait_for(lambda: rig_running(c), 15, "rig armed by the controller")
+    status = Collector(c.session, keys.controller_status, m.ControllerStatus)
+    rig_status = Collector(c.session, keys.rig_status, m.RigStatus)
+    params = Collector(c.session, keys.params_all, m.EstimatorParams)
+
+    # an independent logger that follows the protocol document only
+    raw: list[dict[str, Any]] = []
+    encs: set[str] = set()
+    with independent_session(stack.port) as ind:
+
+        def on_state(s: zenoh.Sample) -> None:
+            encs.add(str(s.encoding))
+            raw.append(msgspec.msgpack.decode(s.payload.to_bytes()))
+
+        sub = ind.declare_subscriber(f"vcmrig/{stack.rig_id}/rig/state", on_state)
+        wait_for(lambda: len(raw) > 10, 5, "first states at the independent logger")
+        n0, t0 = len(raw), time.monotonic()
+
+        c.watch_events()
+        first = c.move(0.005, profile="quintic", duration=0.05)
+        assert first.ok, first.reason
+        second = c.move(-0.002, profile="trapezoid", vmax=0.2, amax=20.0)
+        assert second.ok and second.reason == "queued", second
+        for reply in (first, second):
+            ev = c.wait_move(reply.data["move_id"], 10)
+            assert ev is not None and ev.kind == "move_done", ev
+            assert ev.data["max_abs_error"] < 1e-3
+            assert ev.data["rms_error_moving"] > 0
+        wait_for(lambda: time.monotonic() - t0 > 1.5, 5, "1.5 s of states")
+        sub.undeclare()
+        got = raw[n0:]
+    elapsed = time.monotonic() - t0
+
+    ks = [d["k"] for d in got]
+    gaps = [(a, b) for a, b in itertools.pairwise(ks) if b != a + 1]
+    assert not gaps, f"the independent logger missed samples: {gaps[:10]} of {len(ks)}"
+    assert 0.8 * elapsed * 1000 < len(ks) < 1.2 * elapsed * 1000 + 50
+    assert encs == {"application/msgpack;vcmrig=rig-state/v1"}
+    assert set(got[0]) >= {"v", "k", "t", "y", "u", "flags"}
+
+    moving = [s for s in status.items if s.move_id == first.data["move_id"]]
+    assert moving and all(np.isfinite(s.error) for s in moving)
+    assert max(abs(s.error) for s in moving) > 0
+    assert rig_status.items, "rig/status not published"
+    last = rig_status.last()
+    assert last.ticks > 1000 and last.rtt_n > 1000 and last.held >= last.missing >= 0
+    assert last.state == "running" and last.controller_alive
+    assert {p.name for p in params.items} == {"default", "rls", "rive_paper"}
+    for coll in (status, rig_status, params):
+        coll.close()
+
+
+# ----------------------------------------------------------------------------- lock-step
+SCENARIO = """
+[scenario]
+description = "short lock-step check"
+duration = 0.6
+start_delay = 0.02
+
+[[moves]]
+target = 0.008
+profile = "cubic"
+duration = 0.05
+dwell = 0.15
+
+[[moves]]
+target = -0.004
+profile = "scurve"
+duration = 0.08
+dwell = 0.1
+"""
+
+
+def test_lockstep_reproduces_simulate_bit_for_bit(stack: Stack, tmp_path: Path) -> None:
+    from vcmrig.scenario import load_scenario
+    from vcmrig.settings import load_settings
+    from vcmrig.simulate import run_scenario
+
+    scen_path = tmp_path / "short.toml"
+    scen_path.write_text(SCENARIO)
+    settings = load_settings(environ={})
+    assert settings.compensation.adaptive  # adaptation on: params are applied at fixed samples
+    ref = run_scenario(settings, load_scenario(scen_path)).result
+
+    stack.start("controller", "--scenario", str(scen_path))
+    stack.start("estimator")
+    record = tmp_path / "rig.csv"
+    rig = stack.start("rig", "--lockstep", "--scenario", str(scen_path), "--record", str(record))
+    wait_for(lambda: not rig.alive(), 60, "the lock-step run to finish")
+    assert rig.popen.returncode == 0
+    got = np.genfromtxt(record, delimiter=",", names=True)
+    assert len(got) == ref.n == 600
+    np.testing.assert_array_equal(got["k"], ref.k)
+    np.testing.assert_array_equal(got["y"], ref.y)
+    np.testing.assert_array_equal(got["u"], ref.u)
+    assert np.all(got["flags"].astype(int) & m.FLAG_LOCKSTEP)
+    assert np.max(np.abs(ref.u)) > 0.1  # the moves really ran
+
+
+# ----------------------------------------------------------------------------- safety
+def test_controller_killed_mid_move_rig_goes_safe_then_rejoins(
+    stack: Stack, client_of: Any
+) -> None:
+    procs = stack.services(estimator=False)
+    keys = Keys(stack.rig_id)
+    c = client_of()
+    wait_for(lambda: rig_running(c), 15, "rig armed")
+    states = Collector(c.session, keys.state, m.RigState)
+    c.watch_events()
+    reply = c.move(0.01, duration=1.0)
+    assert reply.ok, reply.reason
+    wait_for(lambda: c.status().data.get("state") == "moving", 5, "move running")
+    procs["controller"].signal(signal.SIGKILL)
+    ev = c.wait_event(lambda e: e.source == "rig" and e.severity == "fault", 3.0)
+    assert ev is not None, "no fault event from the rig"
+    wait_for(lambda: states.last() and states.last().flags & m.FLAG_WATCHDOG, 3, "safe flag")
+    st = list(states.items)
+    i_safe = next(i for i, s in enumerate(st) if s.flags & m.FLAG_WATCHDOG)
+    ok_before = [s for s in st[:i_safe] if s.ck == s.k - 1]
+    assert ok_before, "no on-time command before the fault"
+    window = 20  # runtime.watchdog_ms at 1 kHz
+    assert st[i_safe].k - ok_before[-1].k <= window + 1
+    assert all(s.u == 0.0 for s in st[i_safe:])
+    assert c.status("rig").data["state"] == "fault"
+
+    # a restarted controller rejoins; the fault stays latched until reset
+    stack.start("controller", name="controller-2")
+    refused = c.move(0.002)
+    assert not refused.ok and "reset" in refused.reason
+    assert c.reset().ok
+    wait_for(lambda: rig_running(c), 10, "rig running again after reset")
+    again = c.move(0.002, duration=0.05)
+    assert again.ok, again.reason
+    done = c.wait_move(again.data["move_id"], 10)
+    assert done is not None and done.kind == "move_done"
+    states.close()
+
+
+def test_estimator_killed_loop_continues_degraded(stack: Stack, client_of: Any) -> None:
+    procs = stack.services()
+    keys = Keys(stack.rig_id)
+    c = client_of()
+    wait_for(lambda: rig_running(c), 15, "rig armed")
+    wait_for(lambda: c.status().data.get("estimator_alive"), 10, "estimator seen by controller")
+    c.watch_events()
+    status = Collector(c.session, keys.controller_status, m.ControllerStatus)
+    procs["estimator"].signal(signal.SIGKILL)
+    ev = c.wait_event(lambda e: e.kind == "degraded", 5)
+    assert ev is not None and "estimator lost" in ev.message
+    wait_for(lambda: status.last() and status.last().degraded, 3, "degraded in controller/status")
+    k0 = status.last().k
+    reply = c.move(0.003, duration=0.05)
+    assert reply.ok, reply.reason
+    done = c.wait_move(reply.data["move_id"], 10)
+    assert done is not None and done.kind == "move_done"
+    assert status.last().k > k0 + 50 and status.last().degraded
+    assert rig_running(c)
+    status.close()
+
+
+# ----------------------------------------------------------------------------- topology
+def test_router_and_client_mode_work_like_peer_mode(stack: Stack, client_of: Any) -> None:
+    rport = free_port_block(1)
+    ep = f"tcp/127.0.0.1:{rport}"
+    stack.start("router", "--listen", ep, net=False)
+    for role in ("rig", "controller", "estimator"):
+        stack.start(role, "--mode", "client", "--connect", ep)
+    c = client_of(zenoh_mode="client", connect=[ep])
+    wait_for(lambda: rig_running(c), 15, "rig armed through the router")
+    states = Collector(c.session, Keys(stack.rig_id).state, m.RigState)
+    params = Collector(c.session, Keys(stack.rig_id).params_all, m.EstimatorParams)
+    c.watch_events()
+    reply = c.move(0.004, profile="quintic", duration=0.05)
+    assert reply.ok, reply.reason
+    done = c.wait_move(reply.data["move_id"], 10)
+    assert done is not None and done.kind == "move_done"
+    wait_for(lambda: len(params.items) > 5, 5, "estimator params through the router")
+    ks = [s.k for s in states.items]
+    assert len(ks) > 100 and contiguous(ks)
+    states.close()
+    params.close()
+
+
+def test_malformed_payloads_on_every_key_are_dropped(stack: Stack, client_of: Any) -> None:
+    procs = stack.services()
+    keys = Keys(stack.rig_id)
+    c = client_of()
+    wait_for(lambda: rig_running(c), 15, "rig armed")
+    bad = [
+        b"",
+        b"\xc1",  # never-used msgpack byte
+        b"not msgpack at all",
+        msgspec.msgpack.encode({"v": 2, "k": 1, "u": 0.0}),  # wrong version
+        msgspec.msgpack.encode({"v": 1, "k": "x", "u": "y"}),  # wrong types
+        msgspec.msgpack.encode({"v": 1, "k": 10**9, "u": float("nan"), "epoch": 0}),  # nan
+        msgspec.msgpack.encode([1, 2, 3]),
+    ]
+    subscribed = [
+        keys.state,
+        keys.command,
+        keys.controller_status,
+        keys.params("default"),
+        keys.events,
+    ]
+    for key in subscribed:
+        for payload in bad:
+            c.session.put(key, payload, encoding=zenoh.Encoding("application/msgpack"))
+    # requests with a malformed body are refused with a reason, not crashed on
+    for role, op in (("controller", "move"), ("controller", "gains"), ("rig", "scenario")):
+        replies = list(c.session.get(keys.request(role, op), payload=b"\xc1", timeout=2.0))
+        reply = m.CODEC.decode(replies[0].ok.payload.to_bytes(), m.Reply)
+        assert not reply.ok and "malformed request" in reply.reason
+    assert not c.move(float("nan")).ok
+    assert not c.move(0.5).ok  # outside the soft limits: refused with a reason
+    assert "soft limit" in c.move(0.5).reason
+
+    def counted() -> bool:
+        return (
+            c.status("rig").data["malformed"] >= len(bad)
+            and c.status("controller").data["malformed"] >= 2 * len(bad)
+            and c.status("estimator").data["malformed"] >= 2 * len(bad)
+        )
+
+    wait_for(counted, 5, "malformed payloads counted by every process")
+    assert all(p.alive() for p in procs.values())
+    assert rig_running(c)
+    reply = c.move(0.002, duration=0.05)
+    assert reply.ok, reply.reason
+    assert c.wait_move(reply.data["move_id"], 10) is not None
+    assert "malformed payload" in procs["controller"].output()
+
+
+# ----------------------------------------------------------------------------- operator CLI
+def vcmrig(stack: Stack, *args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "vcmrig", *args, *stack.args()],
+        cwd=ROOT,
+        env=stack.env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def test_operator_cli_move_estop_reset_and_tap(stack: Stack, tmp_path: Path) -> None:
+    stack.services(estimator=False)
+    out = tmp_path / "tap.jsonl"
+    tap = stack.start("tap", "--out", str(out), ready=r"READY tap")
+    res = vcmrig(stack, "move", "--target", "0.004", "--profile", "scurve", "--duration", "0.06")
+    assert res.returncode == 0, res.stderr
+    assert "done: settled" in res.stdout and "max_abs_error=" in res.stdout
+    res = vcmrig(stack, "move", "--target", "0.1")
+    assert res.returncode == 1 and "soft limit" in res.stderr
+    assert vcmrig(stack, "estop").returncode == 0
+    res = vcmrig(stack, "move", "--target", "0.001")
+    assert res.returncode == 1 and "vcmrig reset" in res.stderr
+    res = vcmrig(stack, "reset")
+    assert res.returncode == 0, res.stderr
+    res = vcmrig(stack, "move", "--target", "0.001", "--no-wait", "--json")
+    assert res.returncode == 0 and json.loads(res.stdout)["ok"]
+    tap.stop()
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    kinds = {ln["data"]["kind"] for ln in lines if ln["key"].endswith("/events")}
+    assert {"move_started", "move_done", "estop", "reset"} <= kinds
+    states = [ln["data"] for ln in lines if ln["key"].endswith("/rig/state")]
+    assert len(states) > 500 and contiguous([s["k"] for s in states])
+
+
+def test_operator_cli_without_stack_fails_clearly(stack: Stack) -> None:
+    res = vcmrig(stack, "move", "--target", "0.001", "--timeout", "0.5")
+    assert res.returncode == 1
+    assert "no controller is running" in res.stderr
+
+
+# ----------------------------------------------------------------------------- supervisor
+def test_two_up_stacks_side_by_side_and_clean_shutdown(stack: Stack, client_of: Any) -> None:
+    other = Stack(stack.tmp)
+    try:
+        ups = []
+        for st in (stack, other):
+            p = st.start("up", "--no-api", ready=r"stop with Ctrl-C")
+            ups.append(p)
+        clients = [client_of(st.settings()) for st in (stack, other)]
+        for cl in clients:
+            wait_for(lambda cl=cl: rig_running(cl), 15, "rig armed")
+        a_events = Collector(clients[0].session, "vcmrig/**", m.Event)
+        for i, cl in enumerate(clients):
+            cl.watch_events()
+            reply = cl.move(0.002 * (i + 1), duration=0.05)
+            assert reply.ok, reply.reason
+            done = cl.wait_move(reply.data["move_id"], 10)
+            assert done is not None and done.kind == "move_done"
+        assert {ev.data.get("target") for ev in a_events.items if ev.kind == "move_done"} == {0.002}
+        a_events.close()
+        children = [int(x) for x in _child_pids(ups[0].pid)]
+        assert len(children) == 3
+        text = ups[0].output()
+        assert f"tcp/127.0.0.1:{stack.port}" in text and "controller" in text
+        # a dying child is reported and the stack keeps running
+        import os
+
+        os.kill(children[2], signal.SIGKILL)
+        ups[0].wait_line(r"estimator .* exited", 10)
+        ups[0].signal(signal.SIGTERM)
+        wait_for(lambda: not ups[0].alive(), 15, "up to stop")
+        assert ups[0].popen.returncode == 0
+        wait_for(lambda: not any(_alive(pid) for pid in children), 5, "children gone")
+    finally:
+        other.close()
+
+
+def _child_pids(pid: int) -> list[str]:
+    try:
+        return Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return []
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"

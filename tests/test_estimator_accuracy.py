@@ -1,0 +1,157 @@
+"""Accuracy of the estimators on simulated experiments (closed loop, open loop, payload step).
+
+Plant: m = 0.5 kg, b = 5 N s/m, Ka = 1 A/V, Kf = 10 N/A, Kbemf = 10 V s/m, Coulomb 0.3 N
+(breakaway 0.36 N), T = 1 ms.  Closed loop: the servo's default PID (D on the error) with the
+nominal feedforward (inertia, viscous, Coulomb), one sample of computational delay, back-and-forth
+cubic moves of 5..10 mm in 50..100 ms with 10..30 ms dwells, 1.2 s of data
+(``tests/_closed_loop.py``).
+
+``b`` is ~20x more sensitive than ``K`` (``db/b = (c/b) dK/K``, ``c/b = 21``), so b within 10 %
+needs K within ~0.5 %.  Measured on these seeds (max |error| over the 3 seeds):
+
+=============  ==================  ==================  ==================
+case           default m / b       plain RLS m / b     paper RIVE m / b
+=============  ==================  ==================  ==================
+white 1 um     0.3 % / 0.4 %       3.8 % / 32 %        1.6 % / 30 %
+AR(1) 1 um     0.3 % / 0.5 %       0.3 % / 29 %        0.3 % / 29 %
+quant. 1 um    0.5 % / 0.9 %       0.3 % / 29 %        0.3 % / 29 %
+=============  ==================  ==================  ==================
+
+(see the printed tables with ``pytest -s``).  The RLS/paper-RIVE errors in ``b`` come from the
+unmodelled Coulomb friction, which is correlated with ``u`` in both move directions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from _closed_loop import (
+    B_TRUE,
+    KA,
+    KBEMF,
+    KF,
+    M_TRUE,
+    LoopData,
+    T,
+    closed_loop,
+    cubic_moves,
+    open_loop_prbs,
+    plant_params,
+)
+from vcmrig.core.estimators import DEFAULT_ESTIMATOR, PRESETS, EstimatorConfig, make_estimator
+from vcmrig.core.model import physical_to_KTm
+from vcmrig.core.plant import MassStep
+
+pytestmark = pytest.mark.slow
+
+K_TRUE, _ = physical_to_KTm(M_TRUE, B_TRUE, KA, KF, KBEMF)
+SEEDS = (1, 2, 3)
+CASES = {
+    "white": ("white", 1e-6, 0.0),
+    "ar1": ("ar1", 1e-6, 0.0),  # AR(1), pole 0.9, stationary std 1 um
+    "quant": ("none", 0.0, 1e-6),  # 1 um encoder quantisation only
+}
+N_SAMPLES = 1200
+
+
+def _errors(cfg: EstimatorConfig, d: LoopData) -> tuple[float, float, float]:
+    """Relative errors [%] of m, b and K after processing the whole record."""
+    est = make_estimator(cfg, T)
+    est.update_many(d.y, d.u, d.r)
+    e = est.estimate(KA, KF, KBEMF)
+    assert np.isfinite(e.K), e.reason
+    return (
+        100.0 * (e.m / M_TRUE - 1.0),
+        100.0 * (e.b / B_TRUE - 1.0),
+        100.0 * (e.K / K_TRUE - 1.0),
+    )
+
+
+@pytest.fixture(scope="module")
+def closed_loop_data() -> dict[str, list[LoopData]]:
+    return {
+        case: [closed_loop(N_SAMPLES, s, plant_params(*args)) for s in SEEDS]
+        for case, args in CASES.items()
+    }
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_default_is_consistent_in_closed_loop_baselines_are_biased(
+    case: str, closed_loop_data: dict[str, list[LoopData]]
+) -> None:
+    rows = []
+    for seed, d in zip(SEEDS, closed_loop_data[case], strict=True):
+        m_d, b_d, k_d = _errors(DEFAULT_ESTIMATOR, d)
+        m_r, b_r, _ = _errors(PRESETS["rls"], d)
+        m_p, b_p, _ = _errors(PRESETS["rive_paper"], d)
+        rows.append((seed, m_d, b_d, k_d, m_r, b_r, m_p, b_p))
+        assert abs(m_d) < 2.0, (case, seed, m_d)
+        assert abs(b_d) < 10.0, (case, seed, b_d)
+        assert abs(k_d) < 0.5, (case, seed, k_d)
+        # the same data, the plain methods: visibly biased (Coulomb friction)
+        assert abs(b_r) > 10.0, (case, seed, b_r)
+        assert abs(b_p) > 10.0, (case, seed, b_p)
+    print(f"\n{case}: seed | default m% b% K% | rls m% b% | rive_paper m% b%")
+    fmt = "  {:d} | {:+6.2f} {:+6.2f} {:+6.3f} | {:+6.2f} {:+6.2f} | {:+6.2f} {:+6.2f}"
+    for row in rows:
+        print(fmt.format(*row))
+
+
+def test_noise_biases_rls_but_not_the_default_at_3um() -> None:
+    """3 um white noise + 1 um quantisation: RLS underestimates m, the default does not."""
+    m_rls, m_def = [], []
+    for seed in SEEDS:
+        d = closed_loop(N_SAMPLES, seed, plant_params("white", 3e-6, 1e-6))
+        m_def.append(_errors(DEFAULT_ESTIMATOR, d)[0])
+        m_rls.append(_errors(PRESETS["rls"], d)[0])
+    print(f"\n3 um: m% default {np.round(m_def, 2)}, rls {np.round(m_rls, 2)}")
+    assert max(abs(v) for v in m_def) < 2.5
+    assert np.mean(m_rls) < -5.0
+
+
+def test_open_loop_prbs_recovers_m_within_1_percent() -> None:
+    rows = []
+    for seed in SEEDS:
+        d = open_loop_prbs(N_SAMPLES, seed, plant_params("white", 1e-6, 0.0))
+        m_d, b_d, _ = _errors(DEFAULT_ESTIMATOR, d)
+        m_r, b_r, _ = _errors(PRESETS["rls"], d)
+        rows.append((seed, m_d, b_d, m_r, b_r))
+        assert abs(m_d) < 1.0, (seed, m_d)
+        assert abs(b_d) < 10.0, (seed, b_d)
+        assert abs(b_r) > 10.0, (seed, b_r)  # Coulomb friction again
+    print("\nopen-loop PRBS: seed | default m% b% | rls m% b%")
+    for row in rows:
+        print("  {:d} | {:+6.2f} {:+6.2f} | {:+6.2f} {:+6.2f}".format(*row))
+
+
+def test_payload_step_reconverges_within_three_memory_lengths() -> None:
+    """0.5 -> 0.8 kg at the first dwell after t = 1 s, lam = 0.98 (memory 50 updates)."""
+    lam = 0.98
+    limit = 3.0 / (1.0 - lam)  # 150 regression steps
+    cfg = replace(DEFAULT_ESTIMATOR, lam=lam)
+    n = 2600
+    for seed in SEEDS:
+        r, _, _ = cubic_moves(n, seed + 1000)  # the reference closed_loop() will use
+        k0 = next(k for k in range(1000, n) if np.all(r[k : k + 5] == r[k]))
+        d = closed_loop(n, seed, plant_params("white", 1e-6, 0.0), [MassStep(k0 * T, 0.8)])
+        assert d.m[k0 - 1] == M_TRUE and d.m[k0 + 1] == 0.8
+        est = make_estimator(cfg, T)
+        est.update_many(d.y[: k0 + 1], d.u[: k0 + 1], d.r[: k0 + 1])
+        m_before = est.estimate(KA, KF, KBEMF).m
+        n0 = est.n_updates
+        trace = []
+        for k in range(k0 + 1, n):
+            if est.update(float(d.y[k]), float(d.u[k]), float(d.r[k])):
+                trace.append((est.n_updates - n0, est.estimate(KA, KF, KBEMF).m))
+        steps, m = np.array(trace).T
+        outside = np.nonzero(np.abs(m / 0.8 - 1.0) >= 0.05)[0]
+        settled = steps[outside[-1] + 1] if outside.size else steps[0]
+        print(
+            f"\nseed {seed}: m before {m_before:.3f} kg, within 5 % of 0.8 kg from update "
+            f"{settled:.0f} on (limit {limit:.0f}); mean of the last 500: {m[-500:].mean():.4f}"
+        )
+        assert abs(m_before / M_TRUE - 1.0) < 0.05
+        assert settled <= limit, (seed, settled)
+        assert m[-500:].mean() == pytest.approx(0.8, rel=0.02)
