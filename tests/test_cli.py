@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from vcmrig.csvio import write_columns
 from vcmrig.scenario import load_scenario
 from vcmrig.settings import load_settings

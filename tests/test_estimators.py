@@ -329,10 +329,14 @@ def test_batch_rows_equal_single_estimators_shared_stream(
     for yk, uk, rk in zip(y, cl_data.u, _cols(cl_data)[2], strict=True):
         batch.update(yk, uk, rk)
     theta = batch.theta
+    K, Tm = batch.KTm(T)
     for i, lam in enumerate(lams):
         single = make_estimator(replace(cfg, lam=float(lam)), T)
         single.update_many(y, cl_data.u, cl_data.r)
         np.testing.assert_allclose(theta[i], single.theta_internal, rtol=1e-8)
+        np.testing.assert_allclose(batch.theta_si[i], single.theta, rtol=1e-8)
+        e = single.estimate(KA, KF, KBEMF)
+        assert (K[i], Tm[i]) == (pytest.approx(e.K, rel=1e-8), pytest.approx(e.Tm, rel=1e-8))
         np.testing.assert_allclose(batch.P[i], single.P, rtol=1e-5, atol=1e-9 * single.P.max())
         assert batch.n_updates[i] == single.n_updates
         assert batch.rejected[i] == 1

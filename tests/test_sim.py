@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from vcmrig import build
 from vcmrig.core.model import zoh_theta
 from vcmrig.core.sim import PlannedMove, run_closed_loop

@@ -144,6 +144,7 @@ def estimator_configs(s: Settings) -> list[EstimatorConfig]:
             "ref_ki": c.ki,
             "ref_kd": c.kd,
             "ref_d_tau": c.d_filter_tau,
+            "ref_kaw": c.kaw,
             "ref_u_max": s.plant.u_max,
             "ref_feedforward": s.compensation.inertia or s.compensation.viscous,
         }

@@ -142,3 +142,54 @@ def test_rig_restart_closes_recording(tmp_path: Path) -> None:
     move = StoreReader(db).get_move("8")
     assert move is not None and move.recording == "incomplete"
     assert "epoch" in (move.incomplete_reason or "")
+
+
+def test_restarted_recorder_resumes_the_running_move_and_reports_the_hole(tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    w = StoreWriter(db)
+    rec = MoveRecorder(w, _cfg(), clock=FakeClock())
+    plan = {k: (9, "moving") for k in range(20, 60)}
+    _run(rec, range(0, 30), plan, {})
+    rec._flush(force=True)
+    w.close()  # crash at k=29
+    rec2 = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
+    _run(rec2, range(40, 100), plan, {})  # back at k=40: 30..39 lost
+    move = StoreReader(db).get_move("9")
+    assert move is not None and move.recording == "incomplete"
+    reason = move.incomplete_reason or ""
+    assert "restarted" in reason and "missing" in reason
+    assert {(g["stream"], g["k_from"], g["k_to"]) for g in move.gaps} == {
+        (s, 30, 39) for s in ("state", "command", "status")
+    }
+    assert move.rec_k_first == 15 and move.rec_k_last == 68
+
+
+def test_reused_move_id_after_a_controller_restart_is_a_new_move(tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    rec = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
+    plan = {k: (1, "moving") for k in range(20, 30)} | {k: (1, "moving") for k in range(60, 70)}
+    _run(rec, range(0, 100), plan, {})
+    r = StoreReader(db)
+    first, second = r.get_move("1"), r.get_move("1.2")
+    assert first is not None and second is not None
+    assert (first.k_start, second.k_start) == (20, 60)
+    assert first.recording == second.recording == "complete"
+
+
+def test_sparse_stream_gaps_are_detected(tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    cfg = _cfg()
+    cfg.params_step = 10
+    rec = MoveRecorder(StoreWriter(db), cfg, clock=FakeClock())
+    plan = {k: (2, "moving") for k in range(20, 60)} | {k: (3, "moving") for k in range(120, 160)}
+    for k in range(0, 200):
+        mid, st = plan.get(k, (0, "idle"))
+        _tick(rec, k, mid, st)
+        if k == 140:  # the params sample of k=140 is lost: undo it
+            rec.pending = [r for r in rec.pending if not (r[1] == "params/default" and r[2] == 140)]
+    r = StoreReader(db)
+    ok, bad = r.get_move("2"), r.get_move("3")
+    assert ok is not None and ok.recording == "complete"  # every 10th sample: no gap
+    assert ok.counts["params/default"] == 5  # k = 20, 30, ..., 60 within 15..68
+    assert bad is not None and bad.recording == "incomplete"
+    assert [(g["stream"], g["k_from"], g["n"]) for g in bad.gaps] == [("params/default", 140, 1)]

@@ -146,28 +146,31 @@ def test_refused_move_shows_the_api_reason(page: Any, operator_url: str, stack: 
 def test_parameter_charts_converge_to_the_truth(page: Any, operator_url: str, stack: Stack) -> None:
     _wait_idle(stack)
     _open(page, operator_url)
-    # excite the loop: a few moves back and forth (through the API, the form is tested above)
+    # excite the loop: moves back and forth (through the API, the form is tested above)
     with httpx.Client(base_url=stack.url, timeout=10.0) as c:
-        for target in (0.004, -0.004, 0.006, 0.0):
+        for target in (0.004, -0.004, 0.006, -0.002, 0.005, 0.0):
             stack.move(c, target=target, duration=0.08)
-    # the default (consistent) estimator's m, b, K, Tm are shown and close to the truth line
+    # the consistent estimator ("default") lands on the truth line for m, K and Tm (b is ~20x
+    # more sensitive, NOTES §1, and only has to be shown), and is closer than the biased RLS
     page.wait_for_function(
         """() => {
             const ch = vcmrig.charts.paramCharts;
             const names = vcmrig.charts.estimators;
             const i = names.indexOf("default");
-            if (i < 0) return false;
-            for (const key of ["m", "b", "K", "Tm"]) {
-                const b = ch[key].buf;
-                if (b.len < 10) return false;
-                const est = b.ys[i][b.len - 1];
-                const truth = b.ys[names.length][b.len - 1];
-                if (!Number.isFinite(est) || !Number.isFinite(truth)) return false;
-                if (Math.abs(est - truth) > 0.25 * Math.abs(truth)) return false;
+            const j = names.indexOf("rls");
+            if (i < 0 || j < 0) return false;
+            const last = (key, s) => ch[key].buf.ys[s][ch[key].buf.len - 1];
+            const truth = (key) => last(key, names.length);
+            for (const [key, tol] of [["m", 0.15], ["K", 0.1], ["Tm", 0.15]]) {
+                const est = last(key, i);
+                if (!Number.isFinite(est) || !Number.isFinite(truth(key))) return false;
+                if (Math.abs(est - truth(key)) > tol * Math.abs(truth(key))) return false;
             }
-            return true;
+            if (!Number.isFinite(last("b", i))) return false;
+            const err = (s) => Math.abs(last("m", s) - truth("m"));
+            return !(err(i) >= err(j));
         }""",
-        timeout=45_000,
+        timeout=30_000,
     )
     legend = page.locator("#ch-m .u-legend")
     expect(legend).to_contain_text("truth")

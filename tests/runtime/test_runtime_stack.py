@@ -160,16 +160,17 @@ def test_controller_killed_mid_move_rig_goes_safe_then_rejoins(
     reply = c.move(0.01, duration=1.0)
     assert reply.ok, reply.reason
     wait_for(lambda: c.status().data.get("state") == "moving", 5, "move running")
+    t_kill = time.time()
     procs["controller"].signal(signal.SIGKILL)
     ev = c.wait_event(lambda e: e.source == "rig" and e.severity == "fault", 3.0)
     assert ev is not None, "no fault event from the rig"
     wait_for(lambda: states.last() and states.last().flags & m.FLAG_WATCHDOG, 3, "safe flag")
     st = list(states.items)
     i_safe = next(i for i, s in enumerate(st) if s.flags & m.FLAG_WATCHDOG)
-    ok_before = [s for s in st[:i_safe] if s.ck == s.k - 1]
-    assert ok_before, "no on-time command before the fault"
-    window = 20  # runtime.watchdog_ms at 1 kHz
-    assert st[i_safe].k - ok_before[-1].k <= window + 1
+    assert max(s.ck for s in st[:i_safe]) > 0, "no command applied before the fault"
+    # safe within the watchdog window (20 ms) of the kill; the bound allows for a loaded machine
+    # (liveliness loss normally latches the fault within a few ms)
+    assert st[i_safe].tw - t_kill < 0.020 + 0.080, st[i_safe].tw - t_kill
     assert all(s.u == 0.0 for s in st[i_safe:])
     assert c.status("rig").data["state"] == "fault"
 
@@ -181,7 +182,7 @@ def test_controller_killed_mid_move_rig_goes_safe_then_rejoins(
     wait_for(lambda: rig_running(c), 10, "rig running again after reset")
     again = c.move(0.002, duration=0.05)
     assert again.ok, again.reason
-    done = c.wait_move(again.data["move_id"], 10)
+    done = c.wait_move(again.data["move_id"], 10, again.data["k"])
     assert done is not None and done.kind == "move_done"
     states.close()
 

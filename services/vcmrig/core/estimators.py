@@ -112,13 +112,13 @@ The default (:data:`DEFAULT_ESTIMATOR`)
 RIVE, u-driven auxiliary model with integrator-preserving structure, known-integrator regression,
 Coulomb term, prefilter ``Tf = 5 ms`` (~Tm), ``lam = 0.999`` (memory ~1 s at 1 kHz), no gate.
 On 1.2 s of closed-loop cubic moves (servo gains, 1 um white / AR(1) noise or 1 um quantisation)
-it recovers ``m`` within ~0.5 % and ``b`` within ~1 % (``K`` within 0.05 %), where plain RLS and
-the paper's RIVE are off by +21..32 % in ``b`` (Coulomb friction) and RLS by -9..-21 % in ``m`` at
+it recovers ``m`` within ~0.6 % and ``b`` within ~1 % (``K`` within 0.05 %), where plain RLS and
+the paper's RIVE are off by +19..32 % in ``b`` (Coulomb friction) and RLS by -4..-21 % in ``m`` at
 3 um noise; open-loop PRBS gives ``m`` within 0.2 %.  With ``lam = 0.98`` it is back within 5 %
-of a new payload mass after 50-145 regression steps (< 3 memory lengths), with a +1..2 % friction
-bias at that short memory.  The reference-driven instruments are consistent in theory but, on
-the same data, scatter 5-10x more; the gate slows re-convergence after a payload change from
-~100 to ~250+ updates (``lam = 0.98``).
+of a new payload mass after 50-145 regression steps (< 3 memory lengths), with a +1..2.5 %
+friction bias at that short memory.  The reference-driven instruments are consistent in theory
+but, on the same data, scatter 5-10x more; the gate slows re-convergence after a payload change
+from ~100 to ~250+ updates (``lam = 0.98``).
 
 Health
 ------

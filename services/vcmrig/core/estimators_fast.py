@@ -32,6 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from vcmrig.core.model import theta_to_KTm_batch
+
 __all__ = ["STATE_FIELDS", "BatchEstimator", "KernelParams", "initial_state", "run_kernel4"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -573,6 +575,20 @@ class BatchEstimator:
     def P(self) -> FloatArray:
         """Covariances, shape ``(n, 4, 4)`` (copy)."""
         return np.moveaxis(self._P, 2, 0).copy()
+
+    @property
+    def theta_si(self) -> FloatArray:
+        """``[a1, a2, b1, b2]`` per row in SI (``b`` in m/V), shape ``(n, 4)``."""
+        th = self._th
+        s = self.kp.scale
+        if self.kp.integrator_layout:
+            a2 = th[0]
+            return np.column_stack((-(1.0 + a2), a2, th[1] / s, th[2] / s))
+        return np.column_stack((th[0], th[1], th[2] / s, th[3] / s))
+
+    def KTm(self, T: float) -> tuple[FloatArray, FloatArray]:
+        """Per-row ``(K [m/(V s)], Tm [s])`` at sample period ``T``; NaN where not physical."""
+        return theta_to_KTm_batch(self.theta_si, T)
 
     def update(self, y: npt.ArrayLike, u: npt.ArrayLike, r: npt.ArrayLike | None = None) -> None:
         """One sample for every row: ``y`` [m], ``u`` [V], ``r`` [m] scalars or shape ``(n,)``."""

@@ -144,8 +144,8 @@ class MoveRecorder:
         self.last_dense_wall = clock()
         self.last_flush = clock()
         self.epoch: int | None = None
-        self.seen_moves: set[str] = set()
         self.move_info: dict[str, dict[str, Any]] = {}
+        self.aliases: dict[str, str] = {}  # controller id -> stored id (ids reused after restart)
         self.status_move: str | None = None
         self.status_state: str | None = None
         self.counters: dict[str, int] = {
@@ -217,10 +217,19 @@ class MoveRecorder:
         self._check_closing()
 
     def _on_status(self, k: int, data: Mapping[str, Any]) -> None:
-        raw_id = data.get("move_id")
+        raw = data.get("move_id")
         state = str(data.get("state", ""))
-        move_id = None if raw_id in (None, 0, "", "0") else str(raw_id)
+        raw_id = None if raw in (None, 0, "", "0") else str(raw)
         running = state in RUNNING_STATES
+        # a move starts when the status switches to running it (new id, or from not running)
+        starts = (
+            running
+            and raw_id is not None
+            and (self.status_move != raw_id or self.status_state not in RUNNING_STATES)
+        )
+        if starts and raw_id is not None and self.aliases.get(raw_id) not in self.active:
+            self.aliases.pop(raw_id, None)
+        move_id = None if raw_id is None else self.aliases.get(raw_id, raw_id)
         if state == "settling" and move_id is not None:
             cur = self.active.get(move_id)
             if cur is not None and cur.k_ref_end is None:
@@ -229,20 +238,29 @@ class MoveRecorder:
         for rec in list(self.active.values()):
             if rec.k_end is None and (not running or move_id != rec.move_id):
                 self._end(rec, k, state)
-        # start of a new move?
-        if (
-            running
-            and move_id is not None
-            and move_id not in self.active
-            and move_id not in self.seen_moves
-        ):
+        if starts and move_id is not None and move_id not in self.active:
             self._start(move_id, k, data)
-        self.status_move, self.status_state = move_id, state
+        self.status_move, self.status_state = raw_id, state
 
     def _start(self, move_id: str, k: int, status: Mapping[str, Any]) -> None:
-        self.seen_moves.add(move_id)
         k_first = max(0, k - self.cfg.pre_n)
+        resumed: str | None = None
+        row = self.writer.get_move(move_id)
+        if row is not None and row.recording == "incomplete" and row.rec_k_first is not None:
+            # this recorder restarted during the move: go on recording into the same move; the
+            # hole is reported as gaps at close and the reason is kept
+            resumed = row.incomplete_reason or "the recorder restarted during the move"
+            k_first = row.rec_k_first
+            k = row.k_start if row.k_start is not None else k
+        elif row is not None and row.recording == "complete":
+            # the same id again (the controller restarted and reuses ids): a new move
+            n = 2
+            while self.writer.get_move(f"{move_id}.{n}") is not None:
+                n += 1
+            self.aliases[move_id] = f"{move_id}.{n}"
+            move_id = self.aliases[move_id]
         rec = Recording(move_id=move_id, k_first=k_first, k_start=k, wall_open=time.time())
+        rec.incomplete = resumed
         self.active[move_id] = rec
         info = self.move_info.get(move_id, {})
         rec.target = _float_or_none(info.get("target"))
@@ -302,6 +320,10 @@ class MoveRecorder:
         """A controller/rig event (``move_started``, ``move_done``, ``move_aborted``, ...)."""
         move_id_raw = data.get("move_id")
         move_id = None if move_id_raw in (None, 0, "", "0") else str(move_id_raw)
+        if kind in {"move_queued", "move_accepted"} and move_id is not None:
+            self.aliases.pop(move_id, None)  # a fresh move with that id
+        if move_id is not None:
+            move_id = self.aliases.get(move_id, move_id)
         w = self.writer
         if kind in {"move_queued", "move_accepted"} and move_id is not None:
             w.create_move(
@@ -443,9 +465,10 @@ class MoveRecorder:
                 metrics = {"error": f"{type(exc).__name__}: {exc}"}
         if rec.controller_metrics:
             metrics = {**(metrics or {}), "controller": rec.controller_metrics}
-        if gaps and rec.incomplete is None:
+        if gaps:
             total = sum(g.count for g in gaps)
-            rec.incomplete = f"{total} sample(s) missing in {len(gaps)} gap(s)"
+            missing = f"{total} sample(s) missing in {len(gaps)} gap(s)"
+            rec.incomplete = f"{rec.incomplete}; {missing}" if rec.incomplete else missing
         state = rec.outcome or "done"
         fields: dict[str, Any] = {
             "state": state if state in FINAL_STATES else "done",

@@ -210,7 +210,9 @@ def _cmd_move(args: argparse.Namespace) -> int:
         move_id = reply.data.get("move_id")
         if not args.json:
             print(f"move {move_id} {reply.reason} (target {args.target * 1e3:.4g} mm)")
-        ev = client.wait_move(str(move_id), timeout=args.wait_timeout)
+        ev = client.wait_move(
+            str(move_id), timeout=args.wait_timeout, after_k=int(reply.data.get("k", -1))
+        )
     if ev is None:
         print(f"move {move_id}: no end event within {args.wait_timeout:g} s", file=sys.stderr)
         return 1

@@ -259,12 +259,14 @@ class RigClient:
                     return None
                 self._events_cv.wait(left)
 
-    def wait_move(self, move_id: str, timeout: float) -> m.Event | None:
-        """Wait for the end of move ``move_id``: move_done, move_aborted or a fault."""
+    def wait_move(self, move_id: str, timeout: float, after_k: int = -1) -> m.Event | None:
+        """Wait for the end of move ``move_id``: move_done, move_aborted, or a fault at a sample
+        ``k >= after_k`` (pass the ``k`` of the move reply to ignore faults from before it)."""
 
         def match(ev: m.Event) -> bool:
             if ev.kind in ("move_done", "move_aborted"):
                 return ev.data.get("move_id") == move_id
-            return ev.kind in ("fault", "estop", "watchdog") and ev.severity == "fault"
+            fault = ev.kind in ("fault", "estop", "watchdog") and ev.severity == "fault"
+            return fault and ev.k >= after_k
 
         return self.wait_event(match, timeout)

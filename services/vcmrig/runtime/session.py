@@ -2,9 +2,9 @@
 
 Peer mode (the default, one host): multicast scouting off, every service listens on its own explicit
 loopback endpoint ``tcp/<zenoh.host>:<zenoh.port + offset>`` and connects to all the others (a full
-mesh: zenoh peers do not forward for each other). Short-lived tools (``vcmrig move``) connect to
-every service and listen nowhere; long-lived tools (``vcmrig tap``) listen on an ephemeral loopback
-port so that a restarted service finds them again through gossip.
+mesh: zenoh peers do not forward for each other). Tools (``vcmrig move``, ``tap``, API clients)
+connect to every service and listen on an ephemeral loopback port only, so that a restarted service
+finds them again through gossip (peers neither forward for each other nor re-dial a lost link).
 
 Client mode (multi-host, docker-compose): every process connects to ``zenoh.router`` only.
 """
@@ -89,7 +89,9 @@ def plan_session(
         lst = [own] if listen is None else list(listen)
         peers = [e for e in service_endpoints(settings) if e != own]
     else:
-        lst = [endpoint(zs.host, 0)] if (role == "tap" and listen is None) else list(listen or [])
+        # an ephemeral loopback listener: a restarted service reaches this tool again via gossip
+        # (zenoh peers do not re-dial a lost link, and do not forward for each other)
+        lst = [endpoint(zs.host, 0)] if listen is None else list(listen)
         peers = service_endpoints(settings)
     return SessionPlan("peer", lst, _unique([*peers, *extra_connect]), folder / "peer.json5")
 
