@@ -87,8 +87,12 @@ def test_identify_without_reference_column(tmp_path: Path, recorded_csv: Path) -
     p = _vcmrig("identify", str(path), "--json")
     assert p.returncode == 0, p.stderr
     res = json.loads(p.stdout)
+    assert res["m"] == pytest.approx(0.5, rel=0.02)
+    # a reference-driven method needs r: it says so and falls back to the auxiliary model
+    p = _vcmrig("identify", str(path), "--json", "--method", "rive_reference")
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
     assert res["notes"] and "reference" in res["notes"][0]
-    assert res["m"] == pytest.approx(0.5, rel=0.1)
 
 
 @pytest.mark.parametrize(

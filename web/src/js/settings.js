@@ -149,7 +149,7 @@ export class SettingsPanel {
       const id = (k) => `e-${e.name}-${k}`;
       const form = h(
         "form",
-        { class: "est-card form-grid", "aria-label": `Estimator ${e.name}`, "data-estimator": e.name },
+        { class: "est-card form-grid", novalidate: true, "aria-label": `Estimator ${e.name}`, "data-estimator": e.name },
         h("div", { class: "title full" }, h("span", { text: e.name }), h("span", { class: "small muted", text: `${e.valid ? "valid" : "invalid"} · ${e.health} · ${e.updates} updates` })),
         h("div", { class: "small full", text: `m ${si(e.m, 1, 4)} kg · b ${si(e.b, 1, 3)} N s/m · K ${si(e.K, 1, 4)} · Tm ${si(e.Tm, 1e3, 2)} ms` }),
         selectField(id("method"), "method", [["rive", "RIVE"], ["rls", "RLS"]], cfg.method),
