@@ -133,7 +133,7 @@ class RuntimeSettings(_Section):
     loop_cpus: list[int] = Field(default_factory=list)  # rig+controller CPUs; [] = auto (last CPU)
     aux_cpus: list[int] = Field(default_factory=list)  # estimator/tap/API CPUs; [] = the others
     timer_slack_ns: int = Field(1, ge=1)
-    spin_us: float = Field(150.0, ge=0, le=100000)
+    spin_us: float = Field(80.0, ge=0, le=100000)
     realtime_priority: int = Field(0, ge=0, le=99)
     truth_rate_hz: float = Field(50.0, gt=0)
     rig_status_rate_hz: float = Field(10.0, gt=0)

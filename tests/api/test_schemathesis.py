@@ -35,6 +35,7 @@ def test_no_server_errors_anywhere(fuzz_stack: Stack, tmp_path: Path) -> None:
     headers = {"Authorization": f"Bearer {TOKEN}"}
     failures: list[str] = []
     n_cases = 0
+    statuses: dict[str, set[int]] = {}
     for result in schema.get_all_operations():
         op = result.ok()
         strategy = op.as_strategy()
@@ -52,6 +53,7 @@ def test_no_server_errors_anywhere(fuzz_stack: Stack, tmp_path: Path) -> None:
             nonlocal n_cases
             n_cases += 1
             response = case.call(base_url=fuzz_stack.url, headers=headers, timeout=20)
+            statuses.setdefault(f"{case.method} {op.path}", set()).add(response.status_code)
             if response.status_code >= 500:
                 failures.append(
                     f"{case.method} {case.formatted_path} -> {response.status_code}: "
@@ -64,4 +66,7 @@ def test_no_server_errors_anywhere(fuzz_stack: Stack, tmp_path: Path) -> None:
         except AssertionError as exc:
             failures.append(f"{op.label}: {exc}")
     assert n_cases > 50
+    # the fuzzer got through validation and auth to real work, not only 4xx
+    assert any(c < 300 for c in statuses.get("POST /api/moves", set())), statuses
+    assert any(c < 300 for c in statuses.get("GET /api/profiles/{kind}/preview", set())), statuses
     assert not failures, "\n".join(failures[:10])

@@ -224,11 +224,15 @@ def test_friction_experiment_shows_fig2(page: Any, operator_url: str, stack: Sta
     fit = page.get_by_role("table", name="Friction fit")
     expect(fit).to_contain_text("Coulomb +")
     expect(page.locator("#ch-friction .u-legend")).to_contain_text("fit v > 0")
+    screenshot(page, "08-experiments-friction")
     n_points = page.evaluate(
         "() => vcmrig.experiments.fig2.data[1].filter((v) => v !== null).length"
     )
-    assert n_points == 6  # 3 speeds, both ways
-    screenshot(page, "08-experiments-friction")
+    job_id = job.get_attribute("data-job-id")
+    with httpx.Client(base_url=stack.url, timeout=10.0) as c:
+        result = c.get(f"/api/experiments/{job_id}").json()["result"]
+    # every measured (v, F) point is on the plot; speeds that do not fit the travel are skipped
+    assert n_points == len(result["points"]) >= 4, result.get("skipped")
 
 
 def test_estop_button_puts_the_rig_in_the_safe_state(

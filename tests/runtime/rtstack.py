@@ -163,9 +163,10 @@ class Stack:
         self.env = dict(os.environ)
         self.env.pop("VCMRIG_CONFIG", None)
         self.env["PYTHONUNBUFFERED"] = "1"
-        # the machine is shared (load averages above 10 happen): these tests check the plumbing,
-        # so a starved loop must not trip the 1 mm following-error limit in the middle of a test
-        self.env["VCMRIG_CONTROLLER__FOLLOWING_ERROR_LIMIT"] = "0.005"
+        # the machine is shared (load averages above 10 happen, and then the loop sees round trips
+        # of tens of ms): these tests check the plumbing, so a starved loop must not trip the
+        # following-error limit in the middle of a test (0 = off; the rig watchdog stays on)
+        self.env["VCMRIG_CONTROLLER__FOLLOWING_ERROR_LIMIT"] = "0"
 
     def args(self, rig_id: str | None = None, port: int | None = None) -> list[str]:
         return ["--rig-id", rig_id or self.rig_id, "--port", str(port or self.port)]

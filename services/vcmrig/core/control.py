@@ -67,17 +67,11 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from vcmrig.core._checks import finite as _finite
 from vcmrig.core.model import zoh_theta
 
 AntiWindup = Literal["clamp", "backcalc", "none"]
 _AW_CODES: dict[str, int] = {"none": 0, "clamp": 1, "backcalc": 2}
-
-
-def _finite(name: str, value: float) -> float:
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
 
 
 # --------------------------------------------------------------------------------------------

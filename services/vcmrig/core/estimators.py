@@ -149,6 +149,10 @@ from typing import Any, Final, Literal, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from vcmrig.core._checks import finite as _finite
+from vcmrig.core._checks import integer as _integer
+from vcmrig.core._checks import nonnegative as _nonneg
+from vcmrig.core._checks import positive as _positive
 from vcmrig.core.control import PID, PIDGains
 from vcmrig.core.estimators_fast import STATE_FIELDS, KernelParams, initial_state, run_kernel4
 from vcmrig.core.model import ModelEstimate, theta_to_model, zoh_theta
@@ -175,37 +179,6 @@ DualRateMode = Literal["mean", "lifted"]
 _METHODS: Final = ("rls", "rive")
 _INSTRUMENTS: Final = ("aux", "reference")
 _DUAL: Final = ("mean", "lifted")
-
-
-def _finite(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
-
-
-def _positive(name: str, value: object) -> float:
-    v = _finite(name, value)
-    if v <= 0.0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    return v
-
-
-def _nonneg(name: str, value: object) -> float:
-    v = _finite(name, value)
-    if v < 0.0:
-        raise ValueError(f"{name} must be >= 0, got {value!r}")
-    return v
-
-
-def _integer(name: str, value: object, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value!r}")
-    return value
 
 
 @dataclass(frozen=True)

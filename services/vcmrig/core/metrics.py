@@ -34,6 +34,8 @@ from typing import Final
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vcmrig.core._checks import finite as _finite_scalar
+
 FloatArray = NDArray[np.float64]
 
 DEFAULT_BAND_ABS: Final[float] = 5e-6
@@ -124,18 +126,6 @@ class MoveMetrics:
                 x = float(value)
                 out[f.name] = x if math.isfinite(x) else None
         return out
-
-
-def _finite_scalar(name: str, value: object) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number, got a bool")
-    try:
-        x = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a number, got {value!r}") from exc
-    if not math.isfinite(x):
-        raise ValueError(f"{name} must be finite, got {x!r}")
-    return x
 
 
 def _signal(name: str, value: ArrayLike, n: int | None) -> FloatArray:

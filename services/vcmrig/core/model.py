@@ -41,6 +41,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from vcmrig.core._checks import nonnegative as _require_nonnegative_finite
+from vcmrig.core._checks import positive as _require_positive_finite
+
 __all__ = [
     "SERIES_THRESHOLD",
     "KTm_to_physical",
@@ -56,22 +59,6 @@ __all__ = [
 SERIES_THRESHOLD: float = 0.1
 
 _SERIES_MAX_TERMS = 40
-
-
-def _require_positive_finite(name: str, value: float) -> float:
-    """Return ``value`` as float, raising ``ValueError`` unless it is finite and > 0."""
-    v = float(value)
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return v
-
-
-def _require_nonnegative_finite(name: str, value: float) -> float:
-    """Return ``value`` as float, raising ``ValueError`` unless it is finite and >= 0."""
-    v = float(value)
-    if not math.isfinite(v) or v < 0.0:
-        raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
-    return v
 
 
 def _numerator_unit(x: float) -> tuple[float, float]:

@@ -52,6 +52,9 @@ from typing import Literal, TypeAlias
 
 import numpy as np
 
+from vcmrig.core._checks import finite as _finite
+from vcmrig.core._checks import nonnegative as _nonnegative
+from vcmrig.core._checks import positive as _positive
 from vcmrig.core.model import physical_to_KTm
 
 __all__ = [
@@ -68,27 +71,6 @@ __all__ = [
 NoiseKind: TypeAlias = Literal["none", "white", "ar1"]
 _NOISE_CODES: dict[str, int] = {"none": 0, "white": 1, "ar1": 2}
 _NORMAL_BLOCK = 1024
-
-
-def _finite(name: str, value: float) -> float:
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
-
-
-def _positive(name: str, value: float) -> float:
-    v = float(value)
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return v
-
-
-def _nonnegative(name: str, value: float) -> float:
-    v = float(value)
-    if not math.isfinite(v) or v < 0.0:
-        raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
-    return v
 
 
 def _scaled_breakaway(old_fc: float, old_bk: float, new_fc: float) -> float:

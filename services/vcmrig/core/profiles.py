@@ -57,6 +57,9 @@ from typing import ClassVar, Final, TypeVar, overload
 import numpy as np
 from numpy.typing import NDArray
 
+from vcmrig.core._checks import finite as _as_finite
+from vcmrig.core._checks import positive as _as_positive
+
 FloatArray = NDArray[np.float64]
 _T = TypeVar("_T", float, FloatArray)
 
@@ -71,27 +74,6 @@ SCURVE_ACCEL_FRACTION: Final[float] = 1.0 / 3.0
 
 SCURVE_JERK_FRACTION: Final[float] = 0.5
 """``2 t_jerk / t_accel`` of an S-curve built from a duration (half the accel phase is jerk)."""
-
-
-def _as_finite(name: str, value: object) -> float:
-    """Convert ``value`` to a finite float or raise ``ValueError`` naming the parameter."""
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number, got a bool")
-    try:
-        x = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a number, got {value!r}") from exc
-    if not math.isfinite(x):
-        raise ValueError(f"{name} must be finite, got {x!r}")
-    return x
-
-
-def _as_positive(name: str, value: object) -> float:
-    """Convert ``value`` to a finite float > 0 or raise ``ValueError`` naming the parameter."""
-    x = _as_finite(name, value)
-    if x <= 0.0:
-        raise ValueError(f"{name} must be > 0, got {x!r}")
-    return x
 
 
 @dataclass(frozen=True)
