@@ -134,7 +134,9 @@ def run_logger(
 
     from vcmrig.runtime.node import Node, ready_line
     from vcmrig.runtime.session import open_session, plan_session
+    from vcmrig.runtime.timing import setup_process
 
+    setup_process("rerun-logger", settings.runtime, realtime=False)  # aux CPUs
     disable_rerun_analytics()
     keys = Keys(settings.rig.id)
     rec = new_recording(f"live-{settings.rig.id}-{int(time.time())}")
@@ -152,7 +154,7 @@ def run_logger(
     status_entities = [f"/{keys.controller_status}/{f}" for f in STATUS_FIELDS]
     rec.set_sinks(*sinks, default_blueprint=make_blueprint(status_entities))
     session = open_session(settings, plan_session(settings, "tap"))
-    node = Node(session, keys, "rerun", settings.runtime.malformed_log_interval_s)  # type: ignore[arg-type]
+    node = Node(session, keys, "rerun-logger", settings.runtime.malformed_log_interval_s)  # type: ignore[arg-type]
     node.install_signal_handlers()
     subs = []
 
@@ -166,7 +168,7 @@ def run_logger(
     sub(keys.params_all, batcher.on_params)
     sub(keys.truth, batcher.on_truth)
     node.announce()
-    ready_line("rerun", sinks=len(sinks))
+    ready_line("rerun-logger", sinks=len(sinks))
     if ready is not None:
         ready()
     period = 1.0 / settings.rerun.rate_hz

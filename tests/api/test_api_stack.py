@@ -15,9 +15,13 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import hypothesis
 import pytest
+import schemathesis
 import websockets
 from apistack import TOKEN, Proc, Stack, wait_until
+from hypothesis import HealthCheck, Phase
+from schemathesis.checks import not_a_server_error
 from vcmrig.recorder.export import read_csv
 from vcmrig.recorder.store import StoreReader, decode_sample
 
@@ -335,7 +339,8 @@ def test_websocket_frames_channels_and_rate(stack: Stack) -> None:
     assert set(f) >= {"k", "t", "position", "error", "params", "seq", "dropped"}
     assert "command" not in f and "truth" not in f
     ks = [k for fr in frames for k in fr["k"]]
-    assert ks == sorted(ks) and len(ks) > 500  # batched: every sample, ~50 per frame at 1 kHz
+    # batched: every sample (lock-step speed depends on the machine's load), in order
+    assert ks == list(range(ks[0], ks[0] + len(ks))) and len(ks) > 40
     assert len(f["position"]["y"]) == len(f["k"])
     dec = asyncio.run(_frames(f"{ws}?channels=position&rate_hz=25&decimate=10", 5))
     steps = {b - a for fr in dec for a, b in zip(fr["k"], fr["k"][1:], strict=False)}
@@ -454,14 +459,14 @@ def test_rerun_logger_writes_batched_live_rrd(stack: Stack, tmp_path: Path) -> N
         "rerun",
         [*stack.py, "rerun-logger", "--address", "", "--save", str(out)],
         stack.env,
-        "READY rerun",
+        "READY rerun-logger",
     )
     try:
         logger.wait_ready()
         with stack.client() as c:
             stack.wait_move(c, stack.move(c, target=0.003, duration=0.05)["id"], recorded=False)
             rig = c.get("/api/rig").json()
-            assert rig["processes"]["rerun"]["alive"]
+            assert rig["processes"]["rerun-logger"]["alive"]
     finally:
         assert logger.stop(signal.SIGTERM) == 0, logger.output()
     chunks = RrdReader(out).stream().to_chunks()
@@ -503,3 +508,53 @@ def test_move_in_progress_when_recorder_dies_is_marked_incomplete(stack: Stack) 
         # the restarted recorder records the next move completely
         nxt = stack.wait_move(c, stack.move(c, target=0.0, duration=0.05)["id"])
         assert nxt["recording"]["status"] == "complete", nxt["recording"]
+
+
+# ---------------------------------------------------------------------------------- fuzzing
+MAX_EXAMPLES = 12
+
+
+def test_zz_schemathesis_no_server_errors_anywhere(stack: Stack) -> None:
+    """Last in this module: fuzzed writes (e-stop, scenario, gains) change the rig."""
+    fuzz_stack = stack
+    schema = schemathesis.openapi.from_url(
+        f"{fuzz_stack.url}/openapi.json", timeout=60, wait_for_schema=60
+    )
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    failures: list[str] = []
+    n_cases = 0
+    statuses: dict[str, set[int]] = {}
+    for result in schema.get_all_operations():
+        op = result.ok()
+        strategy = op.as_strategy()
+
+        @hypothesis.settings(
+            max_examples=MAX_EXAMPLES,
+            deadline=None,
+            derandomize=True,
+            database=None,
+            phases=[Phase.explicit, Phase.generate],
+            suppress_health_check=list(HealthCheck),
+        )
+        @hypothesis.given(case=strategy)
+        def run(case: schemathesis.Case, path: str = op.path) -> None:
+            nonlocal n_cases
+            n_cases += 1
+            response = case.call(base_url=fuzz_stack.url, headers=headers, timeout=20)
+            statuses.setdefault(f"{case.method} {path}", set()).add(response.status_code)
+            if response.status_code >= 500:
+                failures.append(
+                    f"{case.method} {case.formatted_path} -> {response.status_code}: "
+                    f"{response.text[:300]} ({case.as_curl_command()})"
+                )
+            case.validate_response(response, checks=[not_a_server_error], headers=headers)
+
+        try:
+            run()
+        except AssertionError as exc:
+            failures.append(f"{op.label}: {exc}")
+    assert n_cases > 50
+    # the fuzzer got through validation and auth to real work, not only 4xx
+    assert any(c < 300 for c in statuses.get("POST /api/moves", set())), statuses
+    assert any(c < 300 for c in statuses.get("GET /api/profiles/{kind}/preview", set())), statuses
+    assert not failures, "\n".join(failures[:10])

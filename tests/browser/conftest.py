@@ -24,6 +24,13 @@ from apistack import TOKEN, Stack
 from browserkit import CHROMIUM, CHROMIUM_ARGS, REPO, VIEWPORT, in_ci, stack_mode
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    from playwright.sync_api import expect
+
+    # generous: on a loaded 2-core VM the API can take seconds to answer
+    expect.set_options(timeout=15_000)
+
+
 def _require_chromium() -> None:
     if CHROMIUM.exists():
         return

@@ -113,7 +113,9 @@ def test_move_from_the_form_runs_updates_the_chart_and_lands_in_history(
     expect(row).to_be_visible(timeout=10_000)
     expect(row.locator('td[data-col="state"]')).to_have_text("done")
     # the table refreshes itself until the recorder has closed the recording
-    expect(row.locator('td[data-col="recording"]')).to_have_text("complete", timeout=20_000)
+    expect(row.locator('td[data-col="recording"]')).to_have_attribute(
+        "data-value", "complete", timeout=20_000
+    )
     rms = row.locator('td[data-col="rms_error"]')
     expect(rms).to_have_text(re.compile(r"^\d+\.\d+$"))
     assert float(rms.inner_text()) > 0
@@ -179,6 +181,73 @@ def test_parameter_charts_converge_to_the_truth(page: Any, operator_url: str, st
     assert not page.errors, page.errors
 
 
+def test_history_sorts_and_compares_two_moves(page: Any, operator_url: str, stack: Stack) -> None:
+    _wait_idle(stack)
+    with httpx.Client(base_url=stack.url, timeout=10.0) as c:
+        a = stack.move(c, target=0.003, duration=0.05)
+        b = stack.move(c, target=0.0, profile="scurve", duration=0.08)
+        stack.wait_move(c, b["id"])
+    _open(page, operator_url)
+    page.get_by_role("tab", name="History").click()
+    rows = page.locator("#hist-table tbody tr[data-move-id]")
+    expect(rows.first).to_be_visible()
+    # sort by RMS error, ascending then descending
+    header = page.locator('#hist-table th[data-key="rms_error"]')
+    header.get_by_role("button").click()
+    expect(header).to_have_attribute("aria-sort", "ascending")
+    values = [float(v) for v in page.locator('td[data-col="rms_error"]').all_inner_texts()]
+    assert values == sorted(values)
+    header.get_by_role("button").click()
+    expect(header).to_have_attribute("aria-sort", "descending")
+    # compare the two moves
+    for mid in (a["id"], b["id"]):
+        page.get_by_label(f"Select {mid} for comparison", exact=True).check()
+    page.get_by_role("button", name="Compare selected").click()
+    title = f"Compare {a['id']} (A) vs {b['id']} (B)"
+    expect(page.locator("#hist-detail-title")).to_have_text(title)
+    table = page.get_by_role("table", name="Move metrics")
+    expect(table).to_contain_text("Δ (B − A)")
+    expect(page.locator(".toast.ok", has_text="Comparing")).to_be_visible()
+    expect(page.locator("#hch-position .u-legend")).to_contain_text(f"{b['id']} y")
+    screenshot(page, "07-history-compare")
+    assert not page.errors, page.errors
+
+
+def test_chart_pause_zoom_and_window(page: Any, operator_url: str, stack: Stack) -> None:
+    _open(page, operator_url)
+    page.get_by_label("Time window", exact=True).select_option("2")
+    page.wait_for_function(
+        """() => { const u = vcmrig.charts.position.plot;
+                   return Math.abs(u.scales.x.max - u.scales.x.min - 2) < 1e-6; }"""
+    )
+    pause = page.get_by_role("button", name="Pause")
+    pause.click()
+    expect(page.get_by_role("button", name="Resume")).to_have_attribute("aria-pressed", "true")
+    frozen = page.evaluate("() => vcmrig.charts.position.plot.scales.x.max")
+    n = page.evaluate("() => vcmrig.charts.samples")
+    page.wait_for_function(f"() => vcmrig.charts.samples > {n} + 100")  # data keeps coming
+    assert page.evaluate("() => vcmrig.charts.position.plot.scales.x.max") == frozen
+    # drag to zoom on the position chart: every live chart shows the selected interval
+    box = page.locator("#ch-position .u-over").bounding_box()
+    assert box is not None
+    y = box["y"] + box["height"] / 2
+    page.mouse.move(box["x"] + box["width"] * 0.4, y)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] * 0.6, y, steps=5)
+    page.mouse.up()
+    page.wait_for_function(
+        """() => { const a = vcmrig.charts.position.plot.scales.x;
+                   const b = vcmrig.charts.paramCharts.m.plot.scales.x;
+                   const w = a.max - a.min;
+                   return w > 0.2 && w < 0.6 && Math.abs(b.min - a.min) < 1e-9; }"""
+    )
+    page.get_by_role("button", name="Live").click()
+    expect(page.get_by_role("button", name="Pause")).to_have_attribute("aria-pressed", "false")
+    page.wait_for_function(
+        f"() => vcmrig.charts.position.plot.scales.x.max > {frozen}", timeout=10_000
+    )
+
+
 def test_settings_actions_give_feedback(page: Any, operator_url: str, stack: Stack) -> None:
     _wait_idle(stack)
     _open(page, operator_url)
@@ -202,7 +271,7 @@ def test_settings_actions_give_feedback(page: Any, operator_url: str, stack: Sta
     page.get_by_label("moving mass m [kg] (payload)", exact=True).fill("0.6")
     page.get_by_role("button", name="Apply to emulator").click()
     expect(page.locator(".toast.ok", has_text="Emulator scenario")).to_be_visible()
-    screenshot(page, "07-settings")
+    screenshot(page, "08-settings")
     with httpx.Client(base_url=stack.url, timeout=10.0) as c:
         r = c.post("/api/rig/scenario", json={"m": 0.5}, headers=AUTH)
         assert r.status_code == 200, r.text
@@ -224,7 +293,7 @@ def test_friction_experiment_shows_fig2(page: Any, operator_url: str, stack: Sta
     fit = page.get_by_role("table", name="Friction fit")
     expect(fit).to_contain_text("Coulomb +")
     expect(page.locator("#ch-friction .u-legend")).to_contain_text("fit v > 0")
-    screenshot(page, "08-experiments-friction")
+    screenshot(page, "09-experiments-friction")
     n_points = page.evaluate(
         "() => vcmrig.experiments.fig2.data[1].filter((v) => v !== null).length"
     )
@@ -251,8 +320,8 @@ def test_estop_button_puts_the_rig_in_the_safe_state(
     page.get_by_label("Target [mm]", exact=True).fill("2")
     page.get_by_role("button", name="Start move").click()
     expect(page.locator(".toast.error", has_text="Move refused")).to_contain_text("estop")
-    screenshot(page, "09-estop")
+    screenshot(page, "10-estop")
     page.get_by_label("Reset fault", exact=True).click()
-    expect(page.locator(".toast", has_text="reset")).to_be_visible()
+    expect(page.locator(".toast.ok", has_text="Fault reset")).to_be_visible()
     _wait_idle(stack)
     expect(page.locator("#st-servo")).to_have_text("idle", timeout=10_000)

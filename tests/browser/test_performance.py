@@ -94,7 +94,7 @@ def test_frame_rate_and_cpu_with_live_telemetry(page: Any, operator_url: str, st
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
     print("dashboard performance:", json.dumps(result))
-    screenshot(page, "10-live-performance")
+    screenshot(page, "11-live-performance")
     assert result["raf_fps"] > 10, result
     assert result["chart_redraws_per_s"] > 5, result
     assert result["main_thread_busy_pct"] < 90, result

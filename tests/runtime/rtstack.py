@@ -167,6 +167,8 @@ class Stack:
         # of tens of ms): these tests check the plumbing, so a starved loop must not trip the
         # following-error limit in the middle of a test (0 = off; the rig watchdog stays on)
         self.env["VCMRIG_CONTROLLER__FOLLOWING_ERROR_LIMIT"] = "0"
+        # likewise a 20 ms stall is not what these tests are about; the watchdog test sets 20 ms
+        self.env["VCMRIG_RUNTIME__WATCHDOG_MS"] = "250"
 
     def args(self, rig_id: str | None = None, port: int | None = None) -> list[str]:
         return ["--rig-id", rig_id or self.rig_id, "--port", str(port or self.port)]

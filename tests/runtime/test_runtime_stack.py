@@ -27,6 +27,21 @@ def rig_running(client: Any) -> bool:
     return bool(r.ok and r.data.get("state") == "running")
 
 
+def wait_running(client: Any, timeout: float = 20.0, what: str = "rig armed") -> None:
+    """Wait until the rig reports 'running' (armed by the controller); say why if it does not."""
+    last: list[Any] = []
+
+    def check() -> bool:
+        r = client.status("rig")
+        last[:] = [r]
+        return bool(r.ok and r.data.get("state") == "running")
+
+    try:
+        wait_for(check, timeout, what)
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; last rig status reply: {last[0] if last else None}") from exc
+
+
 def contiguous(ks: list[int]) -> bool:
     return bool(ks) and all(b == a + 1 for a, b in itertools.pairwise(ks))
 
@@ -48,7 +63,7 @@ def test_realtime_moves_metrics_counters_and_independent_logger(
     stack.services()
     keys = Keys(stack.rig_id)
     c = client_of()
-    wait_for(lambda: rig_running(c), 15, "rig armed by the controller")
+    wait_running(c, what="rig armed by the controller")
     status = Collector(c.session, keys.controller_status, m.ControllerStatus)
     rig_status = Collector(c.session, keys.rig_status, m.RigStatus)
     params = Collector(c.session, keys.params_all, m.EstimatorParams)
@@ -151,10 +166,11 @@ def test_lockstep_reproduces_simulate_bit_for_bit(stack: Stack, tmp_path: Path) 
 def test_controller_killed_mid_move_rig_goes_safe_then_rejoins(
     stack: Stack, client_of: Any
 ) -> None:
+    stack.env["VCMRIG_RUNTIME__WATCHDOG_MS"] = "20"  # the default window
     procs = stack.services(estimator=False)
     keys = Keys(stack.rig_id)
     c = client_of()
-    wait_for(lambda: rig_running(c), 15, "rig armed")
+    wait_running(c, what="rig armed")
     states = Collector(c.session, keys.state, m.RigState)
     c.watch_events()
     reply = c.move(0.01, duration=1.0)
@@ -179,7 +195,7 @@ def test_controller_killed_mid_move_rig_goes_safe_then_rejoins(
     refused = c.move(0.002)
     assert not refused.ok and "reset" in refused.reason
     assert c.reset().ok
-    wait_for(lambda: rig_running(c), 10, "rig running again after reset")
+    wait_running(c, what="rig running again after reset")
     again = c.move(0.002, duration=0.05)
     assert again.ok, again.reason
     done = c.wait_move(again.data["move_id"], 10, again.data["k"])
@@ -191,7 +207,7 @@ def test_estimator_killed_loop_continues_degraded(stack: Stack, client_of: Any) 
     procs = stack.services()
     keys = Keys(stack.rig_id)
     c = client_of()
-    wait_for(lambda: rig_running(c), 15, "rig armed")
+    wait_running(c, what="rig armed")
     wait_for(lambda: c.status().data.get("estimator_alive"), 10, "estimator seen by controller")
     c.watch_events()
     status = Collector(c.session, keys.controller_status, m.ControllerStatus)
@@ -210,25 +226,36 @@ def test_estimator_killed_loop_continues_degraded(stack: Stack, client_of: Any) 
 
 
 # ----------------------------------------------------------------------------- topology
-def test_router_and_client_mode_work_like_peer_mode(stack: Stack, client_of: Any) -> None:
-    rport = free_port_block(1)
-    ep = f"tcp/127.0.0.1:{rport}"
+def test_router_client_mode_with_the_docker_compose_commands(stack: Stack, client_of: Any) -> None:
+    """Docker cannot run here: run docker-compose.yml's very commands against `vcmrig router`."""
+    yaml = pytest.importorskip("yaml")
+    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())["services"]
+    ep = f"tcp/127.0.0.1:{free_port_block(1)}"
     stack.start("router", "--listen", ep, net=False)
+    env = {"VCMRIG_RIG__ID": stack.rig_id}
     for role in ("rig", "controller", "estimator"):
-        stack.start(role, "--mode", "client", "--connect", ep)
+        cmd = compose[role]["command"]
+        assert cmd[:2] == ["vcmrig", role] and "client" in cmd
+        stack.start(role, *[a.replace("tcp/router:7447", ep) for a in cmd[2:]], net=False, env=env)
     c = client_of(zenoh_mode="client", connect=[ep])
-    wait_for(lambda: rig_running(c), 15, "rig armed through the router")
+    wait_running(c, what="rig armed through the router")
+    for role in ("rig", "controller", "estimator"):  # the compose health checks pass
+        check = [a.replace("tcp/router:7447", ep) for a in compose[role]["healthcheck"]["test"][1:]]
+        res = subprocess.run(
+            [sys.executable, "-m", *check], cwd=ROOT, env={**stack.env, **env},
+            capture_output=True, text=True, timeout=60, check=False,
+        )  # fmt: skip
+        assert res.returncode == 0, (role, res.stderr)
     states = Collector(c.session, Keys(stack.rig_id).state, m.RigState)
     params = Collector(c.session, Keys(stack.rig_id).params_all, m.EstimatorParams)
     c.watch_events()
     reply = c.move(0.004, profile="quintic", duration=0.05)
     assert reply.ok, reply.reason
-    done = c.wait_move(reply.data["move_id"], 10)
+    done = c.wait_move(reply.data["move_id"], 10, reply.data["k"])
     assert done is not None and done.kind == "move_done"
     wait_for(lambda: len(params.items) > 5, 5, "estimator params through the router")
     wait_for(lambda: len(states.items) > 300, 5, "states through the router")
-    ks = [s.k for s in states.items]
-    assert contiguous(ks)
+    assert contiguous([s.k for s in states.items])
     states.close()
     params.close()
 
@@ -237,7 +264,7 @@ def test_malformed_payloads_on_every_key_are_dropped(stack: Stack, client_of: An
     procs = stack.services()
     keys = Keys(stack.rig_id)
     c = client_of()
-    wait_for(lambda: rig_running(c), 15, "rig armed")
+    wait_running(c, what="rig armed")
     bad = [
         b"",
         b"\xc1",  # never-used msgpack byte
@@ -335,7 +362,7 @@ def test_two_up_stacks_side_by_side_and_clean_shutdown(stack: Stack, client_of: 
             ups.append(p)
         clients = [client_of(st.settings()) for st in (stack, other)]
         for cl in clients:
-            wait_for(lambda cl=cl: rig_running(cl), 15, "rig armed")
+            wait_running(cl, what="rig armed")
         a_events = Collector(clients[0].session, "vcmrig/**", m.Event)
         for i, cl in enumerate(clients):
             cl.watch_events()

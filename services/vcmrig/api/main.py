@@ -109,6 +109,10 @@ def serve(settings: Settings, *, host: str | None = None, port: int | None = Non
     host = host or settings.api.host
     port = settings.api.port if port is None else port
     check_bind(host, settings.api.allow_remote)
+    from vcmrig.runtime.timing import setup_process
+
+    report = setup_process("api", settings.runtime, realtime=False)  # never on the loop CPU
+    log.info("timing: %s", report.describe())
     token, source = resolve_token(settings.api.token, os.environ)
     app = create_app(settings, token=token)
     config = uvicorn.Config(

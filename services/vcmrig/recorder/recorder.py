@@ -664,7 +664,10 @@ def run_recorder(
     from vcmrig.runtime.keys import Keys
     from vcmrig.runtime.node import Node, ready_line
     from vcmrig.runtime.session import open_session, plan_session
+    from vcmrig.runtime.timing import setup_process
 
+    report = setup_process("recorder", settings.runtime, realtime=False)  # aux CPUs
+    log.info("timing: %s", report.describe())
     keys = Keys(settings.rig.id)
     path = db_path or default_db_path(settings.data_dir(), settings.recorder.db_file)
     writer = StoreWriter(path)

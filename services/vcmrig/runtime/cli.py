@@ -147,7 +147,10 @@ def _cmd_up(args: argparse.Namespace) -> int:
     if not args.no_estimator:
         roles.append("estimator")
     if args.api or (args.api is None and supervisor.api_available()):
+        roles.append("recorder")  # separate from the API: records every move losslessly
         roles.append("api")
+    if getattr(args, "rerun", False) or settings.rerun.enabled:
+        roles.append("rerun-logger")  # optional live Rerun logging (vcmrig.rerun_logger)
     return supervisor.main(
         settings.model_copy(update={"zenoh": settings.zenoh.model_copy(update={"mode": "peer"})}),
         config=args.config,
@@ -281,6 +284,8 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--api", action=argparse.BooleanOptionalAction, default=None,
                    help="start the API too (default: when installed)")  # fmt: skip
     p.add_argument("--restart", action="store_true", help="restart children that die")
+    p.add_argument("--rerun", action="store_true",
+                   help="also start the Rerun live logger (rerun.address)")  # fmt: skip
     p.set_defaults(func=_guard(_cmd_up))
 
     p = sub.add_parser("router", help="Zenoh router (zenoh-python, router mode)")

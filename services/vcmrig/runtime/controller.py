@@ -92,7 +92,7 @@ class Controller:
         self._gains: PIDGains | None = None
         self._comp: dict[str, bool] = {}
         keys = node.keys
-        self._cmd_pub = node.publisher(keys.command, m.Command, express=True)
+        self._cmd_pub = node.publisher(keys.command, m.Command, realtime=True)
         self._status_pub = node.publisher(keys.controller_status, m.ControllerStatus)
         node.subscribe(keys.state, m.RigState, self._on_state)
         if self.source:

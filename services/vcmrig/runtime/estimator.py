@@ -143,7 +143,7 @@ class EstimatorProcess:
                 self.publish(k)
         if len(refs) > 4 * REF_LAG:
             cut = self.last_k
-            for old in [kk for kk in refs if kk <= cut]:
+            for old in [kk for kk in list(refs) if kk <= cut]:  # the callback inserts meanwhile
                 del refs[old]
 
     def publish(self, k: int) -> None:

@@ -33,7 +33,7 @@ CONTROLLER_OPS: Final = (
     "profile",
     "status",
 )
-RIG_OPS: Final = ("scenario", "estop", "reset", "status")
+RIG_OPS: Final = ("scenario", "estop", "reset", "status", "stats")
 ESTIMATOR_OPS: Final = ("config", "status")
 
 _ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")

@@ -114,12 +114,18 @@ class Node:
 
     # -- publish -------------------------------------------------------------------------
     def publisher(
-        self, key: str, cls: type[Msg], *, express: bool = False, drop: bool = True
+        self, key: str, cls: type[Msg], *, realtime: bool = False, drop: bool = True
     ) -> zenoh.Publisher:
+        """Declare a publisher carrying ``cls``'s encoding on every put.
+
+        ``realtime``: the loop's own traffic (rig/state, controller/command) goes in Zenoh's
+        REAL_TIME priority queue, ahead of telemetry. No ``express``: one batch per message would
+        fill the small per-link queues and drop samples for a slow subscriber.
+        """
         pub = self.session.declare_publisher(
             key,
             encoding=encoding_of(cls),
-            express=express,
+            priority=zenoh.Priority.REAL_TIME if realtime else zenoh.Priority.DATA,
             congestion_control=zenoh.CongestionControl.DROP
             if drop
             else zenoh.CongestionControl.BLOCK,

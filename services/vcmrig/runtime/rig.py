@@ -14,6 +14,7 @@ controller's liveliness token latches a fault: output zero until a ``reset`` req
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -77,6 +78,8 @@ class Rig:
         # command slot: written by the zenoh callback, read by the loop (tuple assignment is atomic)
         self._slot: tuple[int, float] | None = None
         self._last_rx_ns = 0
+        self._rx_count = self._rx_seen = self._silent = 0
+        self.watchdog_ticks = max(1, round(rt.watchdog_ms * 1e-3 / self.T))
         self._published_k = -1
         self._pub_ns = [0] * RING
         self._ops: deque[Callable[[], None]] = deque()
@@ -92,8 +95,9 @@ class Rig:
         self._last_state = b""
         self._record: list[tuple[int, float, float, float, int]] = []
         self.done = threading.Event()
+        self.t_first = self.t_last = 0.0  # wall time of the first / last tick (steps/s)
         keys = node.keys
-        self._state_pub = node.publisher(keys.state, m.RigState, express=True)
+        self._state_pub = node.publisher(keys.state, m.RigState, realtime=True)
         self._status_pub = node.publisher(keys.rig_status, m.RigStatus)
         self._truth_pub = node.publisher(keys.truth, m.RigTruth)
         node.subscribe(keys.command, m.Command, self._on_command)
@@ -104,6 +108,7 @@ class Rig:
         node.serve(keys.request("rig", "estop"), m.Empty, self._req_estop)
         node.serve(keys.request("rig", "reset"), m.Empty, self._req_reset)
         node.serve(keys.request("rig", "status"), m.Empty, self._req_status)
+        node.serve(keys.request("rig", "stats"), m.Empty, self._req_stats)
 
     # ------------------------------------------------------------------ safety
     def _latch(self, flag: int, reason: str, kind: str) -> None:
@@ -142,6 +147,7 @@ class Rig:
             self.late += 1
         self._slot = (msg.k, msg.u)
         self._last_rx_ns = t
+        self._rx_count += 1
         if not self.armed and not self.fault:
             self.armed = True
         if self.lockstep and msg.k == pk:
@@ -150,8 +156,12 @@ class Rig:
                     self._advance_and_tick()
 
     # ------------------------------------------------------------------ the tick
-    def _tick(self, k: int, now_ns: int) -> None:
-        """Measure y(k), choose u(k), publish rig/state k (the plant advances afterwards)."""
+    def _tick(self, k: int, catching_up: bool = False) -> None:
+        """Measure y(k), choose u(k), publish rig/state k (the plant advances afterwards).
+
+        Watchdog (real time): the ticks without any new command are counted, except catch-up
+        ticks after a stall of the rig itself (the controller had no chance to answer those).
+        """
         ops = self._ops
         while ops:
             ops.popleft()()
@@ -170,7 +180,13 @@ class Rig:
             else:
                 self.held += 1
                 flags |= m.FLAG_HOLD
-            if self.armed and not self.lockstep and now_ns - self._last_rx_ns > self.watchdog_ns:
+            rx = self._rx_count
+            if rx != self._rx_seen:
+                self._rx_seen = rx
+                self._silent = 0
+            elif not catching_up:
+                self._silent += 1
+            if self._silent > self.watchdog_ticks and self.armed and not self.lockstep:
                 self._latch(
                     m.FLAG_WATCHDOG, f"no command for {self.s.runtime.watchdog_ms:g} ms", "watchdog"
                 )
@@ -195,6 +211,9 @@ class Rig:
         self._last_state = data
         self._u = u
         self.ticks += 1
+        if k == 0:
+            self.t_first = time.perf_counter()
+        self.t_last = time.perf_counter()
         if self.opts.record is not None:
             self._record.append((k, t, y, u, flags))
         if not self.hardware and k % self.truth_every == 0:
@@ -210,7 +229,7 @@ class Rig:
             self._publish_status()
             self.done.set()
             return
-        self._tick(k, time.monotonic_ns())
+        self._tick(k)
 
     # ------------------------------------------------------------------ telemetry
     def _publish_truth(self, k: int) -> None:
@@ -341,6 +360,14 @@ class Rig:
     def _req_status(self, _req: m.Empty) -> m.Reply:
         return m.ok("status", **CODEC.to_builtins(self.status()))
 
+    def _req_stats(self, _req: m.Empty) -> m.Reply:
+        """Return the status and restart the counters and the round-trip histogram."""
+        st = self.status()
+        self.hist = LatencyHistogram()
+        self.ticks = self.on_time = self.held = self.late = self.stale = self.overruns = 0
+        self.max_lag_ns = 0
+        return m.ok("stats", "counters restarted", **CODEC.to_builtins(st))
+
     # ------------------------------------------------------------------ drivers
     def run_realtime(self) -> None:
         clock = DeadlineClock(self.T, self.s.runtime.spin_us * 1e-6)
@@ -355,16 +382,17 @@ class Rig:
             self.max_lag_ns = max(self.max_lag_ns, lag)
             if lag > period:
                 self.overruns += 1
-            self._tick(k, clock.deadline(k) + lag)
+            self._tick(k, lag > period)
             plant.advance(self._u)
             k += 1
         self._publish_status()
 
     def run_lockstep(self) -> None:
-        """Wait for the controller (and the estimators, up to 10 s, so that they see sample 0),
-        publish sample 0, then let command callbacks drive the ticks."""
+        """Wait for the controller (and, with adaptation, up to 10 s for the estimator so that it
+        sees sample 0), publish sample 0, then let command callbacks drive the ticks."""
         stop = self.node.stop
-        want_est = bool(self.s.estimators)
+        # only with adaptation does the estimator take part in the deterministic loop
+        want_est = bool(self.s.estimators) and self.s.compensation.adaptive
         est_deadline = time.monotonic() + 10.0
         while not stop.is_set():
             est_ok = not want_est or self.estimator_alive or time.monotonic() > est_deadline
@@ -375,7 +403,7 @@ class Rig:
         if stop.is_set():
             return
         with self._lock:
-            self._tick(0, time.monotonic_ns())
+            self._tick(0)
         last_k, last_change = -1, time.monotonic_ns()
         period_s = self.s.runtime.watchdog_ms / 4e3
         while not stop.is_set() and not self.done.is_set():
@@ -462,6 +490,10 @@ def main(
         finally:
             rig.write_record()
             st = rig.status()
+            span = rig.t_last - rig.t_first
+            stats = CODEC.to_builtins(st)
+            stats["steps_per_s"] = (st.k / span) if span > 0 else 0.0
+            print("STATS " + json.dumps(stats), flush=True)
             log.info(
                 "rig stopped at k=%d: on_time=%d held=%d late=%d missing=%d rtt p50=%.0fus "
                 "p99=%.0fus max=%.0fus",

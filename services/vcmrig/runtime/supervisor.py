@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from types import FrameType
 
-from vcmrig.runtime.session import role_endpoint
+from vcmrig.runtime.session import ROLE_PORT_OFFSET, role_endpoint
 from vcmrig.runtime.timing import set_parent_death_signal, setup_process
 from vcmrig.settings import Settings
 
@@ -107,7 +107,12 @@ def describe(settings: Settings, children: Sequence[Child]) -> str:
     )
     rows = [head, f"  {'role':<11}{'pid':>8}  {'listen':<24}{'cpus':<8}"]
     for ch in children:
-        listen = role_endpoint(settings, ch.role) if z.mode == "peer" else f"-> {z.router}"
+        if z.mode != "peer":
+            listen = f"-> {z.router}"
+        elif ch.role in ROLE_PORT_OFFSET:
+            listen = role_endpoint(settings, ch.role)
+        else:  # recorder, rerun-logger: ephemeral loopback port, connect to every service
+            listen = "tcp/127.0.0.1:(any)"
         rows.append(f"  {ch.role:<11}{ch.pid:>8}  {listen:<24}{_cpus(ch.pid):<8}")
     rows.append("  stop with Ctrl-C; `vcmrig move --target 0.005` starts a move")
     return "\n".join(rows)

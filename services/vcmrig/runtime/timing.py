@@ -19,6 +19,7 @@ import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Final, Literal
 
 from vcmrig.settings import RuntimeSettings
@@ -62,10 +63,33 @@ def set_parent_death_signal(sig: int) -> bool:
 
 
 def available_cpus() -> list[int]:
-    try:
-        return sorted(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return list(range(os.cpu_count() or 1))
+    """CPUs this process may use: the cgroup's cpuset if known, else every CPU.
+
+    Not ``sched_getaffinity(0)``: that is the mask inherited from the parent (``vcmrig up`` pins
+    itself to the auxiliary CPUs), which would leave no loop CPU for the children."""
+    for path in ("/sys/fs/cgroup/cpuset.cpus.effective", "/sys/fs/cgroup/cpuset/cpuset.cpus"):
+        try:
+            text = Path(path).read_text().strip()
+        except OSError:
+            continue
+        cpus = _parse_cpulist(text)
+        if cpus:
+            return cpus
+    return list(range(os.cpu_count() or 1))
+
+
+def _parse_cpulist(text: str) -> list[int]:
+    out: set[int] = set()
+    for chunk in text.split(","):
+        part = chunk.strip()
+        if not part:
+            continue
+        lo, _, hi = part.partition("-")
+        try:
+            out.update(range(int(lo), int(hi or lo) + 1))
+        except ValueError:
+            return []
+    return sorted(out)
 
 
 def plan_cpus(rt: RuntimeSettings, group: Group, cpus: Sequence[int] | None = None) -> list[int]:

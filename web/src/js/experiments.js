@@ -22,7 +22,7 @@ export class ExperimentsPanel {
     ff.appendChild(field("fx-distance", "travel per run [mm]", { type: "number", step: "1", min: "1", value: "20" }));
     ff.appendChild(field("fx-accel", "acceleration [m/s²]", { type: "number", step: "0.5", min: "0.1", value: "2" }));
     ff.appendChild(h("div", { class: "checks full" }, checkbox("fx-breakaway", "also measure the breakaway (static) force", true), checkbox("fx-compoff", "compensation off during the runs (restored after)", true)));
-    ff.appendChild(h("div", { class: "actions full" }, h("button", { type: "submit", class: "primary write", id: "btn-friction", text: "Run friction characterisation" }), h("button", { type: "button", class: "write", id: "btn-friction-cancel", text: "Cancel", disabled: true })));
+    ff.appendChild(h("div", { class: "actions full" }, h("button", { type: "submit", class: "primary write", id: "btn-friction", text: "Run friction characterisation" }), h("button", { type: "button", id: "btn-friction-cancel", text: "Cancel", disabled: true })));
     ff.addEventListener("submit", (ev) => {
       ev.preventDefault();
       this.runFriction();
@@ -34,7 +34,7 @@ export class ExperimentsPanel {
     af.appendChild(field("ab-duration", "duration [ms]", { type: "number", step: "5", min: "1", value: "50" }));
     af.appendChild(field("ab-repeats", "repeats", { type: "number", step: "1", min: "1", max: "20", value: "1" }));
     af.appendChild(h("p", { class: "small muted full", text: "A: compensation off, B: compensation on (the estimator-vs-estimator variant is not offered by the runtime yet)." }));
-    af.appendChild(h("div", { class: "actions full" }, h("button", { type: "submit", class: "primary write", id: "btn-ab", text: "Run A/B comparison" }), h("button", { type: "button", class: "write", id: "btn-ab-cancel", text: "Cancel", disabled: true })));
+    af.appendChild(h("div", { class: "actions full" }, h("button", { type: "submit", class: "primary write", id: "btn-ab", text: "Run A/B comparison" }), h("button", { type: "button", id: "btn-ab-cancel", text: "Cancel", disabled: true })));
     af.addEventListener("submit", (ev) => {
       ev.preventDefault();
       this.runAB();
@@ -151,7 +151,7 @@ export class ExperimentsPanel {
   _show(job) {
     const box = $(job.kind === "ab" ? "ab-job" : "friction-job");
     const running = job.state === "queued" || job.state === "running";
-    $(job.kind === "ab" ? "btn-ab-cancel" : "btn-friction-cancel").disabled = !running || !this.app.writable();
+    $(job.kind === "ab" ? "btn-ab-cancel" : "btn-friction-cancel").disabled = !running || document.body.dataset.readonly === "true";
     const pct = Math.round((job.progress || 0) * 100);
     const parts = [
       h("div", {}, h("b", { text: `${job.id} ` }), h("span", { class: `status-${job.state}`, "data-state": job.state, text: job.state }), ` · ${pct} % · ${job.step || ""}`),

@@ -11,17 +11,19 @@ const COLUMNS = [
   ["id", "Move", (m) => m.id, null, 0, "Move id"],
   ["state", "State", (m) => m.state, null, 0, "Final state"],
   ["created_at", "Time", (m) => m.created_at, null, 0, "When the move was requested"],
-  ["target", "Target [mm]", (m) => m.request?.target, 1e3, 3, "Target position"],
+  ["target", "Target|mm", (m) => m.request?.target, 1e3, 3, "Target position"],
   ["profile", "Profile", (m) => m.request?.profile, null, 0, "Profile kind"],
-  ["duration", "T [ms]", (m) => m.request?.duration, 1e3, 0, "Move duration"],
-  ["rms_error", "RMS e [µm]", (m) => m.metrics?.rms_error, 1e6, 2, "RMS tracking error during the move"],
-  ["max_error", "max |e| [µm]", (m) => m.metrics?.max_error, 1e6, 2, "Largest tracking error during the move"],
-  ["settling_time", "settle [ms]", (m) => m.metrics?.settling_time, 1e3, 1, "Settling time after the reference stops"],
-  ["overshoot_pct", "OS [%]", (m) => m.metrics?.overshoot_pct, 1, 2, "Overshoot in % of the distance"],
-  ["final_error", "final e [µm]", (m) => m.metrics?.final_error, 1e6, 2, "y − target at the end of the record"],
-  ["rms_u", "RMS u [V]", (m) => m.metrics?.rms_u, 1, 3, "RMS command"],
+  ["duration", "T|ms", (m) => m.request?.duration, 1e3, 0, "Move duration"],
+  ["rms_error", "RMS e|µm", (m) => m.metrics?.rms_error, 1e6, 2, "RMS tracking error during the move"],
+  ["max_error", "max |e||µm", (m) => m.metrics?.max_error, 1e6, 2, "Largest tracking error during the move"],
+  ["settling_time", "settle|ms", (m) => m.metrics?.settling_time, 1e3, 1, "Settling time after the reference stops"],
+  ["overshoot_pct", "overshoot|%", (m) => m.metrics?.overshoot_pct, 1, 2, "Overshoot in % of the distance"],
+  ["final_error", "final e|µm", (m) => m.metrics?.final_error, 1e6, 2, "y − target at the end of the record"],
+  ["rms_u", "RMS u|V", (m) => m.metrics?.rms_u, 1, 3, "RMS command"],
   ["recording", "Rec.", (m) => m.recording?.status, null, 0, "Recording status"],
 ];
+// "label|unit" -> "label [unit]" for text, two lines in the table header
+const plain = (label) => (label.includes("|") ? `${label.slice(0, label.lastIndexOf("|"))} [${label.slice(label.lastIndexOf("|") + 1)}]` : label);
 const METRIC_KEYS = ["rms_error", "max_error", "settling_time", "overshoot_pct", "final_error", "rms_u"];
 
 export function parseCsv(text) {
@@ -58,7 +60,11 @@ export class HistoryPanel {
     const tr = h("tr", {}, h("th", { scope: "col", class: "l" }, h("span", { class: "small", text: "Cmp" })));
     for (const [key, label, , , , title] of COLUMNS) {
       const th = h("th", { scope: "col", "data-key": key, title, class: ["id", "state", "profile", "recording"].includes(key) ? "l" : "" });
-      th.appendChild(h("button", { type: "button", text: label, title: `Sort by ${title.toLowerCase()}`, onclick: () => this.sortBy(key) }));
+      const i = label.lastIndexOf("|");
+      const btn = h("button", { type: "button", title: `Sort by ${title.toLowerCase()}`, onclick: () => this.sortBy(key) });
+      if (i > 0) btn.append(label.slice(0, i), h("br"), h("span", { class: "unit", text: label.slice(i + 1) }));
+      else btn.textContent = label;
+      th.appendChild(btn);
       tr.appendChild(th);
     }
     tr.appendChild(h("th", { scope: "col", text: "" }));
@@ -129,9 +135,10 @@ export class HistoryPanel {
         const v = fn(m);
         let text;
         if (key === "created_at") text = v ? new Date(v * 1000).toLocaleTimeString([], { hour12: false }) : "–";
+        else if (key === "recording") text = { complete: "✓", incomplete: "partial", pending: "…", recording: "rec", not_recorded: "none" }[v] ?? v ?? "–";
         else if (scale === null) text = v ?? "–";
         else text = si(v, scale, digits);
-        const td = h("td", { class: scale === null ? "l" : "", "data-col": key });
+        const td = h("td", { class: scale === null ? "l" : "", "data-col": key, "data-value": v ?? "" });
         if (key === "state") td.appendChild(h("span", { class: `state-${v}`, text, title: m.reason || "" }));
         else td.textContent = text;
         tr.appendChild(td);
@@ -201,7 +208,7 @@ export class HistoryPanel {
     const rows = METRIC_KEYS.map((key) => {
       const col = COLUMNS.find((c) => c[0] === key);
       const vals = moves.map((m) => col[2](m));
-      const tr = h("tr", {}, h("td", { class: "l", text: col[1] }), ...vals.map((v) => h("td", { text: si(v, col[3], col[4]) })));
+      const tr = h("tr", {}, h("td", { class: "l", text: plain(col[1]) }), ...vals.map((v) => h("td", { text: si(v, col[3], col[4]) })));
       if (moves.length === 2) {
         const [a, b] = vals;
         const d = Number.isFinite(a) && Number.isFinite(b) ? b - a : null;

@@ -20,6 +20,7 @@ class App {
     this.latestReference = NaN;
     this.lastStatus = null;
     this.knownMoves = new Map(); // id -> state, to announce transitions
+    this.ownMoves = new Set(); // moves started from this page: their end is a toast
     this.movesTimer = null;
     this.status = new StatusBar(this);
     this.charts = new LiveCharts();
@@ -143,6 +144,7 @@ class App {
 
   onMoveAccepted(r) {
     this.knownMoves.set(r.id, r.state);
+    this.ownMoves.add(r.id);
     this.pollMoves();
   }
 
@@ -158,7 +160,9 @@ class App {
           finished = true;
           const e = m.metrics?.rms_error;
           const kind = m.state === "done" ? "ok" : "error";
-          toast(kind, `Move ${m.id} ${m.state}${m.reason ? `: ${m.reason}` : ""}${Number.isFinite(e) ? ` — RMS error ${(e * 1e6).toFixed(2)} µm` : ""}`);
+          const text = `Move ${m.id} ${m.state}${m.reason ? `: ${m.reason}` : ""}${Number.isFinite(e) ? ` — RMS error ${(e * 1e6).toFixed(2)} µm` : ""}`;
+          if (this.ownMoves.has(m.id)) toast(kind, text);
+          else logActivity(kind, text);
         }
         this.knownMoves.set(m.id, m.state);
       }

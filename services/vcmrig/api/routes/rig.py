@@ -14,7 +14,7 @@ from vcmrig.runtime import messages as m
 
 router = APIRouter(prefix="/api/rig", tags=["rig"])
 
-ROLES = ("rig", "controller", "estimator", "api", "recorder", "rerun")
+ROLES = ("rig", "controller", "estimator", "api", "recorder", "rerun-logger")
 
 
 @router.get("", response_model=RigOut, dependencies=[ReadAuth])

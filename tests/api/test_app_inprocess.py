@@ -1,0 +1,121 @@
+"""The ASGI app in-process with a real Zenoh session on 127.0.0.1 (no rig running)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from apistack import free_base_port
+from fastapi.testclient import TestClient
+from vcmrig.api.auth import (
+    AuthConfigError,
+    check_bind,
+    dashboard_url,
+    is_loopback_host,
+    resolve_token,
+    token_matches,
+)
+from vcmrig.api.main import create_app
+from vcmrig.settings import load_settings
+
+TOKEN = "inprocess-token-123"
+
+
+@pytest.fixture
+def client(tmp_path: Path) -> Iterator[TestClient]:
+    static = tmp_path / "web"
+    static.mkdir()
+    (static / "index.html").write_text("<html><body>vcmrig dashboard</body></html>")
+    settings = load_settings(
+        environ={},
+        zenoh={"port": free_base_port()},
+        recorder={"data_dir": str(tmp_path / "data")},
+        api={"static_dir": str(static), "query_timeout": 0.3, "max_body_bytes": 2048},
+    )
+    app = create_app(settings, token=TOKEN)
+    with TestClient(app, client=("127.0.0.1", 50000)) as c:
+        yield c
+
+
+def test_auth_helpers() -> None:
+    assert resolve_token("", {"VCMRIG_API_TOKEN": "from-env-123"}) == ("from-env-123", "env")
+    assert resolve_token("from-config", {}) == ("from-config", "config")
+    token, source = resolve_token("", {})
+    assert source == "generated" and len(token) >= 24
+    assert resolve_token("", {})[0] != token
+    with pytest.raises(AuthConfigError, match="at least"):
+        resolve_token("short", {})
+    assert token_matches("abc-token", "Bearer abc-token")
+    assert not token_matches("abc-token", "Bearer abc-tokenX")
+    assert not token_matches("abc-token", "abc-token")
+    assert not token_matches("abc-token", None)
+    assert is_loopback_host("127.0.0.5") and is_loopback_host("::1")
+    assert not is_loopback_host("192.0.2.1") and not is_loopback_host(None)
+    check_bind("127.0.0.1", allow_remote=False)
+    with pytest.raises(AuthConfigError, match="allow_remote"):
+        check_bind("0.0.0.0", allow_remote=False)
+    check_bind("0.0.0.0", allow_remote=True)
+    assert dashboard_url("127.0.0.1", 8000, "t0k") == "http://127.0.0.1:8000/?token=t0k"
+
+
+def test_dashboard_docs_and_api_are_separate(client: TestClient) -> None:
+    r = client.get("/")
+    assert r.status_code == 200 and "vcmrig dashboard" in r.text
+    assert client.get("/docs").status_code == 200
+    schema = client.get("/openapi.json").json()
+    assert "/api/moves" in schema["paths"] and "/api/moves/{move_id}/data.csv" in schema["paths"]
+    assert client.get("/api/health").json()["ok"] is True
+    r = client.get("/api/nope")
+    assert r.status_code == 404 and r.headers["content-type"].startswith("application/json")
+
+
+def test_write_without_token_is_401_and_without_controller_is_503(client: TestClient) -> None:
+    body = {"target": 0.001, "duration": 0.05}
+    r = client.post("/api/moves", json=body)
+    assert r.status_code == 401 and "bearer token" in r.json()["detail"]
+    r = client.post("/api/moves", json=body, headers={"Authorization": f"Bearer {TOKEN}"})
+    assert r.status_code == 503, r.text
+    assert "controller" in r.json()["detail"]
+    # validation happens before the controller is asked
+    r = client.post(
+        "/api/moves", json={"target": 1.0}, headers={"Authorization": f"Bearer {TOKEN}"}
+    )
+    assert r.status_code == 422 and "travel" in r.json()["detail"]
+
+
+def test_body_limit_and_empty_history(client: TestClient) -> None:
+    r = client.post(
+        "/api/moves",
+        content=b'{"target": 0.0, "x": "' + b"y" * 4000 + b'"}',
+        headers={"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"},
+    )
+    assert r.status_code == 413 and "2048" in r.json()["detail"]
+    # no recorder has written yet: an empty list, not an error
+    assert client.get("/api/moves").json() == {"items": [], "next_cursor": None, "total": 0}
+    assert client.get("/api/moves/m1").status_code == 404
+
+
+def test_websocket_hello_and_bad_channel(client: TestClient) -> None:
+    with client.websocket_connect("/ws/telemetry?channels=position&rate_hz=20") as ws:
+        hello = ws.receive_json()
+        assert hello["type"] == "hello" and hello["channels"] == ["position"]
+        frame = ws.receive_json()
+        assert frame["type"] == "telemetry" and frame["k"] == []
+        ws.send_json({"rate_hz": 500})
+        msg = ws.receive_json()
+        while msg["type"] == "telemetry":
+            msg = ws.receive_json()
+        assert msg["type"] == "error" and "rate_hz" in msg["detail"]
+
+
+def test_non_loopback_clients_need_the_token_for_reads(tmp_path: Path) -> None:
+    settings = load_settings(
+        environ={},
+        zenoh={"port": free_base_port()},
+        recorder={"data_dir": str(tmp_path / "data")},
+    )
+    with TestClient(create_app(settings, token=TOKEN), client=("192.0.2.7", 4000)) as c:
+        assert c.get("/api/moves").status_code == 401
+        ok = c.get("/api/moves", headers={"Authorization": f"Bearer {TOKEN}"})
+        assert ok.status_code == 200

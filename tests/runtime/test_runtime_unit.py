@@ -1,0 +1,269 @@
+"""Runtime building blocks without processes: keys, schemas/codec, session plans, stats, tap."""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+from vcmrig.runtime import messages as m
+from vcmrig.runtime.keys import CONTROLLER_OPS, ESTIMATOR_OPS, RIG_OPS, Keys
+from vcmrig.runtime.messages import CODEC, MalformedPayloadError
+from vcmrig.runtime.node import MalformedCounter
+from vcmrig.runtime.session import build_config, plan_session, router_plan
+from vcmrig.runtime.stats import LatencyHistogram
+from vcmrig.runtime.tap import decode_sample
+from vcmrig.runtime.timing import plan_cpus
+from vcmrig.settings import load_settings
+
+ROOT = Path(__file__).resolve().parents[2]
+PROTOCOL = (ROOT / "docs" / "PROTOCOL.md").read_text()
+
+SAMPLES: list[m.Msg] = [
+    m.RigState(k=3, t=0.003, y=1e-6, u=0.25, flags=m.FLAG_HOLD, ck=1, epoch=7, tw=1.7e9),
+    m.Command(k=3, u=-0.5, epoch=7),
+    m.ControllerStatus(
+        k=3,
+        t=0.003,
+        y=0.0,
+        r=1e-6,
+        v_ref=0.1,
+        a_ref=2.0,
+        error=1e-6,
+        u=0.3,
+        u_pid=0.2,
+        u_p=0.1,
+        u_i=0.05,
+        u_d=0.05,
+        u_ff=0.1,
+        u_ff_inertia=0.05,
+        u_ff_viscous=0.04,
+        u_ff_coulomb=0.01,
+        saturated=False,
+        move_id="m1",
+        state="moving",
+    ),
+    m.EstimatorParams(
+        name="default",
+        k=19,
+        t=0.019,
+        theta=[-1.8, 0.8, 1e-6, 1e-6],
+        Ts=1e-3,
+        K=0.095,
+        Tm=0.0047,
+        m=0.5,
+        b=5.0,
+        coulomb=0.3,
+        coulomb_volts=0.03,
+        cov_diag=[1.0, 2.0, 3.0, 4.0],
+        valid=True,
+    ),
+    m.RigTruth(
+        k=0,
+        t=0.0,
+        m=0.5,
+        b=5.0,
+        coulomb=0.3,
+        coulomb_pos=0.3,
+        coulomb_neg=0.3,
+        K=0.095,
+        Tm=0.0047,
+        position=0.0,
+        velocity=0.0,
+    ),
+    m.RigStatus(
+        k=1,
+        t=0.001,
+        mode="realtime",
+        rate_hz=1000.0,
+        hardware=False,
+        state="running",
+        fault="",
+        epoch=7,
+        ticks=2,
+        on_time=1,
+        held=1,
+        late=1,
+        missing=0,
+        stale=0,
+        overruns=0,
+        max_lag_us=3.0,
+        rtt_p50_us=70.0,
+        rtt_p99_us=120.0,
+        rtt_p999_us=200.0,
+        rtt_max_us=300.0,
+        rtt_n=1,
+        controller_alive=True,
+        malformed=0,
+    ),
+    m.Event(kind="move_done", source="controller", k=5, data={"move_id": "m1", "settled": True}),
+    m.Empty(),
+    m.MoveRequest(target=0.01, profile="quintic", duration=0.05),
+    m.GainsRequest(kp=1.0),
+    m.CompensationRequest(adaptive=False),
+    m.ProfileRequest(kind="scurve", duration=0.1),
+    m.EstimatorConfigRequest(name="rls", fields={"lam": 0.99}),
+    m.ScenarioRequest(m=0.8),
+    m.Reply(ok=True, op="move", data={"move_id": "m1"}),
+]
+
+
+def test_every_message_type_has_a_sample() -> None:
+    assert {type(x) for x in SAMPLES} == set(m.ALL_MESSAGES)
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda x: type(x).__name__)
+def test_roundtrip_is_a_versioned_msgpack_map(msg: m.Msg) -> None:
+    data = CODEC.encode(msg)
+    assert CODEC.decode(data, type(msg)) == msg
+    plain = msgspec.msgpack.decode(data)
+    assert isinstance(plain, dict) and plain["v"] == 1
+    assert CODEC.encoding(type(msg)) == f"application/msgpack;vcmrig={type(msg).TYPE}/v1"
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"",
+        b"\xc1",
+        b"garbage",
+        msgspec.msgpack.encode([1, 2]),
+        msgspec.msgpack.encode({"v": 2, "k": 1, "u": 0.0}),
+        msgspec.msgpack.encode({"v": 1, "k": -1, "u": 0.0}),
+        msgspec.msgpack.encode({"v": 1, "k": 1, "u": float("inf")}),
+        msgspec.msgpack.encode({"v": 1, "k": "1", "u": 0.0}),
+    ],
+)
+def test_malformed_command_is_rejected(payload: bytes) -> None:
+    with pytest.raises(MalformedPayloadError):
+        CODEC.decode(payload, m.Command)
+
+
+def test_unknown_fields_are_ignored_and_requests_default() -> None:
+    data = msgspec.msgpack.encode({"v": 1, "k": 2, "u": 1, "future": [1, 2]})
+    assert CODEC.decode(data, m.Command) == m.Command(k=2, u=1.0)
+    assert m.decode_request(None, m.Empty) == m.Empty()
+    assert m.decode_request(b"", m.GainsRequest) == m.GainsRequest()
+    with pytest.raises(MalformedPayloadError, match="target"):
+        m.decode_request(None, m.MoveRequest)
+    with pytest.raises(ValueError, match="duration"):
+        m.MoveRequest(target=0.0, duration=-1.0)
+
+
+def test_numpy_values_in_event_data_encode() -> None:
+    ev = m.Event(kind="x", source="rig", data={"a": np.int64(3), "b": np.arange(2.0)})
+    assert CODEC.decode(CODEC.encode(ev), m.Event).data == {"a": 3, "b": [0.0, 1.0]}
+
+
+def test_flag_names() -> None:
+    assert m.flag_names(m.FLAG_HOLD | m.FLAG_WATCHDOG) == ["hold", "watchdog"]
+
+
+def test_keys() -> None:
+    k = Keys("rig1")
+    assert k.state == "vcmrig/rig1/rig/state"
+    assert k.command == "vcmrig/rig1/controller/command"
+    assert k.controller_status == "vcmrig/rig1/controller/status"
+    assert k.params("default") == "vcmrig/rig1/estimator/params/default"
+    assert k.truth == "vcmrig/rig1/rig/truth"
+    assert k.events == "vcmrig/rig1/events"
+    assert k.request("controller", "move") == "vcmrig/rig1/controller/request/move"
+    assert k.alive("rig") == "vcmrig/rig1/alive/rig"
+    with pytest.raises(ValueError):
+        Keys("bad/id")
+    with pytest.raises(ValueError, match="unknown controller request"):
+        k.request("controller", "fly")
+
+
+def test_protocol_document_covers_every_key_and_field() -> None:
+    k = Keys("RIG")
+    for key in (k.state, k.command, k.controller_status, k.rig_status, k.truth, k.events):
+        assert f"`{key.replace('RIG', '<rig>')}`" in PROTOCOL, key
+    assert "`vcmrig/<rig>/estimator/params/<name>`" in PROTOCOL
+    for role, ops in (
+        ("controller", CONTROLLER_OPS),
+        ("rig", RIG_OPS),
+        ("estimator", ESTIMATOR_OPS),
+    ):
+        for op in ops:
+            assert f"`…/{role}/request/{op}`" in PROTOCOL, (role, op)
+    for cls in m.ALL_MESSAGES:
+        assert f"`{cls.TYPE}`" in PROTOCOL or cls.TYPE.endswith("request") or cls is m.Empty
+        for f in msgspec.structs.fields(cls):
+            assert re.search(rf"`{re.escape(f.name)}`", PROTOCOL), (cls.__name__, f.name)
+    for bit in m.FLAG_NAMES:
+        assert f"`{bit}`" in PROTOCOL
+
+
+def test_session_plans_never_use_defaults() -> None:
+    s = load_settings(environ={}, zenoh={"port": 9000})
+    rig = plan_session(s, "rig")
+    assert rig.listen == ["tcp/127.0.0.1:9000"]
+    assert rig.connect == ["tcp/127.0.0.1:9001", "tcp/127.0.0.1:9002", "tcp/127.0.0.1:9003"]
+    ctl = plan_session(s, "controller", connect=["tcp/10.0.0.2:7447"])
+    assert ctl.listen == ["tcp/127.0.0.1:9001"] and "tcp/10.0.0.2:7447" in ctl.connect
+    tool = plan_session(s, "tool")
+    assert tool.listen == ["tcp/127.0.0.1:0"] and len(tool.connect) == 4
+    cli = plan_session(s, "rig", mode="client", connect=["tcp/127.0.0.1:7446"])
+    assert cli.mode == "client" and cli.listen == [] and cli.connect == ["tcp/127.0.0.1:7446"]
+    for plan in (rig, tool, cli, router_plan(s)):
+        conf = build_config(s, plan)
+        assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+        assert json.loads(conf.get_json("mode")) == plan.mode
+        assert json.loads(conf.get_json("listen/endpoints")) == plan.listen
+
+
+def test_lowlatency_disables_qos() -> None:
+    s = load_settings(environ={}, zenoh={"lowlatency": True})
+    conf = build_config(s, plan_session(s, "rig"))
+    assert json.loads(conf.get_json("transport/unicast/lowlatency")) is True
+    assert json.loads(conf.get_json("transport/unicast/qos/enabled")) is False
+
+
+def test_cpu_plan() -> None:
+    rt = load_settings(environ={}).runtime
+    assert plan_cpus(rt, "loop", [0, 1]) == [1]
+    assert plan_cpus(rt, "aux", [0, 1]) == [0]
+    assert plan_cpus(rt, "loop", [0]) == [0]
+    rt2 = load_settings(environ={}, runtime={"loop_cpus": [0], "aux_cpus": [1, 2]}).runtime
+    assert plan_cpus(rt2, "loop", [0, 1, 2, 3]) == [0]
+    assert plan_cpus(rt2, "aux", [0, 1, 2, 3]) == [1, 2]
+
+
+def test_latency_histogram_quantiles() -> None:
+    rng = np.random.default_rng(1)
+    xs = rng.exponential(80e3, 50000).astype(int)
+    h = LatencyHistogram()
+    for x in xs.tolist():
+        h.add(x)
+    p50, p99, p999, mx, n = h.summary_us()
+    ref = np.percentile(xs, [50, 99, 99.9]) / 1e3
+    assert n == 50000 and mx == pytest.approx(xs.max() / 1e3)
+    assert p50 == pytest.approx(ref[0], abs=1.0)
+    assert p99 == pytest.approx(ref[1], abs=1.0)
+    assert p999 == pytest.approx(ref[2], abs=10.0)
+    assert LatencyHistogram().summary_us() == (0.0, 0.0, 0.0, 0.0, 0)
+
+
+def test_tap_decodes_by_encoding_only() -> None:
+    data = CODEC.encode(SAMPLES[0])
+    assert decode_sample(data, "application/msgpack;vcmrig=rig-state/v1")["k"] == 3
+    assert decode_sample(b'{"a": 1}', "application/json") == {"a": 1}
+    assert decode_sample(b"hello", "text/plain") == "hello"
+    assert decode_sample(b"\xff\xfe", "zenoh/bytes") == "fffe"
+    with pytest.raises(ValueError):
+        decode_sample(b"\xc1", "application/msgpack")
+
+
+def test_malformed_counter_logs_once_per_interval(caplog: pytest.LogCaptureFixture) -> None:
+    c = MalformedCounter(interval_s=3600)
+    with caplog.at_level(logging.WARNING, logger="vcmrig.runtime"):
+        for _ in range(5):
+            c.count("vcmrig/x/rig/state", ValueError("bad"))
+        c.count("vcmrig/x/events", ValueError("bad"))
+    assert c.total == 6 and c.per_key["vcmrig/x/rig/state"] == 5
+    assert len([r for r in caplog.records if "malformed" in r.getMessage()]) == 2
