@@ -110,6 +110,7 @@ def browser_context(tmp_path_factory: pytest.TempPathFactory, stack: Stack) -> I
             if saved is not None:
                 os.sched_setaffinity(0, saved)  # only the browser stays on the aux CPUs
             ctx.set_default_timeout(15_000)
+            ctx.set_default_navigation_timeout(45_000)
             try:
                 yield ctx
             finally:

@@ -137,17 +137,17 @@ class Proc:
             os.killpg(self.popen.pid, sig)
 
     def stop(self, timeout: float = 8.0) -> int | None:
-        """SIGTERM the group, SIGKILL it after ``timeout``; return the exit code."""
-        try:
+        """SIGTERM the group, SIGKILL it after ``timeout``; return the exit code. Never raises."""
+        with contextlib.suppress(ProcessLookupError, PermissionError):
             self.signal(signal.SIGTERM)
+        try:
             self.popen.wait(timeout)
         except subprocess.TimeoutExpired:
-            self.signal(signal.SIGKILL)
-            self.popen.wait(5)
-        except ProcessLookupError:
-            pass
+            self.lines.append(f"[test] {self.name} ignored SIGTERM for {timeout:g} s: SIGKILL")
         with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(self.popen.pid, signal.SIGKILL)  # anything left in the group
+            os.killpg(self.popen.pid, signal.SIGKILL)  # also anything left in the group
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.popen.wait(10)
         self._reader.join(2)
         return self.popen.returncode
 

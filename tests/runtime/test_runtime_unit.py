@@ -267,3 +267,12 @@ def test_malformed_counter_logs_once_per_interval(caplog: pytest.LogCaptureFixtu
         c.count("vcmrig/x/events", ValueError("bad"))
     assert c.total == 6 and c.per_key["vcmrig/x/rig/state"] == 5
     assert len([r for r in caplog.records if "malformed" in r.getMessage()]) == 2
+
+
+def test_cpulist_parsing() -> None:
+    from vcmrig.runtime.timing import _parse_cpulist, available_cpus
+
+    assert _parse_cpulist("0-3,5") == [0, 1, 2, 3, 5]
+    assert _parse_cpulist("1") == [1]
+    assert _parse_cpulist("x") == []
+    assert available_cpus()  # never empty

@@ -107,11 +107,11 @@ class ApiContext:
     def _unavailable(self, role: str, reply: m.Reply) -> bool:
         """True when a refusal means 'nobody answered' rather than 'the process said no'."""
         reason = reply.reason
-        return (
-            reason.startswith("no reply from")
-            or (reason.startswith("no ") and "is running" in reason)
-            or (" error: " in reason and not self.live.alive.get(role, False))
-        )
+        if reason.startswith("no reply from") or reason.endswith("error: Timeout"):
+            return True  # nobody answered in time
+        if reason.startswith("no ") and "is running" in reason:
+            return True  # no liveliness token: the process is not running
+        return " error: " in reason and not self.live.alive.get(role, False)
 
     async def call(
         self,

@@ -274,7 +274,16 @@ class LiveState:
     ) -> LiveMove:
         with self._lock:
             mv = self.moves.get(move_id)
-            if mv is None:
+            stale = (
+                mv is not None
+                and mv.state in ("done", "aborted", "failed")
+                and k is not None
+                and mv.k_start is not None
+                and mv.k_start < k
+            )
+            if mv is None or stale:
+                # (an older final entry with the same id: the controller restarted, reusing ids;
+                # a final entry that started after the request is this move, already over)
                 mv = self.moves[move_id] = LiveMove(
                     id=move_id, state="queued", created_at=time.time()
                 )

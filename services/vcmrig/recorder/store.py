@@ -303,6 +303,17 @@ class _Base:
             ).fetchone()
         return int(row[0])
 
+    def existing_ids(self, ids: Sequence[str]) -> set[str]:
+        """Which of ``ids`` have a row."""
+        out: set[str] = set()
+        items = list(ids)
+        for i in range(0, len(items), 500):
+            chunk = items[i : i + 500]
+            marks = ",".join("?" * len(chunk))
+            rows = self._conn.execute(f"SELECT id FROM moves WHERE id IN ({marks})", chunk)
+            out.update(r[0] for r in rows)
+        return out
+
     def streams(self, move_id: str) -> list[str]:
         rows = self._conn.execute(
             "SELECT DISTINCT stream FROM samples WHERE move_id = ? ORDER BY stream", (move_id,)

@@ -41,6 +41,7 @@ from vcmrig.settings import Settings
 log = logging.getLogger("vcmrig.runtime.rig")
 RING = 4096  # publish times kept for round-trip measurement (power of 2)
 LOCKSTEP_WATCHDOG_NS = 2_000_000_000
+MAX_CATCHUP_NS = 100_000_000  # longer stalls re-base the sample clock instead of catching up
 
 
 @dataclass(frozen=True)
@@ -377,11 +378,23 @@ class Rig:
         steps = self.opts.steps
         stop = self.node.stop
         plant = self.plant
+        max_catchup = max(MAX_CATCHUP_NS, 50 * period)
         while not stop.is_set() and (steps is None or k < steps):
             lag = clock.wait_until(clock.deadline(k))
             self.max_lag_ns = max(self.max_lag_ns, lag)
             if lag > period:
                 self.overruns += 1
+                if lag > max_catchup:  # a long host stall: do not burst thousands of samples
+                    skipped = lag // period
+                    clock.t0_ns += skipped * period
+                    self.node.event(
+                        "stall",
+                        f"rig loop stalled {lag / 1e6:.1f} ms: sample clock re-based",
+                        severity="warning",
+                        k=k,
+                        lag_ms=lag / 1e6,
+                    )
+                    lag -= skipped * period
             self._tick(k, lag > period)
             plant.advance(self._u)
             k += 1

@@ -145,6 +145,36 @@ export class LiveCharts {
     this.pause(false);
   }
 
+  // Fill the parameter charts with the API's live buffer (GET /api/params/history, last
+  // api.live_buffer_s) so a freshly opened page shows the recent convergence.  The truth is only
+  // known from the live stream, so the prefilled part has no truth line.
+  prefill(histories) {
+    const names = this.estimators;
+    const events = [];
+    for (const [name, h] of Object.entries(histories)) {
+      const i = names.indexOf(name);
+      if (i < 0 || !h || !h.t) continue;
+      for (let j = 0; j < h.t.length; j++) if (h.t[j] !== null) events.push([h.t[j], i, j, h]);
+    }
+    if (!events.length) return 0;
+    events.sort((a, b) => a[0] - b[0]);
+    const held = names.map(() => ({}));
+    let rows = 0;
+    for (const [t, i, j, h] of events) {
+      for (const p of PARAMS) held[i][p.key] = h[p.key][j];
+      for (const p of PARAMS) {
+        const buf = this.paramCharts[p.key].buf;
+        const row = names.map((_, s) => held[s][p.key] ?? null);
+        row.push(null);
+        if (!buf.len || t > buf.lastX()) buf.pushRow(t, row);
+      }
+      rows++;
+    }
+    this.lastParams = Object.fromEntries(names.map((n, s) => [n, held[s]]));
+    this._dirty = true;
+    return rows;
+  }
+
   // One telemetry frame (see api/hub.py for the format).
   ingest(frame) {
     this.frames++;

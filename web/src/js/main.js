@@ -37,13 +37,13 @@ class App {
       onFrame: (f) => this.onFrame(f),
       onState: (s, why) => this.onWsState(s, why),
     });
-    this.telemetry.start();
     this._statsLoop();
     this.status.poll();
     setInterval(() => this.status.poll(), 1000);
     this.pollMoves();
-    this._initEstimators();
     this.move.updatePreview();
+    // parameter history first (so the stream appends to it), then the live stream
+    this._initEstimators().finally(() => this.telemetry.start());
     window.vcmrig = this; // for tests and the console
   }
 
@@ -69,10 +69,16 @@ class App {
 
   async _initEstimators() {
     try {
-      const p = await get("/api/params");
+      const p = await get("/api/params", { timeoutMs: 3000 });
       const names = Object.keys(p.estimators);
-      if (names.length) this.charts.setEstimators(names);
+      if (!names.length) return;
+      this.charts.setEstimators(names);
       this.settings.truth = p.truth;
+      const hist = await Promise.all(
+        names.map((n) => get(`/api/params/history?estimator=${encodeURIComponent(n)}&source=live&limit=5000`, { timeoutMs: 3000 }).catch(() => null)),
+      );
+      const rows = this.charts.prefill(Object.fromEntries(names.map((n, i) => [n, hist[i]])));
+      if (rows) logActivity("ok", `parameter charts: ${rows} recent estimates loaded`);
     } catch {
       /* the telemetry frames name the estimators as they arrive */
     }

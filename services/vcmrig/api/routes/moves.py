@@ -237,14 +237,14 @@ async def list_moves(
     recorded = {r.id for r in rows}
     items: list[MoveOut] = []
     if cursor is None:
-        # moves the recorder has not written yet (queued, or no recorder running)
-        all_ids = {r.id for r in reader.list_moves(limit=1000)} | recorded
-        for mid in reversed(ctx.live.move_order):
+        # moves the recorder has not written (yet): queued, or no recorder running
+        live_ids = [mid for mid in reversed(ctx.live.move_order) if mid not in recorded]
+        stored = reader.existing_ids(live_ids)
+        for mid in live_ids:
             mv = ctx.live.moves.get(mid)
-            if mv is None or mid in all_ids or (state is not None and mv.state != state):
+            if mv is None or mid in stored or (state is not None and mv.state != state):
                 continue
-            if reader.get_move(mid) is None:
-                items.append(move_out(None, mv))
+            items.append(move_out(None, mv))
     items.extend(move_out(r, ctx.live.moves.get(r.id)) for r in rows)
     next_cursor = rows[-1].seq if len(rows) == limit else None
     return MoveList(items=items, next_cursor=next_cursor, total=reader.count_moves(state))
