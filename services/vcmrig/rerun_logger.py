@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import logging
+import subprocess
 import threading
 import time
 from collections.abc import Callable
@@ -27,6 +28,7 @@ import numpy as np
 from vcmrig.api.auth import is_loopback_host
 from vcmrig.rerun_support import (
     disable_rerun_analytics,
+    rerun_cli,
     make_blueprint,
     new_recording,
     send_series,
@@ -63,6 +65,37 @@ def grpc_url(address: str) -> str:
     if not is_loopback_host(host.strip("[]")):
         raise ValueError(f"rerun.address {address!r} is not a loopback address")
     return f"rerun+http://{addr}/proxy"
+
+
+def spawn_grpc_server(address: str) -> subprocess.Popen[bytes]:
+    """Start a headless ``rerun --serve-grpc`` bound to the (loopback) ``address``."""
+    grpc_url(address)  # refuses non-loopback
+    host, _, port = address.rpartition(":")
+    cli = rerun_cli()
+    if cli is None:
+        raise FileNotFoundError("the rerun CLI (shipped with rerun-sdk) was not found")
+    proc = subprocess.Popen(
+        [
+            cli,
+            "--serve-grpc",
+            "--bind",
+            host.strip("[]") or "127.0.0.1",
+            "--port",
+            port,
+            "--server-memory-limit",
+            "512MiB",
+        ],  # fmt: skip
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    log.info(
+        "rerun gRPC server on %s (pid %d): view with `rerun %s`",
+        address,
+        proc.pid,
+        grpc_url(address),
+    )
+    return proc
 
 
 class Batcher:
@@ -142,6 +175,9 @@ def run_logger(
     rec = new_recording(f"live-{settings.rig.id}-{int(time.time())}")
     sinks: list[Any] = []
     target = address if address is not None else settings.rerun.address
+    server: subprocess.Popen[bytes] | None = None
+    if target and settings.rerun.spawn_server:
+        server = spawn_grpc_server(target)
     if target:
         sinks.append(rr.GrpcSink(grpc_url(target)))
     save_path = save or settings.rerun.save_path
@@ -197,6 +233,12 @@ def run_logger(
             s.undeclare()
         node.close()
         session.close()
+        if server is not None:
+            server.terminate()
+            try:
+                server.wait(5)
+            except subprocess.TimeoutExpired:
+                server.kill()
         log.info(
             "rerun logger: %d status samples in %d batches", batcher.samples, batcher.sent_batches
         )

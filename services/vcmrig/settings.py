@@ -138,6 +138,7 @@ class RuntimeSettings(_Section):
     truth_rate_hz: float = Field(50.0, gt=0)
     rig_status_rate_hz: float = Field(10.0, gt=0)
     lockstep_params_delay: int = Field(0, ge=0)
+    lockstep_max_rate_hz: float = Field(0.0, ge=0)
     request_timeout_s: float = Field(2.0, gt=0)
     malformed_log_interval_s: float = Field(5.0, gt=0)
 

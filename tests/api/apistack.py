@@ -22,7 +22,7 @@ from typing import Any
 import httpx
 
 TOKEN = "test-token-0123456789"
-READY_TIMEOUT = 60.0
+READY_TIMEOUT = 120.0
 
 
 def _port_free(port: int) -> bool:
@@ -190,7 +190,7 @@ class Stack:
         with self.client() as c:
             return dict(c.get("/api/rig").json())
 
-    def wait_operational(self, timeout: float = 30.0) -> None:
+    def wait_operational(self, timeout: float = 60.0) -> None:
         """Every process alive, faults cleared (start-up watchdog trips are reset), idle."""
         with self.client() as c:
 

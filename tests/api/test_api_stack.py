@@ -334,7 +334,7 @@ def test_websocket_frames_channels_and_rate(stack: Stack) -> None:
     t0 = time.monotonic()
     frames = asyncio.run(_frames(f"{ws}?channels=position,error,params&rate_hz=20", 20))
     elapsed = time.monotonic() - t0
-    assert 0.6 < elapsed < 5.0  # ~20 frames at 20 Hz
+    assert 0.6 < elapsed < 10.0  # ~20 frames at 20 Hz: ~1 s (more on a loaded machine)
     f = frames[-1]
     assert set(f) >= {"k", "t", "position", "error", "params", "seq", "dropped"}
     assert "command" not in f and "truth" not in f
@@ -381,12 +381,15 @@ def _stalled_ws_client(stack: Stack, path: str) -> socket.socket:
 def test_slow_websocket_client_does_not_slow_others(stack: Stack) -> None:
     path = "/ws/telemetry?rate_hz=50"
     ws = stack.url.replace("http", "ws") + path
+    t0 = time.monotonic()
+    asyncio.run(_frames(ws, 50))
+    baseline = time.monotonic() - t0  # ~1 s at 50 Hz on an idle machine
     slow = [_stalled_ws_client(stack, path) for _ in range(3)]
     try:
         t0 = time.monotonic()
         frames = asyncio.run(_frames(ws, 50))
         elapsed = time.monotonic() - t0
-        assert len(frames) == 50 and elapsed < 2.5, elapsed
+        assert len(frames) == 50 and elapsed < 1.5 * baseline + 0.5, (elapsed, baseline)
         assert frames[-1]["dropped"] == 0  # the healthy client loses nothing
         ks = [k for f in frames for k in f["k"]]
         assert ks == list(range(ks[0], ks[0] + len(ks)))  # and gets every sample

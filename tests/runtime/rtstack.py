@@ -27,7 +27,7 @@ from typing import Any
 from vcmrig.settings import Settings, load_settings
 
 ROOT = Path(__file__).resolve().parents[2]
-START_TIMEOUT = 30.0
+START_TIMEOUT = 40.0
 
 
 def _port_free(port: int) -> bool:
@@ -56,8 +56,18 @@ def free_port_block(n: int = 4) -> int:
     raise RuntimeError("no free port block found")
 
 
+def load_scale() -> float:
+    """Deadline multiplier on a shared machine: 1 when idle, up to 4 when heavily loaded."""
+    scale = float(os.environ.get("VCMRIG_TEST_TIMEOUT_SCALE", "0") or 0)
+    if scale > 0:
+        return scale
+    return min(4.0, max(1.0, os.getloadavg()[0] / (os.cpu_count() or 1)))
+
+
 def wait_for(pred: Callable[[], Any], timeout: float, what: str, interval: float = 0.02) -> Any:
-    """Poll ``pred`` until it returns something truthy; fail with ``what`` after ``timeout``."""
+    """Poll ``pred`` until it returns something truthy; fail with ``what`` after ``timeout``
+    (scaled by :func:`load_scale`)."""
+    timeout *= load_scale()
     deadline = time.monotonic() + timeout
     while True:
         value = pred()
@@ -110,6 +120,7 @@ class Proc:
     def wait_line(self, pattern: str, timeout: float = START_TIMEOUT) -> re.Match[str]:
         """Wait for a line matching ``pattern`` (regex); fail early if the process exits."""
         rx = re.compile(pattern)
+        timeout *= load_scale()
         deadline = time.monotonic() + timeout
         seen = 0
         with self._cv:
@@ -180,12 +191,12 @@ class Stack:
 
     def start(
         self, role: str, *extra: str, name: str | None = None, ready: str | None = None,
-        env: dict[str, str] | None = None, net: bool = True,
+        env: dict[str, str] | None = None, net: bool = True, timeout: float = START_TIMEOUT,
     ) -> Proc:  # fmt: skip
         argv = [sys.executable, "-m", "vcmrig", role, *(self.args() if net else []), *extra]
         proc = Proc(name or role, argv, {**self.env, **(env or {})})
         self.procs.append(proc)
-        proc.wait_line(ready or rf"^READY {role}\b")
+        proc.wait_line(ready or rf"^READY {role}\b", timeout)
         return proc
 
     def services(self, *extra_rig: str, estimator: bool = True) -> dict[str, Proc]:

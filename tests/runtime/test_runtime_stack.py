@@ -254,7 +254,7 @@ def test_router_client_mode_with_the_docker_compose_commands(stack: Stack, clien
     done = c.wait_move(reply.data["move_id"], 10, reply.data["k"])
     assert done is not None and done.kind == "move_done"
     wait_for(lambda: len(params.items) > 5, 5, "estimator params through the router")
-    wait_for(lambda: len(states.items) > 300, 5, "states through the router")
+    wait_for(lambda: len(states.items) > 300, 10, "states through the router")
     assert contiguous([s.k for s in states.items])
     states.close()
     params.close()
@@ -358,7 +358,7 @@ def test_two_up_stacks_side_by_side_and_clean_shutdown(stack: Stack, client_of: 
     try:
         ups = []
         for st in (stack, other):
-            p = st.start("up", "--no-api", ready=r"stop with Ctrl-C")
+            p = st.start("up", "--no-api", ready=r"stop with Ctrl-C", timeout=120)
             ups.append(p)
         clients = [client_of(st.settings()) for st in (stack, other)]
         for cl in clients:

@@ -75,6 +75,8 @@ class Rig:
         if self.lockstep:  # the plant is frozen while the rig waits: only a long silence is a fault
             self.watchdog_ns = max(self.watchdog_ns, LOCKSTEP_WATCHDOG_NS)
         self.truth_every = max(1, round(settings.rig.rate_hz / rt.truth_rate_hz))
+        mx = rt.lockstep_max_rate_hz
+        self.lockstep_period_s = 1.0 / mx if mx > 0 else 0.0
         self.status_every = max(1, round(settings.rig.rate_hz / rt.rig_status_rate_hz))
         # command slot: written by the zenoh callback, read by the loop (tuple assignment is atomic)
         self._slot: tuple[int, float] | None = None
@@ -230,6 +232,10 @@ class Rig:
             self._publish_status()
             self.done.set()
             return
+        if self.lockstep_period_s:  # optional throttle (runtime.lockstep_max_rate_hz)
+            wait = self.t_first + k * self.lockstep_period_s - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
         self._tick(k)
 
     # ------------------------------------------------------------------ telemetry
