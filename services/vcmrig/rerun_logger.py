@@ -28,9 +28,9 @@ import numpy as np
 from vcmrig.api.auth import is_loopback_host
 from vcmrig.rerun_support import (
     disable_rerun_analytics,
-    rerun_cli,
     make_blueprint,
     new_recording,
+    rerun_cli,
     send_series,
 )
 from vcmrig.runtime import messages as m
@@ -84,7 +84,7 @@ def spawn_grpc_server(address: str) -> subprocess.Popen[bytes]:
             port,
             "--server-memory-limit",
             "512MiB",
-        ],  # fmt: skip
+        ],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

@@ -119,3 +119,20 @@ def test_non_loopback_clients_need_the_token_for_reads(tmp_path: Path) -> None:
         assert c.get("/api/moves").status_code == 401
         ok = c.get("/api/moves", headers={"Authorization": f"Bearer {TOKEN}"})
         assert ok.status_code == 200
+
+
+def test_rerun_logger_is_loopback_only_and_blueprint_groups_entities() -> None:
+    from vcmrig.rerun_logger import grpc_url
+    from vcmrig.rerun_support import classify
+
+    assert grpc_url("127.0.0.1:9876") == "rerun+http://127.0.0.1:9876/proxy"
+    assert grpc_url("rerun+http://localhost:9876/proxy") == "rerun+http://localhost:9876/proxy"
+    with pytest.raises(ValueError, match="loopback"):
+        grpc_url("192.0.2.1:9876")
+    base = "/vcmrig/rig1"
+    assert classify(f"{base}/controller/status/y") == "tracking"
+    assert classify(f"{base}/controller/status/r") == "tracking"
+    assert classify(f"{base}/controller/status/error") == "error"
+    assert classify(f"{base}/controller/status/u_ff_inertia") == "command"
+    assert classify(f"{base}/estimator/params/default/m") == "parameters"
+    assert classify(f"{base}/rig/truth/m") == "parameters"

@@ -180,6 +180,9 @@ class Stack:
         self.env["VCMRIG_CONTROLLER__FOLLOWING_ERROR_LIMIT"] = "0"
         # likewise a 20 ms stall is not what these tests are about; the watchdog test sets 20 ms
         self.env["VCMRIG_RUNTIME__WATCHDOG_MS"] = "250"
+        # other stacks (other tests, other developers) pin their loop to the same CPU: let the
+        # scheduler balance ours instead (bench/bench_runtime.py measures the pinned set-up)
+        self.env["VCMRIG_RUNTIME__PIN_CORES"] = "false"
 
     def args(self, rig_id: str | None = None, port: int | None = None) -> list[str]:
         return ["--rig-id", rig_id or self.rig_id, "--port", str(port or self.port)]
