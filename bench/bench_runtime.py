@@ -110,6 +110,17 @@ def vcmrig(role: str, base: int, rig_id: str, *extra: str) -> list[str]:
     return [sys.executable, "-m", "vcmrig", role, "--rig-id", rig_id, "--port", str(base), *extra]
 
 
+def stats_of(client: RigClient) -> dict[str, Any]:
+    """The rig's counters (and restart them); retried, the machine may be busy."""
+    reason = ""
+    for _ in range(5):
+        reply = client.request("rig", "stats")
+        if reply.ok:
+            return reply.data
+        reason = reply.reason
+    raise RuntimeError(f"rig stats request failed: {reason}")
+
+
 def realtime_run(rate: float, duration: float, env: dict[str, str]) -> dict[str, Any]:
     base = free_base()
     rig_id = f"bench{int(rate)}"
@@ -133,7 +144,7 @@ def realtime_run(rate: float, duration: float, env: dict[str, str]) -> dict[str,
                         raise RuntimeError("rig not armed")
                     time.sleep(0.05)
                 time.sleep(2.0)  # warm-up: caches, estimator start, first params
-                client.request("rig", "stats")  # restart the counters
+                stats_of(client)  # restart the counters
                 t_end = time.monotonic() + duration
                 target, moves, done = 0.005, 0, 0
                 client.watch_events()
@@ -145,7 +156,7 @@ def realtime_run(rate: float, duration: float, env: dict[str, str]) -> dict[str,
                         done += ev is not None and ev.kind == "move_done"
                     target = -target
                     time.sleep(0.25)
-                st = client.request("rig", "stats").data
+                st = stats_of(client)
             tap.stop()
             logged = sum(1 for _ in log_file.open())
         finally:

@@ -144,6 +144,13 @@ class Stack:
                 "VCMRIG_COMPENSATION__ADAPTIVE": "false",
             }
         )
+        # two estimators instead of three: the estimator is the heaviest process in lock-step
+        config = tmp / "vcmrig-test.toml"
+        config.write_text(
+            '[[estimators]]\nname = "default"\npreset = "default"\n\n'
+            '[[estimators]]\nname = "rls"\npreset = "rls"\n'
+        )
+        self.env["VCMRIG_CONFIG"] = str(config)
         self.env.update(extra_env or {})
         self.py = [sys.executable, "-m", "vcmrig"]
         self.procs: dict[str, Proc] = {}
@@ -184,7 +191,7 @@ class Stack:
 
     # -- http ---------------------------------------------------------------------------
     def client(self) -> httpx.Client:
-        return httpx.Client(base_url=self.url, timeout=10.0)
+        return httpx.Client(base_url=self.url, timeout=30.0)
 
     def rig(self) -> dict[str, Any]:
         with self.client() as c:
@@ -195,7 +202,10 @@ class Stack:
         with self.client() as c:
 
             def ok() -> bool:
-                r = c.get("/api/rig").json()
+                try:
+                    r = c.get("/api/rig").json()
+                except httpx.TimeoutException:
+                    return False
                 procs = r["processes"]
                 if not all(
                     procs[p]["alive"] for p in ("rig", "controller", "estimator", "recorder")

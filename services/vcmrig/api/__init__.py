@@ -1,0 +1,1 @@
+"""Operator service: FastAPI REST + WebSocket (``vcmrig api``); see docs/API.md."""
