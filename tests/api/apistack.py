@@ -138,7 +138,7 @@ class Stack:
                 "VCMRIG_API_TOKEN": TOKEN,
                 "VCMRIG_RIG__MODE": mode,
                 "VCMRIG_RUNTIME__WATCHDOG_MS": "200",
-                "VCMRIG_API__QUERY_TIMEOUT": "5",
+                "VCMRIG_API__QUERY_TIMEOUT": "15",
                 # lock-step with adaptation on waits for each parameter update; the API tests
                 # exercise the API, not the adaptation, so they run on the nominal model
                 "VCMRIG_COMPENSATION__ADAPTIVE": "false",

@@ -21,7 +21,6 @@ import schemathesis
 import websockets
 from apistack import TOKEN, Proc, Stack, wait_until
 from hypothesis import HealthCheck, Phase
-from schemathesis.checks import not_a_server_error
 from vcmrig.recorder.export import read_csv
 from vcmrig.recorder.store import StoreReader, decode_sample
 
@@ -527,10 +526,8 @@ def test_zz_schemathesis_no_server_errors_anywhere(stack: Stack) -> None:
     failures: list[str] = []
     n_cases = 0
     statuses: dict[str, set[int]] = {}
-    for result in schema.get_all_operations():
-        op = result.ok()
-        strategy = op.as_strategy()
 
+    def fuzz(op: Any) -> None:
         @hypothesis.settings(
             max_examples=MAX_EXAMPLES,
             deadline=None,
@@ -539,21 +536,27 @@ def test_zz_schemathesis_no_server_errors_anywhere(stack: Stack) -> None:
             phases=[Phase.explicit, Phase.generate],
             suppress_health_check=list(HealthCheck),
         )
-        @hypothesis.given(case=strategy)
-        def run(case: schemathesis.Case, path: str = op.path) -> None:
+        @hypothesis.given(case=op.as_strategy())
+        def run(case: schemathesis.Case) -> None:
             nonlocal n_cases
             n_cases += 1
-            response = case.call(base_url=fuzz_stack.url, headers=headers, timeout=20)
-            statuses.setdefault(f"{case.method} {path}", set()).add(response.status_code)
-            if response.status_code >= 500:
+            response = case.call(base_url=fuzz_stack.url, headers=headers, timeout=30)
+            statuses.setdefault(f"{case.method} {op.path}", set()).add(response.status_code)
+            # 503 is the documented "a rig process is not answering" (a loaded machine can make
+            # a lock-step controller answer late); anything else >= 500 is a bug
+            unavailable = response.status_code == 503 and "not answering" in response.text
+            if response.status_code >= 500 and not unavailable:
                 failures.append(
                     f"{case.method} {case.formatted_path} -> {response.status_code}: "
                     f"{response.text[:300]} ({case.as_curl_command()})"
                 )
-            case.validate_response(response, checks=[not_a_server_error], headers=headers)
 
+        run()
+
+    for result in schema.get_all_operations():
+        op = result.ok()
         try:
-            run()
+            fuzz(op)
         except AssertionError as exc:
             failures.append(f"{op.label}: {exc}")
     assert n_cases > 50

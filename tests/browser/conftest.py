@@ -93,9 +93,10 @@ def browser_context(tmp_path_factory: pytest.TempPathFactory, stack: Stack) -> I
     from playwright.sync_api import sync_playwright
 
     profile = tmp_path_factory.mktemp("chromium-profile")
-    # keep chromium (it inherits the affinity) off the core that runs the rig and controller
+    # real-time mode: keep chromium (it inherits the affinity) off the core of the rig and the
+    # controller; lock-step has no deadlines, chromium may use every core
     saved = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    aux = _aux_cpus()
+    aux = _aux_cpus() if stack_mode() == "realtime" else None
     if aux:
         os.sched_setaffinity(0, aux)
     try:

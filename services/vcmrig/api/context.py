@@ -126,5 +126,9 @@ class ApiContext:
         if reply.ok:
             return reply
         if self._unavailable(role, reply):
-            raise RigUnavailableError(f"{reply.reason} (start the stack with `vcmrig up`)")
+            alive = self.live.alive.get(role, False)
+            hint = "running but not answering in time" if alive else "not running"
+            raise RigUnavailableError(
+                f"the {role} is {hint}: {reply.reason} (is the stack up? `vcmrig up`)"
+            )
         raise ApiError(status, f"{what or reply.op or role} refused: {reply.reason}")

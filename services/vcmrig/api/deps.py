@@ -6,6 +6,7 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING, Annotated
 
 from fastapi import Depends, Request, WebSocket
+
 from vcmrig.api.auth import is_loopback_host, token_matches
 from vcmrig.api.errors import ApiError
 from vcmrig.recorder.store import StoreReader

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
 from vcmrig.api.errors import ApiError
 from vcmrig.core import friction as fr
 from vcmrig.core.metrics import compute_move_metrics

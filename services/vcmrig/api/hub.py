@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from vcmrig.api.live import CHANNELS, LiveState, Ring
 
 log = logging.getLogger("vcmrig.api.hub")

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any, Final
 
 import numpy as np
+
 from vcmrig.recorder.recorder import unwrap_event_data
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys

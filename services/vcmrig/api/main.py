@@ -17,6 +17,7 @@ from typing import Any
 
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
+
 from vcmrig import __version__
 from vcmrig.api.auth import check_bind, dashboard_url, resolve_token
 from vcmrig.api.context import ApiContext

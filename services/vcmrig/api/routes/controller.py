@@ -6,6 +6,7 @@ import math
 from typing import Any
 
 from fastapi import APIRouter, Query
+
 from vcmrig.api.deps import ContextDep, ReadAuth, WriteAuth
 from vcmrig.api.errors import ApiError
 from vcmrig.api.routes.moves import WRITE_ERRORS

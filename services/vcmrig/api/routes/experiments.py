@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
+
 from vcmrig.api.deps import ContextDep, ReadAuth, WriteAuth
 from vcmrig.api.routes.moves import WRITE_ERRORS
 from vcmrig.api.schemas import (

@@ -19,6 +19,7 @@ from typing import Any, Literal
 
 from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse, StreamingResponse
+
 from vcmrig.api.deps import ContextDep, ReadAuth, ReaderDep, WriteAuth
 from vcmrig.api.errors import ApiError
 from vcmrig.api.live import LiveMove

@@ -7,6 +7,7 @@ import time
 from typing import Literal
 
 from fastapi import APIRouter, Query
+
 from vcmrig.api.deps import ContextDep, ReadAuth, ReaderDep
 from vcmrig.api.errors import ApiError
 from vcmrig.api.schemas import ParamsHistory, ParamsLatest, ParamsOut, TruthOut

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from fastapi import APIRouter, Query
+
 from vcmrig.api.deps import ReadAuth, SettingsDep
 from vcmrig.api.errors import ApiError
 from vcmrig.api.schemas import ProfileKind, ProfileKindOut, ProfileParameter, ProfilePreview

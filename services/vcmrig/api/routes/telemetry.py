@@ -15,6 +15,7 @@ import json
 from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
 from vcmrig.api.deps import websocket_allowed
 from vcmrig.api.hub import Client, Subscription, SubscriptionError
 
