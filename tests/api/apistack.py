@@ -123,9 +123,14 @@ class Stack:
     """rig + controller + estimator (one ``vcmrig up``), recorder, API."""
 
     def __init__(
-        self, tmp: Path, *, mode: str = "lockstep", extra_env: dict[str, str] | None = None
+        self,
+        tmp: Path,
+        *,
+        mode: str = os.environ.get("VCMRIG_TEST_MODE", "realtime"),
+        extra_env: dict[str, str] | None = None,
     ):
         self.tmp = tmp
+        self.mode = mode
         self.base = free_base_port()
         self.api_port = free_port()
         self.data = tmp / "data"

@@ -280,7 +280,7 @@ def test_profiles_controller_params_rig(stack: Stack) -> None:
         proposed = c.get("/api/controller/proposed-gains", params={"nominal": True}).json()
         assert proposed["gains"]["kp"] > 0
         rig = c.get("/api/rig").json()
-        assert rig["processes"]["recorder"]["alive"] and rig["mode"] == "lockstep"
+        assert rig["processes"]["recorder"]["alive"] and rig["mode"] == stack.mode
         assert rig["late_command_rate"] is not None
 
 
