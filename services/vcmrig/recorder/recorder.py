@@ -45,6 +45,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Final
 
+import msgspec
+
 from vcmrig.recorder.store import (
     FINAL_STATES,
     Gap,
@@ -741,14 +743,26 @@ def _loop(rec: MoveRecorder, inbox: _Inbox, stop: threading.Event) -> None:
         _handle(rec, stream, payload)
 
 
+class _Head(msgspec.Struct):
+    """The fields the recorder needs from any sample (the rest stays in the stored bytes)."""
+
+    k: int
+    epoch: int | None = None
+    move_id: str | int | None = None
+    state: str | None = None
+
+
+_head_decoder = msgspec.msgpack.Decoder(_Head)
+
+
 def _handle(rec: MoveRecorder, stream: str, payload: bytes) -> None:
-    try:
-        data = decode_sample(payload)
-    except (ValueError, TypeError) as exc:
-        rec.counters["malformed"] += 1
-        log.debug("malformed %s payload: %s", stream, exc)
-        return
     if stream == "events":
+        try:
+            data = decode_sample(payload)
+        except (ValueError, TypeError) as exc:
+            rec.counters["malformed"] += 1
+            log.debug("malformed event payload: %s", exc)
+            return
         raw_data = data.get("data")
         event_data = unwrap_event_data(raw_data) if isinstance(raw_data, dict) else {}
         k_raw = data.get("k", -1)
@@ -759,8 +773,17 @@ def _handle(rec: MoveRecorder, stream: str, payload: bytes) -> None:
             str(data.get("message", "")),
         )
         return
-    k = data.get("k")
-    if not isinstance(k, int) or isinstance(k, bool):
+    # samples: decode only the head (k, epoch, move_id, state); the payload is stored as is
+    try:
+        head = _head_decoder.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
         rec.counters["malformed"] += 1
+        log.debug("malformed %s payload: %s", stream, exc)
         return
-    rec.on_sample(stream, k, payload, data)
+    fields: dict[str, Any] = {}
+    if head.epoch is not None:
+        fields["epoch"] = head.epoch
+    if stream == STREAM_STATUS:
+        fields["move_id"] = head.move_id
+        fields["state"] = head.state or ""
+    rec.on_sample(stream, head.k, payload, fields)

@@ -125,7 +125,7 @@ def main(
     env_overrides: dict[str, str],
     roles: Sequence[str] = ("rig", "controller", "estimator"),
     restart: bool = False,
-    ready_timeout: float = 30.0,
+    ready_timeout: float = 90.0,
 ) -> int:
     """Start ``roles`` in order, wait for each to be ready, supervise until stopped."""
     setup_process("supervisor", settings.runtime, realtime=False)

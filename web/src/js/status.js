@@ -49,13 +49,16 @@ export class StatusBar {
   render() {
     const r = this.rig;
     const procs = $("procs");
-    procs.replaceChildren();
-    if (this.error) {
+    const key = JSON.stringify([this.error, r && r.processes]);
+    const same = key === this._procsKey;
+    this._procsKey = key;
+    if (!same) procs.replaceChildren();
+    if (this.error && !same) {
       procs.appendChild(h("li", { class: "proc", "data-alive": "false", "data-role": "api", title: this.error, text: "api unreachable" }));
     }
     if (!r) return;
     $("rig-id").textContent = `${r.rig_id}${r.hardware ? " (hardware)" : " (emulator)"}`;
-    const roles = [...ORDER, ...Object.keys(r.processes).filter((k) => !ORDER.includes(k))];
+    const roles = same ? [] : [...ORDER, ...Object.keys(r.processes).filter((k) => !ORDER.includes(k))];
     for (const role of roles) {
       const p = r.processes[role];
       if (!p) continue;
