@@ -67,7 +67,7 @@ class Proc:
         for line in self.p.stdout:
             self.lines.append(line.rstrip("\n"))
 
-    def wait_line(self, pattern: str, timeout: float = 60.0) -> str:
+    def wait_line(self, pattern: str, timeout: float = 180.0) -> str:
         rx = re.compile(pattern)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:

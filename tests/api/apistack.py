@@ -144,6 +144,9 @@ class Stack:
                 "VCMRIG_RIG__MODE": mode,
                 "VCMRIG_RUNTIME__WATCHDOG_MS": "200",
                 "VCMRIG_API__QUERY_TIMEOUT": "15",
+                # a loaded 2-core VM stalls the real-time loop now and then (held commands); the
+                # API tests must not fail on a following-error trip caused by that
+                "VCMRIG_CONTROLLER__FOLLOWING_ERROR_LIMIT": "0.005",
                 # lock-step with adaptation on waits for each parameter update; the API tests
                 # exercise the API, not the adaptation, so they run on the nominal model
                 "VCMRIG_COMPENSATION__ADAPTIVE": "false",

@@ -193,3 +193,36 @@ def test_sparse_stream_gaps_are_detected(tmp_path: Path) -> None:
     assert ok.counts["params/default"] == 5  # k = 20, 30, ..., 60 within 15..68
     assert bad is not None and bad.recording == "incomplete"
     assert [(g["stream"], g["k_from"], g["n"]) for g in bad.gaps] == [("params/default", 140, 1)]
+
+
+def test_wire_messages_through_the_process_handler(tmp_path: Path) -> None:
+    """The recorder's payload handler on real wire messages (the runtime's schemas and codec)."""
+    from vcmrig.recorder.recorder import _handle
+    from vcmrig.runtime import messages as m
+    from vcmrig.runtime.messages import CODEC
+
+    db = tmp_path / "db.sqlite"
+    rec = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
+    zeros = dict.fromkeys(
+        ("y", "r", "v_ref", "a_ref", "error", "u", "u_pid", "u_p", "u_i", "u_d", "u_ff"), 0.0
+    )
+    parts = dict.fromkeys(("u_ff_inertia", "u_ff_viscous", "u_ff_coulomb"), 0.0)
+    for k in range(60):
+        mid, st = ("m1", "moving") if 20 <= k < 30 else ("", "idle")
+        if k == 20:
+            ev = m.Event(kind="move_started", source="controller", k=k, data={"move_id": "m1"})
+            _handle(rec, "events", CODEC.encode(ev))
+        _handle(rec, "state", CODEC.encode(m.RigState(k=k, t=k * 1e-3, y=0.0, u=0.0, flags=0)))
+        _handle(rec, "command", CODEC.encode(m.Command(k=k, u=0.0)))
+        status = m.ControllerStatus(
+            k=k, t=k * 1e-3, **zeros, **parts, saturated=False, move_id=mid, state=st
+        )
+        _handle(rec, "status", CODEC.encode(status))
+    _handle(rec, "state", b"\xc1garbage")
+    assert rec.counters["malformed"] == 1
+    r = StoreReader(db)
+    move = r.get_move("m1")
+    assert move is not None and move.recording == "complete"
+    assert move.counts["state"] == 38 - 15 + 1
+    k0, first = next(r.iter_samples("m1", "status"))
+    assert k0 == 15 and first["state"] == "idle" and first["v"] == 1  # stored as received
