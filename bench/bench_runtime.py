@@ -121,6 +121,20 @@ def stats_of(client: RigClient) -> dict[str, Any]:
     raise RuntimeError(f"rig stats request failed: {reason}")
 
 
+def arm(client: RigClient, timeout: float = 120.0) -> None:
+    """Wait until the rig runs (armed by the controller), resetting start-up faults."""
+    deadline = time.monotonic() + timeout
+    while True:
+        state = client.status("rig").data.get("state")
+        if state == "running":
+            return
+        if state == "fault":
+            client.reset()
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"rig not running after {timeout:g} s (state {state})")
+        time.sleep(0.1)
+
+
 def realtime_run(rate: float, duration: float, env: dict[str, str]) -> dict[str, Any]:
     base = free_base()
     rig_id = f"bench{int(rate)}"
@@ -138,12 +152,9 @@ def realtime_run(rate: float, duration: float, env: dict[str, str]) -> dict[str,
             settings = load_settings(environ={}, rig={"id": rig_id, "rate_hz": rate},
                                      zenoh={"port": base})  # fmt: skip
             with RigClient.connect(settings) as client:
-                deadline = time.monotonic() + 20
-                while client.status("rig").data.get("state") != "running":
-                    if time.monotonic() > deadline:
-                        raise RuntimeError("rig not armed")
-                    time.sleep(0.05)
+                arm(client)
                 time.sleep(2.0)  # warm-up: caches, estimator start, first params
+                arm(client)  # a start-up stall may have tripped the 20 ms watchdog: reset it
                 stats_of(client)  # restart the counters
                 t_end = time.monotonic() + duration
                 target, moves, done = 0.005, 0, 0

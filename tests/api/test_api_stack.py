@@ -494,7 +494,7 @@ def test_recordings_survive_an_api_restart(stack: Stack) -> None:
 
 def test_move_in_progress_when_recorder_dies_is_marked_incomplete(stack: Stack) -> None:
     with stack.client() as c:
-        mid = stack.move(c, target=0.01, duration=2.0)["id"]
+        mid = stack.move(c, target=0.008, duration=6.0)["id"]  # long: killed mid-move
         wait_until(
             lambda: c.get(f"/api/moves/{mid}").json()["recording"]["status"] == "recording",
             10,
@@ -502,8 +502,8 @@ def test_move_in_progress_when_recorder_dies_is_marked_incomplete(stack: Stack) 
         )
         stack.procs["recorder"].stop(signal.SIGKILL)
         stack.start_recorder().wait_ready()
-        move = stack.wait_move(c, mid, timeout=20)
-        assert move["recording"]["status"] == "incomplete"
+        move = stack.wait_move(c, mid, timeout=60)
+        assert move["recording"]["status"] == "incomplete", move["recording"]
         assert "restart" in move["recording"]["incomplete_reason"]
         assert move["recording"]["samples"]["state"] > 0
         stack.wait_operational()

@@ -24,8 +24,8 @@ PROCESSES = ("rig", "controller", "estimator", "recorder", "api")
 
 
 def stack_mode() -> str:
-    """Rig mode of the browser-test stack: ``lockstep`` (default) or ``realtime``."""
-    mode = os.environ.get("VCMRIG_BROWSER_MODE", "lockstep")
+    """Rig mode of the browser-test stack: ``realtime`` (default) or ``lockstep``."""
+    mode = os.environ.get("VCMRIG_BROWSER_MODE", "realtime")
     if mode not in ("lockstep", "realtime"):
         raise ValueError(f"VCMRIG_BROWSER_MODE must be lockstep or realtime, got {mode!r}")
     return mode

@@ -56,12 +56,12 @@ def dashboard_dir() -> Path:
     return _require_dashboard()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def stack(tmp_path_factory: pytest.TempPathFactory, dashboard_dir: Path) -> Iterator[Stack]:
     _require_chromium()
-    # the defaults of `make run` (adaptive compensation on), in lock-step mode unless
-    # VCMRIG_BROWSER_MODE=realtime: on a shared 2-core VM the real-time loop misses deadlines
-    # under load (following-error faults), lock-step is deterministic; the page is the same
+    # what `make run` gives: real-time mode, adaptive compensation on (VCMRIG_BROWSER_MODE=lockstep
+    # for lock-step: deterministic, but it runs ~8x faster than real time and loads both cores).
+    # Module scope: the stack is gone before later test directories (runtime timing) run.
     s = Stack(
         tmp_path_factory.mktemp("browser-stack"),
         mode=stack_mode(),
@@ -88,7 +88,7 @@ def _aux_cpus() -> set[int] | None:
     return cpus - {max(cpus)}
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser_context(tmp_path_factory: pytest.TempPathFactory, stack: Stack) -> Iterator[Any]:
     from playwright.sync_api import sync_playwright
 

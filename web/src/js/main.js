@@ -38,8 +38,7 @@ class App {
       onState: (s, why) => this.onWsState(s, why),
     });
     this._statsLoop();
-    this.status.poll();
-    setInterval(() => this.status.poll(), 1000);
+    this.status.start(1000);
     this.pollMoves();
     this.move.updatePreview();
     // parameter history first (so the stream appends to it), then the live stream

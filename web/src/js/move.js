@@ -112,6 +112,7 @@ export class MovePanel {
       info.dataset.state = "invalid";
       return;
     }
+    info.dataset.state = "pending";
     const q = new URLSearchParams({ target: String(b.target), start: String(this.plannedStart()), max_points: "400" });
     for (const k of ["duration", "v_max", "a_max", "j_max"]) if (b[k] !== undefined) q.set(k, String(b[k]));
     try {

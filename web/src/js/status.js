@@ -35,9 +35,18 @@ export class StatusBar {
     this.poll();
   }
 
+  // Poll /api/rig every `periodMs`, one request at a time (a slow API is not flooded).
+  start(periodMs = 1000) {
+    const loop = async () => {
+      await this.poll();
+      this._timer = setTimeout(loop, periodMs);
+    };
+    loop();
+  }
+
   async poll() {
     try {
-      this.rig = await get("/api/rig", { timeoutMs: 4000 });
+      this.rig = await get("/api/rig", { timeoutMs: 8000 });
       this.error = null;
     } catch (err) {
       this.error = err.message;
@@ -50,31 +59,36 @@ export class StatusBar {
     const r = this.rig;
     const procs = $("procs");
     const key = JSON.stringify([this.error, r && r.processes]);
-    const same = key === this._procsKey;
-    this._procsKey = key;
-    if (!same) procs.replaceChildren();
-    if (this.error && !same) {
-      procs.appendChild(h("li", { class: "proc", "data-alive": "false", "data-role": "api", title: this.error, text: "api unreachable" }));
+    if (key !== this._procsKey) {
+      this._procsKey = key;
+      procs.replaceChildren();
+      if (this.error) {
+        // the API does not answer: say so; the other processes are unknown, not "alive"
+        procs.appendChild(h("li", { class: "proc", "data-role": "api", "data-alive": "false", title: this.error, "aria-label": "api not answering", text: "api not answering" }));
+      }
+      if (r) {
+        const roles = [...ORDER, ...Object.keys(r.processes).filter((k) => !ORDER.includes(k))];
+        for (const role of roles) {
+          const p = r.processes[role];
+          if (!p || (this.error && role === "api")) continue;
+          if (OPTIONAL.has(role) && !p.alive) continue;
+          const since = p.since ? new Date(p.since * 1000).toLocaleTimeString([], { hour12: false }) : "never seen";
+          const alive = this.error ? "unknown" : String(!!p.alive);
+          procs.appendChild(
+            h("li", {
+              class: "proc",
+              "data-role": role,
+              "data-alive": alive,
+              title: `${role}: ${alive === "true" ? "alive" : alive === "unknown" ? "unknown (the API does not answer)" : "not alive"} (since ${since})`,
+              "aria-label": `${role} ${alive === "true" ? "alive" : alive === "unknown" ? "unknown" : "not alive"}`,
+              text: role,
+            }),
+          );
+        }
+      }
     }
     if (!r) return;
     $("rig-id").textContent = `${r.rig_id}${r.hardware ? " (hardware)" : " (emulator)"}`;
-    const roles = same ? [] : [...ORDER, ...Object.keys(r.processes).filter((k) => !ORDER.includes(k))];
-    for (const role of roles) {
-      const p = r.processes[role];
-      if (!p) continue;
-      if (OPTIONAL.has(role) && !p.alive) continue;
-      const since = p.since ? new Date(p.since * 1000).toLocaleTimeString() : "never seen";
-      procs.appendChild(
-        h("li", {
-          class: "proc",
-          "data-role": role,
-          "data-alive": String(!!p.alive),
-          title: `${role}: ${p.alive ? "alive" : "not alive"} (since ${since})`,
-          "aria-label": `${role} ${p.alive ? "alive" : "not alive"}`,
-          text: role,
-        }),
-      );
-    }
     $("st-mode").textContent = r.mode === "lockstep" ? "lock-step" : r.mode === "realtime" ? "real-time" : (r.mode ?? "–");
     $("st-rate").textContent = r.rate_hz ? `${r.rate_hz >= 1000 ? `${r.rate_hz / 1000} kHz` : `${r.rate_hz} Hz`}` : "–";
     const late = $("st-late");
