@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: run test lint typecheck pytest bench simulate paper clean install browser web
+.PHONY: run test test-all pytest-all lint typecheck pytest bench simulate paper clean install browser web
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -42,10 +42,17 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-pytest: $(STAMP) browser
+# `make test` (CI) runs the unit, CLI and in-process suites; the multi-process Zenoh stack, API stack
+# and browser suites (markers `integration`, `browser`) run with `make test-all`.
+pytest: $(STAMP)
+	$(BIN)/pytest -m "not integration and not browser" $(PYTEST_ARGS)
+
+pytest-all: $(STAMP) browser
 	$(BIN)/pytest $(PYTEST_ARGS)
 
 test: lint typecheck pytest
+
+test-all: lint typecheck pytest-all
 
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py

@@ -21,6 +21,7 @@ class App {
     this.lastStatus = null;
     this.knownMoves = new Map(); // id -> state, to announce transitions
     this.ownMoves = new Set(); // moves started from this page: their end is a toast
+    this.seenRunning = new Set(); // moves the telemetry showed moving/settling
     this.movesTimer = null;
     this.status = new StatusBar(this);
     this.charts = new LiveCharts();
@@ -142,6 +143,7 @@ class App {
     if (f.status) {
       const prev = this.lastStatus;
       this.lastStatus = f.status;
+      if (f.status.move_id) this.seenRunning.add(f.status.move_id);
       this.move.setActive(f.status);
       if (!prev || prev.state !== f.status.state || prev.move_id !== f.status.move_id) this.pollMoves();
     }
