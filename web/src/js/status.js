@@ -3,8 +3,8 @@ import { post, get } from "./api.js";
 import { $, h } from "./dom.js";
 import { toast } from "./feedback.js";
 
-const ORDER = ["rig", "controller", "estimator", "recorder", "api", "rerun"];
-const OPTIONAL = new Set(["rerun"]); // shown only when it is running
+const ORDER = ["rig", "controller", "estimator", "recorder", "api", "rerun", "rerun-logger"];
+const OPTIONAL = new Set(["rerun", "rerun-logger"]); // optional: shown only when running
 
 export class StatusBar {
   constructor(app) {
