@@ -94,14 +94,18 @@ class Proc:
 
 
 def conditions() -> dict[str, Any]:
-    import zenoh
+    from importlib.metadata import PackageNotFoundError, version
 
+    try:
+        zver = version("eclipse-zenoh")
+    except PackageNotFoundError:
+        zver = "?"
     load = os.getloadavg()
     return {
         "cpus": os.cpu_count(),
         "loadavg_1m": round(load[0], 2),
         "python": platform.python_version(),
-        "zenoh": getattr(zenoh, "__version__", "?"),
+        "zenoh": zver,
         "kernel": platform.release(),
     }
 

@@ -8,6 +8,7 @@ Chromium missing: the tests skip with the reason on a developer machine, but fai
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import subprocess
@@ -77,15 +78,23 @@ def stack(tmp_path_factory: pytest.TempPathFactory, dashboard_dir: Path) -> Iter
         s.stop()
 
 
-def _aux_cpus() -> set[int] | None:
-    """CPUs other than the loop CPU (runtime.loop_cpus = [] means the last one)."""
+BROWSER_NICE = 10
+
+
+@contextlib.contextmanager
+def _niced(increment: int) -> Iterator[None]:
+    """Start children (the Playwright driver and chromium inherit it) with a lower priority.
+
+    The rig and the controller keep the CPU when they wake for a sample; chromium still gets
+    every idle cycle of both cores. Root (CI) can restore the test process's priority after.
+    """
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    os.setpriority(os.PRIO_PROCESS, 0, min(19, before + increment))
     try:
-        cpus = os.sched_getaffinity(0)
-    except (AttributeError, OSError):
-        return None
-    if len(cpus) < 2:
-        return None
-    return cpus - {max(cpus)}
+        yield
+    finally:
+        with contextlib.suppress(PermissionError):
+            os.setpriority(os.PRIO_PROCESS, 0, before)
 
 
 @pytest.fixture(scope="module")
@@ -93,32 +102,24 @@ def browser_context(tmp_path_factory: pytest.TempPathFactory, stack: Stack) -> I
     from playwright.sync_api import sync_playwright
 
     profile = tmp_path_factory.mktemp("chromium-profile")
-    # real-time mode: keep chromium (it inherits the affinity) off the core of the rig and the
-    # controller; lock-step has no deadlines, chromium may use every core
-    saved = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    aux = _aux_cpus() if stack_mode() == "realtime" else None
-    if aux:
-        os.sched_setaffinity(0, aux)
+    with _niced(BROWSER_NICE):  # the driver starts now; chromium is its child
+        pw = sync_playwright().start()
     try:
-        with sync_playwright() as pw:
-            ctx = pw.chromium.launch_persistent_context(
-                str(profile),
-                executable_path=str(CHROMIUM),
-                headless=True,
-                args=CHROMIUM_ARGS,
-                viewport=VIEWPORT,
-            )
-            if saved is not None:
-                os.sched_setaffinity(0, saved)  # only the browser stays on the aux CPUs
-            ctx.set_default_timeout(15_000)
-            ctx.set_default_navigation_timeout(45_000)
-            try:
-                yield ctx
-            finally:
-                ctx.close()
+        ctx = pw.chromium.launch_persistent_context(
+            str(profile),
+            executable_path=str(CHROMIUM),
+            headless=True,
+            args=CHROMIUM_ARGS,
+            viewport=VIEWPORT,
+        )
+        ctx.set_default_timeout(15_000)
+        ctx.set_default_navigation_timeout(45_000)
+        try:
+            yield ctx
+        finally:
+            ctx.close()
     finally:
-        if saved is not None:
-            os.sched_setaffinity(0, saved)
+        pw.stop()
 
 
 class PageErrors(list[str]):

@@ -13,7 +13,7 @@ from typing import Any
 
 import httpx
 import pytest
-from apistack import TOKEN, Stack
+from apistack import TOKEN, Stack, wait_until
 from browserkit import PROCESSES, REPO, screenshot, stack_mode
 from playwright.sync_api import expect
 
@@ -23,13 +23,27 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
 def _open(page: Any, url: str) -> None:
-    page.goto(url)
+    page.goto(url, wait_until="domcontentloaded")
     expect(page.locator("#telemetry-info")).to_contain_text("live", timeout=15_000)
 
 
-def _wait_idle(stack: Stack) -> None:
-    """Controller idle, no fault (resets a fault left by an earlier test)."""
-    stack.wait_operational(timeout=30.0)
+def _wait_idle(stack: Stack, timeout: float = 30.0) -> None:
+    """Every process alive, no fault (a fault left by an earlier test is reset), servo idle."""
+    last: dict[str, Any] = {}
+    with httpx.Client(base_url=stack.url, timeout=10.0) as c:
+
+        def idle() -> bool:
+            last.update(c.get("/api/rig").json())
+            if last["faults"] or last["estop"]:
+                c.post("/api/rig/reset", headers=AUTH)
+                return False
+            alive = all(last["processes"].get(p, {}).get("alive") for p in PROCESSES)
+            return alive and last["controller_state"] == "idle"
+
+        try:
+            wait_until(idle, timeout, "an idle stack", interval=0.1)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}: {json.dumps(last)[:1500]}") from None
 
 
 def _move_id_from_toast(page: Any) -> str:
@@ -69,9 +83,9 @@ def test_page_loads_with_every_process_alive(page: Any, operator_url: str, stack
 
 
 def test_without_token_the_page_is_read_only(page: Any, stack: Stack) -> None:
-    page.goto(stack.url + "/")
+    page.goto(stack.url + "/", wait_until="domcontentloaded")
     page.evaluate("() => sessionStorage.clear()")
-    page.reload()
+    page.reload(wait_until="domcontentloaded")
     expect(page.locator("#readonly-banner")).to_be_visible()
     expect(page.locator("#readonly-banner")).to_contain_text("Read-only")
     expect(page.locator("#auth-badge")).to_have_text("read-only")
@@ -361,8 +375,8 @@ def _metrics(cdp: Any) -> dict[str, float]:
 
 
 def test_frame_rate_and_cpu_with_live_telemetry(page: Any, operator_url: str, stack: Stack) -> None:
-    stack.wait_operational(timeout=30.0)
-    page.goto(operator_url)
+    _wait_idle(stack)
+    page.goto(operator_url, wait_until="domcontentloaded")
     expect(page.locator("#telemetry-info")).to_contain_text("live", timeout=15_000)
     # wait for the stream to fill the 5 s window, so the measurement sees the steady state
     page.wait_for_function("() => vcmrig.charts.samples > 3000", timeout=30_000)

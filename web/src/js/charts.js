@@ -68,6 +68,19 @@ export class Buffer {
     this.version++;
   }
 
+  // Insert older rows in front (rows with x >= the current first x are dropped).
+  prependColumns(xs, cols) {
+    const first = this.len ? this.x[0] : Infinity;
+    let m = 0;
+    while (m < xs.length && xs[m] < first) m++;
+    if (!m) return;
+    const oldX = Array.from(this.x.subarray(0, this.len));
+    const oldYs = this.ys.map((y) => Array.from(y.subarray(0, this.len)));
+    this.len = 0;
+    this.pushColumns(xs.slice(0, m), cols.map((c) => c.slice(0, m)));
+    this.pushColumns(oldX, oldYs);
+  }
+
   pushRow(x, values) {
     this.pushColumns([x], values.map((v) => [v]));
   }

@@ -71,8 +71,9 @@ export class LiveCharts {
   }
 
   setEstimators(names) {
-    const list = [...names];
-    if (list.length === this.estimators.length && list.every((n, i) => n === this.estimators[i]) && Object.keys(this.paramCharts).length) return;
+    const list = [...new Set(names)].sort();
+    const same = list.length === this.estimators.length && list.every((n) => this.estimators.includes(n));
+    if (same && Object.keys(this.paramCharts).length) return;
     this.estimators = list;
     for (const p of PARAMS) {
       const old = this.paramCharts[p.key];
@@ -159,20 +160,23 @@ export class LiveCharts {
     if (!events.length) return 0;
     events.sort((a, b) => a[0] - b[0]);
     const held = names.map(() => ({}));
-    let rows = 0;
+    const xs = [];
+    const cols = Object.fromEntries(PARAMS.map((p) => [p.key, names.map(() => [])]));
     for (const [t, i, j, h] of events) {
       for (const p of PARAMS) held[i][p.key] = h[p.key][j];
-      for (const p of PARAMS) {
-        const buf = this.paramCharts[p.key].buf;
-        const row = names.map((_, s) => held[s][p.key] ?? null);
-        row.push(null);
-        if (!buf.len || t > buf.lastX()) buf.pushRow(t, row);
-      }
-      rows++;
+      if (xs.length && t <= xs[xs.length - 1]) xs.pop(); // same time: keep the last
+      else for (const p of PARAMS) for (const c of cols[p.key]) c.push(null);
+      xs.push(t);
+      const n = xs.length - 1;
+      for (const p of PARAMS) names.forEach((_, s) => (cols[p.key][s][n] = held[s][p.key] ?? null));
     }
-    this.lastParams = Object.fromEntries(names.map((n, s) => [n, held[s]]));
+    for (const p of PARAMS) {
+      const truth = xs.map(() => null); // the truth is only known from the live stream
+      this.paramCharts[p.key].buf.prependColumns(xs, [...cols[p.key], truth]);
+    }
+    if (!Object.keys(this.lastParams).length) this.lastParams = Object.fromEntries(names.map((n, s) => [n, held[s]]));
     this._dirty = true;
-    return rows;
+    return xs.length;
   }
 
   // One telemetry frame (see api/hub.py for the format).

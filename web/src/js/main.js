@@ -42,8 +42,8 @@ class App {
     this.status.start(1000);
     this.pollMoves();
     this.move.updatePreview();
-    // parameter history first (so the stream appends to it), then the live stream
-    this._initEstimators().finally(() => this.telemetry.start());
+    this.telemetry.start();
+    this._initEstimators(); // recent parameter history is put in front of the live stream
     window.vcmrig = this; // for tests and the console
   }
 
