@@ -15,6 +15,7 @@ import httpx
 import pytest
 from apistack import TOKEN, Stack, wait_until
 from browserkit import PROCESSES, REPO, screenshot, stack_mode
+from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 from playwright.sync_api import expect
 
 pytestmark = pytest.mark.browser
@@ -166,6 +167,35 @@ def test_refused_move_shows_the_api_reason(page: Any, operator_url: str, stack: 
     screenshot(page, "05-refused-move")
 
 
+LAST_PARAMS = """() => {
+    const ch = vcmrig.charts.paramCharts;
+    const names = [...vcmrig.charts.estimators, "truth"];
+    const out = {};
+    for (const key of ["m", "b", "K", "Tm"]) {
+        const b = ch[key].buf;
+        out[key] = Object.fromEntries(names.map((n, s) => [n, b.ys[s][b.len - 1]]));
+    }
+    return out;
+}"""
+CONVERGED = """() => {
+    const ch = vcmrig.charts.paramCharts;
+    const names = vcmrig.charts.estimators;
+    const i = names.indexOf("default");
+    const j = names.indexOf("rls");
+    if (i < 0 || j < 0) return false;
+    const last = (key, s) => ch[key].buf.ys[s][ch[key].buf.len - 1];
+    const truth = (key) => last(key, names.length);
+    for (const [key, tol] of [["m", 0.15], ["K", 0.1], ["Tm", 0.15]]) {
+        const est = last(key, i);
+        if (!Number.isFinite(est) || !Number.isFinite(truth(key))) return false;
+        if (Math.abs(est - truth(key)) > tol * Math.abs(truth(key))) return false;
+    }
+    if (!Number.isFinite(last("b", i))) return false;
+    const err = (s) => Math.abs(last("m", s) - truth("m"));
+    return !(err(i) >= err(j));
+}"""
+
+
 def test_parameter_charts_converge_to_the_truth(page: Any, operator_url: str, stack: Stack) -> None:
     _wait_idle(stack)
     _open(page, operator_url)
@@ -175,26 +205,11 @@ def test_parameter_charts_converge_to_the_truth(page: Any, operator_url: str, st
             stack.move(c, target=target, duration=0.08)
     # the consistent estimator ("default") lands on the truth line for m, K and Tm (b is ~20x
     # more sensitive, NOTES §1, and only has to be shown), and is closer than the biased RLS
-    page.wait_for_function(
-        """() => {
-            const ch = vcmrig.charts.paramCharts;
-            const names = vcmrig.charts.estimators;
-            const i = names.indexOf("default");
-            const j = names.indexOf("rls");
-            if (i < 0 || j < 0) return false;
-            const last = (key, s) => ch[key].buf.ys[s][ch[key].buf.len - 1];
-            const truth = (key) => last(key, names.length);
-            for (const [key, tol] of [["m", 0.15], ["K", 0.1], ["Tm", 0.15]]) {
-                const est = last(key, i);
-                if (!Number.isFinite(est) || !Number.isFinite(truth(key))) return false;
-                if (Math.abs(est - truth(key)) > tol * Math.abs(truth(key))) return false;
-            }
-            if (!Number.isFinite(last("b", i))) return false;
-            const err = (s) => Math.abs(last("m", s) - truth("m"));
-            return !(err(i) >= err(j));
-        }""",
-        timeout=30_000,
-    )
+    try:
+        page.wait_for_function(CONVERGED, timeout=30_000)
+    except PlaywrightTimeoutError:
+        screenshot(page, "06-parameters-NOT-converged")
+        raise AssertionError(f"estimates vs truth: {page.evaluate(LAST_PARAMS)}") from None
     legend = page.locator("#ch-m .u-legend")
     expect(legend).to_contain_text("truth")
     expect(legend).to_contain_text("0.5")
