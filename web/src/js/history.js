@@ -67,7 +67,6 @@ export class HistoryPanel {
       th.appendChild(btn);
       tr.appendChild(th);
     }
-    tr.appendChild(h("th", { scope: "col", text: "" }));
     $("hist-table").tHead.replaceChildren(tr);
   }
 
@@ -118,7 +117,7 @@ export class HistoryPanel {
     const body = $("hist-table").tBodies[0];
     body.replaceChildren();
     if (!rows.length) {
-      body.appendChild(h("tr", {}, h("td", { colspan: COLUMNS.length + 2, class: "l muted", text: "No moves yet: start one on the Live tab." })));
+      body.appendChild(h("tr", {}, h("td", { colspan: COLUMNS.length + 1, class: "l muted", text: "No moves yet: start one on the Live tab." })));
     }
     for (const m of rows) {
       const tr = h("tr", { "data-move-id": m.id, class: m.id === this.openId ? "open" : "" });
@@ -140,10 +139,10 @@ export class HistoryPanel {
         else text = si(v, scale, digits);
         const td = h("td", { class: scale === null ? "l" : "", "data-col": key, "data-value": v ?? "" });
         if (key === "state") td.appendChild(h("span", { class: `state-${v}`, text, title: m.reason || "" }));
+        else if (key === "id") td.appendChild(h("button", { type: "button", class: "linkish", text, title: "Open: full-rate traces and metrics", "aria-label": `Open move ${m.id}`, onclick: () => this.open(m.id) }));
         else td.textContent = text;
         tr.appendChild(td);
       }
-      tr.appendChild(h("td", {}, h("button", { type: "button", text: "Open", "aria-label": `Open move ${m.id}`, onclick: () => this.open(m.id) })));
       body.appendChild(tr);
     }
     $("btn-compare").disabled = this.selected.size !== 2;
