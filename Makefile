@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: run test test-all pytest-all lint typecheck pytest bench simulate paper clean install browser web
+.PHONY: run test test-all test-fast pytest-fast lint typecheck pytest bench simulate paper clean install browser web
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -42,17 +42,21 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-# `make test` (CI) runs the unit, CLI and in-process suites; the multi-process Zenoh stack, API stack
-# and browser suites (markers `integration`, `browser`) run with `make test-all`.
-pytest: $(STAMP)
-	$(BIN)/pytest -m "not integration and not browser" $(PYTEST_ARGS)
-
-pytest-all: $(STAMP) browser
+# `make test` (CI) runs everything: unit, CLI and in-process suites, the multi-process Zenoh stacks
+# (marker `integration`) and the real-browser dashboard suite (marker `browser`).
+# `make test-fast` skips the two marked groups (about a minute) for the edit-compile loop.
+pytest: $(STAMP) browser
 	$(BIN)/pytest $(PYTEST_ARGS)
+
+pytest-fast: $(STAMP)
+	$(BIN)/pytest -m "not integration and not browser" $(PYTEST_ARGS)
 
 test: lint typecheck pytest
 
-test-all: lint typecheck pytest-all
+test-fast: lint typecheck pytest-fast
+
+# kept as an alias of `make test`
+test-all: test
 
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py

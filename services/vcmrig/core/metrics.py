@@ -145,7 +145,14 @@ def _signal(name: str, value: ArrayLike, n: int | None) -> FloatArray:
 
 
 def _rms(x: FloatArray) -> float:
-    return float(np.sqrt(np.mean(x * x)))
+    """RMS scaled by max |x|: no underflow of x² for tiny values (and rms <= max |x| exactly)."""
+    if x.size == 0:
+        return float("nan")
+    peak = float(np.max(np.abs(x)))
+    if peak == 0.0 or not np.isfinite(peak):
+        return peak
+    s = x / peak
+    return min(peak, peak * float(np.sqrt(np.mean(s * s))))
 
 
 def compute_move_metrics(
