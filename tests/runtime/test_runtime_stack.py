@@ -90,8 +90,8 @@ def test_realtime_moves_metrics_counters_and_independent_logger(
             ev = c.wait_move(reply.data["move_id"], 10)
             assert ev is not None and ev.kind == "move_done", ev
             assert ev.data["settled"], ev
-            # well under 1 mm on an idle box; a VM stall on a shared 2-core box (held commands, counted by the
-            # rig) can cost millimetres on a 50 ms move, so the bound is "the loop tracks at all"
+            # well under 1 mm on an idle box; a VM stall on a shared 2-core box (held commands,
+            # counted by the rig) can cost millimetres on a 50 ms move: the bound is "it tracks"
             assert ev.data["max_abs_error"] < travel, ev
             assert ev.data["rms_error_moving"] > 0
         wait_for(lambda: time.monotonic() - t0 > 1.5, 5, "1.5 s of states")
