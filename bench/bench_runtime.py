@@ -139,20 +139,29 @@ def arm(client: RigClient, timeout: float = 120.0) -> None:
         time.sleep(0.1)
 
 
-def realtime_run(rate: float, duration: float, env: dict[str, str]) -> dict[str, Any]:
+def realtime_run(
+    rate: float, duration: float, env: dict[str, str], *, bare: bool = False
+) -> dict[str, Any]:
+    """One real-time run; ``bare``: rig and controller only (no estimator, no logger)."""
     base = free_base()
     rig_id = f"bench{int(rate)}"
     procs: list[Proc] = []
+    env = dict(env)
+    if bare:
+        env["VCMRIG_COMPENSATION__ADAPTIVE"] = "false"
     with tempfile.TemporaryDirectory() as tmp:
         log_file = Path(tmp) / "tap.jsonl"
+        tap: Proc | None = None
         try:
-            for role in ("rig", "controller", "estimator"):
+            roles = ("rig", "controller") if bare else ("rig", "controller", "estimator")
+            for role in roles:
                 p = Proc(vcmrig(role, base, rig_id, "--rate", str(rate)), env)
                 procs.append(p)
                 p.wait_line(rf"^READY {role}")
-            tap = Proc(vcmrig("tap", base, rig_id, "--out", str(log_file)), env)
-            procs.append(tap)
-            tap.wait_line(r"READY tap")
+            if not bare:
+                tap = Proc(vcmrig("tap", base, rig_id, "--out", str(log_file)), env)
+                procs.append(tap)
+                tap.wait_line(r"READY tap")
             settings = load_settings(environ={}, rig={"id": rig_id, "rate_hz": rate},
                                      zenoh={"port": base})  # fmt: skip
             with RigClient.connect(settings) as client:
@@ -172,8 +181,10 @@ def realtime_run(rate: float, duration: float, env: dict[str, str]) -> dict[str,
                     target = -target
                     time.sleep(0.25)
                 st = stats_of(client)
-            tap.stop()
-            logged = sum(1 for _ in log_file.open())
+            logged = 0
+            if tap is not None:
+                tap.stop()
+                logged = sum(1 for _ in log_file.open())
         finally:
             for p in reversed(procs):
                 p.stop()
@@ -195,6 +206,7 @@ def realtime_run(rate: float, duration: float, env: dict[str, str]) -> dict[str,
         "moves_done": done,
         "logged_samples": logged,
         "affinity": st["affinity"],
+        "bare": bare,
     }
 
 
@@ -234,6 +246,12 @@ def main() -> int:
     ap.add_argument("--rates", default="1000,2000", help="real-time sample rates [Hz]")
     ap.add_argument("--steps", type=int, default=30000, help="lock-step samples")
     ap.add_argument("--lowlatency", action="store_true", help="zenoh transport/unicast/lowlatency")
+    ap.add_argument(
+        "--bare",
+        action="store_true",
+        help="also run each real-time rate with rig + controller only (no estimator, no logger)",
+    )
+    ap.add_argument("--no-lockstep", action="store_true", help="skip the lock-step runs")
     ap.add_argument("--json", help="write the results to this file")
     args = ap.parse_args()
     env = dict(os.environ)
@@ -242,11 +260,15 @@ def main() -> int:
     if args.lowlatency:
         env["VCMRIG_ZENOH__LOWLATENCY"] = "true"
     out: dict[str, Any] = {"conditions_before": conditions(), "realtime": [], "lockstep": []}
-    for rate in [float(r) for r in args.rates.split(",") if r]:
-        r = realtime_run(rate, args.duration, env)
+    runs = [(float(r), False) for r in args.rates.split(",") if r]
+    if args.bare:
+        runs = [(rate, bare) for rate, _ in runs for bare in (True, False)]
+    for rate, bare in runs:
+        r = realtime_run(rate, args.duration, env, bare=bare)
         out["realtime"].append(r)
+        what = "rig+controller" if bare else "full"
         print(
-            f"real-time {rate:6.0f} Hz {args.duration:.0f} s: late {r['late_pct']:.3f} % "
+            f"real-time {rate:6.0f} Hz {args.duration:.0f} s {what}: late {r['late_pct']:.3f} % "
             f"({r['held']}/{r['ticks']}: {r['late_arrivals']} late, {r['missing']} missing, "
             f"{r['overruns']} overruns)  round trip p50 {r['rtt_p50_us']:.0f} us  p99 "
             f"{r['rtt_p99_us']:.0f} us  p99.9 {r['rtt_p999_us']:.0f} us  max "
@@ -254,7 +276,7 @@ def main() -> int:
             f"logger {r['logged_samples']} samples]",
             flush=True,
         )
-    for with_est in (False, True):
+    for with_est in () if args.no_lockstep else (False, True):
         r = lockstep_run(args.steps, with_est, env)
         out["lockstep"].append(r)
         label = "with estimator + adaptation" if with_est else "rig + controller, no adaptation"

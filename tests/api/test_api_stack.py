@@ -303,6 +303,42 @@ def test_gains_and_compensation_round_trip(stack: Stack) -> None:
         c.put("/api/controller/compensation", json={"coulomb": True}, headers=stack.auth)
 
 
+def test_compensation_source_switches_between_estimators(stack: Stack) -> None:
+    with stack.client() as c:
+        before = c.get("/api/controller").json()["compensation"]["source"]
+        assert before == "default"
+        for bad, code in (("nope", 409), ("a b", 422), ("", 422), (3, 422)):
+            r = c.put("/api/controller/compensation", json={"source": bad}, headers=stack.auth)
+            assert r.status_code == code, r.text
+            assert c.get("/api/controller").json()["compensation"]["source"] == before
+        assert (
+            "nope"
+            in c.put(
+                "/api/controller/compensation", json={"source": "nope"}, headers=stack.auth
+            ).json()["detail"]
+        )
+        r = c.put("/api/controller/compensation", json={"source": "rls"}, headers=stack.auth)
+        assert r.status_code == 200, r.text
+        assert r.json()["data"]["source"] == "rls"
+        try:
+            # the guard takes its next accepted set from the new source (moves excite the loop)
+            for target in (0.002, -0.002, 0.0):
+                stack.wait_move(c, stack.move(c, target=target, duration=0.1)["id"], recorded=False)
+            last: dict[str, Any] = {}
+
+            def using_rls() -> bool:
+                last.update(c.get("/api/controller").json())
+                return bool(last["params_in_use"]["source"] == "rls")
+
+            try:
+                wait_until(using_rls, 15, "feedforward parameters from rls", interval=0.1)
+            except AssertionError as exc:
+                raise AssertionError(f"{exc}; controller: {json.dumps(last)[:2000]}") from None
+        finally:
+            c.put("/api/controller/compensation", json={"source": before}, headers=stack.auth)
+        assert c.get("/api/controller").json()["compensation"]["source"] == before
+
+
 def test_estimator_reconfigure_and_reset(stack: Stack) -> None:
     with stack.client() as c:
         ests = c.get("/api/estimators").json()["estimators"]
@@ -450,6 +486,39 @@ def test_ab_experiment_returns_both_metric_sets(stack: Stack) -> None:
     assert len(a["moves"]) == len(b["moves"]) == 2
     # feedforward compensation reduces the tracking error clearly
     assert b["mean"]["rms_error"] < 0.7 * a["mean"]["rms_error"]
+
+
+def test_ab_experiment_estimator_vs_estimator(stack: Stack) -> None:
+    moves = [{"target": 0.002, "duration": 0.1}, {"target": 0.0, "duration": 0.1}]
+    with stack.client() as c:
+        for bad in ({"estimator_a": "nope"}, {"estimator_a": "rls", "estimator_b": "rls"}):
+            r = c.post(
+                "/api/experiments/ab",
+                json={"compare": "estimator", "moves": moves, **bad},
+                headers=stack.auth,
+            )
+            assert r.status_code == 422, r.text
+        body = {"compare": "estimator", "estimator_a": "rls", "estimator_b": "default"}
+        r = c.post("/api/experiments/ab", json={**body, "moves": moves}, headers=stack.auth)
+        assert r.status_code == 202, r.text
+        jid = r.json()["id"]
+        job = wait_until(
+            lambda: (
+                (j := c.get(f"/api/experiments/{jid}").json())["state"] in ("done", "failed") and j
+            ),
+            60,
+            "the estimator A/B experiment",
+            interval=0.1,
+        )
+        assert job["state"] == "done", job["error"]
+        res = job["result"]
+        assert res["compare"] == "estimator"
+        assert res["variants"]["A"]["compensation"]["source"] == "rls"
+        assert res["variants"]["B"]["compensation"]["source"] == "default"
+        for v in res["variants"].values():
+            assert len(v["moves"]) == 2 and v["mean"]["rms_error"] > 0
+        # the source in use before the run is restored
+        assert c.get("/api/controller").json()["compensation"]["source"] == "default"
 
 
 # ---------------------------------------------------------------------------------- rerun logger

@@ -306,13 +306,36 @@ class ExperimentManager:
                 live.status_listeners.remove(cap)
         return mid, cap.select(mid), dict(mv.controller_metrics)
 
-    async def _compensation(self) -> dict[str, bool]:
+    async def _compensation(self) -> dict[str, bool | str]:
+        """The controller's compensation flags and source (to restore after an experiment)."""
         reply = await self._call("controller", lambda c: c.status("controller"), "status")
         comp = reply.data.get("compensation") or {}
-        return {k: bool(comp.get(k, True)) for k in ("inertia", "viscous", "coulomb", "adaptive")}
+        out: dict[str, bool | str] = {
+            k: bool(comp.get(k, True)) for k in ("inertia", "viscous", "coulomb", "adaptive")
+        }
+        if reply.data.get("adaptive_source"):
+            out["source"] = str(reply.data["adaptive_source"])
+        return out
 
-    async def _set_compensation(self, flags: dict[str, bool]) -> None:
+    async def _set_compensation(self, flags: dict[str, bool | str]) -> None:
         await self._call("controller", lambda c: c.set_compensation(**flags), "compensation")
+
+    async def _ab_estimators(
+        self, req: dict[str, Any], saved: dict[str, bool | str]
+    ) -> tuple[str, str]:
+        """Estimators A and B of an estimator A/B run: given, or the current source and the
+        first other running estimator. Both must be publishing parameters."""
+        running = sorted(self.ctx.live.latest_params)
+        a = req.get("estimator_a") or str(saved.get("source") or (running[0] if running else ""))
+        b = req.get("estimator_b") or next((n for n in running if n != a), "")
+        for label, name in (("estimator_a", a), ("estimator_b", b)):
+            if name not in running:
+                raise ExperimentError(
+                    f"{label} {name!r} publishes no parameters (running: {', '.join(running)})"
+                )
+        if a == b:
+            raise ExperimentError(f"estimator_a and estimator_b are both {a!r}")
+        return a, b
 
     def _metrics(self, data: dict[str, np.ndarray], target: float) -> dict[str, Any]:
         if not data or len(data["k"]) < 2:
@@ -495,16 +518,17 @@ class ExperimentManager:
         moves = req["moves"]
         repeats = int(req.get("repeats", 1))
         compare = req.get("compare", "compensation")
-        if compare == "estimator":
-            raise ExperimentError(
-                "compare='estimator' needs the controller to switch its compensation source at "
-                "run time (CompensationRequest.source), which the runtime does not offer yet"
-            )
         saved = await self._compensation()
-        variants = [
-            ("A", {"inertia": False, "viscous": False, "coulomb": False}),
-            ("B", {"inertia": True, "viscous": True, "coulomb": True}),
-        ]
+        variants: list[tuple[str, dict[str, bool | str]]]
+        if compare == "estimator":
+            a_name, b_name = await self._ab_estimators(req, saved)
+            on = {"inertia": True, "viscous": True, "coulomb": True, "adaptive": True}
+            variants = [("A", {**on, "source": a_name}), ("B", {**on, "source": b_name})]
+        else:
+            variants = [
+                ("A", {"inertia": False, "viscous": False, "coulomb": False}),
+                ("B", {"inertia": True, "viscous": True, "coulomb": True}),
+            ]
         total = len(variants) * (repeats * len(moves) + 1)
         n = 0
         out: dict[str, Any] = {"compare": compare, "variants": {}}

@@ -208,6 +208,9 @@ class Compensation(Out):
     viscous: bool = Field(description="Viscous feedforward (1/K) v_ref.")
     coulomb: bool = Field(description="Coulomb feedforward Fc sign(v_ref)/(Ka Kf).")
     adaptive: bool = Field(description="Use the live estimates (through the guard).")
+    source: str = Field(
+        "", description="Estimator whose estimates feed the feedforward ('' = none configured)."
+    )
 
 
 class CompensationUpdate(Strict):
@@ -215,6 +218,13 @@ class CompensationUpdate(Strict):
     viscous: bool | None = None
     coulomb: bool | None = None
     adaptive: bool | None = None
+    source: str | None = Field(
+        None,
+        min_length=1,
+        max_length=64,
+        pattern=r"^[A-Za-z0-9_\-]+$",
+        description="Switch the estimator that feeds the feedforward (a running estimator's name).",
+    )
 
 
 class DefaultProfile(Out):

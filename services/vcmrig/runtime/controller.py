@@ -95,8 +95,9 @@ class Controller:
         self._cmd_pub = node.publisher(keys.command, m.Command, realtime=True)
         self._status_pub = node.publisher(keys.controller_status, m.ControllerStatus)
         node.subscribe(keys.state, m.RigState, self._on_state)
-        if self.source:
-            node.subscribe(keys.params(self.source), m.EstimatorParams, self._on_params)
+        # every estimator's stream; only the current source is used (switchable at run time)
+        self.sources_seen: set[str] = {e.name for e in settings.estimators}
+        node.subscribe(keys.params_all, m.EstimatorParams, self._on_params)
         node.watch_alive("estimator", self._on_estimator_alive)
         node.watch_alive("rig", self._on_rig_alive)
         req = keys.request
@@ -216,6 +217,10 @@ class Controller:
 
     # ------------------------------------------------------------------ estimator params
     def _on_params(self, msg: m.EstimatorParams) -> None:
+        if msg.name != self.source:
+            if msg.name not in self.sources_seen:
+                self.sources_seen.add(msg.name)
+            return
         with self._params_cv:
             if self.lockstep:
                 self._params_by_k[msg.k] = msg
@@ -377,8 +382,14 @@ class Controller:
         return m.ok("gains", "applied", **{k: getattr(gains, k) for k in ("kp", "ki", "kd")})
 
     def _req_comp(self, req: m.CompensationRequest) -> m.Reply:
+        source = req.source
+        if source is not None and source not in self.sources_seen:
+            known = ", ".join(sorted(self.sources_seen)) or "none"
+            return m.refuse("compensation", f"unknown estimator {source!r} (known: {known})")
         changes = {
-            k: bool(v) for k, v in CODEC.to_builtins(req).items() if k != "v" and v is not None
+            k: bool(v)
+            for k, v in CODEC.to_builtins(req).items()
+            if k not in {"v", "source"} and v is not None
         }
         with self._lock:
             self._comp.update(changes)
@@ -386,8 +397,25 @@ class Controller:
                 self.adaptive = changes["adaptive"]
             if self.servo is not None:
                 self.servo.set_compensation(**changes)
-        self.node.event("config", "compensation changed", k=self.last_k, data=changes)
-        return m.ok("compensation", "applied", **self._comp)
+            if source is not None and source != self.source:
+                self._switch_source(source)
+        data: dict[str, Any] = dict(changes)
+        if source is not None:
+            data["source"] = source
+        self.node.event("config", "compensation changed", k=self.last_k, data=data)
+        return m.ok("compensation", "applied", **self._comp, source=self.source or "")
+
+    def _switch_source(self, source: str) -> None:
+        """Feed the feedforward from another estimator from the next parameter set on.
+
+        The servo keeps the parameters in use until the new source's first set passes the guard
+        (a set jumping more than ``max_rel_jump`` is accepted once ``jump_persistence`` offers
+        agree, as after a real payload change)."""
+        with self._params_cv:
+            self.source = source
+            self._params_by_k.clear()
+            self._params_new = None
+            self._last_params_t = time.monotonic()
 
     def _req_profile(self, req: m.ProfileRequest) -> m.Reply:
         if req.kind is not None and req.kind not in PROFILES:

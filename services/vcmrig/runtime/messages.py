@@ -238,11 +238,15 @@ class GainsRequest(Msg):
 
 
 class CompensationRequest(Msg):
+    """Feedforward parts on/off, adaptation on/off, and ``source``: the estimator whose
+    parameters feed the feedforward (through the guard); None leaves a field unchanged."""
+
     TYPE: ClassVar[str] = "compensation-request"
     inertia: bool | None = None
     viscous: bool | None = None
     coulomb: bool | None = None
     adaptive: bool | None = None
+    source: str | None = None
 
 
 class ProfileRequest(Msg):

@@ -191,7 +191,7 @@ class RigClient:
             return m.refuse("gains", str(exc))
         return self.request("controller", "gains", req)
 
-    def set_compensation(self, **flags: bool) -> m.Reply:
+    def set_compensation(self, **flags: bool | str) -> m.Reply:
         try:
             req = msgspec.convert(flags, m.CompensationRequest)
         except msgspec.ValidationError as exc:

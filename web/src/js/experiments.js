@@ -1,9 +1,9 @@
 // Experiments: the friction characterisation with the paper's Fig. 2 (friction force vs velocity
-// with the fitted lines) and an A/B comparison (compensation off vs on), run as API jobs.
+// with the fitted lines) and an A/B comparison (compensation off vs on, or estimator A vs B), run as API jobs.
 /* global uPlot */
 import { get, post } from "./api.js";
 import { destroyChart } from "./charts.js";
-import { $, checkbox, field, h, num, si } from "./dom.js";
+import { $, checkbox, field, h, num, selectField, si } from "./dom.js";
 import { toast } from "./feedback.js";
 
 const POLL_MS = 500;
@@ -33,7 +33,17 @@ export class ExperimentsPanel {
     af.appendChild(field("ab-targets", "targets [mm] (comma-separated)", { type: "text", value: "5, -5" }, "field full"));
     af.appendChild(field("ab-duration", "duration [ms]", { type: "number", step: "5", min: "1", value: "50" }));
     af.appendChild(field("ab-repeats", "repeats", { type: "number", step: "1", min: "1", max: "20", value: "1" }));
-    af.appendChild(h("p", { class: "small muted full", text: "A: compensation off, B: compensation on (the estimator-vs-estimator variant is not offered by the runtime yet)." }));
+    af.appendChild(selectField("ab-compare", "compare", [["compensation", "compensation off (A) vs on (B)"], ["estimator", "estimator A vs estimator B (compensation on)"]], "compensation", "field full"));
+    af.appendChild(selectField("ab-est-a", "estimator A", [], ""));
+    af.appendChild(selectField("ab-est-b", "estimator B", [], ""));
+    af.appendChild(h("p", { class: "small muted full", id: "ab-hint", text: "The same moves run twice; each variant starts from the same position." }));
+    const syncCompare = () => {
+      const est = $("ab-compare").value === "estimator";
+      $("ab-est-a").disabled = !est;
+      $("ab-est-b").disabled = !est;
+    };
+    $("ab-compare").addEventListener("change", syncCompare);
+    syncCompare();
     af.appendChild(h("div", { class: "actions full" }, h("button", { type: "submit", class: "primary write", id: "btn-ab", text: "Run A/B comparison" }), h("button", { type: "button", id: "btn-ab-cancel", text: "Cancel", disabled: true })));
     af.addEventListener("submit", (ev) => {
       ev.preventDefault();
@@ -43,7 +53,24 @@ export class ExperimentsPanel {
     this._fig2([], { pos: [[], []], neg: [[], []] });
   }
 
+  // Estimator names for the A/B selects (A: the first, B: the second running estimator).
+  async _fillEstimators() {
+    try {
+      const r = await get("/api/estimators");
+      const names = (r.estimators || []).map((e) => e.name);
+      for (const [id, pick] of [["ab-est-a", 0], ["ab-est-b", 1]]) {
+        const sel = $(id);
+        const keep = sel.value;
+        sel.replaceChildren(...names.map((n) => h("option", { value: n, text: n })));
+        sel.value = names.includes(keep) ? keep : names[Math.min(pick, names.length - 1)] || "";
+      }
+    } catch (err) {
+      toast("error", `Estimators unavailable: ${err.message}`);
+    }
+  }
+
   async load() {
+    this._fillEstimators();
     try {
       const r = await get("/api/experiments");
       for (const kind of ["friction", "ab"]) {
@@ -100,7 +127,12 @@ export class ExperimentsPanel {
       toast("error", `A/B not sent: ${err.message}`);
       return;
     }
-    await this._submit("ab", "/api/experiments/ab", { compare: "compensation", moves, repeats: Math.round(repeats) });
+    const body = { compare: $("ab-compare").value, moves, repeats: Math.round(repeats) };
+    if (body.compare === "estimator") {
+      body.estimator_a = $("ab-est-a").value || undefined;
+      body.estimator_b = $("ab-est-b").value || undefined;
+    }
+    await this._submit("ab", "/api/experiments/ab", body);
   }
 
   async _submit(kind, path, body) {
@@ -252,6 +284,11 @@ export class ExperimentsPanel {
     const A = res.variants?.A;
     const B = res.variants?.B;
     if (!A || !B) return;
+    const label = (v) => {
+      const c = v.compensation || {};
+      if (res.compare === "estimator") return `fed by ${c.source}`;
+      return c.inertia ? "comp. on" : "comp. off";
+    };
     const keys = [
       ["rms_error", "RMS error [µm]", 1e6, 2],
       ["max_error", "max error [µm]", 1e6, 2],
@@ -264,7 +301,7 @@ export class ExperimentsPanel {
       h(
         "table",
         { "aria-label": "A/B comparison means" },
-        h("thead", {}, h("tr", {}, h("th", { class: "l", text: "mean" }), h("th", { text: "A (comp. off)" }), h("th", { text: "B (comp. on)" }), h("th", { text: "A / B" }))),
+        h("thead", {}, h("tr", {}, h("th", { class: "l", text: "mean" }), h("th", { text: `A (${label(A)})` }), h("th", { text: `B (${label(B)})` }), h("th", { text: "A / B" }))),
         h(
           "tbody",
           {},

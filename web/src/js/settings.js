@@ -58,12 +58,13 @@ export class SettingsPanel {
       ["adaptive", "adaptive: use the live estimates (through the guard)"],
     ];
     for (const [k, label] of parts) cf.appendChild(checkbox(`c-${k}`, label, false));
+    cf.appendChild(selectField("c-source", "feedforward fed by estimator", [], ""));
     cf.appendChild(h("div", { class: "small muted", id: "c-inuse" }));
     cf.addEventListener("change", (ev) => {
       const id = ev.target.id;
       if (!id.startsWith("c-")) return;
       const key = id.slice(2);
-      this.applyCompensation({ [key]: ev.target.checked });
+      this.applyCompensation({ [key]: ev.target.type === "checkbox" ? ev.target.checked : ev.target.value });
     });
 
     // default profile
@@ -113,6 +114,7 @@ export class SettingsPanel {
     if (ests.status === "fulfilled") {
       this.estimators = ests.value.estimators || [];
       this._fillEstimators();
+      if (this.controller) this._fillSource();
     } else {
       $("est-list").replaceChildren(h("p", { class: "small muted", text: `Estimators unavailable: ${ests.reason.message}` }));
     }
@@ -130,6 +132,7 @@ export class SettingsPanel {
       $("g-anti_windup").value = c.gains.anti_windup;
     }
     if (c.compensation) for (const k of ["inertia", "viscous", "coulomb", "adaptive"]) $(`c-${k}`).checked = !!c.compensation[k];
+    this._fillSource();
     const p = c.params_in_use || {};
     $("c-inuse").textContent = `model in use: K ${si(p.K, 1, 4)} m/(V s), Tm ${si(p.Tm, 1e3, 2)} ms, Coulomb ${si(p.coulomb_volts, 1, 3)} V (${p.source ?? "?"})${c.degraded ? " — degraded" : ""}`;
     if (c.default_profile) {
@@ -208,9 +211,22 @@ export class SettingsPanel {
     this.load();
   }
 
+  // The estimator select: every running estimator, the controller's current source selected.
+  _fillSource() {
+    const sel = $("c-source");
+    const names = (this.estimators || []).map((e) => e.name);
+    const cur = this.controller?.compensation?.source || "";
+    if (cur && !names.includes(cur)) names.unshift(cur);
+    if (sel.options.length !== names.length || [...sel.options].some((o, i) => o.value !== names[i])) {
+      sel.replaceChildren(...names.map((n) => h("option", { value: n, text: n })));
+    }
+    sel.value = cur;
+  }
+
   async applyCompensation(change) {
     if (!this.app.writable()) return;
-    await action(`Compensation ${Object.entries(change).map(([k, v]) => `${k} ${v ? "on" : "off"}`).join(", ")}`, () => put("/api/controller/compensation", change));
+    const what = Object.entries(change).map(([k, v]) => (typeof v === "boolean" ? `${k} ${v ? "on" : "off"}` : `${k} → ${v}`)).join(", ");
+    await action(`Compensation ${what}`, () => put("/api/controller/compensation", change));
     this.load();
   }
 

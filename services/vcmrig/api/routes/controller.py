@@ -63,6 +63,7 @@ async def get_controller(ctx: ContextDep) -> ControllerOut:
         gains=_gains(d.get("gains")),
         compensation=Compensation.model_validate(
             {k: bool(comp.get(k, False)) for k in ("inertia", "viscous", "coulomb", "adaptive")}
+            | {"source": str(d.get("adaptive_source") or "")}
         )
         if isinstance(comp, dict)
         else None,
@@ -88,10 +89,11 @@ async def put_gains(body: GainsUpdate, ctx: ContextDep) -> ActionOut:
     "/compensation", response_model=ActionOut, dependencies=[WriteAuth], responses=WRITE_ERRORS
 )
 async def put_compensation(body: CompensationUpdate, ctx: ContextDep) -> ActionOut:
-    """Switch compensation parts on/off: inertia, viscous, Coulomb, adaptive (live estimates)."""
+    """Switch compensation parts on/off: inertia, viscous, Coulomb, adaptive (live estimates), and
+    the estimator that feeds them (``source``; an unknown name is refused with 409)."""
     changes = body.model_dump(exclude_none=True)
     if not changes:
-        raise ApiError(422, "give at least one of inertia, viscous, coulomb, adaptive")
+        raise ApiError(422, "give at least one of inertia, viscous, coulomb, adaptive, source")
     reply = await ctx.call(
         "controller", lambda c: c.set_compensation(**changes), what="compensation"
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from vcmrig.api.deps import ContextDep, ReadAuth, WriteAuth
+from vcmrig.api.errors import ApiError
 from vcmrig.api.routes.moves import WRITE_ERRORS
 from vcmrig.api.schemas import (
     ABExperimentCreate,
@@ -37,7 +38,24 @@ async def friction(body: FrictionExperimentCreate, ctx: ContextDep) -> Experimen
     responses=WRITE_ERRORS,
 )
 async def ab(body: ABExperimentCreate, ctx: ContextDep) -> ExperimentOut:
-    """The same move sequence with compensation off (A) and on (B); both metric sets."""
+    """The same move sequence twice, both metric sets.
+
+    ``compare="compensation"``: A without, B with the feedforward compensation.
+    ``compare="estimator"``: compensation on, fed by ``estimator_a`` then ``estimator_b``
+    (defaults: the controller's current source and the first other running estimator); a name
+    that publishes no parameters, or A = B, is 422 and nothing runs."""
+    running = sorted(ctx.live.latest_params)
+    if body.compare == "estimator":
+        for label, name in (("estimator_a", body.estimator_a), ("estimator_b", body.estimator_b)):
+            if name is not None and name not in running:
+                raise ApiError(
+                    422,
+                    f"{label} {name!r} publishes no parameters (running: {', '.join(running)})",
+                )
+        if body.estimator_a is not None and body.estimator_a == body.estimator_b:
+            raise ApiError(422, f"estimator_a and estimator_b are both {body.estimator_a!r}")
+        if len(running) < 2:
+            raise ApiError(422, f"an estimator A/B needs two running estimators, not {running}")
     job = ctx.experiments.submit("ab", body.model_dump())
     return ExperimentOut.model_validate(job.as_dict())
 
