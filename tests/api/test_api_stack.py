@@ -458,6 +458,11 @@ def test_friction_characterisation_recovers_coulomb_and_b(stack: Stack) -> None:
     assert fit["coulomb_pos"] == pytest.approx(truth["coulomb_pos"], rel=0.10)
     assert fit["coulomb_neg"] == pytest.approx(truth["coulomb_neg"], rel=0.10)
     assert fit["b"] == pytest.approx(truth["b"], rel=0.10)
+    # the paper's breakaway test: open-loop ramps each way (controller state "openloop")
+    ba = res["breakaway"]
+    assert ba["method"] == "open-loop ramp", ba
+    assert ba["pos"]["force"] == pytest.approx(truth["breakaway_pos"], rel=0.10), ba
+    assert ba["neg"]["force"] == pytest.approx(truth["breakaway_neg"], rel=0.10), ba
     assert len(res["fig2"]["velocity"]) == len(res["points"]) == 8
     assert progress == sorted(progress)
     ctl = stack.client().get("/api/controller").json()

@@ -4,9 +4,11 @@
     The paper's friction characterisation (§II, Fig. 2), planned and analysed by
     :mod:`vcmrig.core.friction`:
 
-    * *breakaway both ways*: a slow creep move in each direction from rest (closed loop: the
-      runtime has no open-loop ramp request yet, so the command ramps through the PID integrator);
-      the command at motion onset gives the breakaway (static) force ``Ka Kf |u_onset|``;
+    * *breakaway both ways*, as in the paper ("an open-loop constant control signal ... until it
+      just starts to move"): an open-loop command ramp (``controller/request/openloop``) from
+      rest in each direction until the axis has moved a few encoder counts; the command at
+      motion onset, fitted from the recorded trace, gives the breakaway (static) force
+      ``Ka Kf |u_onset|``;
     * *constant-velocity sweep*: trapezoid moves at each speed, both ways; the steady-state window
       of each gives a point (v, Ka Kf u); :func:`~vcmrig.core.friction.fit_friction` fits the
       Coulomb levels (per direction) and the total damping c, and ``b = c - Ka Kf Kbemf``.
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
 import logging
 import math
@@ -39,6 +42,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from vcmrig import build
 from vcmrig.api.errors import ApiError
 from vcmrig.core import friction as fr
 from vcmrig.core.metrics import compute_move_metrics
@@ -46,12 +50,11 @@ from vcmrig.runtime import messages as m
 
 if TYPE_CHECKING:
     from vcmrig.api.context import ApiContext
+    from vcmrig.runtime.ops import RigClient
 
 log = logging.getLogger("vcmrig.api.experiments")
 
 DEFAULT_SPEEDS = (0.01, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2)
-CREEP_SPEED = 5e-4  # [m/s] breakaway creep
-CREEP_DISTANCE = 5e-4  # [m]
 
 
 class ExperimentError(RuntimeError):
@@ -148,6 +151,7 @@ class Capture:
         ]
         out["i_ref_end"] = np.asarray([settle[0] if settle else (ends[0] if ends else n - lo - 1)])
         out["i_end"] = np.asarray([ends[0] if ends else n - lo - 1])
+        out["state"] = np.asarray(states)
         return out
 
 
@@ -475,6 +479,8 @@ class ExperimentManager:
             else {
                 "coulomb_pos": truth.coulomb_pos,
                 "coulomb_neg": truth.coulomb_neg,
+                "breakaway_pos": truth.breakaway_pos,
+                "breakaway_neg": truth.breakaway_neg,
                 "b": truth.b,
                 "c_total": truth.b + KaKf * p.kbemf,
             },
@@ -484,24 +490,53 @@ class ExperimentManager:
     async def _breakaway(
         self, job: Job, step: Callable[[str], None], KaKf: float
     ) -> dict[str, Any]:
+        """The paper's breakaway test: an open-loop command ramp each way until the axis just
+        moves; the command at motion onset comes from the recorded trace
+        (:func:`vcmrig.core.friction.detect_breakaway`, onset fit with the nominal K, Tm)."""
         s = self.ctx.settings
         T = s.rig.T
+        req = job.request
+        rate = float(req.get("ramp_rate", 0.5))
+        u_max = min(float(req.get("ramp_u_max", 1.0)), s.plant.u_max)
         threshold = max(3 * s.plant.encoder_resolution, 3 * s.noise.sigma, 2e-6)
-        out: dict[str, Any] = {"method": "closed-loop creep", "threshold": threshold}
-        for sign, name in ((1.0, "pos"), (-1.0, "neg")):
-            step(f"breakaway {'+' if sign > 0 else '-'}")
-            st = self.ctx.live.latest_status
-            y0 = st.y if st is not None else 0.0
-            target = max(-0.02, min(0.02, y0 + sign * CREEP_DISTANCE))
-            _, data, _ = await self._run_move(
-                job, target, profile="trapezoid", vmax=CREEP_SPEED, amax=0.05
-            )
-            if not data:
-                raise ExperimentError("no samples captured during the breakaway creep")
-            t = (data["k"] - data["k"][0]) * T
-            u_applied = np.concatenate([[data["u"][0]], data["u"][:-1]])
+        travel = 12 * threshold  # the onset fit uses the first 10 thresholds of motion
+        nominal = build.nominal_feedforward(s)
+        out: dict[str, Any] = {
+            "method": "open-loop ramp",
+            "threshold": threshold,
+            "ramp_rate": rate,
+            "travel": travel,
+        }
+        live = self.ctx.live
+        for sign, name in ((1, "pos"), (-1, "neg")):
+            step(f"breakaway {'+' if sign > 0 else '-'} (open-loop ramp)")
+            self._check(job)
+            cap = Capture()
+            live.status_listeners.append(cap)
             try:
-                onset = fr.detect_breakaway(t, u_applied, data["y"], threshold)
+                reply = await self._call(
+                    "controller", functools.partial(_ramp, d=sign, rate=rate, u_max=u_max,
+                                                    travel=travel), "breakaway ramp"
+                )  # fmt: skip
+                rid = str(reply.data.get("move_id"))
+                done = await self._wait_event("openloop_done", rid, job, reply.data)
+            finally:
+                with contextlib.suppress(ValueError):
+                    live.status_listeners.remove(cap)
+            data = cap.select(rid)
+            if not done.get("moved"):
+                out[name] = {"error": f"no motion up to {u_max:g} V ({done.get('reason')})"}
+                continue
+            if not data or not np.any(data["state"] == "openloop"):
+                raise ExperimentError("no samples captured during the breakaway ramp")
+            ramp = data["state"] == "openloop"
+            y = data["y"][ramp]
+            u = data["u"][ramp]
+            t = (data["k"][ramp] - data["k"][ramp][0]) * T
+            # the command computed at k is applied over [t_k+1, t_k+2)
+            u_applied = np.concatenate([[u[0] - sign * rate * T], u[:-1]])
+            try:
+                onset = fr.detect_breakaway(t, u_applied, y, threshold, Tm=nominal.Tm, K=nominal.K)
             except ValueError as exc:
                 out[name] = {"error": str(exc)}
                 continue
@@ -509,8 +544,26 @@ class ExperimentManager:
                 "force": KaKf * abs(onset.u_onset),
                 "volts": abs(onset.u_onset),
                 "t_onset": onset.t_onset,
+                "u_end": done.get("u_end"),
+                "move_id": rid,
+                "samples": int(np.count_nonzero(ramp)),
             }
         return out
+
+    async def _wait_event(
+        self, kind: str, move_id: str, job: Job, reply: dict[str, Any]
+    ) -> dict[str, Any]:
+        """Wait for the controller event ``kind`` of ``move_id`` and return its data."""
+        live = self.ctx.live
+        deadline = time.monotonic() + 30.0 + 5.0 * float(reply.get("duration") or 1.0)
+        while True:
+            self._check(job)
+            for ev in reversed(live.events):
+                if ev["kind"] == kind and ev["data"].get("move_id") == move_id:
+                    return dict(ev["data"])
+            if time.monotonic() > deadline:
+                raise ExperimentError(f"{move_id}: no {kind} event in time")
+            await asyncio.sleep(0.01)
 
     # ------------------------------------------------------------------ A/B
     async def _ab(self, job: Job) -> dict[str, Any]:
@@ -578,6 +631,10 @@ class ExperimentManager:
             for key in ("rms_error", "max_error")
         }
         return _json_safe(out)
+
+
+def _ramp(c: RigClient, *, d: int, rate: float, u_max: float, travel: float) -> m.Reply:
+    return c.open_loop(d, rate, u_max, travel)
 
 
 def _means(rows: list[dict[str, Any]]) -> dict[str, float | None]:

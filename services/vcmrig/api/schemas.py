@@ -401,6 +401,9 @@ class FrictionExperimentCreate(Strict):
     accel: float = Field(2.0, gt=0, le=1000, description="Acceleration of the sweep runs [m/s²].")
     breakaway: bool = Field(True, description="Also run the open-loop breakaway ramps.")
     ramp_rate: float = Field(0.5, gt=0, le=100, description="Breakaway command ramp rate [V/s].")
+    ramp_u_max: float = Field(
+        1.0, gt=0, le=100, description="Largest breakaway ramp command [V] (at most the u limit)."
+    )
     compensation_off: bool = Field(
         True, description="Switch the compensation off during the runs (restored afterwards)."
     )

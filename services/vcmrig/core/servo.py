@@ -56,6 +56,7 @@ from vcmrig.core.control import (
     ParameterGuard,
     PIDGains,
 )
+from vcmrig.core.openloop import OpenLoopRamp, ramp_command, validate_ramp
 from vcmrig.core.profiles import make_profile
 
 IDLE = "idle"
@@ -63,7 +64,8 @@ MOVING = "moving"
 SETTLING = "settling"
 FAULT = "fault"
 ESTOP = "estop"
-STATES = (IDLE, MOVING, SETTLING, FAULT, ESTOP)
+OPENLOOP = "openloop"
+STATES = (IDLE, MOVING, SETTLING, FAULT, ESTOP, OPENLOOP)
 
 Event = dict[str, Any]
 
@@ -308,6 +310,19 @@ class _Move:
         self.k_requested = k_requested
 
 
+class _OpenLoop:
+    __slots__ = ("k0", "k_requested", "n", "ramp", "ramp_id", "u_last", "y0")
+
+    def __init__(self, ramp: OpenLoopRamp, ramp_id: str, *, k_requested: int) -> None:
+        self.ramp = ramp
+        self.ramp_id = ramp_id
+        self.k_requested = k_requested
+        self.k0 = -1  # set at the first step
+        self.y0 = math.nan
+        self.u_last = 0.0
+        self.n = 0
+
+
 class ServoController:
     """Servo state machine: queue of moves, PID + feedforward, guard, following-error safety.
 
@@ -357,6 +372,7 @@ class ServoController:
         self._last_k = -1
         self._fault_reason = ""
         self._next_id = 1
+        self._ol: _OpenLoop | None = None
         self._err_max = 0.0
         self._err_sq = 0.0
         self._err_n = 0
@@ -489,6 +505,114 @@ class ServoController:
         self._counters["moves_accepted"] += 1
         return MoveDecision(True, "queued" if ahead else "accepted", mid, ahead)
 
+    def request_open_loop(self, ramp: OpenLoopRamp, k: int) -> MoveDecision:
+        """Start an open-loop command ramp (breakaway test, :mod:`vcmrig.core.openloop`).
+
+        Only from rest: refused when faulted/e-stopped, moving, settling or with moves queued,
+        when the ramp is invalid, or when ``travel`` (with a 50 % coasting margin) from the
+        current position would leave the soft limits. From the next :meth:`step` the output is
+        the ramp (PID and feedforward bypassed, travel trip armed); it ends when the position
+        has moved ``travel``, at the timeout, on :meth:`abort` or on a fault/e-stop, and then
+        holds the position reached in closed loop. Emits ``openloop_started`` and
+        ``openloop_done`` (``moved``, ``u_end``, ``y0``, ``y_end``, ``reason``).
+        """
+        rid = ramp.ramp_id
+        if self._state == ESTOP:
+            return self._refuse("e-stop active: call reset_fault() first", rid)
+        if self._state == FAULT:
+            return self._refuse(f"faulted ({self._fault_reason}): call reset_fault() first", rid)
+        if self._state != IDLE or self._queue or self._traj is not None:
+            return self._refuse(f"busy ({self._state}): open-loop ramps start from rest", rid)
+        why = validate_ramp(ramp, self.cfg.u_max)
+        if why:
+            return self._refuse(f"invalid ramp: {why}", rid)
+        y = self._y_last
+        reach = y + ramp.direction * 1.5 * ramp.travel
+        if not (self._lo <= reach <= self._hi):
+            return self._refuse(
+                f"ramp travel to {reach:.6g} m would leave the soft limits "
+                f"[{self._lo:.6g}, {self._hi:.6g}] m",
+                rid,
+            )
+        if rid is None:
+            rid = f"ol{self._next_id}"
+            self._next_id += 1
+        self._ol = _OpenLoop(ramp, rid, k_requested=int(k))
+        self._state = OPENLOOP
+        self._counters["moves_accepted"] += 1
+        return MoveDecision(True, "accepted", rid, 0)
+
+    def _end_open_loop(self, k: int | None, y: float, reason: str, moved: bool) -> None:
+        ol = self._ol
+        if ol is None:
+            return
+        self._ol = None
+        self._pending.append(
+            {
+                "type": "openloop_done",
+                "k": k,
+                "move_id": ol.ramp_id,
+                "moved": moved,
+                "reason": reason,
+                "u_end": ol.u_last,
+                "y0": ol.y0,
+                "y_end": y,
+                "samples": ol.n,
+            }
+        )
+        if self._state == OPENLOOP:
+            self._state = IDLE
+            hold = y if math.isfinite(y) else self._r_hold
+            self._r_hold = self._r = hold
+            self._v_ref = 0.0
+            self._pid.reset(hold)
+
+    def _step_open_loop(self, ol: _OpenLoop, k: int, y: float) -> ServoOutput | None:
+        """One open-loop sample; None once the ramp has ended (the caller holds in closed loop)."""
+        if ol.k0 < 0:
+            ol.k0 = k
+            ol.y0 = y
+            self._counters["moves_started"] += 1
+            self._pending.append(
+                {
+                    "type": "openloop_started",
+                    "k": k,
+                    "move_id": ol.ramp_id,
+                    "direction": ol.ramp.direction,
+                    "rate": ol.ramp.rate,
+                    "u_max": ol.ramp.u_max,
+                    "travel": ol.ramp.travel,
+                    "latency": k - ol.k_requested,
+                }
+            )
+        i = k - ol.k0
+        if not (self._trip_lo <= y <= self._trip_hi):
+            why = (
+                "non-finite measurement"
+                if not math.isfinite(y)
+                else f"position {y:.6g} m outside travel [{self._trip_lo:.6g}, "
+                f"{self._trip_hi:.6g}] m"
+            )
+            self._end_open_loop(k, y, why, moved=False)
+            self._enter_safe(FAULT, why, k)
+            return self._safe_output(ol.y0, 0.0, 0.0, ol.y0 - y, state=FAULT,
+                                     events=self._flush_events(k))  # fmt: skip
+        if abs(y - ol.y0) >= ol.ramp.travel:
+            self._end_open_loop(k, y, "moved", moved=True)
+            return None
+        if i * self.T >= ol.ramp.duration:
+            self._end_open_loop(k, y, "timeout: no motion", moved=False)
+            return None
+        u = ramp_command(ol.ramp, i, self.T)
+        ol.u_last = u
+        ol.n += 1
+        self._r = ol.y0
+        ev = self._flush_events(k) if self._pending else _NO_EVENTS
+        return ServoOutput(
+            u, ol.y0, 0.0, 0.0, ol.y0 - y, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False,
+            ol.ramp_id, OPENLOOP, ev,
+        )  # fmt: skip
+
     def _stop_trajectory(self, traj: _Trajectory, i_last: int) -> _Trajectory:
         r"""Stop ramp replacing ``traj`` after its row ``i_last`` (the last one used).
 
@@ -564,6 +688,15 @@ class ServoController:
         """
         if self._state in (FAULT, ESTOP):
             return False
+        if self._ol is not None:
+            ol = self._ol
+            self._counters["moves_aborted"] += 1
+            self._end_open_loop(k, self._y_last, "abort", moved=False)
+            self._pending.append(
+                {"type": "move_aborted", "k": k, "move_id": ol.ramp_id, "cleared": [],
+                 "reason": "abort"}
+            )  # fmt: skip
+            return True
         cleared = [m.move_id for m in self._queue]
         self._queue.clear()
         move = self._move
@@ -671,6 +804,8 @@ class ServoController:
     # safety helpers
     # ---------------------------------------------------------------------------------------
     def _enter_safe(self, state: str, reason: str, k: int | None) -> None:
+        if self._ol is not None:
+            self._end_open_loop(k, self._y_last, reason, moved=False)
         cleared = [m.move_id for m in self._queue]
         self._queue.clear()
         move = self._move
@@ -762,6 +897,11 @@ class ServoController:
             ev = self._flush_events(k) if self._pending else _NO_EVENTS
             r = self._r
             return self._safe_output(r, 0.0, 0.0, r - y, state=state, events=ev)
+        if state == OPENLOOP and self._ol is not None:
+            out = self._step_open_loop(self._ol, k, y)
+            if out is not None:
+                return out
+            state = self._state
         traj = self._traj
         if traj is None and self._queue and state == IDLE:
             move = self._queue.popleft()
@@ -902,7 +1042,11 @@ class ServoController:
         gd = self._guard
         return {
             "state": self._state,
-            "move_id": None if self._move is None else self._move.move_id,
+            "move_id": self._ol.ramp_id
+            if self._ol is not None
+            else None
+            if self._move is None
+            else self._move.move_id,
             "stopping": self._state == MOVING and self._move is None,
             "queue_length": len(self._queue),
             "queued_ids": [m.move_id for m in self._queue],

@@ -676,7 +676,7 @@ def run_recorder(
     rec = MoveRecorder(writer, recorder_config_from_settings(settings), metrics_fn=default_metrics)
     plan = plan_session(settings, "tap")
     session = open_session(settings, plan)
-    node = Node(session, keys, "recorder", settings.runtime.malformed_log_interval_s)  # type: ignore[arg-type]
+    node = Node(session, keys, "recorder", settings.runtime.malformed_log_interval_s)
     node.install_signal_handlers()
     inbox = _Inbox()
     subs: list[Any] = []

@@ -26,6 +26,7 @@ from typing import Any, Literal
 
 from vcmrig import build
 from vcmrig.core.control import PIDGains
+from vcmrig.core.openloop import OpenLoopRamp
 from vcmrig.core.servo import ESTOP, FAULT, ServoController, ServoOutput
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
@@ -102,6 +103,7 @@ class Controller:
         node.watch_alive("rig", self._on_rig_alive)
         req = keys.request
         node.serve(req("controller", "move"), m.MoveRequest, self._req_move)
+        node.serve(req("controller", "openloop"), m.OpenLoopRequest, self._req_openloop)
         node.serve(req("controller", "abort"), m.Empty, self._req_abort)
         node.serve(req("controller", "estop"), m.Empty, self._req_estop)
         node.serve(req("controller", "reset"), m.Empty, self._req_reset)
@@ -339,6 +341,23 @@ class Controller:
         return m.ok(
             "move", dec.reason, move_id=dec.move_id, queued_position=dec.queued_position, k=k
         )
+
+    def _req_openloop(self, req: m.OpenLoopRequest) -> m.Reply:
+        with self._lock:
+            servo, refusal = self._servo_or_refuse("openloop")
+            if servo is None:
+                return refusal or m.refuse("openloop", "no servo")
+            if self.rig_flags & m.FLAG_SAFE or self.rig_safe_reason:
+                why = self.rig_safe_reason or "rig in safe state"
+                return m.refuse("openloop", f"{why}: run `vcmrig reset` first")
+            ramp = OpenLoopRamp(
+                req.direction, req.rate, req.u_max, req.travel, req.u_start, req.timeout
+            )
+            k = self.last_k + 1
+            dec = servo.request_open_loop(ramp, k)
+        if not dec.accepted:
+            return m.refuse("openloop", dec.reason)
+        return m.ok("openloop", dec.reason, move_id=dec.move_id, k=k, duration=ramp.duration)
 
     def _req_abort(self, _req: m.Empty) -> m.Reply:
         with self._lock:

@@ -20,11 +20,12 @@ from dataclasses import dataclass
 from typing import Final, Literal
 
 ROOT: Final = "vcmrig"
-ROLES: Final = ("rig", "controller", "estimator", "api")
-Role = Literal["rig", "controller", "estimator", "api"]
+ROLES: Final = ("rig", "controller", "estimator", "api", "recorder", "rerun-logger")
+Role = Literal["rig", "controller", "estimator", "api", "recorder", "rerun-logger"]
 
 CONTROLLER_OPS: Final = (
     "move",
+    "openloop",
     "abort",
     "estop",
     "reset",

@@ -159,6 +159,8 @@ class RigTruth(Msg):
     position: float  # true position [m]
     velocity: float  # true velocity [m/s]
     disturbance: float = 0.0  # [N]
+    breakaway_pos: float = math.nan  # static (breakaway) level, positive direction [N]
+    breakaway_neg: float = math.nan  # [N]
 
 
 class RigStatus(Msg):
@@ -237,6 +239,25 @@ class GainsRequest(Msg):
     kaw: float | None = None
 
 
+class OpenLoopRequest(Msg):
+    """An open-loop command ramp from rest (breakaway test): ``u = direction * min(u_start +
+    rate t, u_max)`` until the axis has moved ``travel`` (or ``timeout``); then closed-loop hold
+    where it stopped. The reply's ``move_id`` tags its controller/status samples."""
+
+    TYPE: ClassVar[str] = "openloop-request"
+    direction: int  # +1 | -1
+    rate: float  # [V/s]
+    u_max: float  # [V]
+    travel: float  # [m]
+    u_start: float = 0.0  # [V]
+    timeout: float | None = None  # [s]; None = (u_max - u_start)/rate + 0.5 s
+
+    def __post_init__(self) -> None:
+        _finite(rate=self.rate, u_max=self.u_max, travel=self.travel, u_start=self.u_start)
+        if self.direction not in (1, -1):
+            raise ValueError("direction must be +1 or -1")
+
+
 class CompensationRequest(Msg):
     """Feedforward parts on/off, adaptation on/off, and ``source``: the estimator whose
     parameters feed the feedforward (through the guard); None leaves a field unchanged."""
@@ -299,6 +320,7 @@ ALL_MESSAGES: Final[tuple[type[Msg], ...]] = (
     Event,
     Empty,
     MoveRequest,
+    OpenLoopRequest,
     GainsRequest,
     CompensationRequest,
     ProfileRequest,

@@ -160,6 +160,30 @@ class RigClient:
             return m.refuse("move", str(exc))
         return self.request("controller", "move", req)
 
+    def open_loop(
+        self,
+        direction: int,
+        rate: float,
+        u_max: float,
+        travel: float,
+        *,
+        u_start: float = 0.0,
+        timeout: float | None = None,
+    ) -> m.Reply:
+        """Start an open-loop command ramp from rest (breakaway test)."""
+        try:
+            req = m.OpenLoopRequest(
+                direction=direction,
+                rate=rate,
+                u_max=u_max,
+                travel=travel,
+                u_start=u_start,
+                timeout=timeout,
+            )
+        except ValueError as exc:
+            return m.refuse("openloop", str(exc))
+        return self.request("controller", "openloop", req)
+
     def abort(self) -> m.Reply:
         return self.request("controller", "abort")
 

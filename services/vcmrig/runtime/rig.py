@@ -254,6 +254,8 @@ class Rig:
             position=tr.position,
             velocity=tr.velocity,
             disturbance=tr.disturbance,
+            breakaway_pos=tr.breakaway_pos,
+            breakaway_neg=tr.breakaway_neg,
         )
         self._truth_pub.put(CODEC.encode(msg))
 

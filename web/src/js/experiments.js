@@ -208,8 +208,8 @@ export class ExperimentsPanel {
     ];
     const ba = res.breakaway;
     if (ba) {
-      rows.push(["breakaway + [N]", ba.pos?.force, null, 3]);
-      rows.push(["breakaway − [N]", ba.neg?.force, null, 3]);
+      rows.push([`breakaway + [N] (${ba.method || "ramp"})`, ba.pos?.force, truth?.breakaway_pos, 3]);
+      rows.push([`breakaway − [N] (${ba.method || "ramp"})`, ba.neg?.force, truth?.breakaway_neg, 3]);
     }
     box.appendChild(
       h(

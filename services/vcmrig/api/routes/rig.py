@@ -12,10 +12,9 @@ from vcmrig.api.errors import ApiError
 from vcmrig.api.routes.moves import WRITE_ERRORS
 from vcmrig.api.schemas import ActionOut, ProcessStatus, RigOut, ScenarioUpdate
 from vcmrig.runtime import messages as m
+from vcmrig.runtime.keys import ROLES
 
 router = APIRouter(prefix="/api/rig", tags=["rig"])
-
-ROLES = ("rig", "controller", "estimator", "api", "recorder", "rerun-logger")
 
 
 @router.get("", response_model=RigOut, dependencies=[ReadAuth])
