@@ -74,6 +74,8 @@ SAMPLES: list[m.Msg] = [
         Tm=0.0047,
         position=0.0,
         velocity=0.0,
+        breakaway_pos=0.36,
+        breakaway_neg=0.35,
     ),
     m.RigStatus(
         k=1,
