@@ -448,3 +448,13 @@ def test_state_machine_invariants(ops: list[tuple[Any, ...]], limit: float) -> N
         assert st_["queue_length"] <= (3 if st_["move_id"] is not None else 4)
         if st_["state"] in ("fault", "estop"):
             assert st_["queue_length"] == 0 and st_["move_id"] is None
+
+
+def test_move_ids_are_unique_per_servo() -> None:
+    servo = ServoController(cfg(), T)
+    assert servo.request_move(MoveRequest(0.001, "cubic", duration=0.05, move_id="m2"), 0).accepted
+    # generated ids skip the caller's; a caller's id is refused once used
+    assert servo.request_move(MoveRequest(0.0, "cubic", duration=0.05), 0).move_id == "m1"
+    assert servo.request_move(MoveRequest(0.001, "cubic", duration=0.05), 0).move_id == "m3"
+    again = servo.request_move(MoveRequest(0.0, "cubic", duration=0.05, move_id="m2"), 0)
+    assert not again.accepted and "already used" in again.reason

@@ -201,8 +201,13 @@ def test_busy_rig_queues_and_abort(stack: Stack) -> None:
 # ---------------------------------------------------------------------------------- export
 def test_csv_export_round_trip_matches_the_database(stack: Stack) -> None:
     with stack.client() as c:
-        mid = stack.move(c, target=0.002, profile="trapezoid", duration=0.04)["id"]
-        move = stack.wait_move(c, mid)
+        # a host stall can drop samples (reported as gaps, tested elsewhere): this test needs a
+        # complete recording, so it takes the first of up to three moves that has one
+        for target in (0.002, 0.0, 0.002):
+            mid = stack.move(c, target=target, profile="trapezoid", duration=0.04)["id"]
+            move = stack.wait_move(c, mid)
+            if move["recording"]["status"] == "complete":
+                break
         r = c.get(f"/api/moves/{mid}/data.csv")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
     assert r.headers["x-recording-status"] == "complete"
@@ -564,6 +569,14 @@ def test_recordings_survive_an_api_restart(stack: Stack) -> None:
         assert after["recording"] == before["recording"]
         assert after["metrics"] == before["metrics"]
         assert c.get(f"/api/moves/{mid}/data.csv").status_code == 200
+        # the API names moves itself, above every stored id: a restarted API (or controller,
+        # whose own numbering restarts) never reuses an id
+        stored = [
+            int(x["id"][1:].split(".")[0]) for x in c.get("/api/moves?limit=200").json()["items"]
+        ]
+        nxt = stack.move(c, target=0.0, duration=0.05)["id"]
+        assert nxt == f"m{max(stored) + 1}", (nxt, max(stored))
+        stack.wait_move(c, nxt)
 
 
 def test_move_in_progress_when_recorder_dies_is_marked_incomplete(stack: Stack) -> None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import re
+import sqlite3
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,6 +28,9 @@ class RigUnavailableError(ApiError):
 
     def __init__(self, detail: str) -> None:
         super().__init__(503, detail)
+
+
+_MOVE_ID = re.compile(r"^m(\d+)(?:\.\d+)?$")
 
 
 class ApiContext:
@@ -55,6 +60,7 @@ class ApiContext:
         self._client: RigClient | None = None
         self.started_at = time.time()
         self.experiments: Any = None  # vcmrig.api.experiments.ExperimentManager
+        self._last_move_n = 0
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -94,6 +100,24 @@ class ApiContext:
     # ------------------------------------------------------------------ storage
     def open_reader(self) -> StoreReader:
         return StoreReader(self.db_path)
+
+    def next_move_id(self) -> str:
+        """A move id ``m<N>`` not used before on this rig: N above every stored and live id.
+
+        The API names its moves itself (the controller's own numbering restarts with the
+        process), so ids stay unique across controller, recorder and API restarts."""
+        n = self._last_move_n
+        for mid in list(self.live.moves):
+            hit = _MOVE_ID.match(mid)
+            if hit:
+                n = max(n, int(hit.group(1)))
+        try:
+            with self.open_reader() as reader:
+                n = max(n, reader.max_move_number("m"))
+        except (OSError, sqlite3.Error):
+            pass  # no database yet
+        self._last_move_n = n + 1
+        return f"m{n + 1}"
 
     # ------------------------------------------------------------------ requests
     @property

@@ -21,6 +21,10 @@
     The same move sequence with compensation off then on (or estimator A then B): both metric sets
     per move and their means.
 
+A run during which the rig held late commands (``rig/status`` ``held`` rose: a stall of the host,
+not a property of the plant) is repeated, at most ``STALL_RETRIES`` times, and listed in the
+result's ``repeated``.
+
 Jobs run one at a time (a second one waits); progress and results are kept in memory (the last
 ``api.experiments_max``) and written to ``<data_dir>/experiments/<id>.json``.
 """
@@ -54,6 +58,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("vcmrig.api.experiments")
 
+#: A run during which the rig held late commands (VM stall) is repeated at most this often.
+STALL_RETRIES = 2
 DEFAULT_SPEEDS = (0.01, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2)
 
 
@@ -277,10 +283,19 @@ class ExperimentManager:
         cap = Capture()
         live = self.ctx.live
         live.status_listeners.append(cap)
+        new_id = self.ctx.next_move_id()
+        rs0 = live.latest_rig_status
         try:
             reply = await self._call(
                 "controller",
-                lambda c: c.move(target, profile=profile, duration=duration, vmax=vmax, amax=amax),
+                lambda c: c.move(
+                    target,
+                    profile=profile,
+                    duration=duration,
+                    vmax=vmax,
+                    amax=amax,
+                    move_id=new_id,
+                ),
                 "move",
             )
             mid = str(reply.data.get("move_id"))
@@ -305,10 +320,27 @@ class ExperimentManager:
             deadline = time.monotonic() + 5.0 + post_s * 20
             while cap.k and cap.k[-1] < k_stop and time.monotonic() < deadline:
                 await asyncio.sleep(0.01)
+            held = await self._held_since(rs0, k_stop)
         finally:
             with contextlib.suppress(ValueError):
                 live.status_listeners.remove(cap)
-        return mid, cap.select(mid), dict(mv.controller_metrics)
+        return mid, cap.select(mid), {**mv.controller_metrics, "rig_held": held}
+
+    async def _held_since(self, rs0: m.RigStatus | None, k_stop: int) -> int | None:
+        """Ticks at which the rig held a late command between ``rs0`` and sample ``k_stop``
+        (from the 10 Hz ``rig/status`` counters; None if unknown, e.g. counters restarted).
+        A move with held commands was disturbed by a late loop (a VM stall), not by the plant."""
+        if rs0 is None:
+            return None
+        live = self.ctx.live
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            rs = live.latest_rig_status
+            if rs is not None and rs.k >= k_stop:
+                delta = rs.held - rs0.held
+                return delta if delta >= 0 and rs.epoch == rs0.epoch else None
+            await asyncio.sleep(0.02)
+        return None
 
     async def _compensation(self) -> dict[str, bool | str]:
         """The controller's compensation flags and source (to restore after an experiment)."""
@@ -405,11 +437,19 @@ class ExperimentManager:
             await self._run_move(job, first.start, profile="quintic", duration=0.3)
             points: list[dict[str, Any]] = []
             vps: list[fr.VelocityPoint] = []
+            repeated: list[dict[str, Any]] = []
             for seg in plan.segments:
                 step(f"constant velocity {seg.velocity * 1e3:+.1f} mm/s")
-                _, data, _ = await self._run_move(
-                    job, seg.end, profile="trapezoid", vmax=abs(seg.velocity), amax=seg.accel
-                )
+                for attempt in range(STALL_RETRIES + 1):
+                    _, data, ctl = await self._run_move(
+                        job, seg.end, profile="trapezoid", vmax=abs(seg.velocity), amax=seg.accel
+                    )
+                    held = ctl.get("rig_held")
+                    if not held or attempt == STALL_RETRIES:
+                        break
+                    # the rig held late commands (a VM stall): the point would be wrong, repeat
+                    repeated.append({"speed": seg.velocity, "rig_held": held})
+                    await self._run_move(job, seg.start, profile="quintic", duration=0.3)
                 if not data:
                     raise ExperimentError(f"no samples captured at v={seg.velocity:g} m/s")
                 k = data["k"]
@@ -466,6 +506,7 @@ class ExperimentManager:
             },
             "breakaway": breakaway,
             "skipped": [{"speed": v, "reason": why} for v, why in plan.skipped],
+            "repeated": repeated,
             "units": {
                 "velocity": "m/s",
                 "force": "N",
@@ -584,7 +625,8 @@ class ExperimentManager:
             ]
         total = len(variants) * (repeats * len(moves) + 1)
         n = 0
-        out: dict[str, Any] = {"compare": compare, "variants": {}}
+        repeated: list[dict[str, Any]] = []
+        out: dict[str, Any] = {"compare": compare, "variants": {}, "repeated": repeated}
         st = self.ctx.live.latest_status
         start = st.r if st is not None else 0.0
         try:
@@ -595,17 +637,26 @@ class ExperimentManager:
                     job.step = f"{name}: back to the start"
                     await self._run_move(job, start, profile="quintic", duration=0.2)
                     n += 1
+                now = self.ctx.live.latest_status
+                pos = now.r if now is not None else start
                 for rep in range(repeats):
                     for i, mv in enumerate(moves):
                         job.step = f"{name}: move {i + 1}/{len(moves)} (repeat {rep + 1})"
                         job.progress = n / total
-                        mid, data, ctl = await self._run_move(
-                            job,
-                            mv["target"],
-                            profile=mv.get("profile") or self.ctx.settings.profile.kind,
-                            duration=mv.get("duration") or self.ctx.settings.profile.duration,
-                            post_s=0.02,
-                        )
+                        for attempt in range(STALL_RETRIES + 1):
+                            mid, data, ctl = await self._run_move(
+                                job,
+                                mv["target"],
+                                profile=mv.get("profile") or self.ctx.settings.profile.kind,
+                                duration=mv.get("duration") or self.ctx.settings.profile.duration,
+                                post_s=0.02,
+                            )
+                            if not ctl.get("rig_held") or attempt == STALL_RETRIES:
+                                break
+                            # a VM stall disturbed the loop, not the configuration: run it again
+                            repeated.append({"variant": name, "move_id": mid, **ctl})
+                            await self._run_move(job, pos, profile="quintic", duration=0.2)
+                        pos = mv["target"]
                         metrics = self._metrics(data, mv["target"])
                         rows.append(
                             {

@@ -187,7 +187,8 @@ class MoveRequest:
     v_max, a_max, j_max : float, optional
         Limits [m/s], [m/s²], [m/s³].
     move_id : str, optional
-        Caller's id; generated (``'m1'``, ``'m2'``, ...) when None.
+        Caller's id, refused when already used by this servo; generated (``'m1'``, ``'m2'``,
+        ...) when None.
     """
 
     target: float
@@ -372,6 +373,7 @@ class ServoController:
         self._last_k = -1
         self._fault_reason = ""
         self._next_id = 1
+        self._used_ids: set[str] = set()
         self._ol: _OpenLoop | None = None
         self._err_max = 0.0
         self._err_sq = 0.0
@@ -428,6 +430,14 @@ class ServoController:
             return self._traj.target
         return self._r_hold
 
+    def _new_id(self, prefix: str) -> str:
+        """``<prefix><n>`` for the next n not used by a caller-supplied id."""
+        while True:
+            mid = f"{prefix}{self._next_id}"
+            self._next_id += 1
+            if mid not in self._used_ids:
+                return mid
+
     def _refuse(self, reason: str, move_id: str | None) -> MoveDecision:
         self._counters["moves_refused"] += 1
         return MoveDecision(False, reason, move_id, -1)
@@ -455,6 +465,8 @@ class ServoController:
             queue is full.
         """
         mid = req.move_id
+        if mid is not None and mid in self._used_ids:
+            return self._refuse(f"move id {mid!r} already used", mid)
         if self._state == ESTOP:
             return self._refuse("e-stop active: call reset_fault() first", mid)
         if self._state == FAULT:
@@ -490,8 +502,8 @@ class ServoController:
                 mid,
             )
         if mid is None:
-            mid = f"m{self._next_id}"
-            self._next_id += 1
+            mid = self._new_id("m")
+        self._used_ids.add(mid)
         T = self.T
         n = math.ceil(prof.duration / T - 1e-9) + 1
         t_pos = (np.arange(n, dtype=np.float64) - 1.0) * T
@@ -517,6 +529,8 @@ class ServoController:
         ``openloop_done`` (``moved``, ``u_end``, ``y0``, ``y_end``, ``reason``).
         """
         rid = ramp.ramp_id
+        if rid is not None and rid in self._used_ids:
+            return self._refuse(f"move id {rid!r} already used", rid)
         if self._state == ESTOP:
             return self._refuse("e-stop active: call reset_fault() first", rid)
         if self._state == FAULT:
@@ -535,8 +549,8 @@ class ServoController:
                 rid,
             )
         if rid is None:
-            rid = f"ol{self._next_id}"
-            self._next_id += 1
+            rid = self._new_id("ol")
+        self._used_ids.add(rid)
         self._ol = _OpenLoop(ramp, rid, k_requested=int(k))
         self._state = OPENLOOP
         self._counters["moves_accepted"] += 1

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sqlite3
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -293,6 +294,18 @@ class _Base:
             f"SELECT * FROM moves {where} ORDER BY seq DESC LIMIT ?", args
         ).fetchall()
         return [MoveRow.from_sql(r) for r in rows]
+
+    def max_move_number(self, prefix: str = "m") -> int:
+        """Largest N of the stored ids ``<prefix>N`` (and ``<prefix>N.j`` aliases); 0 if none."""
+        n = 0
+        pat = re.compile(rf"^{re.escape(prefix)}(\d+)(?:\.\d+)?$")
+        for (mid,) in self._conn.execute(
+            "SELECT id FROM moves WHERE id GLOB ?", (f"{prefix}[0-9]*",)
+        ):
+            hit = pat.match(mid)
+            if hit:
+                n = max(n, int(hit.group(1)))
+        return n
 
     def count_moves(self, state: str | None = None) -> int:
         if state is None:

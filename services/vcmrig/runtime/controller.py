@@ -333,7 +333,9 @@ class Controller:
             duration = req.duration
             if duration is None and req.vmax is None:
                 duration = self.profile_duration
-            core_req = build.move_request(req.target, kind, duration, req.vmax, req.amax, req.jmax)
+            core_req = build.move_request(
+                req.target, kind, duration, req.vmax, req.amax, req.jmax, move_id=req.move_id
+            )
             k = self.last_k + 1
             dec = servo.request_move(core_req, k)
         if not dec.accepted:

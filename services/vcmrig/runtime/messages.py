@@ -11,6 +11,7 @@ A payload that does not decode, has the wrong version or violates a field constr
 from __future__ import annotations
 
 import math
+import re
 from typing import Any, ClassVar, Final, Literal, TypeVar
 
 import msgspec
@@ -52,6 +53,9 @@ class Msg(msgspec.Struct, kw_only=True):
 
     TYPE: ClassVar[str] = "msg"
     v: Literal[1] = 1
+
+
+_MOVE_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 
 
 def _finite(**values: float) -> None:
@@ -221,9 +225,12 @@ class MoveRequest(Msg):
     vmax: float | None = None  # [m/s]
     amax: float | None = None  # [m/s^2]
     jmax: float | None = None  # [m/s^3] (scurve)
+    move_id: str | None = None  # caller's id (1-64 of A-Z a-z 0-9 _ - .); None = the controller's
 
     def __post_init__(self) -> None:
         _finite(target=self.target)
+        if self.move_id is not None and not _MOVE_ID.match(self.move_id):
+            raise ValueError("move_id must be 1-64 letters, digits, '_', '-' or '.'")
         for name in ("duration", "vmax", "amax", "jmax"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):

@@ -150,11 +150,19 @@ class RigClient:
         vmax: float | None = None,
         amax: float | None = None,
         jmax: float | None = None,
+        move_id: str | None = None,
     ) -> m.Reply:
-        """Start (or queue) a point-to-point move to ``target`` [m]."""
+        """Start (or queue) a point-to-point move to ``target`` [m] (``move_id``: the caller's id,
+        refused if already used in this controller run)."""
         try:
             req = m.MoveRequest(
-                target=target, profile=profile, duration=duration, vmax=vmax, amax=amax, jmax=jmax
+                target=target,
+                profile=profile,
+                duration=duration,
+                vmax=vmax,
+                amax=amax,
+                jmax=jmax,
+                move_id=move_id,
             )
         except ValueError as exc:
             return m.refuse("move", str(exc))

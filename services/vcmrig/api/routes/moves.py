@@ -179,6 +179,7 @@ async def create_move(body: MoveCreate, ctx: ContextDep) -> MoveAccepted:
     if s.api.busy_policy == "refuse" and st is not None and st.state in BUSY_STATES:
         raise ApiError(409, f"a move ({st.move_id}) is running and api.busy_policy is 'refuse'")
     t_posted = time.monotonic()
+    new_id = ctx.next_move_id()
     try:
         reply = await ctx.call(
             "controller",
@@ -189,6 +190,7 @@ async def create_move(body: MoveCreate, ctx: ContextDep) -> MoveAccepted:
                 vmax=body.v_max,
                 amax=body.a_max,
                 jmax=body.j_max,
+                move_id=new_id,
             ),
             status=409,
             what="move",
