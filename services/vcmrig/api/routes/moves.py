@@ -33,7 +33,7 @@ from vcmrig.api.schemas import (
     Recording,
 )
 from vcmrig.core.profiles import make_profile
-from vcmrig.recorder.export import iter_csv_text, load_move_data, move_rrd
+from vcmrig.recorder.export import MoveData, iter_csv_text, load_move_data, move_rrd
 from vcmrig.recorder.store import MoveRow, StoreReader
 
 router = APIRouter(prefix="/api/moves", tags=["moves"])
@@ -303,6 +303,19 @@ def _recorded(reader: StoreReader, move_id: str) -> MoveRow:
     return row
 
 
+async def _load_recorded(ctx: Any, move_id: str) -> tuple[MoveRow, MoveData]:
+    """The recording row and samples of a move (404 when there is none)."""
+    reader = ctx.open_reader()
+    try:
+        row = _recorded(reader, move_id)
+        data = await asyncio.to_thread(load_move_data, reader, move_id)
+    finally:
+        reader.close()
+    if data is None:
+        raise ApiError(404, f"no move with id {move_id!r}")
+    return row, data
+
+
 @router.get(
     "/{move_id}/data.csv",
     dependencies=[ReadAuth],
@@ -314,14 +327,7 @@ def _recorded(reader: StoreReader, move_id: str) -> MoveRow:
     summary="Recorded samples of a move as CSV (SI units)",
 )
 async def move_csv(move_id: str, ctx: ContextDep) -> StreamingResponse:
-    reader = ctx.open_reader()
-    try:
-        row = _recorded(reader, move_id)
-        data = await asyncio.to_thread(load_move_data, reader, move_id)
-    finally:
-        reader.close()
-    if data is None:
-        raise ApiError(404, f"no move with id {move_id!r}")
+    row, data = await _load_recorded(ctx, move_id)
     headers = {
         "Content-Disposition": f'attachment; filename="move-{move_id}.csv"',
         "X-Recording-Status": row.recording,
@@ -341,14 +347,7 @@ async def move_csv(move_id: str, ctx: ContextDep) -> StreamingResponse:
     summary="Recorded samples of a move as a Rerun .rrd file",
 )
 async def move_rrd_file(move_id: str, ctx: ContextDep) -> FileResponse:
-    reader = ctx.open_reader()
-    try:
-        row = _recorded(reader, move_id)
-        data = await asyncio.to_thread(load_move_data, reader, move_id)
-    finally:
-        reader.close()
-    if data is None:
-        raise ApiError(404, f"no move with id {move_id!r}")
+    row, data = await _load_recorded(ctx, move_id)
     out_dir = Path(ctx.settings.data_dir()) / "exports"
     safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in move_id)
     path = out_dir / f"move-{safe}.rrd"
