@@ -21,9 +21,9 @@
     The same move sequence with compensation off then on (or estimator A then B): both metric sets
     per move and their means.
 
-A run during which the rig held late commands (``rig/status`` ``held`` rose: a stall of the host,
-not a property of the plant) is repeated, at most ``STALL_RETRIES`` times, and listed in the
-result's ``repeated``.
+A run during which the rig held late commands for ``STALL_RUN`` samples in a row (the
+``held`` flag of ``controller/status``: a stall of the host, not a property of the plant) is
+repeated, at most ``STALL_RETRIES`` times, and listed in the result's ``repeated``.
 
 Jobs run one at a time (a second one waits); progress and results are kept in memory (the last
 ``api.experiments_max``) and written to ``<data_dir>/experiments/<id>.json``.
@@ -58,7 +58,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("vcmrig.api.experiments")
 
-#: A run during which the rig held late commands (VM stall) is repeated at most this often.
+#: A run during which the rig held late commands for STALL_RUN samples in a row (a host stall)
+#: is repeated, at most STALL_RETRIES times.
+STALL_RUN = 5
 STALL_RETRIES = 2
 DEFAULT_SPEEDS = (0.01, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2)
 
@@ -114,8 +116,10 @@ class Capture:
     sat: list[bool] = field(default_factory=list)
     state: list[str] = field(default_factory=list)
     move: list[str] = field(default_factory=list)
+    held: list[bool] = field(default_factory=list)
 
     def __call__(self, st: m.ControllerStatus) -> None:
+        self.held.append(st.held)
         self.k.append(st.k)
         self.y.append(st.y)
         self.r.append(st.r)
@@ -158,6 +162,7 @@ class Capture:
         out["i_ref_end"] = np.asarray([settle[0] if settle else (ends[0] if ends else n - lo - 1)])
         out["i_end"] = np.asarray([ends[0] if ends else n - lo - 1])
         out["state"] = np.asarray(states)
+        out["held"] = np.asarray(self.held[sl], dtype=bool)
         return out
 
 
@@ -284,7 +289,6 @@ class ExperimentManager:
         live = self.ctx.live
         live.status_listeners.append(cap)
         new_id = self.ctx.next_move_id()
-        rs0 = live.latest_rig_status
         try:
             reply = await self._call(
                 "controller",
@@ -320,27 +324,12 @@ class ExperimentManager:
             deadline = time.monotonic() + 5.0 + post_s * 20
             while cap.k and cap.k[-1] < k_stop and time.monotonic() < deadline:
                 await asyncio.sleep(0.01)
-            held = await self._held_since(rs0, k_stop)
         finally:
             with contextlib.suppress(ValueError):
                 live.status_listeners.remove(cap)
-        return mid, cap.select(mid), {**mv.controller_metrics, "rig_held": held}
-
-    async def _held_since(self, rs0: m.RigStatus | None, k_stop: int) -> int | None:
-        """Ticks at which the rig held a late command between ``rs0`` and sample ``k_stop``
-        (from the 10 Hz ``rig/status`` counters; None if unknown, e.g. counters restarted).
-        A move with held commands was disturbed by a late loop (a VM stall), not by the plant."""
-        if rs0 is None:
-            return None
-        live = self.ctx.live
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:
-            rs = live.latest_rig_status
-            if rs is not None and rs.k >= k_stop:
-                delta = rs.held - rs0.held
-                return delta if delta >= 0 and rs.epoch == rs0.epoch else None
-            await asyncio.sleep(0.02)
-        return None
+        data = cap.select(mid)
+        run = _longest_run(data["held"]) if data else 0
+        return mid, data, {**mv.controller_metrics, "rig_held_run": run}
 
     async def _compensation(self) -> dict[str, bool | str]:
         """The controller's compensation flags and source (to restore after an experiment)."""
@@ -444,11 +433,11 @@ class ExperimentManager:
                     _, data, ctl = await self._run_move(
                         job, seg.end, profile="trapezoid", vmax=abs(seg.velocity), amax=seg.accel
                     )
-                    held = ctl.get("rig_held")
-                    if not held or attempt == STALL_RETRIES:
+                    run = int(ctl.get("rig_held_run") or 0)
+                    if run < STALL_RUN or attempt == STALL_RETRIES:
                         break
                     # the rig held late commands (a VM stall): the point would be wrong, repeat
-                    repeated.append({"speed": seg.velocity, "rig_held": held})
+                    repeated.append({"speed": seg.velocity, "rig_held_run": run})
                     await self._run_move(job, seg.start, profile="quintic", duration=0.3)
                 if not data:
                     raise ExperimentError(f"no samples captured at v={seg.velocity:g} m/s")
@@ -651,7 +640,8 @@ class ExperimentManager:
                                 duration=mv.get("duration") or self.ctx.settings.profile.duration,
                                 post_s=0.02,
                             )
-                            if not ctl.get("rig_held") or attempt == STALL_RETRIES:
+                            run = int(ctl.get("rig_held_run") or 0)
+                            if run < STALL_RUN or attempt == STALL_RETRIES:
                                 break
                             # a VM stall disturbed the loop, not the configuration: run it again
                             repeated.append({"variant": name, "move_id": mid, **ctl})
@@ -682,6 +672,15 @@ class ExperimentManager:
             for key in ("rms_error", "max_error")
         }
         return _json_safe(out)
+
+
+def _longest_run(flags: np.ndarray) -> int:
+    """Length of the longest run of True in ``flags``."""
+    best = cur = 0
+    for f in flags.tolist():
+        cur = cur + 1 if f else 0
+        best = max(best, cur)
+    return best
 
 
 def _ramp(c: RigClient, *, d: int, rate: float, u_max: float, travel: float) -> m.Reply:

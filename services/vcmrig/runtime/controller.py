@@ -161,11 +161,13 @@ class Controller:
             self.last_k = k
             self._last_cmd = cmd
             if k % self.decimation == 0:
-                self._publish_status(servo, k, st.y, out)
+                self._publish_status(servo, k, st.y, out, bool(st.flags & m.FLAG_HOLD))
             if out.events:
                 self._publish_events(out)
 
-    def _publish_status(self, servo: ServoController, k: int, y: float, out: ServoOutput) -> None:
+    def _publish_status(
+        self, servo: ServoController, k: int, y: float, out: ServoOutput, held: bool = False
+    ) -> None:
         p = servo.params_in_use
         ff = out.u_ff_inertia + out.u_ff_viscous + out.u_ff_coulomb
         msg = m.ControllerStatus(
@@ -194,6 +196,7 @@ class Controller:
             Tm=p.Tm,
             coulomb_volts=p.coulomb_volts,
             params_source=self.params_in_use_from,
+            held=held,
         )
         self._status_pub.put(CODEC.encode(msg))
 
@@ -223,6 +226,9 @@ class Controller:
             if msg.name not in self.sources_seen:
                 self.sources_seen.add(msg.name)
             return
+        # "stale" means the source stopped publishing, not that its estimates are not yet
+        # offered (no excitation at rest keeps them invalid without anything being wrong)
+        self._last_params_t = time.monotonic()
         with self._params_cv:
             if self.lockstep:
                 self._params_by_k[msg.k] = msg
