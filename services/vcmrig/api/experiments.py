@@ -21,8 +21,8 @@
     The same move sequence with compensation off then on (or estimator A then B): both metric sets
     per move and their means.
 
-A run during which the rig held late commands for ``STALL_RUN`` samples in a row (the
-``held`` flag of ``controller/status``: a stall of the host, not a property of the plant) is
+A run during which the rig applied a command ``STALL_AGE`` or more samples old
+(``command_age`` of ``controller/status``: a stall of the host, not a property of the plant) is
 repeated, at most ``STALL_RETRIES`` times, and listed in the result's ``repeated``.
 
 Jobs run one at a time (a second one waits); progress and results are kept in memory (the last
@@ -58,9 +58,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("vcmrig.api.experiments")
 
-#: A run during which the rig held late commands for STALL_RUN samples in a row (a host stall)
-#: is repeated, at most STALL_RETRIES times.
-STALL_RUN = 5
+#: A run during which the rig applied a command STALL_AGE or more samples old (a host stall) is
+#: repeated, at most STALL_RETRIES times.
+STALL_AGE = 10
 STALL_RETRIES = 2
 DEFAULT_SPEEDS = (0.01, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2)
 
@@ -116,10 +116,10 @@ class Capture:
     sat: list[bool] = field(default_factory=list)
     state: list[str] = field(default_factory=list)
     move: list[str] = field(default_factory=list)
-    held: list[bool] = field(default_factory=list)
+    age: list[int] = field(default_factory=list)
 
     def __call__(self, st: m.ControllerStatus) -> None:
-        self.held.append(st.held)
+        self.age.append(st.command_age)
         self.k.append(st.k)
         self.y.append(st.y)
         self.r.append(st.r)
@@ -162,7 +162,7 @@ class Capture:
         out["i_ref_end"] = np.asarray([settle[0] if settle else (ends[0] if ends else n - lo - 1)])
         out["i_end"] = np.asarray([ends[0] if ends else n - lo - 1])
         out["state"] = np.asarray(states)
-        out["held"] = np.asarray(self.held[sl], dtype=bool)
+        out["command_age"] = np.asarray(self.age[sl], dtype=np.int64)
         return out
 
 
@@ -328,8 +328,8 @@ class ExperimentManager:
             with contextlib.suppress(ValueError):
                 live.status_listeners.remove(cap)
         data = cap.select(mid)
-        run = _longest_run(data["held"]) if data else 0
-        return mid, data, {**mv.controller_metrics, "rig_held_run": run}
+        age = int(data["command_age"].max()) if data and data["command_age"].size else 0
+        return mid, data, {**mv.controller_metrics, "max_command_age": age}
 
     async def _compensation(self) -> dict[str, bool | str]:
         """The controller's compensation flags and source (to restore after an experiment)."""
@@ -433,11 +433,11 @@ class ExperimentManager:
                     _, data, ctl = await self._run_move(
                         job, seg.end, profile="trapezoid", vmax=abs(seg.velocity), amax=seg.accel
                     )
-                    run = int(ctl.get("rig_held_run") or 0)
-                    if run < STALL_RUN or attempt == STALL_RETRIES:
+                    age = int(ctl.get("max_command_age") or 0)
+                    if age < STALL_AGE or attempt == STALL_RETRIES:
                         break
-                    # the rig held late commands (a VM stall): the point would be wrong, repeat
-                    repeated.append({"speed": seg.velocity, "rig_held_run": run})
+                    # the rig ran on a stale command (a host stall): the point would be wrong
+                    repeated.append({"speed": seg.velocity, "max_command_age": age})
                     await self._run_move(job, seg.start, profile="quintic", duration=0.3)
                 if not data:
                     raise ExperimentError(f"no samples captured at v={seg.velocity:g} m/s")
@@ -640,8 +640,8 @@ class ExperimentManager:
                                 duration=mv.get("duration") or self.ctx.settings.profile.duration,
                                 post_s=0.02,
                             )
-                            run = int(ctl.get("rig_held_run") or 0)
-                            if run < STALL_RUN or attempt == STALL_RETRIES:
+                            age = int(ctl.get("max_command_age") or 0)
+                            if age < STALL_AGE or attempt == STALL_RETRIES:
                                 break
                             # a VM stall disturbed the loop, not the configuration: run it again
                             repeated.append({"variant": name, "move_id": mid, **ctl})
@@ -672,15 +672,6 @@ class ExperimentManager:
             for key in ("rms_error", "max_error")
         }
         return _json_safe(out)
-
-
-def _longest_run(flags: np.ndarray) -> int:
-    """Length of the longest run of True in ``flags``."""
-    best = cur = 0
-    for f in flags.tolist():
-        cur = cur + 1 if f else 0
-        best = max(best, cur)
-    return best
 
 
 def _ramp(c: RigClient, *, d: int, rate: float, u_max: float, travel: float) -> m.Reply:

@@ -161,12 +161,14 @@ class Controller:
             self.last_k = k
             self._last_cmd = cmd
             if k % self.decimation == 0:
-                self._publish_status(servo, k, st.y, out, bool(st.flags & m.FLAG_HOLD))
+                self._publish_status(
+                    servo, k, st.y, out, max(0, k - 1 - st.ck) if st.ck >= 0 else 0
+                )
             if out.events:
                 self._publish_events(out)
 
     def _publish_status(
-        self, servo: ServoController, k: int, y: float, out: ServoOutput, held: bool = False
+        self, servo: ServoController, k: int, y: float, out: ServoOutput, command_age: int = 0
     ) -> None:
         p = servo.params_in_use
         ff = out.u_ff_inertia + out.u_ff_viscous + out.u_ff_coulomb
@@ -196,7 +198,7 @@ class Controller:
             Tm=p.Tm,
             coulomb_volts=p.coulomb_volts,
             params_source=self.params_in_use_from,
-            held=held,
+            command_age=command_age,
         )
         self._status_pub.put(CODEC.encode(msg))
 

@@ -122,7 +122,7 @@ class ControllerStatus(Msg):
     Tm: float = 0.0  # feedforward model time constant in use [s]
     coulomb_volts: float = 0.0  # Coulomb compensation level in use [V]
     params_source: str = ""  # estimator whose params are in use ("" = nominal)
-    held: bool = False  # rig/state k had FLAG_HOLD: the rig held the previous command (late)
+    command_age: int = 0  # k - 1 - ck of rig/state k: 0 = the command for k-1 was applied on time
 
 
 class EstimatorParams(Msg):
