@@ -340,6 +340,15 @@ def test_operator_cli_move_estop_reset_and_tap(stack: Stack, tmp_path: Path) -> 
     assert res.returncode == (0 if "done: settled" in res.stdout else 1)
     res = vcmrig(stack, "move", "--target", "0.1")
     assert res.returncode == 1 and "soft limit" in res.stderr
+    # the open-loop breakaway ramp: ends once the axis moved, just above the breakaway command
+    # (emulator default: 0.36 N / (Ka Kf = 10 N/V) = 0.036 V)
+    res = vcmrig(stack, "ramp", "--direction", "-", "--json")
+    assert res.returncode == 0, res.stdout + res.stderr
+    ramp = json.loads(res.stdout)["data"]
+    assert ramp["moved"] and ramp["reason"] == "moved"
+    assert -0.06 < ramp["u_end"] < -0.036 and ramp["y_end"] < ramp["y0"]
+    res = vcmrig(stack, "ramp", "--rate", "0")
+    assert res.returncode == 1 and "rate" in res.stderr
     assert vcmrig(stack, "estop").returncode == 0
     res = vcmrig(stack, "move", "--target", "0.001")
     assert res.returncode == 1 and "vcmrig reset" in res.stderr
@@ -350,7 +359,14 @@ def test_operator_cli_move_estop_reset_and_tap(stack: Stack, tmp_path: Path) -> 
     tap.stop()
     lines = [json.loads(line) for line in out.read_text().splitlines()]
     kinds = {ln["data"]["kind"] for ln in lines if ln["key"].endswith("/events")}
-    assert {"move_started", "move_done", "estop", "reset"} <= kinds
+    assert {
+        "move_started",
+        "move_done",
+        "openloop_started",
+        "openloop_done",
+        "estop",
+        "reset",
+    } <= kinds
     states = [ln["data"] for ln in lines if ln["key"].endswith("/rig/state")]
     assert len(states) > 500 and contiguous([s["k"] for s in states])
 

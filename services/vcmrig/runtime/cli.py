@@ -228,6 +228,36 @@ def _cmd_move(args: argparse.Namespace) -> int:
     return 0 if ev.kind == "move_done" and ev.data.get("settled", True) else 1
 
 
+def _cmd_ramp(args: argparse.Namespace) -> int:
+    """Open-loop breakaway ramp; prints the command at the end and the distance moved."""
+    direction = 1 if args.direction == "+" else -1
+    with _client(args) as client:
+        client.watch_events()
+        reply = client.open_loop(
+            direction, args.rate, args.u_max, args.travel, u_start=args.u_start
+        )
+        if not reply.ok:
+            return _print_reply(reply, args.json)
+        rid = str(reply.data.get("move_id"))
+        wait = float(reply.data.get("duration") or 10.0) + 5.0
+        ev = client.wait_move(rid, timeout=wait, after_k=int(reply.data.get("k", -1)))
+    if ev is None or ev.kind != "openloop_done":
+        why = "no end event" if ev is None else f"{ev.kind}: {ev.message}"
+        print(f"ramp {rid}: {why}", file=sys.stderr)
+        return 1
+    d = ev.data
+    if args.json:
+        print(json.dumps({"ok": bool(d.get("moved")), "event": ev.kind, "data": d}))
+    else:
+        moved = (float(d.get("y_end", 0.0)) - float(d.get("y0", 0.0))) * 1e6
+        print(
+            f"ramp {rid}: {d.get('reason')}; u at the end {float(d.get('u_end', 0.0)):+.4f} V, "
+            f"moved {moved:+.1f} um in {d.get('samples')} samples (the onset fit is in "
+            "POST /api/experiments/friction)"
+        )
+    return 0 if d.get("moved") else 1
+
+
 def _simple(op: str) -> Handler:
     def run(args: argparse.Namespace) -> int:
         with _client(args) as client:
@@ -314,6 +344,17 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--no-wait", action="store_true", help="return once the move is accepted")
     p.add_argument("--wait-timeout", type=float, default=30.0, help="wait for the end [s]")
     p.set_defaults(func=_guard(_cmd_move))
+
+    p = sub.add_parser(
+        "ramp", help="open-loop command ramp from rest until the axis moves (breakaway test)"
+    )
+    _op_common(p)
+    p.add_argument("--direction", choices=("+", "-"), default="+", help="ramp direction")
+    p.add_argument("--rate", type=float, default=0.5, help="ramp rate [V/s]")
+    p.add_argument("--u-max", type=float, default=1.0, help="largest command [V]")
+    p.add_argument("--u-start", type=float, default=0.0, help="command at the start [V]")
+    p.add_argument("--travel", type=float, default=30e-6, help="stop after moving this far [m]")
+    p.set_defaults(func=_guard(_cmd_ramp))
 
     for op, text in (
         ("abort", "stop the active move (decelerate) and clear the queue"),

@@ -292,11 +292,12 @@ class RigClient:
                 self._events_cv.wait(left)
 
     def wait_move(self, move_id: str, timeout: float, after_k: int = -1) -> m.Event | None:
-        """Wait for the end of move ``move_id``: move_done, move_aborted, or a fault at a sample
+        """Wait for the end of move ``move_id``: move_done, move_aborted, openloop_done (a ramp),
+        or a fault at a sample
         ``k >= after_k`` (pass the ``k`` of the move reply to ignore faults from before it)."""
 
         def match(ev: m.Event) -> bool:
-            if ev.kind in ("move_done", "move_aborted"):
+            if ev.kind in ("move_done", "move_aborted", "openloop_done"):
                 return ev.data.get("move_id") == move_id
             fault = ev.kind in ("fault", "estop", "watchdog") and ev.severity == "fault"
             return fault and ev.k >= after_k
