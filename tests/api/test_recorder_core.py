@@ -226,3 +226,31 @@ def test_wire_messages_through_the_process_handler(tmp_path: Path) -> None:
     assert move.counts["state"] == 38 - 15 + 1
     k0, first = next(r.iter_samples("m1", "status"))
     assert k0 == 15 and first["state"] == "idle" and first["v"] == 1  # stored as received
+
+
+def test_metrics_of_a_move_stop_where_the_next_queued_move_starts(tmp_path: Path) -> None:
+    """Back-to-back moves: the post-settle window of the first must not measure the second."""
+    w = StoreWriter(tmp_path / "db.sqlite")
+    rec = MoveRecorder(w, _cfg(), metrics_fn=default_metrics, clock=FakeClock())
+    target = 1e-4
+    for k in range(0, 90):
+        if k < 20:
+            mid, st, y = 0, "idle", 0.0
+        elif k < 40:
+            mid, st, y = 1, "moving", target * (k - 20) / 20
+        elif k < 45:
+            mid, st, y = 1, "settling", target
+        else:  # move 2 starts at once and goes back to 0
+            mid, st, y = 2, "moving" if k < 70 else "idle", max(0.0, target * (70 - k) / 25)
+        data = {"k": k, "y": y, "r": y, "u": 0.1, "error": 0.0, "move_id": mid, "state": st}
+        for stream in ("state", "command", "status"):
+            rec.on_sample(stream, k, encode_sample(data), data)
+        if k == 20:
+            rec.on_event("move_started", 20, {"move_id": 1, "kind": "cubic", "target": target})
+        if k == 45:
+            rec.on_event("move_done", 45, {"move_id": 1, "settled": True})
+    rec.shutdown()
+    m1 = StoreReader(tmp_path / "db.sqlite").get_move("1")
+    assert m1 is not None and m1.metrics is not None
+    assert m1.rec_k_last >= 45 + 5  # the window itself still reaches into move 2 (lossless)
+    assert abs(m1.metrics["final_error"]) < 1e-12, m1.metrics  # but not the metrics

@@ -581,8 +581,9 @@ def default_metrics(
 ) -> dict[str, Any]:
     """Move metrics (:func:`vcmrig.core.metrics.compute_move_metrics`) from the status stream.
 
-    The record runs from the move start to the end of the post-settle window; the reference
-    reaches the target at the first ``settling`` status sample (else at the move end).
+    The record runs from the move start to the end of the post-settle window, or to the start of
+    the next move if that comes first; the reference reaches the target at the first
+    ``settling`` status sample (else at the move end).
     """
     import numpy as np
 
@@ -592,6 +593,17 @@ def default_metrics(
         return {}
     k = np.asarray(cols["k"], dtype=np.int64)
     sel = k >= rec.k_start
+    states = cols.get("state")
+    if rec.k_end is not None and states is not None and len(states) == len(k):
+        # the post-settle window ends early when the next (queued) move starts: its samples
+        # are not this move's (final error, settling would be measured on the next move)
+        nxt = [
+            int(kk)
+            for kk, st in zip(k.tolist(), states, strict=True)
+            if kk >= rec.k_end and st in RUNNING_STATES
+        ]
+        if nxt:
+            sel &= k < nxt[0]
     if not sel.any():
         return {}
 
