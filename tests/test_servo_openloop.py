@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from vcmrig.core.control import FeedforwardParams
-from vcmrig.core.friction import breakaway_levels, detect_breakaway
+from vcmrig.core.friction import breakaway_from_servo_ramp, breakaway_levels
 from vcmrig.core.openloop import MAX_RAMP_S, OpenLoopRamp, ramp_command, validate_ramp
 from vcmrig.core.plant import PlantParams, VoiceCoilPlant
 from vcmrig.core.servo import (
@@ -84,20 +84,18 @@ def test_ramp_on_the_emulator_finds_breakaway_within_2_percent(direction: int) -
     assert s.state == IDLE and outs[-1].state == IDLE and outs[-1].move_id is None
     assert abs(s.reference - done[0]["y_end"]) < 1e-12
     assert s.request_move(MoveRequest(0.0, "cubic", duration=0.05), 1000).accepted
-    # the recorded ramp gives the breakaway level; the command computed at k is applied over
-    # [t_k+1, t_k+2), detect_breakaway wants u[j] applied over [t_j, t_j+1)
+    # the recorded ramp gives the breakaway level (the helper moves the command computed at k
+    # onto [t_k+1, t_k+2), where it acts)
     onset = _onset(ramp)
     truth = params.breakaway_pos if direction > 0 else params.breakaway_neg
     assert KAKF * abs(onset.u_onset) == pytest.approx(truth, rel=0.02)
 
 
 def _onset(ramp: list[ServoOutput]) -> Any:
-    """Breakaway onset in the servo's ramp outputs (y = r - error; u shifted by one sample)."""
-    t = np.arange(len(ramp)) * T
-    y = np.array([o.r - o.error for o in ramp])
-    u = np.array([o.u for o in ramp])
-    u_applied = np.concatenate([[0.0], u[:-1]])
-    return detect_breakaway(t, u_applied, y, threshold=3e-6, Tm=TM, K=KAKF / C)
+    """Breakaway onset in the servo's ramp outputs (y = r - error)."""
+    y = [o.r - o.error for o in ramp]
+    u = [o.u for o in ramp]
+    return breakaway_from_servo_ramp(np.arange(len(ramp)), y, u, T, 3e-6, Tm=TM, K=KAKF / C)
 
 
 def test_breakaway_levels_from_two_servo_ramps() -> None:
@@ -218,3 +216,10 @@ def test_ramp_command_is_bounded_monotone_and_signed(
     assert ramp_command(ramp, 0, T) == pytest.approx(direction * frac * u_max)
     assert (validate_ramp(ramp, 10.0) == "") == (ramp.duration <= MAX_RAMP_S)
     assert validate_ramp(ramp, u_max / 2) != ""  # above the output limit
+
+
+def test_breakaway_from_servo_ramp_checks_its_record() -> None:
+    with pytest.raises(ValueError, match="equal length"):
+        breakaway_from_servo_ramp([0, 1, 2], [0.0, 0.0, 0.0], [0.0, 0.1], T, 3e-6)
+    with pytest.raises(ValueError, match=">= 2"):
+        breakaway_from_servo_ramp([0], [0.0], [0.0], T, 3e-6)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import re
 import sqlite3
 import time
 from collections.abc import Callable
@@ -14,7 +13,7 @@ from typing import Any
 from vcmrig.api.errors import ApiError
 from vcmrig.api.hub import TelemetryHub
 from vcmrig.api.live import LiveLink, LiveState
-from vcmrig.recorder.store import StoreReader, default_db_path
+from vcmrig.recorder.store import StoreReader, default_db_path, move_number
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.ops import RigClient
@@ -28,9 +27,6 @@ class RigUnavailableError(ApiError):
 
     def __init__(self, detail: str) -> None:
         super().__init__(503, detail)
-
-
-_MOVE_ID = re.compile(r"^m(\d+)(?:\.\d+)?$")
 
 
 class ApiContext:
@@ -106,14 +102,11 @@ class ApiContext:
 
         The API names its moves itself (the controller's own numbering restarts with the
         process), so ids stay unique across controller, recorder and API restarts."""
-        n = self._last_move_n
-        for mid in list(self.live.moves):
-            hit = _MOVE_ID.match(mid)
-            if hit:
-                n = max(n, int(hit.group(1)))
+        n = max((move_number(mid) or 0 for mid in list(self.live.moves)), default=0)
+        n = max(n, self._last_move_n)
         try:
             with self.open_reader() as reader:
-                n = max(n, reader.max_move_number("m"))
+                n = max(n, reader.max_move_number())
         except (OSError, sqlite3.Error):
             pass  # no database yet
         self._last_move_n = n + 1

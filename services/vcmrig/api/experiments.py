@@ -33,13 +33,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import functools
 import json
 import logging
 import math
 import secrets
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -54,7 +53,6 @@ from vcmrig.runtime import messages as m
 
 if TYPE_CHECKING:
     from vcmrig.api.context import ApiContext
-    from vcmrig.runtime.ops import RigClient
 
 log = logging.getLogger("vcmrig.api.experiments")
 
@@ -331,6 +329,28 @@ class ExperimentManager:
         age = int(data["command_age"].max()) if data and data["command_age"].size else 0
         return mid, data, {**mv.controller_metrics, "max_command_age": age}
 
+    async def _run_move_unstalled(
+        self,
+        job: Job,
+        target: float,
+        *,
+        back_to: float,
+        repeated: list[dict[str, Any]],
+        label: dict[str, Any],
+        **move: Any,
+    ) -> tuple[str, dict[str, np.ndarray], dict[str, Any]]:
+        """:meth:`_run_move`, repeated (from ``back_to``) while the rig applied a command
+        ``STALL_AGE`` or more samples old: a host stall disturbed the run, not the plant or the
+        configuration. Each discarded run is appended to ``repeated`` with ``label``."""
+        for _ in range(STALL_RETRIES):
+            mid, data, ctl = await self._run_move(job, target, **move)
+            age = int(ctl.get("max_command_age") or 0)
+            if age < STALL_AGE:
+                return mid, data, ctl
+            repeated.append({**label, "move_id": mid, "max_command_age": age})
+            await self._run_move(job, back_to, profile="quintic", duration=0.3)
+        return await self._run_move(job, target, **move)
+
     async def _compensation(self) -> dict[str, bool | str]:
         """The controller's compensation flags and source (to restore after an experiment)."""
         reply = await self._call("controller", lambda c: c.status("controller"), "status")
@@ -344,23 +364,6 @@ class ExperimentManager:
 
     async def _set_compensation(self, flags: dict[str, bool | str]) -> None:
         await self._call("controller", lambda c: c.set_compensation(**flags), "compensation")
-
-    async def _ab_estimators(
-        self, req: dict[str, Any], saved: dict[str, bool | str]
-    ) -> tuple[str, str]:
-        """Estimators A and B of an estimator A/B run: given, or the current source and the
-        first other running estimator. Both must be publishing parameters."""
-        running = sorted(self.ctx.live.latest_params)
-        a = req.get("estimator_a") or str(saved.get("source") or (running[0] if running else ""))
-        b = req.get("estimator_b") or next((n for n in running if n != a), "")
-        for label, name in (("estimator_a", a), ("estimator_b", b)):
-            if name not in running:
-                raise ExperimentError(
-                    f"{label} {name!r} publishes no parameters (running: {', '.join(running)})"
-                )
-        if a == b:
-            raise ExperimentError(f"estimator_a and estimator_b are both {a!r}")
-        return a, b
 
     def _metrics(self, data: dict[str, np.ndarray], target: float) -> dict[str, Any]:
         if not data or len(data["k"]) < 2:
@@ -420,7 +423,7 @@ class ExperimentManager:
                 )
             breakaway: dict[str, Any] | None = None
             if req.get("breakaway", True):
-                breakaway = await self._breakaway(job, step, KaKf)
+                breakaway = await self._breakaway(job, step)
             step("moving to the sweep start")
             first = plan.segments[0]
             await self._run_move(job, first.start, profile="quintic", duration=0.3)
@@ -429,16 +432,16 @@ class ExperimentManager:
             repeated: list[dict[str, Any]] = []
             for seg in plan.segments:
                 step(f"constant velocity {seg.velocity * 1e3:+.1f} mm/s")
-                for attempt in range(STALL_RETRIES + 1):
-                    _, data, ctl = await self._run_move(
-                        job, seg.end, profile="trapezoid", vmax=abs(seg.velocity), amax=seg.accel
-                    )
-                    age = int(ctl.get("max_command_age") or 0)
-                    if age < STALL_AGE or attempt == STALL_RETRIES:
-                        break
-                    # the rig ran on a stale command (a host stall): the point would be wrong
-                    repeated.append({"speed": seg.velocity, "max_command_age": age})
-                    await self._run_move(job, seg.start, profile="quintic", duration=0.3)
+                _, data, _ = await self._run_move_unstalled(
+                    job,
+                    seg.end,
+                    back_to=seg.start,
+                    repeated=repeated,
+                    label={"speed": seg.velocity},
+                    profile="trapezoid",
+                    vmax=abs(seg.velocity),
+                    amax=seg.accel,
+                )
                 if not data:
                     raise ExperimentError(f"no samples captured at v={seg.velocity:g} m/s")
                 k = data["k"]
@@ -517,68 +520,68 @@ class ExperimentManager:
         }
         return _json_safe(result)
 
-    async def _breakaway(
-        self, job: Job, step: Callable[[str], None], KaKf: float
-    ) -> dict[str, Any]:
+    async def _breakaway(self, job: Job, step: Callable[[str], None]) -> dict[str, Any]:
         """The paper's breakaway test: an open-loop command ramp each way until the axis just
         moves; the command at motion onset comes from the recorded trace
         (:func:`vcmrig.core.friction.detect_breakaway`, onset fit with the nominal K, Tm)."""
         s = self.ctx.settings
-        T = s.rig.T
         req = job.request
         rate = float(req.get("ramp_rate", 0.5))
         u_max = min(float(req.get("ramp_u_max", 1.0)), s.plant.u_max)
         threshold = max(3 * s.plant.encoder_resolution, 3 * s.noise.sigma, 2e-6)
         travel = 12 * threshold  # the onset fit uses the first 10 thresholds of motion
-        nominal = build.nominal_feedforward(s)
         out: dict[str, Any] = {
             "method": "open-loop ramp",
             "threshold": threshold,
             "ramp_rate": rate,
             "travel": travel,
         }
-        live = self.ctx.live
         for sign, name in ((1, "pos"), (-1, "neg")):
             step(f"breakaway {'+' if sign > 0 else '-'} (open-loop ramp)")
-            self._check(job)
-            cap = Capture()
-            live.status_listeners.append(cap)
-            try:
-                reply = await self._call(
-                    "controller", functools.partial(_ramp, d=sign, rate=rate, u_max=u_max,
-                                                    travel=travel), "breakaway ramp"
-                )  # fmt: skip
-                rid = str(reply.data.get("move_id"))
-                done = await self._wait_event("openloop_done", rid, job, reply.data)
-            finally:
-                with contextlib.suppress(ValueError):
-                    live.status_listeners.remove(cap)
-            data = cap.select(rid)
-            if not done.get("moved"):
-                out[name] = {"error": f"no motion up to {u_max:g} V ({done.get('reason')})"}
-                continue
-            if not data or not np.any(data["state"] == "openloop"):
-                raise ExperimentError("no samples captured during the breakaway ramp")
-            ramp = data["state"] == "openloop"
-            y = data["y"][ramp]
-            u = data["u"][ramp]
-            t = (data["k"][ramp] - data["k"][ramp][0]) * T
-            # the command computed at k is applied over [t_k+1, t_k+2)
-            u_applied = np.concatenate([[u[0] - sign * rate * T], u[:-1]])
-            try:
-                onset = fr.detect_breakaway(t, u_applied, y, threshold, Tm=nominal.Tm, K=nominal.K)
-            except ValueError as exc:
-                out[name] = {"error": str(exc)}
-                continue
-            out[name] = {
-                "force": KaKf * abs(onset.u_onset),
-                "volts": abs(onset.u_onset),
-                "t_onset": onset.t_onset,
-                "u_end": done.get("u_end"),
-                "move_id": rid,
-                "samples": int(np.count_nonzero(ramp)),
-            }
+            out[name] = await self._breakaway_ramp(job, sign, rate, u_max, travel, threshold)
         return out
+
+    async def _breakaway_ramp(
+        self, job: Job, sign: int, rate: float, u_max: float, travel: float, threshold: float
+    ) -> dict[str, Any]:
+        """One open-loop ramp in direction ``sign`` and the breakaway level from its trace
+        (onset fit with the nominal K, Tm)."""
+        self._check(job)
+        s = self.ctx.settings
+        nominal = build.nominal_feedforward(s)
+        live = self.ctx.live
+        cap = Capture()
+        live.status_listeners.append(cap)
+        try:
+            reply = await self._call(
+                "controller", lambda c: c.open_loop(sign, rate, u_max, travel), "breakaway ramp"
+            )
+            rid = str(reply.data.get("move_id"))
+            done = await self._wait_event("openloop_done", rid, job, reply.data)
+        finally:
+            with contextlib.suppress(ValueError):
+                live.status_listeners.remove(cap)
+        if not done.get("moved"):
+            return {"error": f"no motion up to {u_max:g} V ({done.get('reason')})"}
+        data = cap.select(rid)
+        if not data or not np.any(data["state"] == "openloop"):
+            raise ExperimentError("no samples captured during the breakaway ramp")
+        ramp = data["state"] == "openloop"
+        try:
+            onset = fr.breakaway_from_servo_ramp(
+                data["k"][ramp], data["y"][ramp], data["u"][ramp], s.rig.T, threshold,
+                Tm=nominal.Tm, K=nominal.K,
+            )  # fmt: skip
+        except ValueError as exc:
+            return {"error": str(exc)}
+        return {
+            "force": s.plant.ka * s.plant.kf * abs(onset.u_onset),
+            "volts": abs(onset.u_onset),
+            "t_onset": onset.t_onset,
+            "u_end": done.get("u_end"),
+            "move_id": rid,
+            "samples": int(np.count_nonzero(ramp)),
+        }
 
     async def _wait_event(
         self, kind: str, move_id: str, job: Job, reply: dict[str, Any]
@@ -604,7 +607,15 @@ class ExperimentManager:
         saved = await self._compensation()
         variants: list[tuple[str, dict[str, bool | str]]]
         if compare == "estimator":
-            a_name, b_name = await self._ab_estimators(req, saved)
+            try:
+                a_name, b_name = resolve_ab_estimators(
+                    self.ctx.live.latest_params,
+                    req.get("estimator_a"),
+                    req.get("estimator_b"),
+                    current=str(saved.get("source") or "") or None,
+                )
+            except ValueError as exc:
+                raise ExperimentError(str(exc)) from exc
             on = {"inertia": True, "viscous": True, "coulomb": True, "adaptive": True}
             variants = [("A", {**on, "source": a_name}), ("B", {**on, "source": b_name})]
         else:
@@ -632,20 +643,16 @@ class ExperimentManager:
                     for i, mv in enumerate(moves):
                         job.step = f"{name}: move {i + 1}/{len(moves)} (repeat {rep + 1})"
                         job.progress = n / total
-                        for attempt in range(STALL_RETRIES + 1):
-                            mid, data, ctl = await self._run_move(
-                                job,
-                                mv["target"],
-                                profile=mv.get("profile") or self.ctx.settings.profile.kind,
-                                duration=mv.get("duration") or self.ctx.settings.profile.duration,
-                                post_s=0.02,
-                            )
-                            age = int(ctl.get("max_command_age") or 0)
-                            if age < STALL_AGE or attempt == STALL_RETRIES:
-                                break
-                            # a VM stall disturbed the loop, not the configuration: run it again
-                            repeated.append({"variant": name, "move_id": mid, **ctl})
-                            await self._run_move(job, pos, profile="quintic", duration=0.2)
+                        mid, data, ctl = await self._run_move_unstalled(
+                            job,
+                            mv["target"],
+                            back_to=pos,
+                            repeated=repeated,
+                            label={"variant": name},
+                            profile=mv.get("profile") or self.ctx.settings.profile.kind,
+                            duration=mv.get("duration") or self.ctx.settings.profile.duration,
+                            post_s=0.02,
+                        )
                         pos = mv["target"]
                         metrics = self._metrics(data, mv["target"])
                         rows.append(
@@ -674,8 +681,28 @@ class ExperimentManager:
         return _json_safe(out)
 
 
-def _ramp(c: RigClient, *, d: int, rate: float, u_max: float, travel: float) -> m.Reply:
-    return c.open_loop(d, rate, u_max, travel)
+def resolve_ab_estimators(
+    running: Iterable[str], a: str | None, b: str | None, *, current: str | None = None
+) -> tuple[str, str]:
+    """Estimators A and B of an estimator A/B run: as given, else A = ``current`` (the
+    controller's compensation source; the first running estimator without one) and B = the
+    first other running estimator. Both must be publishing parameters and differ; ValueError
+    says which rule failed."""
+    names = sorted(running)
+    a = a or current or (names[0] if names else "")
+    if b is None:
+        others = [n for n in names if n != a]
+        if not others:
+            raise ValueError(f"an estimator A/B needs two running estimators, not {names}")
+        b = others[0]
+    for label, name in (("estimator_a", a), ("estimator_b", b)):
+        if name not in names:
+            raise ValueError(
+                f"{label} {name!r} publishes no parameters (running: {', '.join(names)})"
+            )
+    if a == b:
+        raise ValueError(f"estimator_a and estimator_b are both {a!r}")
+    return a, b
 
 
 def _means(rows: list[dict[str, Any]]) -> dict[str, float | None]:

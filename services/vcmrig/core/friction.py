@@ -421,6 +421,45 @@ def detect_breakaway(
     )
 
 
+def breakaway_from_servo_ramp(
+    k: ArrayLike,
+    y: ArrayLike,
+    u_cmd: ArrayLike,
+    T: float,
+    threshold: float,
+    *,
+    Tm: float | None = None,
+    K: float | None = None,
+) -> BreakawayOnset:
+    r"""Motion onset in an open-loop ramp run by the servo (``openloop`` state).
+
+    The servo's record has the runtime's timing (CONTRACTS.md): :math:`y_j` is measured at
+    sample :math:`k_j` and the command :math:`u_j` computed there is applied over
+    :math:`[t_{j+1}, t_{j+2})`. This shifts the commands onto the plant's timing, the one
+    before the first extrapolated linearly (:math:`2u_0 - u_1`, the ramp's previous step), and
+    calls :func:`detect_breakaway`.
+
+    Parameters
+    ----------
+    k : array_like
+        Sample indices (consecutive).
+    y : array_like
+        Measured positions [m].
+    u_cmd : array_like
+        Commands computed at each sample [V].
+    T : float
+        Sample period [s].
+    threshold, Tm, K
+        See :func:`detect_breakaway`.
+    """
+    ka = np.asarray(k, dtype=np.float64)
+    ua = np.asarray(u_cmd, dtype=np.float64)
+    if ua.ndim != 1 or ua.size < 2 or ka.shape != ua.shape:
+        raise ValueError("k and u_cmd must be 1-D arrays of equal length >= 2")
+    u_applied = np.concatenate([[2.0 * ua[0] - ua[1]], ua[:-1]])
+    return detect_breakaway((ka - ka[0]) * T, u_applied, y, threshold, Tm=Tm, K=K)
+
+
 @dataclass(frozen=True, slots=True)
 class BreakawayResult:
     """Breakaway levels in both directions (magnitudes).

@@ -442,6 +442,27 @@ class ServoController:
         self._counters["moves_refused"] += 1
         return MoveDecision(False, reason, move_id, -1)
 
+    def _refuse_unavailable(self, move_id: str | None) -> MoveDecision | None:
+        """The refusal every new motion gets for a reused id or when faulted/e-stopped."""
+        if move_id is not None and move_id in self._used_ids:
+            return self._refuse(f"move id {move_id!r} already used", move_id)
+        if self._state == ESTOP:
+            return self._refuse("e-stop active: call reset_fault() first", move_id)
+        if self._state == FAULT:
+            return self._refuse(
+                f"faulted ({self._fault_reason}): call reset_fault() first", move_id
+            )
+        return None
+
+    def _travel_trip(self, y: float) -> str:
+        """Why the measurement ``y`` trips the travel check ('' when inside the trip range)."""
+        if not math.isfinite(y):
+            return "non-finite measurement"
+        lo, hi = self._trip_lo, self._trip_hi
+        if lo <= y <= hi:
+            return ""
+        return f"position {y:.6g} m outside travel [{lo:.6g}, {hi:.6g}] m"
+
     def request_move(self, req: MoveRequest, k: int) -> MoveDecision:
         """Validate and queue a move.
 
@@ -465,12 +486,9 @@ class ServoController:
             queue is full.
         """
         mid = req.move_id
-        if mid is not None and mid in self._used_ids:
-            return self._refuse(f"move id {mid!r} already used", mid)
-        if self._state == ESTOP:
-            return self._refuse("e-stop active: call reset_fault() first", mid)
-        if self._state == FAULT:
-            return self._refuse(f"faulted ({self._fault_reason}): call reset_fault() first", mid)
+        refused = self._refuse_unavailable(mid)
+        if refused is not None:
+            return refused
         try:
             target = float(req.target)
         except (TypeError, ValueError):
@@ -529,12 +547,9 @@ class ServoController:
         ``openloop_done`` (``moved``, ``u_end``, ``y0``, ``y_end``, ``reason``).
         """
         rid = ramp.ramp_id
-        if rid is not None and rid in self._used_ids:
-            return self._refuse(f"move id {rid!r} already used", rid)
-        if self._state == ESTOP:
-            return self._refuse("e-stop active: call reset_fault() first", rid)
-        if self._state == FAULT:
-            return self._refuse(f"faulted ({self._fault_reason}): call reset_fault() first", rid)
+        refused = self._refuse_unavailable(rid)
+        if refused is not None:
+            return refused
         if self._state != IDLE or self._queue or self._traj is not None:
             return self._refuse(f"busy ({self._state}): open-loop ramps start from rest", rid)
         why = validate_ramp(ramp, self.cfg.u_max)
@@ -600,13 +615,8 @@ class ServoController:
                 }
             )
         i = k - ol.k0
-        if not (self._trip_lo <= y <= self._trip_hi):
-            why = (
-                "non-finite measurement"
-                if not math.isfinite(y)
-                else f"position {y:.6g} m outside travel [{self._trip_lo:.6g}, "
-                f"{self._trip_hi:.6g}] m"
-            )
+        why = self._travel_trip(y)
+        if why:
             self._end_open_loop(k, y, why, moved=False)
             self._enter_safe(FAULT, why, k)
             return self._safe_output(ol.y0, 0.0, 0.0, ol.y0 - y, state=FAULT,
@@ -966,13 +976,10 @@ class ServoController:
         e = r - y
         ae = e if e >= 0.0 else -e
         if not (self._trip_lo <= y <= self._trip_hi) or (0.0 < self._ferr < ae):
-            if not math.isfinite(y):
-                why = "non-finite measurement"
-            elif 0.0 < self._ferr < ae:
+            if math.isfinite(y) and 0.0 < self._ferr < ae:
                 why = f"following error {e * 1e3:.3f} mm > {self._ferr * 1e3:.3f} mm"
             else:
-                lo, hi = self._trip_lo, self._trip_hi
-                why = f"position {y:.6g} m outside travel [{lo:.6g}, {hi:.6g}] m"
+                why = self._travel_trip(y)
             self._enter_safe(FAULT, why, k)
             return self._safe_output(r, v, a, e, state=FAULT, events=self._flush_events(k))
         sat = pid.saturated
@@ -1049,6 +1056,12 @@ class ServoController:
     # ---------------------------------------------------------------------------------------
     # status
     # ---------------------------------------------------------------------------------------
+    def _active_id(self) -> str | None:
+        """Id of the running open-loop ramp or move (None at rest)."""
+        if self._ol is not None:
+            return self._ol.ramp_id
+        return None if self._move is None else self._move.move_id
+
     def status(self) -> dict[str, Any]:
         """Snapshot for operators and APIs (plain JSON-friendly types)."""
         p = self._ff.params
@@ -1056,11 +1069,7 @@ class ServoController:
         gd = self._guard
         return {
             "state": self._state,
-            "move_id": self._ol.ramp_id
-            if self._ol is not None
-            else None
-            if self._move is None
-            else self._move.move_id,
+            "move_id": self._active_id(),
             "stopping": self._state == MOVING and self._move is None,
             "queue_length": len(self._queue),
             "queued_ids": [m.move_id for m in self._queue],

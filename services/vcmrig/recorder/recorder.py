@@ -597,13 +597,13 @@ def default_metrics(
     if rec.k_end is not None and states is not None and len(states) == len(k):
         # the post-settle window ends early when the next (queued) move starts: its samples
         # are not this move's (final error, settling would be measured on the next move)
-        nxt = [
-            int(kk)
-            for kk, st in zip(k.tolist(), states, strict=True)
-            if kk >= rec.k_end and st in RUNNING_STATES
-        ]
-        if nxt:
-            sel &= k < nxt[0]
+        k_next = next(
+            (kk for kk, st in zip(k.tolist(), states, strict=True)
+             if kk >= rec.k_end and st in RUNNING_STATES),
+            None,
+        )  # fmt: skip
+        if k_next is not None:
+            sel &= k < k_next
     if not sel.any():
         return {}
 

@@ -295,17 +295,10 @@ class _Base:
         ).fetchall()
         return [MoveRow.from_sql(r) for r in rows]
 
-    def max_move_number(self, prefix: str = "m") -> int:
-        """Largest N of the stored ids ``<prefix>N`` (and ``<prefix>N.j`` aliases); 0 if none."""
-        n = 0
-        pat = re.compile(rf"^{re.escape(prefix)}(\d+)(?:\.\d+)?$")
-        for (mid,) in self._conn.execute(
-            "SELECT id FROM moves WHERE id GLOB ?", (f"{prefix}[0-9]*",)
-        ):
-            hit = pat.match(mid)
-            if hit:
-                n = max(n, int(hit.group(1)))
-        return n
+    def max_move_number(self) -> int:
+        """Largest N of the stored ids ``mN`` (and ``mN.j`` aliases); 0 if none."""
+        rows = self._conn.execute("SELECT id FROM moves WHERE id GLOB 'm[0-9]*'")
+        return max((move_number(mid) or 0 for (mid,) in rows), default=0)
 
     def count_moves(self, state: str | None = None) -> int:
         if state is None:
@@ -581,6 +574,15 @@ class StoreReader(_Base):
             self._conn.execute("SELECT 1 FROM moves LIMIT 1").fetchall()
         except sqlite3.Error as exc:
             raise StoreError(f"{self.path}: {exc}") from exc
+
+
+_MOVE_NUMBER = re.compile(r"^m(\d+)(?:\.\d+)?$")
+
+
+def move_number(move_id: str) -> int | None:
+    """N of an API/controller move id ``mN`` (or of a recorder alias ``mN.j``); None otherwise."""
+    hit = _MOVE_NUMBER.match(move_id)
+    return int(hit.group(1)) if hit else None
 
 
 def default_db_path(data_dir: Path, db_file: str) -> Path:

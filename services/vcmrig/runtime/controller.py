@@ -225,8 +225,7 @@ class Controller:
     # ------------------------------------------------------------------ estimator params
     def _on_params(self, msg: m.EstimatorParams) -> None:
         if msg.name != self.source:
-            if msg.name not in self.sources_seen:
-                self.sources_seen.add(msg.name)
+            self.sources_seen.add(msg.name)
             return
         # "stale" means the source stopped publishing, not that its estimates are not yet
         # offered (no excitation at rest keeps them invalid without anything being wrong)
@@ -321,18 +320,26 @@ class Controller:
             return None, m.refuse(op, "no rig/state received recently: is the rig running?")
         return servo, None
 
+    def _motion_servo(self, op: str) -> tuple[ServoController | None, m.Reply | None]:
+        """The servo if a new motion may start (call with the lock held), else the refusal:
+        no rig, rig in its safe state, or controller faulted / e-stopped."""
+        servo, refusal = self._servo_or_refuse(op)
+        if servo is None:
+            return None, refusal or m.refuse(op, "no servo")
+        if self.rig_flags & m.FLAG_SAFE or self.rig_safe_reason:
+            why = self.rig_safe_reason or "rig in safe state"
+            return None, m.refuse(op, f"{why}: run `vcmrig reset` first")
+        if servo.state in (FAULT, ESTOP):
+            return None, m.refuse(
+                op, f"controller {servo.state} ({self.fault}): run `vcmrig reset`"
+            )
+        return servo, None
+
     def _req_move(self, req: m.MoveRequest) -> m.Reply:
         with self._lock:
-            servo, refusal = self._servo_or_refuse("move")
+            servo, refusal = self._motion_servo("move")
             if servo is None:
                 return refusal or m.refuse("move", "no servo")
-            if self.rig_flags & m.FLAG_SAFE or self.rig_safe_reason:
-                why = self.rig_safe_reason or "rig in safe state"
-                return m.refuse("move", f"{why}: run `vcmrig reset` first")
-            if servo.state in (FAULT, ESTOP):
-                return m.refuse(
-                    "move", f"controller {servo.state} ({self.fault}): run `vcmrig reset`"
-                )
             kind = req.profile or self.profile_kind
             if kind not in PROFILES:
                 return m.refuse(
@@ -354,12 +361,9 @@ class Controller:
 
     def _req_openloop(self, req: m.OpenLoopRequest) -> m.Reply:
         with self._lock:
-            servo, refusal = self._servo_or_refuse("openloop")
+            servo, refusal = self._motion_servo("openloop")
             if servo is None:
                 return refusal or m.refuse("openloop", "no servo")
-            if self.rig_flags & m.FLAG_SAFE or self.rig_safe_reason:
-                why = self.rig_safe_reason or "rig in safe state"
-                return m.refuse("openloop", f"{why}: run `vcmrig reset` first")
             ramp = OpenLoopRamp(
                 req.direction, req.rate, req.u_max, req.travel, req.u_start, req.timeout
             )

@@ -154,19 +154,17 @@ class RigClient:
     ) -> m.Reply:
         """Start (or queue) a point-to-point move to ``target`` [m] (``move_id``: the caller's id,
         refused if already used in this controller run)."""
-        try:
-            req = m.MoveRequest(
-                target=target,
-                profile=profile,
-                duration=duration,
-                vmax=vmax,
-                amax=amax,
-                jmax=jmax,
-                move_id=move_id,
-            )
-        except ValueError as exc:
-            return m.refuse("move", str(exc))
-        return self.request("controller", "move", req)
+        return self._send(
+            "move",
+            m.MoveRequest,
+            target=target,
+            profile=profile,
+            duration=duration,
+            vmax=vmax,
+            amax=amax,
+            jmax=jmax,
+            move_id=move_id,
+        )
 
     def open_loop(
         self,
@@ -179,18 +177,25 @@ class RigClient:
         timeout: float | None = None,
     ) -> m.Reply:
         """Start an open-loop command ramp from rest (breakaway test)."""
+        return self._send(
+            "openloop",
+            m.OpenLoopRequest,
+            direction=direction,
+            rate=rate,
+            u_max=u_max,
+            travel=travel,
+            u_start=u_start,
+            timeout=timeout,
+        )
+
+    def _send(self, op: str, cls: type[m.Msg], **fields: Any) -> m.Reply:
+        """Build the controller request ``cls(**fields)`` and send it; a field the schema
+        refuses comes back as a refusal naming it, and nothing is sent."""
         try:
-            req = m.OpenLoopRequest(
-                direction=direction,
-                rate=rate,
-                u_max=u_max,
-                travel=travel,
-                u_start=u_start,
-                timeout=timeout,
-            )
+            req = cls(**fields)
         except ValueError as exc:
-            return m.refuse("openloop", str(exc))
-        return self.request("controller", "openloop", req)
+            return m.refuse(op, str(exc))
+        return self.request("controller", op, req)
 
     def abort(self) -> m.Reply:
         return self.request("controller", "abort")

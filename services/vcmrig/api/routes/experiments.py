@@ -6,6 +6,7 @@ from fastapi import APIRouter
 
 from vcmrig.api.deps import ContextDep, ReadAuth, WriteAuth
 from vcmrig.api.errors import ApiError
+from vcmrig.api.experiments import resolve_ab_estimators
 from vcmrig.api.routes.moves import WRITE_ERRORS
 from vcmrig.api.schemas import (
     ABExperimentCreate,
@@ -44,18 +45,17 @@ async def ab(body: ABExperimentCreate, ctx: ContextDep) -> ExperimentOut:
     ``compare="estimator"``: compensation on, fed by ``estimator_a`` then ``estimator_b``
     (defaults: the controller's current source and the first other running estimator); a name
     that publishes no parameters, or A = B, is 422 and nothing runs."""
-    running = sorted(ctx.live.latest_params)
     if body.compare == "estimator":
-        for label, name in (("estimator_a", body.estimator_a), ("estimator_b", body.estimator_b)):
-            if name is not None and name not in running:
-                raise ApiError(
-                    422,
-                    f"{label} {name!r} publishes no parameters (running: {', '.join(running)})",
-                )
-        if body.estimator_a is not None and body.estimator_a == body.estimator_b:
-            raise ApiError(422, f"estimator_a and estimator_b are both {body.estimator_a!r}")
-        if len(running) < 2:
-            raise ApiError(422, f"an estimator A/B needs two running estimators, not {running}")
+        reply = await ctx.call("controller", lambda c: c.status("controller"), what="status")
+        try:
+            resolve_ab_estimators(
+                ctx.live.latest_params,
+                body.estimator_a,
+                body.estimator_b,
+                current=str(reply.data.get("adaptive_source") or "") or None,
+            )
+        except ValueError as exc:
+            raise ApiError(422, str(exc)) from exc
     job = ctx.experiments.submit("ab", body.model_dump())
     return ExperimentOut.model_validate(job.as_dict())
 
