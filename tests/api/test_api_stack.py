@@ -474,23 +474,30 @@ def test_friction_characterisation_recovers_coulomb_and_b(stack: Stack) -> None:
     assert ctl["compensation"]["inertia"] is True  # restored
 
 
+def _ab_job(c: httpx.Client, stack: Stack, body: dict[str, Any]) -> dict[str, Any]:
+    """Submit an A/B experiment (202) and wait for it to end; the final job."""
+    r = c.post("/api/experiments/ab", json=body, headers=stack.auth)
+    assert r.status_code == 202, r.text
+    jid = r.json()["id"]
+    return dict(
+        wait_until(
+            lambda: (
+                (j := c.get(f"/api/experiments/{jid}").json())["state"] in ("done", "failed") and j
+            ),
+            60,
+            f"the A/B experiment {jid}",
+            interval=0.1,
+        )
+    )
+
+
 def test_ab_experiment_returns_both_metric_sets(stack: Stack) -> None:
     body = {
         "compare": "compensation",
         "moves": [{"target": 0.002, "duration": 0.1}, {"target": 0.0, "duration": 0.1}],
     }
     with stack.client() as c:
-        r = c.post("/api/experiments/ab", json=body, headers=stack.auth)
-        assert r.status_code == 202, r.text
-        jid = r.json()["id"]
-        job = wait_until(
-            lambda: (
-                (j := c.get(f"/api/experiments/{jid}").json())["state"] in ("done", "failed") and j
-            ),
-            60,
-            "the A/B experiment",
-            interval=0.1,
-        )
+        job = _ab_job(c, stack, body)
     assert job["state"] == "done", job["error"]
     a, b = job["result"]["variants"]["A"], job["result"]["variants"]["B"]
     assert len(a["moves"]) == len(b["moves"]) == 2
@@ -509,17 +516,7 @@ def test_ab_experiment_estimator_vs_estimator(stack: Stack) -> None:
             )
             assert r.status_code == 422, r.text
         body = {"compare": "estimator", "estimator_a": "rls", "estimator_b": "default"}
-        r = c.post("/api/experiments/ab", json={**body, "moves": moves}, headers=stack.auth)
-        assert r.status_code == 202, r.text
-        jid = r.json()["id"]
-        job = wait_until(
-            lambda: (
-                (j := c.get(f"/api/experiments/{jid}").json())["state"] in ("done", "failed") and j
-            ),
-            60,
-            "the estimator A/B experiment",
-            interval=0.1,
-        )
+        job = _ab_job(c, stack, {**body, "moves": moves})
         assert job["state"] == "done", job["error"]
         res = job["result"]
         assert res["compare"] == "estimator"
