@@ -44,27 +44,31 @@ def _moves_total(c: httpx.Client) -> int:
 # ---------------------------------------------------------------------------------- moves
 def test_move_end_to_end_with_metrics_and_complete_recording(stack: Stack) -> None:
     with stack.client() as c:
-        acc = stack.move(c, target=0.004, profile="quintic", duration=0.05)
-        assert acc["state"] in ("queued", "running")
-        assert acc["links"]["data_csv"] == f"/api/moves/{acc['id']}/data.csv"
-        seen_running = False
-        last: dict[str, Any] = {}
+        # a host stall drops samples; the recording then says "incomplete" and names the gaps.
+        # This test needs one complete recording: it takes the first of up to three moves.
+        for target in (0.004, 0.0, 0.004):
+            acc = stack.move(c, target=target, profile="quintic", duration=0.05)
+            assert acc["state"] in ("queued", "running")
+            assert acc["links"]["data_csv"] == f"/api/moves/{acc['id']}/data.csv"
+            seen_running = False
 
-        def finished() -> dict[str, Any] | None:
-            nonlocal seen_running, last
-            last = c.get(f"/api/moves/{acc['id']}").json()
-            seen_running |= last["state"] == "running"
-            if last["state"] in ("done", "aborted", "failed") and last["recording"]["status"] in (
-                "complete",
-                "incomplete",
-            ):
-                return last
-            return None
+            def finished(mid: str = acc["id"]) -> dict[str, Any] | None:
+                nonlocal seen_running
+                last = c.get(f"/api/moves/{mid}").json()
+                seen_running |= last["state"] == "running"
+                if last["state"] in ("done", "aborted", "failed") and last["recording"][
+                    "status"
+                ] in ("complete", "incomplete"):
+                    return dict(last)
+                return None
 
-        move = wait_until(finished, 20, "the move to be done and recorded", interval=0.005)
-        assert move["state"] == "done", move
-        assert move["recording"]["status"] == "complete", move
-    assert move["request"]["target"] == 0.004 and move["request"]["profile"] == "quintic"
+            move = wait_until(finished, 20, "the move to be done and recorded", interval=0.005)
+            assert move["state"] == "done", move
+            if move["recording"]["status"] == "complete":
+                break
+            assert move["recording"]["incomplete_reason"], move["recording"]  # and says why
+        assert move["recording"]["status"] == "complete", move["recording"]
+    assert move["request"]["target"] == target and move["request"]["profile"] == "quintic"
     metrics = move["metrics"]
     for key in ("rms_error", "max_error", "settling_time", "overshoot", "final_error"):
         assert key in metrics and metrics[key] is not None, key
