@@ -133,7 +133,9 @@ class RuntimeSettings(_Section):
     loop_cpus: list[int] = Field(default_factory=list)  # rig+controller CPUs; [] = auto (last CPU)
     aux_cpus: list[int] = Field(default_factory=list)  # estimator/tap/API CPUs; [] = the others
     timer_slack_ns: int = Field(1, ge=1)
-    spin_us: float = Field(80.0, ge=0, le=100000)
+    # rig clock: spin the whole period, sleep + spin tail, or auto (spin when pinned to a loop CPU)
+    wait: Literal["auto", "spin", "sleep"] = "auto"
+    spin_us: float = Field(80.0, ge=0, le=100000)  # with wait = "sleep": the spin tail [us]
     realtime_priority: int = Field(0, ge=0, le=99)
     truth_rate_hz: float = Field(50.0, gt=0)
     rig_status_rate_hz: float = Field(10.0, gt=0)

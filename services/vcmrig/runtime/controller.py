@@ -1,9 +1,12 @@
 """``vcmrig controller``: the real-time controller process (ServoController behind Zenoh).
 
-Each ``rig/state`` k is answered at once, inside the Zenoh callback (no thread hand-off), with
-``controller/command`` {k, u}; ``controller/status`` follows every ``runtime.status_decimation``
-samples and servo events go to ``events``. Requests (move, abort, estop, reset, gains,
-compensation, profile, status) are queryables; everything touching the servo holds one lock.
+Each ``rig/state`` k is answered at once with ``controller/command`` {k, u} by one loop thread that
+blocks in a FIFO channel of ``rig/state`` (no Zenoh callback has to win the GIL per sample; the
+process shares the loop CPU with the rig, which yields it while it spins). The command goes out
+before anything else is done for the sample: ``controller/status`` follows every
+``runtime.status_decimation`` samples and servo events go to ``events``. Requests (move, abort,
+estop, reset, gains, compensation, profile, status) are queryables; everything touching the servo
+holds one lock.
 
 Estimator parameters reach the feedforward only through the servo's plausibility guard, and the
 controller never waits for the estimator -- except in lock-step mode with adaptation on, where, to
@@ -24,6 +27,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
+import zenoh
+
 from vcmrig import build
 from vcmrig.core.control import PIDGains
 from vcmrig.core.openloop import OpenLoopRamp
@@ -31,7 +36,7 @@ from vcmrig.core.servo import ESTOP, FAULT, ServoController, ServoOutput
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC
-from vcmrig.runtime.node import Node, ready_line, setup_logging
+from vcmrig.runtime.node import HANDLER_ERRORS, Node, ready_line, setup_logging
 from vcmrig.runtime.session import open_session, plan_session
 from vcmrig.runtime.timing import setup_process
 from vcmrig.scenario import Scenario
@@ -95,7 +100,7 @@ class Controller:
         keys = node.keys
         self._cmd_pub = node.publisher(keys.command, m.Command, realtime=True)
         self._status_pub = node.publisher(keys.controller_status, m.ControllerStatus)
-        node.subscribe(keys.state, m.RigState, self._on_state)
+        self._state_sub = node.channel(keys.state)
         # every estimator's stream; only the current source is used (switchable at run time)
         self.sources_seen: set[str] = {e.name for e in settings.estimators}
         node.subscribe(keys.params_all, m.EstimatorParams, self._on_params)
@@ -128,6 +133,28 @@ class Controller:
         return servo
 
     # ------------------------------------------------------------------ the loop
+    def run(self) -> None:
+        """The loop thread: answer every rig/state until the node stops (see :meth:`stop`)."""
+        recv = self._state_sub.handler.recv
+        decode = self.node.decode_sample
+        stop = self.node.stop
+        on_state = self._on_state
+        while not stop.is_set():
+            try:
+                sample = recv()
+            except zenoh.ZError:  # channel closed: shutting down
+                return
+            st = decode(sample, m.RigState)
+            if st is not None:
+                try:
+                    on_state(st)
+                except HANDLER_ERRORS as exc:  # a sample the servo cannot use: count, go on
+                    self.node.malformed.count(self.node.keys.state, exc)
+
+    def wake(self) -> None:
+        """Let the loop thread see the stop flag."""
+        self.node.wake(self.node.keys.state)
+
     def _on_state(self, st: m.RigState) -> None:
         with self._lock:
             servo = self.servo
@@ -157,7 +184,7 @@ class Controller:
             self._apply_params(servo, k)
             out = servo.step(k, st.y)
             cmd = CODEC.encode(m.Command(k=k, u=out.u, epoch=st.epoch))
-            self._cmd_pub.put(cmd)
+            self._cmd_pub.put(cmd)  # first: everything below is off the loop's critical path
             self.last_k = k
             self._last_cmd = cmd
             if k % self.decimation == 0:
@@ -522,10 +549,15 @@ def main(
         log.info("controller %s: %s", keys.rig_id, plan.describe())
         log.info("timing: %s", report.describe())
         ready_line("controller", rig=keys.rig_id, pid=os.getpid())
+        loop = threading.Thread(target=ctl.run, name="controller-loop", daemon=True)
+        loop.start()
         try:
-            while not node.stop.wait(0.2):
+            while loop.is_alive() and not node.stop.wait(0.2):
                 pass
         finally:
+            node.stop.set()
+            ctl.wake()
+            loop.join(2.0)
             log.info("controller stopped at k=%d", ctl.last_k)
             node.close()
     return 0

@@ -196,6 +196,11 @@ class RigStatus(Msg):
     controller_alive: bool
     malformed: int  # malformed payloads dropped
     affinity: str = ""  # what was applied at start-up (cores, timer slack, scheduler)
+    ticks_10s: int = 0  # ticks over the last 10 s (sliding, refreshed with every status)
+    held_10s: int = 0  # held ticks over the last 10 s (late share = held_10s / ticks_10s)
+    stalls: int = 0  # stalls > half the watchdog: emulated time paused, clock re-based
+    selftest: str = ""  # start-up real-time self-test result ("ok: ..." or "poor: ...")
+    realtime_ok: bool = True  # false while the host does not hold the rate (> 1 % late over 10 s)
 
 
 class Event(Msg):

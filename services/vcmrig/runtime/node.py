@@ -184,6 +184,34 @@ class Node:
         self._keep.append(sub)
         return sub
 
+    def channel(self, key: str, capacity: int = 1024) -> zenoh.Subscriber[Any]:
+        """Subscribe ``key`` into a bounded FIFO channel, for a loop thread that blocks in
+        ``sub.handler.recv()`` (the GIL is released while it waits; no callback thread has to win
+        the GIL for each sample). Decoding is the caller's: see :meth:`decode_sample`.
+
+        :meth:`wake` puts an empty payload that only this session's subscribers receive, so a loop
+        blocked in ``recv()`` can be woken to check its stop flag or pending work."""
+        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._keep.append(sub)
+        return sub
+
+    def decode_sample(self, sample: zenoh.Sample, cls: type[M]) -> M | None:
+        """Decode a sample from :meth:`channel`; None for a wake-up (empty) or a malformed one
+        (counted and dropped like :meth:`subscribe` does)."""
+        data = sample.payload.to_bytes()
+        if not data:
+            return None
+        try:
+            return CODEC.decode(data, cls)
+        except MalformedPayloadError as exc:
+            self.malformed.count(str(sample.key_expr), exc)
+            return None
+
+    def wake(self, key: str) -> None:
+        """Wake this process's own :meth:`channel` reader on ``key`` (session-local, empty)."""
+        with contextlib.suppress(zenoh.ZError):
+            self.session.put(key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+
     def watch_alive(self, role: Role, on_change: Callable[[bool], None]) -> zenoh.Subscriber[None]:
         """Call ``on_change(alive)`` when ``role``'s liveliness token appears or goes."""
 

@@ -1,15 +1,21 @@
 """``vcmrig rig``: the rig emulator process (VoiceCoilPlant behind the rig/state + command keys).
 
-Real-time mode: the rig owns the sample clock (absolute deadlines ``t0 + k T``). At tick k it
-measures y(k), applies the controller command for sample k-1 if it has arrived (else holds the last
-one and counts it), publishes ``rig/state`` for k, then advances the plant over [t_k, t_k+1).
-Missed ticks (VM stalls) are caught up so that k stays tied to the wall clock.
+Real-time mode: the rig owns the sample clock (absolute deadlines ``t0 + k T``), spinning the whole
+period with ``os.sched_yield()`` on the loop CPU it shares with the controller (``runtime.wait``;
+see timing.DeadlineClock). At tick k it measures y(k), applies the controller command for sample
+k-1 if it has arrived (else holds the last one and counts it), publishes ``rig/state`` for k, then
+advances the plant over [t_k, t_k+1). Commands arrive in a tiny Zenoh callback that only fills a
+slot. Stalls shorter than half the watchdog are caught up so that k stays tied to the wall clock;
+longer ones pause the emulated time (the clock is re-based, an event and ``stalls`` say so).
 
-Lock-step mode: tick k+1 runs (in the command callback) as soon as the command for sample k
-arrives, so the run is as fast as the loop allows and deterministic.
+Lock-step mode: the main thread publishes sample k, blocks in a FIFO channel until the command for
+k arrives, advances the plant and publishes k+1: as fast as the loop allows, and deterministic.
 
-Safety: once armed by the first command, no command for ``runtime.watchdog_ms`` or the loss of the
-controller's liveliness token latches a fault: output zero until a ``reset`` request.
+Safety (a rig-side invariant): once armed by the first command, the rig goes to its safe state
+(output zero, fault latched until ``reset``) as soon as the command it would apply is older than
+``runtime.watchdog_ms`` -- counted in samples, catch-up ticks included, and in wall time on a real
+rig -- or the controller's liveliness token goes. An e-stop request zeroes the output at the next
+tick.
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+import zenoh
+
 from vcmrig import build
 from vcmrig.core.plant import VoiceCoilPlant
 from vcmrig.runtime import messages as m
@@ -41,7 +49,9 @@ from vcmrig.settings import Settings
 log = logging.getLogger("vcmrig.runtime.rig")
 RING = 4096  # publish times kept for round-trip measurement (power of 2)
 LOCKSTEP_WATCHDOG_NS = 2_000_000_000
-MAX_CATCHUP_NS = 100_000_000  # longer stalls re-base the sample clock instead of catching up
+SELFTEST_TICKS = 500  # real-time self-test: the first ticks' wake-up lag
+WINDOW_S = 10.0  # late share window of rig/status
+REALTIME_BAD = 0.01  # > 1 % held ticks over the window: the host does not hold the rate
 
 
 @dataclass(frozen=True)
@@ -50,6 +60,7 @@ class RigOptions:
     steps: int | None = None  # stop after this many samples (None = run until stopped)
     record: Path | None = None  # write every published sample as CSV at exit
     affinity: str = ""  # what timing.setup_process applied
+    wait: str = "sleep"  # spin | sleep (runtime.wait resolved by timing.setup_process)
 
 
 class Rig:
@@ -81,12 +92,20 @@ class Rig:
         # command slot: written by the zenoh callback, read by the loop (tuple assignment is atomic)
         self._slot: tuple[int, float] | None = None
         self._last_rx_ns = 0
-        self._rx_count = self._rx_seen = self._silent = 0
         self.watchdog_ticks = max(1, round(rt.watchdog_ms * 1e-3 / self.T))
+        # stalls longer than this pause the emulated time instead of being caught up (a catch-up
+        # burst gives the controller no chance to answer, so it must stay below the watchdog)
+        self.max_catchup_ns = max(int(self.T * 2e9), self.watchdog_ns // 2)
+        self.stalls = 0
+        self._reoffer = False  # lock-step: the guard asks the loop to offer the sample again
+        self.selftest = ""
+        self.realtime_ok = True
+        self._window: deque[tuple[int, int]] = deque(
+            maxlen=max(2, round(WINDOW_S * rt.rig_status_rate_hz) + 1)
+        )
         self._published_k = -1
         self._pub_ns = [0] * RING
         self._ops: deque[Callable[[], None]] = deque()
-        self._lock = threading.Lock()  # lock-step: serialises ticks run from callbacks
         self.fault = ""  # latched fault reason ("" = none)
         self.fault_flag = 0
         self.armed = False
@@ -103,7 +122,10 @@ class Rig:
         self._state_pub = node.publisher(keys.state, m.RigState, realtime=True)
         self._status_pub = node.publisher(keys.rig_status, m.RigStatus)
         self._truth_pub = node.publisher(keys.truth, m.RigTruth)
-        node.subscribe(keys.command, m.Command, self._on_command)
+        if self.lockstep:  # the loop thread blocks in the channel (see run_lockstep)
+            self._cmd_sub = node.channel(keys.command)
+        else:
+            node.subscribe(keys.command, m.Command, self._on_command)
         node.watch_alive("controller", self._on_controller_alive)
         self.estimator_alive = False
         node.watch_alive("estimator", self._on_estimator_alive)
@@ -135,35 +157,36 @@ class Rig:
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, msg: m.Command) -> None:
-        t = time.monotonic_ns()
+        """Real time: the Zenoh callback only fills the slot the next tick reads."""
+        self._accept(msg, time.monotonic_ns())
+
+    def _accept(self, msg: m.Command, t: int) -> bool:
+        """Take a command into the slot; True if it answers the sample published last."""
         if msg.epoch != self.epoch:
             self.stale += 1
-            return
+            return False
         pk = self._published_k
         slot = self._slot
         if msg.k > pk or (slot is not None and msg.k <= slot[0]):
             self.stale += 1  # a command for a sample not published yet, or a duplicate
-            return
+            return False
         if pk - msg.k < RING:
             self.hist.add(t - self._pub_ns[msg.k & (RING - 1)])
         if msg.k < pk:
             self.late += 1
         self._slot = (msg.k, msg.u)
         self._last_rx_ns = t
-        self._rx_count += 1
         if not self.armed and not self.fault:
             self.armed = True
-        if self.lockstep and msg.k == pk:
-            with self._lock:
-                if self._published_k == msg.k and not self.done.is_set():
-                    self._advance_and_tick()
+        return msg.k == pk
 
     # ------------------------------------------------------------------ the tick
-    def _tick(self, k: int, catching_up: bool = False) -> None:
+    def _tick(self, k: int) -> None:
         """Measure y(k), choose u(k), publish rig/state k (the plant advances afterwards).
 
-        Watchdog (real time): the ticks without any new command are counted, except catch-up
-        ticks after a stall of the rig itself (the controller had no chance to answer those).
+        Watchdog: the command applied at tick k answers sample ck; it is too old once
+        ``k - 1 - ck`` exceeds the watchdog in samples (every tick counts, catch-up ones too) or,
+        on a real rig, once the last command arrived longer ago than the watchdog.
         """
         ops = self._ops
         while ops:
@@ -183,16 +206,8 @@ class Rig:
             else:
                 self.held += 1
                 flags |= m.FLAG_HOLD
-            rx = self._rx_count
-            if rx != self._rx_seen:
-                self._rx_seen = rx
-                self._silent = 0
-            elif not catching_up:
-                self._silent += 1
-            if self._silent > self.watchdog_ticks and self.armed and not self.lockstep:
-                self._latch(
-                    m.FLAG_WATCHDOG, f"no command for {self.s.runtime.watchdog_ms:g} ms", "watchdog"
-                )
+                if self.armed and not self.lockstep and not self.fault:
+                    self._check_watchdog(k, ck)
         if self.fault:
             u = 0.0
             flags |= self.fault_flag
@@ -208,9 +223,11 @@ class Rig:
         data = CODEC.encode(
             m.RigState(k=k, t=t, y=y, u=u, flags=flags, ck=ck, epoch=self.epoch, tw=time.time())
         )
+        # the answer may come back before put() returns (the controller shares this CPU): the
+        # sample must count as published before it is
+        self._published_k = k
         self._pub_ns[k & (RING - 1)] = time.monotonic_ns()
         self._state_pub.put(data)
-        self._published_k = k
         self._last_state = data
         self._u = u
         self.ticks += 1
@@ -224,8 +241,18 @@ class Rig:
         if k % self.status_every == 0:
             self._publish_status()
 
+    def _check_watchdog(self, k: int, ck: int) -> None:
+        age = k - 1 - ck
+        if age > self.watchdog_ticks:
+            why = f"command {age} samples old > watchdog {self.s.runtime.watchdog_ms:g} ms"
+        elif self.hardware and time.monotonic_ns() - self._last_rx_ns > self.watchdog_ns:
+            why = f"no command for {self.s.runtime.watchdog_ms:g} ms (wall clock)"
+        else:
+            return
+        self._latch(m.FLAG_WATCHDOG, why, "watchdog")
+
     def _advance_and_tick(self) -> None:
-        """Lock-step: advance over the last sample, then run the next tick (lock held)."""
+        """Lock-step: advance over the last sample, then run the next tick."""
         self.plant.advance(self._u)
         k = self._published_k + 1
         if self.opts.steps is not None and k >= self.opts.steps:
@@ -288,11 +315,38 @@ class Rig:
             controller_alive=self.controller_alive,
             malformed=self.node.malformed.total,
             affinity=self.opts.affinity,
+            ticks_10s=self.ticks - self._window[0][0] if self._window else 0,
+            held_10s=held - self._window[0][1] if self._window else 0,
+            stalls=self.stalls,
+            selftest=self.selftest,
+            realtime_ok=self.realtime_ok,
         )
 
     def _publish_status(self) -> None:
+        self._window.append((self.ticks, self.held))
+        if not self.lockstep and self.armed and len(self._window) == self._window.maxlen:
+            self._judge_realtime()
         self._status_pub.put(CODEC.encode(self.status()))
         self.max_lag_ns = 0
+
+    def _judge_realtime(self) -> None:
+        """Say (once per change) when the host stops or starts holding the rate again."""
+        t0, h0 = self._window[0]
+        ticks, held = self.ticks - t0, self.held - h0
+        ok = ticks <= 0 or held <= REALTIME_BAD * ticks
+        if ok != self.realtime_ok:
+            self.realtime_ok = ok
+            share = 100.0 * held / max(1, ticks)
+            if ok:
+                self.node.event("realtime", f"real time held again ({share:.2f} % late over 10 s)")
+            else:
+                self.node.event(
+                    "realtime",
+                    f"host does not hold {self.s.rig.rate_hz:g} Hz: {share:.1f} % late commands "
+                    "over 10 s (pin the loop, stop other work, or use lock-step; see README)",
+                    severity="warning",
+                    late_pct=share,
+                )
 
     # ------------------------------------------------------------------ requests
     def _run_in_loop(self, fn: Callable[[], str]) -> str:
@@ -308,6 +362,8 @@ class Rig:
             done.set()
 
         self._ops.append(job)
+        if self.lockstep:
+            self.node.wake(self.node.keys.command)  # the loop may be blocked waiting for a command
         if not done.wait(max(1.0, 50 * self.T)):
             return "rig loop did not pick the request up (is it running?)"
         return result[0]
@@ -379,38 +435,69 @@ class Rig:
 
     # ------------------------------------------------------------------ drivers
     def run_realtime(self) -> None:
-        clock = DeadlineClock(self.T, self.s.runtime.spin_us * 1e-6)
+        rt = self.s.runtime
+        clock = DeadlineClock(self.T, rt.spin_us * 1e-6, self.opts.wait)
         period = clock.period_ns
         clock.start()
         k = 0
         steps = self.opts.steps
         stop = self.node.stop
         plant = self.plant
-        max_catchup = max(MAX_CATCHUP_NS, 50 * period)
+        max_catchup = self.max_catchup_ns
+        lags: list[int] = []
         while not stop.is_set() and (steps is None or k < steps):
             lag = clock.wait_until(clock.deadline(k))
             self.max_lag_ns = max(self.max_lag_ns, lag)
             if lag > period:
                 self.overruns += 1
-                if lag > max_catchup:  # a long host stall: do not burst thousands of samples
+                if lag > max_catchup:  # pause emulated time: no burst the controller can't answer
                     skipped = lag // period
                     clock.t0_ns += skipped * period
+                    self.stalls += 1
                     self.node.event(
                         "stall",
-                        f"rig loop stalled {lag / 1e6:.1f} ms: sample clock re-based",
+                        f"rig loop stalled {lag / 1e6:.1f} ms: emulated time paused",
                         severity="warning",
                         k=k,
                         lag_ms=lag / 1e6,
                     )
                     lag -= skipped * period
-            self._tick(k, lag > period)
+            self._tick(k)
             plant.advance(self._u)
             k += 1
+            if k <= SELFTEST_TICKS:
+                lags.append(lag)
+                if k == SELFTEST_TICKS:
+                    self._report_selftest(lags, period)
         self._publish_status()
+
+    def _report_selftest(self, lags: list[int], period: int) -> None:
+        """Judge the host from the first ticks' wake-up lag (before or while the loop arms)."""
+        lags.sort()
+        p99 = lags[int(0.99 * (len(lags) - 1))]
+        over = sum(1 for lag in lags if lag > period // 2) / len(lags)
+        verdict = "ok" if over <= REALTIME_BAD and p99 <= period // 2 else "poor"
+        self.selftest = (
+            f"{verdict}: wake-up lag p99 {p99 / 1e3:.0f} us, {100 * over:.1f} % of "
+            f"{len(lags)} ticks more than half a period late ({self.opts.wait} wait)"
+        )
+        if verdict == "ok":
+            log.info("real-time self-test %s", self.selftest)
+        else:
+            self.node.event(
+                "realtime",
+                f"real-time self-test {self.selftest}: this host may not hold "
+                f"{self.s.rig.rate_hz:g} Hz (see README: Real time)",
+                severity="warning",
+            )
 
     def run_lockstep(self) -> None:
         """Wait for the controller (and, with adaptation, up to 10 s for the estimator so that it
-        sees sample 0), publish sample 0, then let command callbacks drive the ticks."""
+        sees sample 0), publish sample 0, then run each step as soon as its command arrives.
+
+        The loop blocks in the command channel; a helper thread wakes it when the controller has
+        been silent for the lock-step watchdog (the pending sample is then offered again and, once
+        armed, the fault latched)."""
         stop = self.node.stop
         # only with adaptation does the estimator take part in the deterministic loop
         want_est = bool(self.s.estimators) and self.s.compensation.adaptive
@@ -423,24 +510,43 @@ class Rig:
             self._drain_ops()
         if stop.is_set():
             return
-        with self._lock:
-            self._tick(0)
-        last_k, last_change = -1, time.monotonic_ns()
-        period_s = self.s.runtime.watchdog_ms / 4e3
+        guard = threading.Thread(target=self._lockstep_guard, name="lockstep-guard", daemon=True)
+        guard.start()
+        recv = self._cmd_sub.handler.recv
+        decode = self.node.decode_sample
+        self._tick(0)
         while not stop.is_set() and not self.done.is_set():
-            self.done.wait(period_s)
-            with self._lock:
+            try:
+                sample = recv()
+            except zenoh.ZError:  # channel closed: shutting down
+                break
+            msg = decode(sample, m.Command)
+            if msg is None:  # a wake-up: requests to run, stop, or the guard's re-offer
                 self._drain_ops()
-                k, now = self._published_k, time.monotonic_ns()
-                if k != last_k:
-                    last_k, last_change = k, now
-                elif now - last_change > self.watchdog_ns and self._last_state:
+                if self._reoffer:
+                    self._reoffer = False
                     if self.armed:
                         wd_ms = self.watchdog_ns / 1e6
                         self._latch(m.FLAG_WATCHDOG, f"no command for {wd_ms:g} ms", "watchdog")
-                    self._state_pub.put(self._last_state)  # re-offer the pending sample
-                    last_change = now
+                    self._state_pub.put(self._last_state)
+                continue
+            if self._accept(msg, time.monotonic_ns()) and not self.done.is_set():
+                self._advance_and_tick()
         self._publish_status()
+
+    def _lockstep_guard(self) -> None:
+        stop, key = self.node.stop, self.node.keys.command
+        last_k, last_change = -1, time.monotonic_ns()
+        period_s = self.s.runtime.watchdog_ms / 4e3
+        while not stop.wait(period_s) and not self.done.is_set():
+            k, now = self._published_k, time.monotonic_ns()
+            if k != last_k:
+                last_k, last_change = k, now
+            elif now - last_change > self.watchdog_ns:
+                self._reoffer = True
+                self.node.wake(key)
+                last_change = now
+        self.node.wake(key)  # let the loop see stop / done
 
     def _drain_ops(self) -> None:
         while self._ops:
@@ -496,7 +602,9 @@ def main(
     with open_session(settings, plan) as session:
         node = Node(session, keys, "rig", settings.runtime.malformed_log_interval_s)
         node.install_signal_handlers()
-        opts = RigOptions(mode=mode, steps=steps, record=record, affinity=report.describe())
+        opts = RigOptions(
+            mode=mode, steps=steps, record=record, affinity=report.describe(), wait=report.wait
+        )
         rig = Rig(node, settings, plant, opts)
         node.announce()
         report.repin()
@@ -505,7 +613,13 @@ def main(
         ready_line("rig", rig=keys.rig_id, mode=mode, rate_hz=settings.rig.rate_hz, pid=os.getpid())
         try:
             if mode == "lockstep":
-                rig.run_lockstep()
+                # the loop blocks in a channel: keep the main thread free for signal handlers
+                loop = threading.Thread(target=rig.run_lockstep, name="lockstep", daemon=True)
+                loop.start()
+                while loop.is_alive() and not node.stop.wait(0.05):
+                    pass
+                node.wake(keys.command)
+                loop.join(5.0)
             else:
                 rig.run_realtime()
         finally:

@@ -128,6 +128,7 @@ class TimingReport:
     applied: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     cpus: list[int] = field(default_factory=list)
+    wait: str = "sleep"  # how the rig waits for its deadlines (runtime.wait resolved)
 
     def repin(self) -> None:
         """Pin threads started since set-up (call once the Zenoh session is open)."""
@@ -167,6 +168,12 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
                 rep.applied.append(f"SCHED_FIFO {rt.realtime_priority}")
             except (AttributeError, OSError) as exc:
                 rep.skipped.append(f"SCHED_FIFO: {exc}")
+    if group == "loop" and realtime:
+        own_cpu = bool(rep.cpus) and len(rep.cpus) < len(available_cpus())
+        rep.wait = rt.wait if rt.wait != "auto" else ("spin" if own_cpu else "sleep")
+        if role == "rig":
+            why = "" if rt.wait != "auto" else (" (own loop CPU)" if own_cpu else " (no own CPU)")
+            rep.applied.append(f"wait={rep.wait}{why}")
     if group == "loop":
         # no cyclic garbage is created per sample; collect once now and freeze what exists
         gc.collect()
@@ -177,11 +184,26 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
 
 
 class DeadlineClock:
-    """Absolute deadlines ``t0 + k*period`` on CLOCK_MONOTONIC (nanoseconds)."""
+    """Absolute deadlines ``t0 + k*period`` on CLOCK_MONOTONIC (nanoseconds).
 
-    def __init__(self, period_s: float, spin_s: float) -> None:
+    Two ways of waiting (``runtime.wait``):
+
+    - ``"spin"`` (default): spin the whole period calling ``os.sched_yield()``. Each call releases
+      the GIL and hands the CPU to whatever else is runnable on it -- the controller process, pinned
+      to the same CPU, and the Zenoh threads -- so the loop wakes within microseconds of its
+      deadline and the controller's answer is never queued behind a sleeping timer. It costs one
+      CPU (the loop CPU), as on a real-time host with a dedicated core.
+    - ``"sleep"``: ``clock_nanosleep(TIMER_ABSTIME)`` until ``spin`` before the deadline, then the
+      same yield-spin. Cheaper, but every wake-up depends on the host's timer latency: measured
+      10x more late commands on a 2-vCPU VM (bench/bench_runtime.py).
+    """
+
+    def __init__(self, period_s: float, spin_s: float, wait: str = "spin") -> None:
+        if wait not in ("spin", "sleep"):
+            raise ValueError(f"wait must be 'spin' or 'sleep', got {wait!r}")
         self.period_ns = round(period_s * 1e9)
         self.spin_ns = round(spin_s * 1e9)
+        self.wait = wait
         self.t0_ns = time.monotonic_ns()
         self._ts = _Timespec()
         self._nanosleep = None if _LIBC is None else _LIBC.clock_nanosleep
@@ -205,12 +227,13 @@ class DeadlineClock:
             time.sleep(remaining / 1e9)
 
     def wait_until(self, deadline_ns: int) -> int:
-        """Sleep to ``spin`` before the deadline, spin with sched_yield; return lag [ns] (>= 0)."""
-        now = time.monotonic_ns()
-        if deadline_ns - now > self.spin_ns:
+        """Wait for ``deadline_ns`` (see the class doc); return the lag [ns] (>= 0)."""
+        clock = time.monotonic_ns
+        if self.wait == "sleep" and deadline_ns - clock() > self.spin_ns:
             self.sleep_until(deadline_ns - self.spin_ns)
-        now = time.monotonic_ns()
+        yield_ = os.sched_yield
+        now = clock()
         while now < deadline_ns:
-            os.sched_yield()
-            now = time.monotonic_ns()
+            yield_()
+            now = clock()
         return now - deadline_ns
