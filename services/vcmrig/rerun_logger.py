@@ -200,7 +200,7 @@ def run_logger(
 
         subs.append(session.declare_subscriber(key, _cb))
 
-    sub(keys.controller_status, batcher.on_status)
+    sub(keys.controller_trace, m.feed_rows(m.ControllerTrace, batcher.on_status))
     sub(keys.params_all, batcher.on_params)
     sub(keys.truth, batcher.on_truth)
     node.announce()

@@ -127,7 +127,8 @@ class EstimatorSettings(BaseModel):
 class RuntimeSettings(_Section):
     watchdog_ms: float = Field(20.0, gt=0)
     params_rate_hz: float = Field(50.0, gt=0)
-    status_decimation: int = Field(1, ge=1)
+    status_decimation: int = Field(20, ge=1)  # controller/status every N samples
+    trace_block: int = Field(20, ge=1, le=1000)  # samples per rig/trace and controller/trace
     pin_cores: bool = True
     # --- added by the runtime (services/vcmrig/runtime) ---
     loop_cpus: list[int] = Field(default_factory=list)  # rig+controller CPUs; [] = auto (last CPU)

@@ -67,6 +67,8 @@ def test_realtime_moves_metrics_counters_and_independent_logger(
     status = Collector(c.session, keys.controller_status, m.ControllerStatus)
     rig_status = Collector(c.session, keys.rig_status, m.RigStatus)
     params = Collector(c.session, keys.params_all, m.EstimatorParams)
+    rig_trace = Collector(c.session, keys.rig_trace, m.RigTrace)
+    ctl_trace = Collector(c.session, keys.controller_trace, m.ControllerTrace)
 
     # an independent logger that follows the protocol document only
     raw: list[dict[str, Any]] = []
@@ -109,12 +111,20 @@ def test_realtime_moves_metrics_counters_and_independent_logger(
     moving = [s for s in status.items if s.move_id == first.data["move_id"]]
     assert moving and all(np.isfinite(s.error) for s in moving)
     assert max(abs(s.error) for s in moving) > 0
+    # the lossless streams: every sample, in order, in blocks of runtime.trace_block
+    for coll in (rig_trace, ctl_trace):
+        rows = [r.k for tr in list(coll.items) for r in tr.rows]
+        assert len(rows) > 1000, f"{coll}: {len(rows)} rows"
+        assert rows == list(range(rows[0], rows[0] + len(rows))), "trace rows not consecutive"
+    traced = [r for tr in list(ctl_trace.items) for r in tr.rows]
+    moving_rows = [r for r in traced if r.move_id == first.data["move_id"]]
+    assert len(moving_rows) >= 50  # a 50 ms move: every sample of it
     assert rig_status.items, "rig/status not published"
     last = rig_status.last()
     assert last.ticks > 1000 and last.rtt_n > 1000 and last.held >= last.missing >= 0
     assert last.state == "running" and last.controller_alive
     assert {p.name for p in params.items} == {"default", "rls", "rive_paper"}
-    for coll in (status, rig_status, params):
+    for coll in (status, rig_status, params, rig_trace, ctl_trace):
         coll.close()
 
 
@@ -287,6 +297,8 @@ def test_malformed_payloads_on_every_key_are_dropped(stack: Stack, client_of: An
         keys.state,
         keys.command,
         keys.controller_status,
+        keys.rig_trace,
+        keys.controller_trace,
         keys.params("default"),
         keys.events,
     ]

@@ -47,6 +47,12 @@ SAMPLES: list[m.Msg] = [
         move_id="m1",
         state="moving",
     ),
+]
+SAMPLES += [
+    m.RigTrace(rows=[SAMPLES[0], m.RigState(k=4, t=0.004, y=2e-6, u=0.25, flags=0, ck=3)]),
+    m.ControllerTrace(epoch=7, rows=[SAMPLES[2]]),
+]
+SAMPLES += [
     m.EstimatorParams(
         name="default",
         k=19,

@@ -407,8 +407,8 @@ class LiveLink:
 
             self._subs.append(session.declare_subscriber(key, _cb))
 
-        sub(keys.controller_status, live.on_status)
-        sub(keys.state, _Decimated(live.on_state, 20))
+        sub(keys.controller_trace, m.feed_rows(m.ControllerTrace, live.on_status))
+        sub(keys.rig_trace, m.feed_rows(m.RigTrace, live.on_state, last_only=True))
         sub(keys.params_all, live.on_params)
         sub(keys.truth, live.on_truth)
         sub(keys.rig_status, live.on_rig_status)
@@ -428,18 +428,3 @@ class LiveLink:
             except Exception as exc:  # noqa: BLE001 - zenoh raises its own ZError on a closed session
                 log.debug("undeclare failed: %s", exc)
         self._subs.clear()
-
-
-class _Decimated:
-    """Call ``fn`` for every ``n``-th payload only (the API needs rig/state only as 'latest')."""
-
-    def __init__(self, fn: Callable[[bytes], None], n: int) -> None:
-        self.fn = fn
-        self.n = n
-        self.i = 0
-
-    def __call__(self, payload: bytes) -> None:
-        self.i += 1
-        if self.i >= self.n:
-            self.i = 0
-            self.fn(payload)

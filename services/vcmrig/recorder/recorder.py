@@ -658,7 +658,7 @@ def recorder_config_from_settings(settings: Any) -> RecorderConfig:
         T=T,
         pre_n=round(rs.pre_trigger / T),
         post_n=round(rs.post_settle / T),
-        status_step=settings.runtime.status_decimation,
+        status_step=1,  # controller/trace carries every sample
         truth_step=max(1, round(settings.rig.rate_hz / settings.runtime.truth_rate_hz)),
         params_step=max(1, round(settings.rig.rate_hz / settings.runtime.params_rate_hz)),
         flush_interval=rs.flush_interval,
@@ -702,9 +702,36 @@ def run_recorder(
 
         subs.append(session.declare_subscriber(key, _cb))
 
-    sub(keys.state, STREAM_STATE)
-    sub(keys.command, STREAM_COMMAND)
-    sub(keys.controller_status, STREAM_STATUS)
+    def sub_traces() -> None:
+        """Every sample arrives in rig/trace and controller/trace blocks; the store keeps one
+        payload per sample, as published on rig/state and controller/command|status."""
+        from vcmrig.runtime import messages as m
+
+        encode = m.CODEC.encode
+
+        def _rig(sample: zenoh.Sample) -> None:
+            try:
+                tr = m.CODEC.decode(sample.payload.to_bytes(), m.RigTrace)
+            except m.MalformedPayloadError as exc:
+                node.malformed.count(str(sample.key_expr), exc)
+                return
+            for row in tr.rows:
+                inbox.put(STREAM_STATE, encode(row))
+
+        def _ctl(sample: zenoh.Sample) -> None:
+            try:
+                tr = m.CODEC.decode(sample.payload.to_bytes(), m.ControllerTrace)
+            except m.MalformedPayloadError as exc:
+                node.malformed.count(str(sample.key_expr), exc)
+                return
+            for row in tr.rows:
+                inbox.put(STREAM_COMMAND, encode(m.Command(k=row.k, u=row.u, epoch=tr.epoch)))
+                inbox.put(STREAM_STATUS, encode(row))
+
+        subs.append(session.declare_subscriber(keys.rig_trace, _rig))
+        subs.append(session.declare_subscriber(keys.controller_trace, _ctl))
+
+    sub_traces()
     sub(keys.truth, STREAM_TRUTH)
     sub(keys.params_all, None)
     sub(keys.events, "events")

@@ -104,7 +104,11 @@ def _cmd_controller(args: argparse.Namespace) -> int:
     from vcmrig.runtime import controller
 
     return controller.main(
-        settings_of(args), zenoh_mode=args.mode, connect=args.connect, scenario=_scenario(args)
+        settings_of(args),
+        zenoh_mode=args.mode,
+        connect=args.connect,
+        scenario=_scenario(args),
+        noop=args.noop,
     )
 
 
@@ -298,6 +302,11 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
     _common(p)
     p.add_argument("--rate", type=float, help="sample rate [Hz] (must match the rig)")
     p.add_argument("--scenario", help="scenario: issue its moves at the planned samples")
+    p.add_argument(
+        "--noop",
+        action="store_true",
+        help="answer every sample with u = 0 and do nothing else (the bench's transport floor)",
+    )
     p.set_defaults(func=_guard(_cmd_controller))
 
     p = sub.add_parser("estimator", help="on-line estimator process")

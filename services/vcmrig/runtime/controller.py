@@ -3,7 +3,8 @@
 Each ``rig/state`` k is answered at once with ``controller/command`` {k, u} by one loop thread that
 blocks in a FIFO channel of ``rig/state`` (no Zenoh callback has to win the GIL per sample; the
 process shares the loop CPU with the rig, which yields it while it spins). The command goes out
-before anything else is done for the sample: ``controller/status`` follows every
+before anything else is done for the sample: then its status row joins the ``controller/trace``
+block (every ``runtime.trace_block`` samples), ``controller/status`` follows every
 ``runtime.status_decimation`` samples and servo events go to ``events``. Requests (move, abort,
 estop, reset, gains, compensation, profile, status) are queryables; everything touching the servo
 holds one lock.
@@ -100,6 +101,9 @@ class Controller:
         keys = node.keys
         self._cmd_pub = node.publisher(keys.command, m.Command, realtime=True)
         self._status_pub = node.publisher(keys.controller_status, m.ControllerStatus)
+        self._trace_pub = node.publisher(keys.controller_trace, m.ControllerTrace)
+        self._trace: list[m.ControllerStatus] = []
+        self.trace_block = rt.trace_block
         self._state_sub = node.channel(keys.state)
         # every estimator's stream; only the current source is used (switchable at run time)
         self.sources_seen: set[str] = {e.name for e in settings.estimators}
@@ -151,6 +155,23 @@ class Controller:
                 except HANDLER_ERRORS as exc:  # a sample the servo cannot use: count, go on
                     self.node.malformed.count(self.node.keys.state, exc)
 
+    def run_noop(self) -> None:
+        """The transport and timing floor: answer every rig/state with u = 0, nothing else."""
+        recv = self._state_sub.handler.recv
+        decode = self.node.decode_sample
+        stop = self.node.stop
+        put = self._cmd_pub.put
+        encode = CODEC.encode
+        while not stop.is_set():
+            try:
+                sample = recv()
+            except zenoh.ZError:
+                return
+            st = decode(sample, m.RigState)
+            if st is not None:
+                put(encode(m.Command(k=st.k, u=0.0, epoch=st.epoch)))
+                self.last_k = st.k
+
     def wake(self) -> None:
         """Let the loop thread see the stop flag."""
         self.node.wake(self.node.keys.state)
@@ -160,6 +181,7 @@ class Controller:
             servo = self.servo
             if servo is None or st.epoch != self.epoch:
                 if self.epoch is not None:
+                    self._flush_trace(self.epoch)  # the old run's rows, with the old epoch
                     self.node.event("rig_restart", "new rig run: controller state reset", k=st.k)
                 servo = self.servo = self._new_servo(st.k, st.y)
                 self.epoch = st.epoch
@@ -187,16 +209,31 @@ class Controller:
             self._cmd_pub.put(cmd)  # first: everything below is off the loop's critical path
             self.last_k = k
             self._last_cmd = cmd
-            if k % self.decimation == 0:
-                self._publish_status(
-                    servo, k, st.y, out, max(0, k - 1 - st.ck) if st.ck >= 0 else 0
-                )
+            self._record_status(servo, k, st, out)
             if out.events:
                 self._publish_events(out)
 
-    def _publish_status(
-        self, servo: ServoController, k: int, y: float, out: ServoOutput, command_age: int = 0
+    def _record_status(
+        self, servo: ServoController, k: int, st: m.RigState, out: ServoOutput
     ) -> None:
+        """After the command went out: this sample's status row into the trace block (published
+        every ``runtime.trace_block`` samples), and ``controller/status`` every
+        ``runtime.status_decimation`` samples."""
+        msg = self._status_row(servo, k, st.y, out, max(0, k - 1 - st.ck) if st.ck >= 0 else 0)
+        self._trace.append(msg)
+        if len(self._trace) >= self.trace_block:
+            self._flush_trace(st.epoch)
+        if k % self.decimation == 0:
+            self._status_pub.put(CODEC.encode(msg))
+
+    def _flush_trace(self, epoch: int) -> None:
+        if self._trace:
+            self._trace_pub.put(CODEC.encode(m.ControllerTrace(epoch=epoch, rows=self._trace)))
+            self._trace = []
+
+    def _status_row(
+        self, servo: ServoController, k: int, y: float, out: ServoOutput, command_age: int
+    ) -> m.ControllerStatus:
         p = servo.params_in_use
         ff = out.u_ff_inertia + out.u_ff_viscous + out.u_ff_coulomb
         msg = m.ControllerStatus(
@@ -227,7 +264,7 @@ class Controller:
             params_source=self.params_in_use_from,
             command_age=command_age,
         )
-        self._status_pub.put(CODEC.encode(msg))
+        return msg
 
     def _publish_events(self, out: ServoOutput) -> None:
         for ev in out.events:
@@ -530,8 +567,9 @@ def main(
     zenoh_mode: Literal["peer", "client"] | None = None,
     connect: Sequence[str] = (),
     scenario: Scenario | None = None,
+    noop: bool = False,
 ) -> int:
-    """Run the controller until SIGINT/SIGTERM."""
+    """Run the controller until SIGINT/SIGTERM (``noop``: the bench's transport floor)."""
     setup_logging("controller")
     planned: list[PlannedRequest] = []
     if scenario is not None:
@@ -549,7 +587,8 @@ def main(
         log.info("controller %s: %s", keys.rig_id, plan.describe())
         log.info("timing: %s", report.describe())
         ready_line("controller", rig=keys.rig_id, pid=os.getpid())
-        loop = threading.Thread(target=ctl.run, name="controller-loop", daemon=True)
+        target = ctl.run_noop if noop else ctl.run
+        loop = threading.Thread(target=target, name="controller-loop", daemon=True)
         loop.start()
         try:
             while loop.is_alive() and not node.stop.wait(0.2):

@@ -55,7 +55,10 @@ class EstimatorProcess:
         rt = settings.runtime
         self.N = max(1, round(settings.rig.rate_hz / rt.params_rate_hz))
         self.delay = rt.lockstep_params_delay
-        self.use_wait = rt.status_decimation == 1
+        # the reference of every sample comes in controller/trace blocks: wait for it (bounded)
+        self.use_wait = True
+        self.ref_lag = max(REF_LAG, 3 * rt.trace_block)
+        self.ref_wait_s = max(REF_WAIT_S, 3 * rt.trace_block * settings.rig.T)
         self.ests: list[RecursiveEstimator] = build.build_estimators(settings)
         self._states: deque[tuple[int, float, float, int, int]] = deque()
         self._refs: dict[int, float] = {}
@@ -69,13 +72,22 @@ class EstimatorProcess:
         self._waiting_since = 0.0
         self._pubs: dict[str, Any] = {}
         keys = node.keys
-        node.subscribe(keys.state, m.RigState, self._on_state)
-        node.subscribe(keys.controller_status, m.ControllerStatus, self._on_status)
+        # every sample, in blocks (never on the loop's critical path)
+        node.subscribe(keys.rig_trace, m.RigTrace, self._on_rig_trace)
+        node.subscribe(keys.controller_trace, m.ControllerTrace, self._on_controller_trace)
         node.watch_alive("controller", self._on_controller_alive)
         node.serve(keys.request("estimator", "config"), m.EstimatorConfigRequest, self._req_config)
         node.serve(keys.request("estimator", "status"), m.Empty, self._req_status)
 
     # ------------------------------------------------------------------ callbacks (zenoh threads)
+    def _on_rig_trace(self, tr: m.RigTrace) -> None:
+        for st in tr.rows:
+            self._on_state(st)
+
+    def _on_controller_trace(self, tr: m.ControllerTrace) -> None:
+        for st in tr.rows:
+            self._on_status(st)
+
     def _on_state(self, st: m.RigState) -> None:
         self._states.append((st.k, st.y, st.u, st.epoch, st.flags))
         self._wake.set()
@@ -113,10 +125,10 @@ class EstimatorProcess:
             r = refs.pop(k, None)
             if r is None and self.use_wait and self.controller_alive:
                 now = time.monotonic()
-                if states[-1][0] - k < REF_LAG:
+                if states[-1][0] - k < self.ref_lag:
                     if not self._waiting_since:
                         self._waiting_since = now
-                    if now - self._waiting_since < REF_WAIT_S:
+                    if now - self._waiting_since < self.ref_wait_s:
                         return  # the reference for k is probably on its way
             self._waiting_since = 0.0
             states.popleft()
@@ -141,7 +153,7 @@ class EstimatorProcess:
             self.samples += 1
             if (k + 1) % self.N == 0:
                 self.publish(k)
-        if len(refs) > 4 * REF_LAG:
+        if len(refs) > 4 * self.ref_lag:
             cut = self.last_k
             for old in [kk for kk in list(refs) if kk <= cut]:  # the callback inserts meanwhile
                 del refs[old]

@@ -86,6 +86,16 @@ class Keys:
     def controller_status(self) -> str:
         return f"{self.base}/controller/status"
 
+    @property
+    def rig_trace(self) -> str:
+        """Every rig/state sample again, in blocks (for loggers, estimator, recorder, API)."""
+        return f"{self.base}/rig/trace"
+
+    @property
+    def controller_trace(self) -> str:
+        """Every sample's controller status, in blocks (``controller/status`` is decimated)."""
+        return f"{self.base}/controller/trace"
+
     def params(self, estimator: str) -> str:
         return f"{self.base}/estimator/params/{check_id(estimator, 'estimator name')}"
 

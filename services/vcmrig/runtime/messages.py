@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from typing import Any, ClassVar, Final, Literal, TypeVar
 
 import msgspec
@@ -203,6 +204,51 @@ class RigStatus(Msg):
     realtime_ok: bool = True  # false while the host does not hold the rate (> 1 % late over 10 s)
 
 
+class RigTrace(Msg):
+    """``rig/trace``: the ``rig/state`` samples of the last block, oldest first.
+
+    The loop's own key (``rig/state``, one sample per period) goes only to the controller and to
+    whoever else asks for it; consumers that need every sample but not at once (estimator,
+    recorder, API, loggers) take these blocks, so the loop CPU sends one message per block to
+    them instead of one per sample each. Consecutive blocks carry consecutive ``k``."""
+
+    TYPE: ClassVar[str] = "rig-trace"
+    rows: list[RigState]
+
+
+class ControllerTrace(Msg):
+    """``controller/trace``: the controller status of every sample of the last block.
+
+    ``controller/status`` is published every ``runtime.status_decimation`` samples only; this is
+    the lossless stream. ``epoch`` is the rig run the rows answer (each row's ``u`` is the command
+    sent for its ``k``)."""
+
+    TYPE: ClassVar[str] = "controller-trace"
+    epoch: int
+    rows: list[ControllerStatus]
+
+
+def feed_rows(
+    cls: type[RigTrace] | type[ControllerTrace],
+    fn: Callable[[bytes], None],
+    *,
+    last_only: bool = False,
+) -> Callable[[bytes], None]:
+    """Adapt a per-sample payload handler to a trace key: ``fn`` gets each row of a block
+    encoded as the per-sample message (``last_only``: just the newest one). A malformed block
+    is dropped."""
+
+    def _feed(payload: bytes) -> None:
+        try:
+            rows: list[Any] = list(CODEC.decode(payload, cls).rows)
+        except MalformedPayloadError:
+            return
+        for row in rows[-1:] if last_only else rows:
+            fn(CODEC.encode(row))
+
+    return _feed
+
+
 class Event(Msg):
     """``events``: faults, move start/end (with metrics), config changes, process join/leave."""
 
@@ -327,6 +373,8 @@ ALL_MESSAGES: Final[tuple[type[Msg], ...]] = (
     RigState,
     Command,
     ControllerStatus,
+    RigTrace,
+    ControllerTrace,
     EstimatorParams,
     RigTruth,
     RigStatus,

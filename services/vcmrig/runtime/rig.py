@@ -120,6 +120,9 @@ class Rig:
         self.t_first = self.t_last = 0.0  # wall time of the first / last tick (steps/s)
         keys = node.keys
         self._state_pub = node.publisher(keys.state, m.RigState, realtime=True)
+        self._trace_pub = node.publisher(keys.rig_trace, m.RigTrace)
+        self._trace: list[m.RigState] = []
+        self.trace_block = rt.trace_block
         self._status_pub = node.publisher(keys.rig_status, m.RigStatus)
         self._truth_pub = node.publisher(keys.truth, m.RigTruth)
         if self.lockstep:  # the loop thread blocks in the channel (see run_lockstep)
@@ -220,9 +223,8 @@ class Rig:
         if plant.at_end_stop:
             flags |= m.FLAG_END_STOP
         t = k * self.T
-        data = CODEC.encode(
-            m.RigState(k=k, t=t, y=y, u=u, flags=flags, ck=ck, epoch=self.epoch, tw=time.time())
-        )
+        state = m.RigState(k=k, t=t, y=y, u=u, flags=flags, ck=ck, epoch=self.epoch, tw=time.time())
+        data = CODEC.encode(state)
         # the answer may come back before put() returns (the controller shares this CPU): the
         # sample must count as published before it is
         self._published_k = k
@@ -230,6 +232,10 @@ class Rig:
         self._state_pub.put(data)
         self._last_state = data
         self._u = u
+        trace = self._trace
+        trace.append(state)
+        if len(trace) >= self.trace_block:
+            self._flush_trace()
         self.ticks += 1
         if k == 0:
             self.t_first = time.perf_counter()
@@ -240,6 +246,11 @@ class Rig:
             self._publish_truth(k)
         if k % self.status_every == 0:
             self._publish_status()
+
+    def _flush_trace(self) -> None:
+        if self._trace:
+            self._trace_pub.put(CODEC.encode(m.RigTrace(rows=self._trace)))
+            self._trace = []
 
     def _check_watchdog(self, k: int, ck: int) -> None:
         age = k - 1 - ck
@@ -256,6 +267,7 @@ class Rig:
         self.plant.advance(self._u)
         k = self._published_k + 1
         if self.opts.steps is not None and k >= self.opts.steps:
+            self._flush_trace()
             self._publish_status()
             self.done.set()
             return
@@ -469,6 +481,7 @@ class Rig:
                 lags.append(lag)
                 if k == SELFTEST_TICKS:
                     self._report_selftest(lags, period)
+        self._flush_trace()
         self._publish_status()
 
     def _report_selftest(self, lags: list[int], period: int) -> None:
@@ -532,6 +545,7 @@ class Rig:
                 continue
             if self._accept(msg, time.monotonic_ns()) and not self.done.is_set():
                 self._advance_and_tick()
+        self._flush_trace()
         self._publish_status()
 
     def _lockstep_guard(self) -> None:
