@@ -174,15 +174,13 @@ class Stack:
         self.env = dict(os.environ)
         self.env.pop("VCMRIG_CONFIG", None)
         self.env["PYTHONUNBUFFERED"] = "1"
-        # the machine is shared (load averages above 10 happen, and then the loop sees round trips
-        # of tens of ms): these tests check the plumbing, so a starved loop must not trip the
-        # following-error limit in the middle of a test (0 = off; the rig watchdog stays on)
+        # the loop runs as shipped: pinned to its own CPU, the rig spinning (runtime.wait auto).
+        # These tests check the plumbing, and the development machine is shared with other
+        # developers' stacks pinned to the same CPU: a starved loop must not trip the
+        # following-error limit or the watchdog in the middle of a plumbing test (the watchdog
+        # and e-stop tests set the shipped 20 ms themselves)
         self.env["VCMRIG_CONTROLLER__FOLLOWING_ERROR_LIMIT"] = "0"
-        # likewise a 20 ms stall is not what these tests are about; the watchdog test sets 20 ms
         self.env["VCMRIG_RUNTIME__WATCHDOG_MS"] = "250"
-        # other stacks (other tests, other developers) pin their loop to the same CPU: let the
-        # scheduler balance ours instead (bench/bench_runtime.py measures the pinned set-up)
-        self.env["VCMRIG_RUNTIME__PIN_CORES"] = "false"
 
     def args(self, rig_id: str | None = None, port: int | None = None) -> list[str]:
         return ["--rig-id", rig_id or self.rig_id, "--port", str(port or self.port)]
