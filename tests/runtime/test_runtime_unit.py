@@ -285,3 +285,31 @@ def test_cpulist_parsing() -> None:
     assert _parse_cpulist("1") == [1]
     assert _parse_cpulist("x") == []
     assert available_cpus()  # never empty
+
+
+def test_auto_wait_spins_one_rig_per_loop_cpu() -> None:
+    """runtime.wait = auto: the first rig on a loop CPU spins, a second one there sleeps (two
+    spinning rigs on one CPU would halve each other); explicit choices are kept; a rig that may
+    use every CPU (not pinned) sleeps."""
+    import os
+
+    from vcmrig.runtime import timing
+
+    if len(timing.available_cpus()) < 2:
+        pytest.skip("needs two CPUs")
+    cpu = [4095]  # a CPU number no real rig pins to: the test owns its lock file
+    held = len(timing._SPIN_LOCKS)
+    try:
+        first = timing._choose_wait("auto", cpu)
+        second = timing._choose_wait("auto", cpu)
+        assert first[0] == "spin" and "4095" in first[1]
+        assert second[0] == "sleep" and "another rig" in second[1]
+        assert timing._choose_wait("spin", cpu)[0] == "spin"
+        assert timing._choose_wait("sleep", cpu)[0] == "sleep"
+        assert timing._choose_wait("auto", timing.available_cpus())[0] == "sleep"
+        assert timing._choose_wait("auto", [])[0] == "sleep"
+    finally:
+        while len(timing._SPIN_LOCKS) > held:
+            os.close(timing._SPIN_LOCKS.pop())
+    assert timing._choose_wait("auto", cpu)[0] == "spin"  # released with the process (fd closed)
+    os.close(timing._SPIN_LOCKS.pop())

@@ -168,12 +168,9 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
                 rep.applied.append(f"SCHED_FIFO {rt.realtime_priority}")
             except (AttributeError, OSError) as exc:
                 rep.skipped.append(f"SCHED_FIFO: {exc}")
-    if group == "loop" and realtime:
-        own_cpu = bool(rep.cpus) and len(rep.cpus) < len(available_cpus())
-        rep.wait = rt.wait if rt.wait != "auto" else ("spin" if own_cpu else "sleep")
-        if role == "rig":
-            why = "" if rt.wait != "auto" else (" (own loop CPU)" if own_cpu else " (no own CPU)")
-            rep.applied.append(f"wait={rep.wait}{why}")
+    if role == "rig" and realtime:
+        rep.wait, why = _choose_wait(rt.wait, rep.cpus)
+        rep.applied.append(f"wait={rep.wait}{why}")
     if group == "loop":
         # no cyclic garbage is created per sample; collect once now and freeze what exists
         gc.collect()
@@ -181,6 +178,36 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
         gc.disable()
         rep.applied.append("gc frozen+disabled")
     return rep
+
+
+_SPIN_LOCKS: list[int] = []  # flock'ed file descriptors, held for the life of the process
+
+
+def _choose_wait(wanted: str, cpus: Sequence[int]) -> tuple[str, str]:
+    """Resolve ``runtime.wait``: ``auto`` spins only when the rig is pinned to loop CPUs that are
+    not all the CPUs there are, and no other rig already spins there (one lock file per CPU, in
+    the temporary directory, held while the process lives); otherwise it sleeps."""
+    if wanted != "auto":
+        return wanted, ""
+    if not cpus or len(cpus) >= len(available_cpus()):
+        return "sleep", " (auto: no loop CPU of its own)"
+    import fcntl
+    import tempfile
+
+    for cpu in cpus:
+        path = Path(tempfile.gettempdir()) / f"vcmrig-spin-cpu{cpu}.lock"
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        _SPIN_LOCKS.append(fd)
+        return "spin", f" (auto: loop CPU {cpu} is this rig's)"
+    return "sleep", " (auto: another rig already spins on the loop CPU)"
 
 
 class DeadlineClock:
