@@ -62,17 +62,17 @@ class Tap:
                     for k in sorted(self.tw)[:100_000]:
                         del self.tw[k]
 
-        def on_status(sample: zenoh.Sample) -> None:
-            cs = CODEC.decode(sample.payload.to_bytes(), m.ControllerStatus)
-            if cs.move_id and cs.state == "moving" and cs.move_id not in self.move_start:
-                self.move_start[str(cs.move_id)] = cs.k
+        def on_status(sample: zenoh.Sample) -> None:  # every sample's status, in blocks
+            for cs in CODEC.decode(sample.payload.to_bytes(), m.ControllerTrace).rows:
+                if cs.move_id and cs.state == "moving" and cs.move_id not in self.move_start:
+                    self.move_start[str(cs.move_id)] = cs.k
 
         def on_rig_status(sample: zenoh.Sample) -> None:
             self.rig_status = CODEC.decode(sample.payload.to_bytes(), m.RigStatus)
 
         self.subs = [
             self.session.declare_subscriber(self.keys.state, on_state),
-            self.session.declare_subscriber(self.keys.controller_status, on_status),
+            self.session.declare_subscriber(self.keys.controller_trace, on_status),
             self.session.declare_subscriber(self.keys.rig_status, on_rig_status),
         ]
 

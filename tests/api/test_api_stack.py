@@ -291,6 +291,7 @@ def test_profiles_controller_params_rig(stack: Stack) -> None:
         rig = c.get("/api/rig").json()
         assert rig["processes"]["recorder"]["alive"] and rig["mode"] == stack.mode
         assert rig["late_command_rate"] is not None
+        assert rig["loop"]["ticks_10s"] > 0 and rig["late_command_rate_10s"] is not None
 
 
 def test_gains_and_compensation_round_trip(stack: Stack) -> None:

@@ -82,7 +82,8 @@ def test_page_loads_with_every_process_alive(page: Any, operator_url: str, stack
     shown = {"realtime": "real-time", "lockstep": "lock-step"}[stack_mode()]
     expect(page.locator("#st-mode")).to_have_text(shown)
     expect(page.locator("#st-rate")).to_have_text("1 kHz")
-    expect(page.locator("#st-late")).to_have_text(re.compile(r"%$"))
+    # late commands over the last 10 s and since start
+    expect(page.locator("#st-late")).to_have_text(re.compile(r"^\S+ % 10 s · \S+ % all$"))
     # the token is kept for the session and taken out of the address bar
     assert "token=" not in page.url
     expect(page.locator("#auth-badge")).to_have_text("operator (token)")

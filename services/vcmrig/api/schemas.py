@@ -355,6 +355,12 @@ class RigOut(Out):
     late_command_rate: float | None = Field(
         None, description="Fraction of ticks whose command was not there in time [-]."
     )
+    late_command_rate_10s: float | None = Field(
+        None, description="The same over the last 10 s (the rig's sliding window) [-]."
+    )
+    realtime_ok: bool | None = Field(
+        None, description="False while the host does not hold the rate (> 1 % late over 10 s)."
+    )
     loop: dict[str, Any] = Field(description="The rig's latest loop-health status (counters).")
     telemetry: dict[str, Any] = Field(description="API telemetry: WebSocket clients, drops.")
 

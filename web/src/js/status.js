@@ -92,15 +92,22 @@ export class StatusBar {
     $("st-mode").textContent = r.mode === "lockstep" ? "lock-step" : r.mode === "realtime" ? "real-time" : (r.mode ?? "–");
     $("st-rate").textContent = r.rate_hz ? `${r.rate_hz >= 1000 ? `${r.rate_hz / 1000} kHz` : `${r.rate_hz} Hz`}` : "–";
     const late = $("st-late");
+    const fmtPct = (rate) => {
+      const pct = rate * 100;
+      return `${pct < 0.01 && pct > 0 ? pct.toExponential(1) : pct.toFixed(2)} %`;
+    };
     if (r.late_command_rate === null || r.late_command_rate === undefined) {
       late.textContent = "–";
       late.className = "v";
     } else {
-      const pct = r.late_command_rate * 100;
-      late.textContent = `${pct < 0.01 && pct > 0 ? pct.toExponential(1) : pct.toFixed(2)} %`;
-      late.className = `v ${pct > 1 ? "bad" : pct > 0.2 ? "warn" : "ok"}`;
+      // the last 10 s decide the colour (what the loop does now); since start is the record
+      const recent = r.late_command_rate_10s ?? r.late_command_rate;
+      const pct = recent * 100;
+      late.textContent = `${fmtPct(recent)} 10 s · ${fmtPct(r.late_command_rate)} all`;
+      late.className = `v ${r.realtime_ok === false || pct > 1 ? "bad" : pct > 0.1 ? "warn" : "ok"}`;
       const loop = r.loop || {};
-      late.title = `held ${loop.held ?? "?"} of ${loop.ticks ?? "?"} ticks (late ${loop.late ?? "?"}, missing ${loop.missing ?? "?"}); rtt p99 ${loop.rtt_p99_us !== undefined ? loop.rtt_p99_us.toFixed(0) : "?"} µs`;
+      const host = r.realtime_ok === false ? "this host does not hold the rate now (see README: Real time). " : "";
+      late.title = `${host}last 10 s: held ${loop.held_10s ?? "?"} of ${loop.ticks_10s ?? "?"} ticks; since start: held ${loop.held ?? "?"} of ${loop.ticks ?? "?"} (late ${loop.late ?? "?"}, missing ${loop.missing ?? "?"}); rtt p99 ${loop.rtt_p99_us !== undefined ? loop.rtt_p99_us.toFixed(0) : "?"} µs; stalls ${loop.stalls ?? "?"}; self-test ${loop.selftest || "?"}`;
     }
     const servo = $("st-servo");
     servo.textContent = r.controller_state ?? "–";

@@ -30,11 +30,13 @@ async def rig_status(ctx: ContextDep) -> RigOut:
     if st is not None and st.fault:
         faults.append(f"controller: {st.fault}")
     loop: dict[str, Any] = {}
-    late_rate = None
+    late_rate = late_10s = None
     if rs is not None:
         loop = {k: v for k, v in m.CODEC.to_builtins(rs).items() if k != "v"}
         if rs.ticks > 0:
             late_rate = rs.held / rs.ticks
+        if rs.ticks_10s > 0:
+            late_10s = rs.held_10s / rs.ticks_10s
     hardware = ctx.settings.rig.hardware or bool(rs.hardware if rs is not None else False)
     estop = bool(state is not None and state.flags & m.FLAG_ESTOP) or (
         st is not None and st.state == "estop"
@@ -55,6 +57,8 @@ async def rig_status(ctx: ContextDep) -> RigOut:
         estop=estop,
         processes=processes,
         late_command_rate=late_rate,
+        late_command_rate_10s=late_10s,
+        realtime_ok=None if rs is None else rs.realtime_ok,
         loop=loop,
         telemetry={
             "ws_clients": len(ctx.hub.clients),
