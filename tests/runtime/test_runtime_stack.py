@@ -439,3 +439,60 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+# ----------------------------------------------------------------------------- loop invariants
+def test_host_stall_pauses_emulated_time_and_a_parked_axis_does_not_trip(
+    stack: Stack, client_of: Any
+) -> None:
+    """Rig and controller both frozen for 0.3 s (a host stall): the rig re-bases its clock
+    (``stall`` event, ``stalls`` counter) instead of bursting 300 ticks the controller could not
+    answer, so neither the shipped 20 ms watchdog nor the 1 mm following-error limit trips."""
+    stack.env["VCMRIG_RUNTIME__WATCHDOG_MS"] = "20"
+    stack.env["VCMRIG_CONTROLLER__FOLLOWING_ERROR_LIMIT"] = "0.001"
+    procs = stack.services(estimator=False)
+    c = client_of()
+    wait_running(c, what="rig armed")
+    c.watch_events()
+    stalls0 = c.status("rig").data["stalls"]
+    for role in ("rig", "controller"):
+        procs[role].signal(signal.SIGSTOP)
+    time.sleep(0.3)  # the stall being emulated, not a synchronisation
+    for role in ("controller", "rig"):
+        procs[role].signal(signal.SIGCONT)
+    ev = c.wait_event(lambda e: e.kind == "stall" and e.source == "rig", 5)
+    assert ev is not None and ev.data["lag_ms"] >= 250, ev
+    st = c.status("rig").data
+    assert st["stalls"] > stalls0
+    assert st["state"] == "running" and not st["fault"], st
+    assert c.status().data.get("state") not in ("fault", "estop")
+    reply = c.move(0.002, duration=0.1)  # and it still moves
+    assert reply.ok, reply.reason
+    done = c.wait_move(reply.data["move_id"], 10, reply.data["k"])
+    assert done is not None and done.kind == "move_done", done
+
+
+def test_watchdog_counts_the_age_of_the_applied_command(stack: Stack, client_of: Any) -> None:
+    """The controller alone frozen (SIGSTOP: its liveliness token stays): the rig goes safe when
+    the command it would apply is more than the watchdog (20 samples at 1 kHz) old -- counted
+    in rig/state samples, whatever the host's timing -- and outputs zero from that tick on."""
+    stack.env["VCMRIG_RUNTIME__WATCHDOG_MS"] = "20"
+    procs = stack.services(estimator=False)
+    keys = Keys(stack.rig_id)
+    c = client_of()
+    wait_running(c, what="rig armed")
+    states = Collector(c.session, keys.state, m.RigState)
+    wait_for(lambda: len(states.items) > 50, 5, "states")
+    procs["controller"].signal(signal.SIGSTOP)
+    try:
+        wait_for(lambda: states.last().flags & m.FLAG_WATCHDOG, 5, "watchdog flag")
+    finally:
+        procs["controller"].signal(signal.SIGCONT)
+    st = list(states.items)
+    i = next(i for i, s in enumerate(st) if s.flags & m.FLAG_WATCHDOG)
+    age = st[i].k - 1 - st[i].ck
+    assert 20 < age <= 21, (age, st[i])  # the first tick whose command is too old, not later
+    assert all(s.u == 0.0 for s in st[i:]) and all(s.flags & m.FLAG_WATCHDOG for s in st[i:])
+    assert all(s.k - 1 - s.ck <= 20 for s in st[:i] if s.ck >= 0), "applied a too-old command"
+    states.close()
+    assert c.status("rig").data["state"] == "fault"
