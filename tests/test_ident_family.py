@@ -1,0 +1,122 @@
+"""Accuracy claims of the offline default (``clriv``) on the generated family (issue 12).
+
+A seeded subset of ``tests/ident_family.py`` (the full table with 10 seeds per cell is
+``bench/bench_ident.py``).  Claims: on informative closed-loop records (peak acceleration
+>= 5 m/s^2, noise <= 2 um, feedforward off: the PID-only axis of the issue) m within 2 % and b
+within 10 % (20 % at 2 um with doubled gains); open loop m within 1 %; never worse than the
+baseline (RLS with a 4 Tm prefilter); the truth inside +-2 sigma in >= 85 % of the runs of the
+consistent cells.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from ident_family import CELLS, METHODS, Cell, T, errors, generate, within
+from vcmrig.core.offline import identify_batch
+from vcmrig.core.plant import PlantParams, VoiceCoilPlant
+
+SEEDS = range(3)
+_BY_NAME = {c.name: c for c in CELLS}
+INFORMATIVE = [
+    "base",
+    "gain_x0.5",
+    "gain_x2",
+    "white_0.3um",
+    "ar1_1um",
+    "quant_1um",
+    "move_20mm_100ms",
+    "dur_30ms",
+    "dwell_0",
+    "record_0.6s",
+    "heavy_fast_0.5um",
+    "heavy_fast_2um_x2",
+]
+#: b bound per cell: 10 % (the issue's goal) except at 2 um noise with doubled gains, where the
+#: scatter alone reaches ~17 % over 10 seeds (bench_ident) -- a measured shortfall, not a bias.
+B_BOUND = {"heavy_fast_2um_x2": 0.20}
+OPEN_LOOP = ["prbs", "heavy_prbs", "chirp"]
+
+
+def _run(cell: Cell, method: str) -> list[tuple[float, float, bool]]:
+    out = []
+    for seed in SEEDS:
+        est = METHODS[method](cell, generate(cell, seed))
+        em, eb = errors(cell, est)
+        out.append((em, eb, within(cell, est) if math.isfinite(est.sm) else False))
+    return out
+
+
+@pytest.fixture(scope="module")
+def clriv_runs() -> dict[str, list[tuple[float, float, bool]]]:
+    return {name: _run(_BY_NAME[name], "clriv") for name in INFORMATIVE + OPEN_LOOP}
+
+
+@pytest.mark.parametrize("name", INFORMATIVE)
+def test_closed_loop_informative_within_goals(
+    name: str, clriv_runs: dict[str, list[tuple[float, float, bool]]]
+) -> None:
+    cell = _BY_NAME[name]
+    assert not cell.ff and cell.peak_accel >= 5.0 and cell.sigma <= 2e-6
+    for em, eb, _ in clriv_runs[name]:
+        assert abs(em) < 0.02, f"{name}: m error {em:+.2%}"
+        assert abs(eb) < B_BOUND.get(name, 0.10), f"{name}: b error {eb:+.2%}"
+
+
+@pytest.mark.parametrize("name", OPEN_LOOP)
+def test_open_loop_mass_within_1_percent(
+    name: str, clriv_runs: dict[str, list[tuple[float, float, bool]]]
+) -> None:
+    for em, _, _ in clriv_runs[name]:
+        assert abs(em) < 0.01, f"{name}: m error {em:+.2%}"
+
+
+@pytest.mark.parametrize("name", ["base", "gain_x2", "heavy_fast_0.5um", "dur_150ms"])
+def test_not_worse_than_prefiltered_rls_baseline(
+    name: str, clriv_runs: dict[str, list[tuple[float, float, bool]]]
+) -> None:
+    cell = _BY_NAME[name]
+    ours = clriv_runs.get(name) or _run(cell, "clriv")
+    base = _run(cell, "rls_pf4Tm")
+    assert np.median([abs(r[0]) for r in ours]) <= np.median([abs(r[0]) for r in base])
+    assert np.median([abs(r[1]) for r in ours]) <= np.median([abs(r[1]) for r in base])
+
+
+def test_two_sigma_coverage(clriv_runs: dict[str, list[tuple[float, float, bool]]]) -> None:
+    inside = [ok for runs in clriv_runs.values() for _, _, ok in runs]
+    assert np.mean(inside) >= 0.85, f"truth inside +-2 sigma in {np.mean(inside):.0%} of runs"
+
+
+def test_noise_free_pid_record_is_exact() -> None:
+    """No noise, default plant, PID only: the model structure is exact up to friction events."""
+    from dataclasses import replace
+
+    cell = replace(_BY_NAME["base"], noise="none")
+    em, eb = errors(cell, METHODS["clriv"](cell, generate(cell, 0)))
+    assert abs(em) < 0.002 and abs(eb) < 0.01
+
+
+def test_without_reference_it_says_what_it_assumed() -> None:
+    rec = generate(_BY_NAME["prbs"], 0)
+    res = identify_batch(rec.y, rec.u, None, T, 1.0, 10.0, 10.0)
+    assert res.instruments == "open-loop"
+    assert any("assumed open loop" in n for n in res.notes)
+
+
+def test_bad_input_is_refused() -> None:
+    y = np.zeros(100)
+    with pytest.raises(ValueError, match="same length"):
+        identify_batch(y, np.zeros(99), None, T, 1.0, 10.0, 10.0)
+    with pytest.raises(ValueError, match="finite"):
+        identify_batch(np.full(100, np.nan), y, None, T, 1.0, 10.0, 10.0)
+
+
+def test_plant_params_of_family_are_physical() -> None:
+    # the second plant really differs from the default one (the point of the family)
+    from ident_family import _params
+
+    heavy = _params(_BY_NAME["heavy_fast_0.5um"])
+    assert isinstance(heavy, PlantParams) and heavy.m == 0.8 and heavy.b == 3.0
+    VoiceCoilPlant(heavy, np.random.default_rng(0))
