@@ -199,7 +199,8 @@ def _online(preset: str, **over: object) -> Callable[[Cell, Record], Estimate]:
         est = make_estimator(preset_config(preset, **extra), T)
         est.update_many(rec.y, rec.u, rec.r)
         me = est.estimate(KA, KF, KBEMF)
-        return Estimate(me.m, me.b)
+        sd = est.sigma(KA, KF, KBEMF)
+        return Estimate(me.m, me.b, sd["m"], sd["b"])
 
     return run
 

@@ -81,6 +81,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
         Ka=settings.plant.ka if args.ka is None else args.ka,
         Kf=settings.plant.kf if args.kf is None else args.kf,
         Kbemf=settings.plant.kbemf if args.kbemf is None else args.kbemf,
+        columns=args.columns,
     )
     if args.json:
         print(json.dumps(res, indent=2))
@@ -90,6 +91,12 @@ def _cmd_identify(args: argparse.Namespace) -> int:
         )
         print("theta: a1={a1} a2={a2} b1={b1} b2={b2}".format(**res))
         print("K = {K} m/(V s), Tm = {Tm} s, m = {m} kg, b = {b} N s/m".format(**res))
+        sd = res.get("sigma") or {}
+        print(
+            "one sigma: K {K}, Tm {Tm}, m {m}, b {b}".format(
+                **{k: sd.get(k) for k in ("K", "Tm", "m", "b")}
+            )
+        )
         if not res["valid"]:
             print(f"no physical parameters: {res['reason']}")
         for n in res["notes"]:
@@ -131,7 +138,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("identify", help="offline identification from a CSV with t,u,y[,r]")
     p.add_argument("file", help="CSV: t [s], u [V] applied over [t_k, t_k+1), y [m] at t_k, r [m]")
-    p.add_argument("--method", default="default", help="default | rls | rive | any core preset")
+    p.add_argument(
+        "--method",
+        default="default",
+        help="default (= clriv, offline closed-loop refined IV) | online (the on-line default) "
+        "| rls | rive | any core preset",
+    )
+    p.add_argument(
+        "--columns",
+        default=None,
+        help="column mapping NAME=COLUMN[,...] for t,u,y,r (e.g. u=cmd,y=pos); the API's export "
+        "(state.u, state.y, status.r) is recognised without it",
+    )
     p.add_argument("--lambda", dest="lam", type=float, default=None, help="forgetting factor (0,1]")
     p.add_argument("--ka", type=float, default=None, help="amplifier gain [A/V] (default: config)")
     p.add_argument("--kf", type=float, default=None, help="force constant [N/A] (default: config)")

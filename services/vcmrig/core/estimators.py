@@ -241,6 +241,15 @@ class EstimatorConfig:
     fast : bool
         Allow the hand-unrolled fast path (:mod:`vcmrig.core.estimators_fast`) when the
         configuration is supported by it.
+    excitation_velocity : float
+        Excitation monitor [m/s]: regression steps are taken only while the RMS velocity of the
+        (prefiltered) ``y`` over ``excitation_window`` exceeded this within the last
+        ``excitation_hold`` samples; otherwise the estimate and ``P`` stay at their last excited
+        values (no forgetting at rest: a dead zone on the excitation).  0 = off.
+    excitation_hold : int
+        Samples [-] the estimator keeps learning after the motion stopped (settling).
+    excitation_window : float
+        Time constant [s] of the velocity-energy smoother of the monitor.
     """
 
     name: str = "default"
@@ -269,6 +278,9 @@ class EstimatorConfig:
     ref_u_max: float = 10.0
     ref_model_gain: float = 0.05
     fast: bool = True
+    excitation_velocity: float = 0.0
+    excitation_hold: int = 100
+    excitation_window: float = 0.01
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -311,6 +323,9 @@ class EstimatorConfig:
         _positive("ref_u_max", self.ref_u_max)
         if _positive("ref_model_gain", self.ref_model_gain) > 1.0:
             raise ValueError(f"ref_model_gain must be in (0, 1], got {self.ref_model_gain!r}")
+        _nonneg("excitation_velocity", self.excitation_velocity)
+        _integer("excitation_hold", self.excitation_hold, 0)
+        _positive("excitation_window", self.excitation_window)
 
     @property
     def n_params(self) -> int:
@@ -573,6 +588,8 @@ _I_FA: Final = STATE_FIELDS.index("fa1")
 _I_REJ: Final = STATE_FIELDS.index("rejected")
 _I_GATED: Final = STATE_FIELDS.index("gated")
 _I_OK: Final = STATE_FIELDS.index("ok")
+_I_EW: Final = STATE_FIELDS.index("ew")
+_I_EV: Final = STATE_FIELDS.index("ev")
 
 
 def _sgn(v: float, db: float) -> float:
@@ -649,6 +666,9 @@ class RecursiveEstimator:
         self._db = cfg.coulomb_deadband * cfg.scale * self.T
         settle = 0 if cfg.prefilter_tau is None else math.ceil(5.0 * cfg.prefilter_tau / self.T)
         self._min_fill = 2 * self.N + settle
+        ve = cfg.excitation_velocity * cfg.scale * self.T
+        self._exc_thr = ve * ve
+        self._exc_beta = math.exp(-self.T / cfg.excitation_window)
         self._kp: KernelParams | None = None
         if cfg.fast and self.fast_path_supported(cfg):
             self._kp = KernelParams(
@@ -666,6 +686,9 @@ class RecursiveEstimator:
                 warmup=cfg.warmup,
                 preserving=cfg.integrator_preserving,
                 trace_limit=self._trace_limit,
+                exc_thr=self._exc_thr,
+                exc_hold=float(cfg.excitation_hold),
+                exc_beta=self._exc_beta,
             )
         self._ref = self._iv and cfg.instrument == "reference"
         self.controller: InstrumentController | None = None
@@ -729,6 +752,9 @@ class RecursiveEstimator:
         self._dec = 0
         self._gen_on = False
         self._n_updates = 0
+        self._ew = self._wn = self._w2 = 0.0
+        self._ev = self._exc = 0.0
+        self._idle = 0
         self._c = _Counters()
         if self.controller is not None:
             self.controller.reset()
@@ -751,6 +777,8 @@ class RecursiveEstimator:
         c.rejected = int(st[_I_REJ])
         c.gated = int(st[_I_GATED])
         c.ok = bool(st[_I_OK])
+        self._ew, self._wn, self._w2 = st[_I_EW], st[_I_EW + 1], st[_I_EW + 2]
+        self._ev, self._exc, self._idle = st[_I_EV], st[_I_EV + 1], int(st[_I_EV + 2])
 
     def _drain_events(self) -> None:
         c = self._c
@@ -831,6 +859,92 @@ class RecursiveEstimator:
             t4 = self._theta4s()
             bsum = t4[2] + t4[3]
         return float(th[-1]) / bsum if bsum > 0.0 else math.nan
+
+    @property
+    def residual_variance(self) -> float:
+        """Forgetting-weighted mean square a-priori error (scaled units; NaN before any step)."""
+        self._sync()
+        return self._ew / self._wn if self._wn > 0.0 else math.nan
+
+    @property
+    def covariance(self) -> FloatArray:
+        r"""Covariance of :attr:`theta_internal`: :math:`\sigma^2 (w_2 / w_n) P_{sym}`.
+
+        ``P`` scaled by the residual variance :math:`\sigma^2` (:attr:`residual_variance`),
+        with :math:`w_n = \sum \lambda^i`, :math:`w_2 = \sum \lambda^{2i}` (so ``sigma^2 P`` for
+        ``lam = 1`` and ``sigma^2 P / (1 + lam)`` in steady state with forgetting).  For IV the
+        symmetric part of ``P`` stands in for :math:`P \sum z z^T P^T`.  It assumes a white
+        equation error, which the prefiltered noise is not: see the coverage figures of
+        ``bench/bench_ident.py``.
+        """
+        self._sync()
+        if not self._wn > 0.0:
+            return np.full((self.n_params, self.n_params), np.nan)
+        P = 0.5 * (self._P + self._P.T)
+        return (self._ew / self._wn) * (self._w2 / self._wn) * P
+
+    @property
+    def excited(self) -> bool:
+        """False while the excitation monitor holds the estimate (always True without it)."""
+        self._sync()
+        return self._exc_thr <= 0.0 or self._exc > 0.0
+
+    @property
+    def idle_samples(self) -> int:
+        """Regression steps skipped by the excitation monitor so far."""
+        self._sync()
+        return self._idle
+
+    def _physical(self, th: FloatArray, Ka: float, Kf: float, Kbemf: float) -> FloatArray:
+        """``[K, Tm, m, b, Fc]`` of an internal parameter vector (NaN when not physical)."""
+        saved = self._theta
+        self._theta = th
+        try:
+            K, Tm = self._current_KTm()
+            cv = self.coulomb_volts_of(th)
+        finally:
+            self._theta = saved
+        if K is None or Tm is None:
+            return np.full(5, np.nan)
+        K = K / self.cfg.scale
+        kk = Ka * Kf
+        return np.array([K, Tm, kk * Tm / K, kk / K - kk * Kbemf, cv * kk])
+
+    def coulomb_volts_of(self, th: FloatArray) -> float:
+        """Coulomb level [V] of an internal parameter vector (NaN without ``coulomb``)."""
+        if not self.cfg.coulomb:
+            return math.nan
+        if self.cfg.lifted:
+            bsum = float(np.sum(th[1:-1]))
+        else:
+            bsum = float(th[-3] + th[-2]) if self.cfg.known_integrator else float(th[2] + th[3])
+        return float(th[-1]) / bsum if bsum > 0.0 else math.nan
+
+    def sigma(self, Ka: float, Kf: float, Kbemf: float) -> dict[str, float]:
+        """One standard deviation of ``K, Tm, m, b`` and the Coulomb force (delta method).
+
+        From :attr:`covariance` (``P`` scaled by the residual variance) through a numerical
+        Jacobian of the map to the physical parameters; NaN when not available.
+        """
+        self._sync()
+        th = self._theta.copy()
+        C = self.covariance
+        f0 = self._physical(th, Ka, Kf, Kbemf)
+        keys = ("K", "Tm", "m", "b", "coulomb_force")
+        if not (np.isfinite(f0[:4]).all() and np.isfinite(C).all()):
+            return dict.fromkeys(keys, math.nan)
+        J = np.zeros((5, th.size))
+        for i in range(th.size):
+            h = 1e-7 * max(abs(float(th[i])), 1e-6)
+            tp, tm = th.copy(), th.copy()
+            tp[i] += h
+            tm[i] -= h
+            J[:, i] = (self._physical(tp, Ka, Kf, Kbemf) - self._physical(tm, Ka, Kf, Kbemf)) / (
+                2.0 * h
+            )
+        var = np.einsum("ij,jk,ik->i", J, C, J)
+        sd = np.sqrt(np.where(np.isfinite(var), np.clip(var, 0.0, None), np.nan))
+        return {k: float(v) for k, v in zip(keys, sd, strict=True)}
 
     @property
     def n_updates(self) -> int:
@@ -976,6 +1090,10 @@ class RecursiveEstimator:
             return False
         self._theta, self._P = th_new, P_new
         self._c.ok = True
+        lam = cfg.lam
+        self._ew = lam * self._ew + eps * eps
+        self._wn = lam * self._wn + 1.0
+        self._w2 = lam * lam * self._w2 + 1.0
         return True
 
     def _update_theta_fast(self) -> None:
@@ -1116,6 +1234,13 @@ class RecursiveEstimator:
         self._u2, self._u1 = self._u1, u
         self._r1 = r
         self._filled += 1
+        if self._exc_thr > 0.0 and self._filled > 1:
+            dv = self._yf.v[0] - self._yf.v[1]
+            self._ev = self._exc_beta * self._ev + (1.0 - self._exc_beta) * dv * dv
+            if self._ev > self._exc_thr:
+                self._exc = float(cfg.excitation_hold)
+            elif self._exc > 0.0:
+                self._exc -= 1.0
         N = self.N
         if self._filled > self._min_fill:
             self._dec += 1
@@ -1123,6 +1248,12 @@ class RecursiveEstimator:
                 self._dec = 0
                 if self._gate and self._run < self._gate_window:
                     self._c.gated += 1
+                    return False
+                if self._exc_thr > 0.0 and self._exc <= 0.0:
+                    self._idle += 1
+                    if self._gen_on and not self._ref:
+                        self._xr1, self._xr2 = self._y1, self._y2
+                        self._xf.fill(self._yf.v)
                     return False
                 return self._regress()
         return False

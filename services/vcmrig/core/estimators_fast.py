@@ -50,6 +50,10 @@ STATE_FIELDS: tuple[str, ...] = (
     "fa1", "fa2", "fb1", "fb2", "fc",
     # previous reference and its validity, counters and flags
     "r1", "r1ok", "filled", "nup", "gen", "rejected", "gated", "ok",
+    # residual statistics: sum lam^i eps^2, sum lam^i, sum lam^2i (a-priori errors)
+    "ew", "wn", "w2",
+    # excitation monitor: velocity energy, hold countdown, idle (unexcited) samples
+    "ev", "exc", "idle",
 )  # fmt: skip
 
 
@@ -85,6 +89,13 @@ class KernelParams:
         Integrator-preserving auxiliary model.
     trace_limit : float
         Covariance blow-up limit on ``trace(P)``.
+    exc_thr : float
+        Excitation monitor: threshold on the smoothed squared velocity of the (filtered) ``y``
+        [scaled units^2 per sample^2]; 0 = no monitor (always excited).
+    exc_hold : float
+        Regression steps still taken after the last excited sample.
+    exc_beta : float
+        Pole of the velocity-energy smoother.
     """
 
     lam: float
@@ -101,6 +112,9 @@ class KernelParams:
     warmup: int
     preserving: bool
     trace_limit: float
+    exc_thr: float = 0.0
+    exc_hold: float = 0.0
+    exc_beta: float = 0.0
 
 
 def initial_state(theta: Sequence[float], p0: float, theta_fast: Sequence[float]) -> list[float]:
@@ -119,7 +133,8 @@ def initial_state(theta: Sequence[float], p0: float, theta_fast: Sequence[float]
 # generates ``__init__``): ``#?FLAG code`` keeps ``code`` when FLAG is set, ``#?!FLAG code`` when
 # it is not.  Flags: R (reference given), PF (prefilter), SIGN (velocity sign needed), IV (RIVE),
 # INT (known-integrator layout), COUL (Coulomb term), GATE (motion gate), PRES (integrator-
-# preserving auxiliary model), L1 (lam = 1: ``@IL@``, the 1/lam factor, is dropped).  Removing
+# preserving auxiliary model), L1 (lam = 1: ``@IL@``, the 1/lam factor, is dropped), EXC
+# (excitation monitor: no regression step while the axis is at rest).  Removing
 # the untaken branches is what makes it fast.
 _KERNEL_TEMPLATE = """
 def kernel(st, kp, ys, us, rs, events):
@@ -130,6 +145,7 @@ def kernel(st, kp, ys, us, rs, events):
         y1, y2, u1, u2, xr1, xr2, ur1, ur2, s1, run,
         fa1, fa2, fb1, fb2, fc,
         r1, r1ok, filled, nup, gen_on, rejected, gated, okf,
+        ew, wn, w2, ev, exc, idle,
     ) = st
     lam = kp.lam
     il = 1.0 / lam
@@ -142,6 +158,9 @@ def kernel(st, kp, ys, us, rs, events):
     min_fill = kp.min_fill
     warmup = kp.warmup
     tlim = kp.trace_limit
+    ethr = kp.exc_thr
+    ehold = kp.exc_hold
+    eb = kp.exc_beta
     inf = float("inf")
     nup0 = nup
     #?!R rs = ys
@@ -218,11 +237,27 @@ def kernel(st, kp, ys, us, rs, events):
         #?R r1 = r
         #?R r1ok = 1.0
         filled += 1
+        #?EXC if filled > 1:
+            #?EXC dv = yfa - yfb
+            #?EXC ev = eb * ev + (1.0 - eb) * dv * dv
+            #?EXC if ev > ethr:
+                #?EXC exc = ehold
+            #?EXC elif exc > 0.0:
+                #?EXC exc -= 1.0
         if filled <= min_fill:
             continue
         #?GATE if run < gw:
             #?GATE gated += 1
             #?GATE continue
+        #?EXC if exc <= 0.0:
+            #?EXC idle += 1
+            #?EXC #?IV if gen_on:
+                #?EXC #?IV xr1 = y1
+                #?EXC #?IV xr2 = y2
+                #?EXC #?IV xfa = yfa
+                #?EXC #?IV xfb = yfb
+                #?EXC #?IV xfc = yfc
+            #?EXC continue
         #?INT f1 = yfb - yfc
         #?INT f2 = ufb
         #?INT f3 = ufc
@@ -264,7 +299,8 @@ def kernel(st, kp, ys, us, rs, events):
             #?!IV h3 = g3
             #?!IV h4 = g4
             di = 1.0 / d
-            e = (target - (f1 * t1 + f2 * t2 + f3 * t3 + f4 * t4)) * di
+            eps0 = target - (f1 * t1 + f2 * t2 + f3 * t3 + f4 * t4)
+            e = eps0 * di
             k1 = g1 * di
             k2 = g2 * di
             k3 = g3 * di
@@ -312,6 +348,9 @@ def kernel(st, kp, ys, us, rs, events):
                 t4 += g4 * e
                 okf = 1.0
                 nup += 1
+                ew = lam * ew + eps0 * eps0
+                wn = lam * wn + 1.0
+                w2 = lam * lam * w2 + 1.0
         if kind:
             okf = 0.0
             events.append((kind, _event_message(kind, d, nup)))
@@ -351,12 +390,13 @@ def kernel(st, kp, ys, us, rs, events):
         y1, y2, u1, u2, xr1, xr2, ur1, ur2, s1, run,
         fa1, fa2, fb1, fb2, fc,
         r1, r1ok, filled, nup, gen_on, rejected, gated, okf,
+        ew, wn, w2, ev, exc, idle,
     ]
     return nup - nup0
 """
 
 _TAG = re.compile(r"#\?(!?)([A-Z]+) ")
-_FLAGS = ("R", "PF", "SIGN", "IV", "INT", "COUL", "GATE", "PRES", "L1")
+_FLAGS = ("R", "PF", "SIGN", "IV", "INT", "COUL", "GATE", "PRES", "L1", "EXC")
 _KERNELS: dict[tuple[bool, ...], Callable[..., float]] = {}
 
 
@@ -412,6 +452,7 @@ def _kernel(kp: KernelParams, has_r: bool) -> Callable[..., float]:
         "GATE": kp.gate_window > 0,
         "PRES": kp.preserving,
         "L1": kp.lam == 1.0,
+        "EXC": kp.exc_thr > 0.0,
     }
     key = tuple(flags[f] for f in _FLAGS)
     cached = _KERNELS.get(key)
@@ -520,6 +561,8 @@ class BatchEstimator:
     ) -> None:
         if kp.gate_window:
             raise ValueError("motion_gate: the batch estimator does not implement the gate")
+        if kp.exc_thr > 0.0:
+            raise ValueError("excitation monitor: the batch estimator does not implement it")
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
         self.kp = kp
