@@ -389,3 +389,22 @@ def test_default_gains_are_the_documented_design() -> None:
     assert DEFAULT_GAINS.anti_windup == "backcalc"
     bw, pm, fc, ms = loop_frequency_metrics(DEFAULT_GAINS, K0, TM0, T)
     assert 40.0 < bw < 70.0 and pm > 45.0 and 25.0 < fc < 40.0 and ms < 1.6
+
+
+def test_guard_coulomb_floor_and_tight_jump() -> None:
+    """A near-zero Coulomb estimate (low excitation) is neither accepted at once nor below 25 %."""
+    g = _guard(persist=3)
+    assert g.coulomb_floor == pytest.approx(0.25 * 0.03)
+    d = g.offer(K0, TM0, 0.0)
+    assert not d.accepted and "coulomb_volts jumps" in d.reason
+    assert g.current.coulomb_volts == 0.03
+    g.offer(K0, TM0, 0.0)
+    d = g.offer(K0, TM0, 0.0)  # persistent: followed, but only down to the floor
+    assert d.accepted and g.current.coulomb_volts == pytest.approx(0.0075)
+    assert g.offer(K0, TM0, 0.001).accepted  # raised to the floor: no jump from the floor
+    assert g.current.coulomb_volts == pytest.approx(0.0075)
+    assert GuardSettings().coulomb_bounds == (0.0, 1.0)
+    with pytest.raises(ValueError, match="coulomb_floor_fraction"):
+        GuardSettings(coulomb_floor_fraction=1.5)
+    with pytest.raises(ValueError, match="coulomb_jump_floor"):
+        GuardSettings(coulomb_jump_floor=0.0)

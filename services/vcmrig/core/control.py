@@ -532,13 +532,22 @@ class GuardSettings:
         Accept a *jumping* value anyway after this many consecutive offers that were rejected
         only for jumping and agree with each other within ``max_rel_jump`` (a real payload
         change is then followed after a delay); 0 = never.
+    coulomb_jump_floor : float
+        Floor [V] of the denominator of Coulomb relative jumps, ``max(|last|, floor)`` (was
+        ``0.1 max|coulomb_bounds|`` = 0.2 V, which let a drop from 0.03 V to 0 pass at once).
+    coulomb_floor_fraction : float
+        Accepted Coulomb levels are never below this fraction of the nominal level [-]: a
+        near-zero estimate after low excitation is raised to the floor, and the jump test sees the
+        raised value (so it is not accepted at once either).
     """
 
     K_bounds: tuple[float, float] = (0.01, 1.0)
     Tm_bounds: tuple[float, float] = (2e-4, 0.1)
-    coulomb_bounds: tuple[float, float] = (0.0, 2.0)
+    coulomb_bounds: tuple[float, float] = (0.0, 1.0)
     max_rel_jump: float = 0.5
     jump_persistence: int = 10
+    coulomb_jump_floor: float = 0.04
+    coulomb_floor_fraction: float = 0.25
 
     def __post_init__(self) -> None:
         for name in ("K_bounds", "Tm_bounds", "coulomb_bounds"):
@@ -553,6 +562,12 @@ class GuardSettings:
             raise ValueError(f"max_rel_jump must be > 0, got {self.max_rel_jump}")
         if self.jump_persistence < 0:
             raise ValueError(f"jump_persistence must be >= 0, got {self.jump_persistence}")
+        if not (_finite("coulomb_jump_floor", self.coulomb_jump_floor) > 0.0):
+            raise ValueError(f"coulomb_jump_floor must be > 0, got {self.coulomb_jump_floor}")
+        if not 0.0 <= _finite("coulomb_floor_fraction", self.coulomb_floor_fraction) <= 1.0:
+            raise ValueError(
+                f"coulomb_floor_fraction must be in [0, 1], got {self.coulomb_floor_fraction}"
+            )
 
 
 class ParameterGuard:
@@ -588,6 +603,8 @@ class ParameterGuard:
         self.last_decision = GuardDecision(True, "nominal")
         self._pending: FeedforwardParams | None = None
         self._pending_count = 0
+        #: Lowest accepted Coulomb level [V] (``coulomb_floor_fraction`` x nominal).
+        self.coulomb_floor = settings.coulomb_floor_fraction * max(nominal.coulomb_volts, 0.0)
 
     def _bounds_violation(self, K: float, Tm: float, uc: float) -> str:
         s = self.settings
@@ -602,7 +619,7 @@ class ParameterGuard:
 
     def _jump(self, ref: FeedforwardParams, K: float, Tm: float, uc: float) -> str:
         s = self.settings
-        floor_c = 0.1 * max(abs(s.coulomb_bounds[0]), abs(s.coulomb_bounds[1]))
+        floor_c = s.coulomb_jump_floor
         for name, new, old, den in (
             ("K", K, ref.K, abs(ref.K)),
             ("Tm", Tm, ref.Tm, abs(ref.Tm)),
@@ -652,6 +669,7 @@ class ParameterGuard:
         if bad:
             self._pending = None
             return self._reject("out-of-bounds", bad)
+        uc = max(uc, self.coulomb_floor)
         jump = self._jump(self.current, K, Tm, uc)
         if jump:
             n = self.settings.jump_persistence

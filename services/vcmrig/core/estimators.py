@@ -341,6 +341,11 @@ class EstimatorConfig:
         return self.decimation > 1 and self.dual_rate_mode == "lifted"
 
 
+#: Excitation monitor threshold of the shipped presets [m/s]: 5 mm/s of RMS velocity over 10 ms
+#: (5 um per sample at 1 kHz, ~3.5x the sample-to-sample noise of 1 um white noise, 12x in
+#: energy), held for 100 samples after the motion stopped.
+EXCITATION_VELOCITY: Final = 5e-3
+
 #: The chosen default (see "The default" in the module docstring and
 #: ``tests/test_estimator_accuracy.py``): RIVE with the integrator-preserving auxiliary model,
 #: known-integrator regression, Coulomb term and a 5 ms prefilter; runs in the fast kernel.
@@ -353,16 +358,24 @@ DEFAULT_ESTIMATOR: Final = EstimatorConfig(
     known_integrator=True,
     coulomb=True,
     prefilter_tau=0.005,
+    excitation_velocity=EXCITATION_VELOCITY,
 )
 
 #: Named presets (``config/vcmrig.toml`` ``[[estimators]] preset = ...``).
 PRESETS: Final[dict[str, EstimatorConfig]] = {
     "default": DEFAULT_ESTIMATOR,
     # the biased baseline: plain RLS of the paper's regression
-    "rls": EstimatorConfig(name="rls", method="rls", lam=0.999),
+    "rls": EstimatorConfig(
+        name="rls", method="rls", lam=0.999, excitation_velocity=EXCITATION_VELOCITY
+    ),
     # the paper's RIVE: u-driven auxiliary model, free integrator, no prefilter, no friction term
     "rive_paper": EstimatorConfig(
-        name="rive_paper", method="rive", lam=0.999, instrument="aux", integrator_preserving=False
+        name="rive_paper",
+        method="rive",
+        lam=0.999,
+        instrument="aux",
+        integrator_preserving=False,
+        excitation_velocity=EXCITATION_VELOCITY,
     ),
     # closed-loop instruments from the reference through a copy of the servo's PID
     "rive_reference": replace(DEFAULT_ESTIMATOR, name="rive_reference", instrument="reference"),

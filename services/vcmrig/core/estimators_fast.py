@@ -548,7 +548,7 @@ class BatchEstimator:
     _STATE = (
         "_th", "_P", "yfa", "yfb", "yfc", "ufa", "ufb", "ufc", "sfa", "sfb", "xfa", "xfb",
         "xfc", "y1", "y2", "u1", "u2", "xr1", "xr2", "ur1", "ur2", "s1", "_fth", "r1", "r1ok",
-        "filled", "n_updates", "gen_on", "resets",
+        "filled", "n_updates", "gen_on", "resets", "ev", "exc", "idle",
     )  # fmt: skip
 
     def __init__(
@@ -561,8 +561,6 @@ class BatchEstimator:
     ) -> None:
         if kp.gate_window:
             raise ValueError("motion_gate: the batch estimator does not implement the gate")
-        if kp.exc_thr > 0.0:
-            raise ValueError("excitation monitor: the batch estimator does not implement it")
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
         self.kp = kp
@@ -602,6 +600,9 @@ class BatchEstimator:
         self.gen_on = np.zeros(n, dtype=bool)
         self.resets = np.zeros(n, dtype=np.int64)
         self.rejected = np.zeros(n, dtype=np.int64)
+        self.ev = z(n)
+        self.exc = z(n)
+        self.idle = np.zeros(n, dtype=np.int64)
         self._zeros = np.zeros(n)
         # Python-level summaries of the row masks (avoid mask work in the steady state)
         self._any_first = True
@@ -729,7 +730,9 @@ class BatchEstimator:
         self.r1ok = np.full(n, R is not None)
         self.filled += 1
         self._any_first = False
-        if self._all_do:
+        if kp.exc_thr > 0.0:
+            self._excitation_step()
+        elif self._all_do:
             self._regress(None)
         else:
             do = self.filled > kp.min_fill
@@ -751,6 +754,33 @@ class BatchEstimator:
             self._all_do = False
             self._gen_any = bool(self.gen_on.any())
             self._gen_all = bool(self.gen_on.all())
+
+    def _excitation_step(self) -> None:
+        """Excitation monitor (as the scalar kernel): regress only the excited rows."""
+        kp = self.kp
+        more = self.filled > 1
+        dv = self.yfa - self.yfb
+        ev = kp.exc_beta * self.ev + (1.0 - kp.exc_beta) * dv * dv
+        self.ev = np.where(more, ev, self.ev)
+        hot = more & (self.ev > kp.exc_thr)
+        cool = more & ~hot & (self.exc > 0.0)
+        self.exc = np.where(hot, kp.exc_hold, np.where(cool, self.exc - 1.0, self.exc))
+        do = self.filled > kp.min_fill
+        rest = do & (self.exc <= 0.0)
+        if bool(rest.any()):
+            self.idle[rest] += 1
+            if kp.iv:
+                anchor = rest & self.gen_on
+                self.xr1 = np.where(anchor, self.y1, self.xr1)
+                self.xr2 = np.where(anchor, self.y2, self.xr2)
+                self.xfa = np.where(anchor, self.yfa, self.xfa)
+                self.xfb = np.where(anchor, self.yfb, self.xfb)
+                self.xfc = np.where(anchor, self.yfc, self.xfc)
+            do = do & ~rest
+        if bool(do.all()):
+            self._regress(None)
+        elif bool(do.any()):
+            self._regress(do)
 
     def _regress(self, do: npt.NDArray[np.bool_] | None) -> None:
         """Regression step for the rows in ``do`` (``None``: all rows)."""

@@ -68,6 +68,7 @@ class EstimatorProcess:
         self.samples = self.gaps = self.published = 0
         self._waiting_since = 0.0
         self._pubs: dict[str, Any] = {}
+        self._idle_since: dict[str, int] = {}
         keys = node.keys
         node.subscribe(keys.state, m.RigState, self._on_state)
         node.subscribe(keys.controller_status, m.ControllerStatus, self._on_status)
@@ -146,11 +147,27 @@ class EstimatorProcess:
             for old in [kk for kk in list(refs) if kk <= cut]:  # the callback inserts meanwhile
                 del refs[old]
 
+    def _excitation(self, est: RecursiveEstimator, k: int) -> tuple[bool, str, int]:
+        """(excited, reason, first sample of the rest period) of one estimator at sample k."""
+        if est.excited:
+            self._idle_since.pop(est.name, None)
+            return True, "", -1
+        since = self._idle_since.setdefault(est.name, k)
+        v = est.cfg.excitation_velocity
+        return (
+            False,
+            f"at rest since k = {since} (|v| < {v * 1e3:g} mm/s): "
+            "holding the last excited estimate",
+            since,
+        )
+
     def publish(self, k: int) -> None:
         for est in self.ests:
             e = est.estimate(self.Ka, self.Kf, self.Kbemf)
             cv = est.coulomb_volts
             theta = [float(x) for x in est.theta]
+            excited, why, idle_k = self._excitation(est, k)
+            sd = est.sigma(self.Ka, self.Kf, self.Kbemf)
             msg = m.EstimatorParams(
                 name=est.name,
                 k=k,
@@ -169,6 +186,14 @@ class EstimatorProcess:
                 health=health_text(est),
                 updates=est.n_updates,
                 apply_k=k + 1 + self.delay,
+                excited=excited,
+                excitation=why,
+                idle_k=idle_k,
+                sigma_K=sd["K"],
+                sigma_Tm=sd["Tm"],
+                sigma_m=sd["m"],
+                sigma_b=sd["b"],
+                sigma_coulomb=sd["coulomb_force"],
             )
             self._pub(est.name).put(CODEC.encode(msg))
         self.published += 1
@@ -240,6 +265,8 @@ class EstimatorProcess:
                     "valid": bool(e.valid),
                     "health": health_text(est),
                     "updates": est.n_updates,
+                    "excited": est.excited,
+                    "sigma": est.sigma(self.Ka, self.Kf, self.Kbemf),
                 }
             )
         return m.ok(

@@ -146,6 +146,15 @@ class EstimatorParams(Msg):
     health: str = "ok"  # ok | reset | nan | blowup | ...
     updates: int = 0  # estimator updates so far
     apply_k: int = -1  # lock-step: sample index at which the controller applies it (-1: at once)
+    # excitation monitor and uncertainty (issue 12)
+    excited: bool = True  # False: at rest, the estimate is held at its last excited value
+    excitation: str = ""  # why not excited ("at rest: ..."); "" when excited
+    idle_k: int = -1  # first sample of the current rest period (-1 when excited)
+    sigma_K: float = math.nan  # one standard deviation [m/(V s)] (P x residual variance)
+    sigma_Tm: float = math.nan  # [s]
+    sigma_m: float = math.nan  # [kg]
+    sigma_b: float = math.nan  # [N s/m]
+    sigma_coulomb: float = math.nan  # [N]
 
 
 class RigTruth(Msg):
