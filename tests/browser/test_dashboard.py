@@ -234,6 +234,35 @@ def test_parameter_charts_converge_to_the_truth(page: Any, operator_url: str, st
     assert not page.errors, page.errors
 
 
+BAND = """() => {
+    const ch = vcmrig.charts.paramCharts.m;
+    const n = vcmrig.charts.estimators.length;
+    const i = vcmrig.charts.estimators.indexOf("default");
+    const b = ch.buf;
+    const at = (s) => b.ys[s][b.len - 1];
+    return { est: at(i), hi: at(n + 1 + i), lo: at(2 * n + 1 + i), ymax: ch.plot.scales.y.max };
+}"""
+
+
+def test_estimates_show_a_sigma_band_and_an_at_rest_marker(
+    page: Any, operator_url: str, stack: Stack
+) -> None:
+    """Issue 12: +-1 sigma band around each estimate; at rest the held estimate is marked."""
+    _wait_idle(stack)
+    _open(page, operator_url)
+    _excite(stack, (0.003, -0.003, 0.0), duration=0.1)
+    marker = page.locator("#params-rest")
+    expect(marker).to_contain_text("at rest", timeout=20_000)
+    expect(marker).to_contain_text("default")
+    expect(page.locator("#ch-m .u-legend")).to_contain_text("default (at rest)")
+    band = page.evaluate(BAND)
+    assert band["lo"] < band["est"] < band["hi"], band
+    assert band["hi"] - band["lo"] < band["est"], band  # a band, not the whole axis
+    assert band["ymax"] < 2.0, band  # the axis stays on physical values (truth 0.5 kg)
+    screenshot(page, "06b-parameters-at-rest-with-band")
+    assert not page.errors, page.errors
+
+
 def test_history_sorts_and_compares_two_moves(page: Any, operator_url: str, stack: Stack) -> None:
     _wait_idle(stack)
     with httpx.Client(base_url=stack.url, timeout=10.0) as c:

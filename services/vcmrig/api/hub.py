@@ -19,7 +19,9 @@ Frame (JSON text)::
      "pid": {"u_pid": [...], "u_p": [...], "u_i": [...], "u_d": [...]},             # [V]
      "feedforward": {"u_ff": [...], "u_ff_inertia": [...], ...},                    # [V]
      "params": {"<estimator>": {"k": [...], "m": [...], "b": [...], "K": [...], "Tm": [...],
-                                "coulomb": [...], "valid": [...]}},                # SI
+                                "coulomb": [...], "valid": [...], "sigma_m": [...],
+                                "sigma_b": [...], "sigma_K": [...], "sigma_Tm": [...],
+                                "excited": [...]}},                                # SI
      "truth": {"k": [...], "m": [...], "b": [...], "coulomb": [...], ...},         # emulator
      "status": {"state": "moving", "move_id": "m3", "fault": "", ...}}
 

@@ -44,7 +44,11 @@ STATUS_FIELDS: Final = (
     "u_ff_coulomb",
     "saturated",
 )
-PARAM_FIELDS: Final = ("k", "t", "K", "Tm", "m", "b", "coulomb", "valid")
+PARAM_FIELDS: Final = (
+    "k", "t", "K", "Tm", "m", "b", "coulomb", "valid",
+    # issue 12 (appended): one-sigma uncertainties and the excitation monitor (1 = excited)
+    "sigma_K", "sigma_Tm", "sigma_m", "sigma_b", "excited",
+)  # fmt: skip
 TRUTH_FIELDS: Final = ("k", "t", "m", "b", "coulomb", "K", "Tm", "position", "velocity")
 
 #: WebSocket channels -> status columns they carry.
@@ -214,7 +218,10 @@ class LiveState:
         except MalformedPayloadError:
             self.malformed += 1
             return
-        row = (p.k, p.t, p.K, p.Tm, p.m, p.b, p.coulomb, 1.0 if p.valid else 0.0)
+        row = (
+            p.k, p.t, p.K, p.Tm, p.m, p.b, p.coulomb, 1.0 if p.valid else 0.0,
+            p.sigma_K, p.sigma_Tm, p.sigma_m, p.sigma_b, 1.0 if p.excited else 0.0,
+        )  # fmt: skip
         with self._lock:
             self._inbox_params.append((p.name, row))
             self.latest_params[p.name] = p

@@ -223,6 +223,7 @@ export class StreamChart {
           drag: { x: true, y: false, setScale: false },
         },
         scales: { x: { time: false }, y: { range: spanRange(opts.minSpan ?? 1e-9, opts.clip) } },
+        bands: opts.bands,
         axes: [
           { label: opts.xLabel ?? "t [s]", labelSize: 14, size: 30, font: "11px sans-serif", labelFont: "11px sans-serif" },
           { label: opts.yLabel, labelSize: 14, size: autoSize, font: "11px sans-serif", labelFont: "11px sans-serif" },
@@ -258,6 +259,11 @@ export class StreamChart {
     );
     this.plot.root.setAttribute("role", "img");
     this.plot.root.setAttribute("aria-label", opts.ariaLabel || opts.yLabel || "chart");
+    // band edges (series with `band: true`) are drawn but not listed in the legend
+    const rows = this.plot.root.querySelectorAll(".u-legend .u-series");
+    opts.series.forEach((s, i) => {
+      if (s.band && rows[i + 1]) rows[i + 1].style.display = "none";
+    });
     this._ro = new ResizeObserver(() => this.resize());
     this._ro.observe(this.el);
   }

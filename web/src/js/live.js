@@ -2,11 +2,13 @@
 // feedforward parts) and parameter convergence (m, b, K, Tm per estimator, truth overlaid).
 import { Buffer, COLORS, StreamChart, SYNC_KEY, TRUTH_COLOR } from "./charts.js";
 
+// sig: the one-sigma field of estimator-params; phys: the axis limits [display units] when the
+// truth is not known (a real rig), so that one wild estimate cannot rescale the chart.
 const PARAMS = [
-  { key: "m", el: "ch-m", label: "m [kg]", scale: 1, digits: 4, minSpan: 0.05 },
-  { key: "b", el: "ch-b", label: "b [N s/m]", scale: 1, digits: 3, minSpan: 0.5 },
-  { key: "K", el: "ch-K", label: "K [m/(V s)]", scale: 1, digits: 5, minSpan: 0.005 },
-  { key: "Tm", el: "ch-Tm", label: "Tm [ms]", scale: 1e3, digits: 3, minSpan: 0.5 },
+  { key: "m", sig: "sigma_m", el: "ch-m", label: "m [kg]", scale: 1, digits: 4, minSpan: 0.05, phys: [0, 10] },
+  { key: "b", sig: "sigma_b", el: "ch-b", label: "b [N s/m]", scale: 1, digits: 3, minSpan: 0.5, phys: [-10, 200] },
+  { key: "K", sig: "sigma_K", el: "ch-K", label: "K [m/(V s)]", scale: 1, digits: 5, minSpan: 0.005, phys: [0, 1] },
+  { key: "Tm", sig: "sigma_Tm", el: "ch-Tm", label: "Tm [ms]", scale: 1e3, digits: 3, minSpan: 0.5, phys: [0, 100] },
 ];
 
 export class LiveCharts {
@@ -90,19 +92,46 @@ export class LiveCharts {
         minSpan: p.minSpan,
         clip: () => {
           const t = this.lastTruth ? this.lastTruth[p.key] : null;
-          if (!Number.isFinite(t) || t === 0) return null;
+          if (!Number.isFinite(t) || t === 0) return p.phys;
           const a = Math.abs(t) * p.scale;
           return [Math.min(0, t * p.scale) - a, Math.max(0, t * p.scale) + 2 * a];
         },
         digits: p.digits,
         points: false,
+        // estimators, truth, then the +sigma and -sigma edges of each estimator's band (appended
+        // so that the estimator and truth columns keep their indices)
         series: [
           ...list.map((n, i) => ({ label: n, stroke: COLORS[i % COLORS.length], width: 1.5, scale: p.scale })),
           { label: "truth", stroke: TRUTH_COLOR, dash: [5, 4], width: 1.5, scale: p.scale },
+          ...["+σ", "−σ"].flatMap((sgn) =>
+            list.map((n, i) => ({ label: `${n} ${sgn}`, stroke: `${COLORS[i % COLORS.length]}55`, width: 0.5, scale: p.scale, band: true })),
+          ),
         ],
+        bands: list.map((_, i) => ({ series: [list.length + 2 + i, 2 * list.length + 2 + i], fill: `${COLORS[i % COLORS.length]}22` })),
       });
     }
+    this._rest = "";
     this._dirty = true;
+  }
+
+  // "at rest" marker: estimators whose excitation monitor holds the last excited estimate.
+  _markRest() {
+    const rest = this.estimators.filter((n) => this.lastParams[n] && this.lastParams[n].excited === 0);
+    const key = rest.join(",");
+    if (key === this._rest) return;
+    this._rest = key;
+    const el = document.getElementById("params-rest");
+    if (el) {
+      el.dataset.rest = key;
+      el.textContent = rest.length ? `at rest (last excited estimate held): ${rest.join(", ")}` : "";
+    }
+    for (const p of PARAMS) {
+      const rows = this.paramCharts[p.key].plot.root.querySelectorAll(".u-legend .u-series .u-label");
+      this.estimators.forEach((n, i) => {
+        const lab = rows[i + 1];
+        if (lab) lab.textContent = rest.includes(n) ? `${n} (at rest)` : n;
+      });
+    }
   }
 
   allCharts() {
@@ -205,11 +234,16 @@ export class LiveCharts {
       const len = (cols.t || cols.k || []).length;
       if (!len) continue;
       const last = {};
-      for (const p of PARAMS) last[p.key] = (cols[p.key] || [])[len - 1];
+      for (const p of PARAMS) {
+        last[p.key] = (cols[p.key] || [])[len - 1];
+        last[p.sig] = (cols[p.sig] || [])[len - 1];
+      }
+      last.excited = (cols.excited || [])[len - 1];
       this.lastParams[name] = last;
       if (Number.isNaN(this.lastT) && cols.t) this.lastT = cols.t[len - 1];
     }
     if (newNames) this.setEstimators([...this.estimators, ...Object.keys(params).filter((nm) => !this.estimators.includes(nm))]);
+    if (Object.keys(params).length) this._markRest();
     const truth = frame.truth;
     if (truth && (truth.t || []).length) {
       const i = truth.t.length - 1;
@@ -224,6 +258,14 @@ export class LiveCharts {
           return v ?? null;
         });
         row.push(this.lastTruth ? this.lastTruth[p.key] ?? null : null);
+        for (const sgn of [1, -1]) {
+          for (const nm of this.estimators) {
+            const lp = this.lastParams[nm];
+            const v = lp ? lp[p.key] : null;
+            const sd = lp ? lp[p.sig] : null;
+            row.push(Number.isFinite(v) && Number.isFinite(sd) ? v + sgn * sd : null);
+          }
+        }
         const buf = this.paramCharts[p.key].buf;
         if (!buf.len || tp > buf.lastX()) buf.pushRow(tp, row);
       }
