@@ -27,6 +27,7 @@ from vcmrig.core.offline import identify_batch
 from vcmrig.core.plant import PlantParams, VoiceCoilPlant
 from vcmrig.core.profiles import make_profile
 from vcmrig.core.servo import DEFAULT_GAINS
+from vcmrig.identify import FF_DETECT_V
 
 FloatArray = npt.NDArray[np.float64]
 T = 1e-3
@@ -213,8 +214,18 @@ def _batch(**kw: object) -> Callable[[Cell, Record], Estimate]:
     return run
 
 
+def _identify(cell: Cell, rec: Record) -> Estimate:
+    """What ``vcmrig identify`` does by default: clriv, or the on-line default on records whose
+    controller has a Coulomb feedforward (see ``vcmrig.identify.FF_DETECT_V``)."""
+    res = identify_batch(rec.y, rec.u, rec.r, T, KA, KF, KBEMF)
+    if abs(res.coulomb_feedforward) > FF_DETECT_V:
+        return _online("default")(cell, rec)
+    return Estimate(res.m, res.b, res.sigma_m, res.sigma_b)
+
+
 #: Every shipped method plus the baseline (RLS with a first-order prefilter of 4 Tm).
 METHODS: dict[str, Callable[[Cell, Record], Estimate]] = {
+    "identify": _identify,
     "clriv": _batch(),
     "clriv_gate": _batch(gate=3),
     "default": _online("default"),

@@ -120,3 +120,34 @@ def test_plant_params_of_family_are_physical() -> None:
     heavy = _params(_BY_NAME["heavy_fast_0.5um"])
     assert isinstance(heavy, PlantParams) and heavy.m == 0.8 and heavy.b == 3.0
     VoiceCoilPlant(heavy, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("name", ["ff_on", "heavy_ff_on"])
+def test_identify_default_on_feedforward_records(name: str) -> None:
+    """With a Coulomb feedforward in the loop ``vcmrig identify`` switches to the on-line default
+    (clriv's b is biased there, bench_ident): m within 2 %, b within 10 %."""
+    cell = _BY_NAME[name]
+    for seed in SEEDS:
+        rec = generate(cell, seed)
+        res = identify_batch(rec.y, rec.u, rec.r, T, 1.0, 10.0, 10.0)
+        assert res.coulomb_feedforward > 0.01  # detected
+        em, eb = errors(cell, METHODS["identify"](cell, rec))
+        assert abs(em) < 0.02 and abs(eb) < 0.10, (name, seed, em, eb)
+
+
+def test_pid_only_records_have_no_coulomb_feedforward() -> None:
+    rec = generate(_BY_NAME["base"], 0)
+    res = identify_batch(rec.y, rec.u, rec.r, T, 1.0, 10.0, 10.0)
+    assert abs(res.coulomb_feedforward) < 1e-4
+
+
+def test_uninformative_record_says_so() -> None:
+    """1 mm in 200 ms under 3 um noise (0.15 m/s^2): uncertain, and the result says so."""
+    cell = _BY_NAME["dur_200ms_1mm_3um"]
+    for seed in SEEDS:
+        rec = generate(cell, seed)
+        res = identify_batch(rec.y, rec.u, rec.r, T, 1.0, 10.0, 10.0)
+        assert any("poorly excited" in n for n in res.notes), res
+    rec = generate(_BY_NAME["base"], 0)
+    res = identify_batch(rec.y, rec.u, rec.r, T, 1.0, 10.0, 10.0)
+    assert not any("poorly excited" in n for n in res.notes)

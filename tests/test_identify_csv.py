@@ -114,3 +114,17 @@ def test_cli_json_with_columns_and_sigma(tmp_path: Path, record: Any) -> None:
         capture_output=True, text=True, timeout=120, check=False,
     )  # fmt: skip
     assert p.returncode == 2 and "NAME=COLUMN" in p.stderr
+
+
+def test_feedforward_record_switches_to_the_online_default(tmp_path: Path) -> None:
+    from ident_family import CELLS
+
+    cell = next(c for c in CELLS if c.name == "ff_on")
+    path = _export(tmp_path / "ff.csv", generate(cell, 0))
+    res = identify_file(path)
+    assert any("Coulomb feedforward" in n for n in res["notes"])
+    assert res["config"]["method"] == "rive" and "offline_estimate" in res
+    assert res["m"] == pytest.approx(0.5, rel=0.02)
+    assert res["b"] == pytest.approx(5.0, rel=0.10)
+    pure = identify_file(path, method="clriv")
+    assert pure["config"]["method"] == "clriv" and pure["coulomb_feedforward"] > 0.01

@@ -30,6 +30,10 @@ from vcmrig.csvio import (
 
 #: The offline default.
 OFFLINE = "clriv"
+#: Coulomb feedforward [V] in the record's controller above which ``default`` uses the on-line
+#: default instead of ``clriv`` (``--method clriv`` never switches); PID-only records fit ~0 V,
+#: feedforward ones 0.015-0.03 V.
+FF_DETECT_V = 2e-3
 #: ``--method`` names: the offline default, the on-line default (``online``), plain RLS, the
 #: paper's RIVE, and every other preset shipped by the core.
 METHOD_ALIASES = {"default": OFFLINE, "online": "default", "rls": "rls", "rive": "rive_paper"}
@@ -130,7 +134,22 @@ def identify_file(
         "Kbemf": Kbemf,
     }
     if offline:
-        return _offline(cols, r, T, Ka, Kf, Kbemf, base, notes)
+        out = _offline(cols, r, T, Ka, Kf, Kbemf, base, notes)
+        cff = out.get("coulomb_feedforward")
+        if method == "default" and cff is not None and abs(cff) > FF_DETECT_V:
+            # measured on the family (bench_ident ff_on, heavy_ff_on): with a Coulomb
+            # feedforward in the loop clriv's b is off by up to ~30 %, the on-line default's by
+            # < 10 %: use that one and say so
+            cfg = _config("online", None)
+            notes = [
+                *notes,
+                f"the record's controller has a Coulomb feedforward ({cff:.3g} V): used the "
+                f"on-line default (clriv gave m = {out['m']:.4g} kg, b = {out['b']:.4g} N s/m, "
+                "b biased on such records)",
+            ]
+            base = {**base, "offline_estimate": {k: out[k] for k in ("K", "Tm", "m", "b")}}
+        else:
+            return out
     assert cfg is not None
     if cfg.instrument == "reference" and r is None:
         cfg = replace(cfg, instrument="aux")
@@ -214,6 +233,7 @@ def _offline(
         "Ts": T,
         "coulomb_volts": _f(res.coulomb_volts),
         "coulomb_force": _f(res.coulomb_volts * Ka * Kf),
+        "coulomb_feedforward": _f(res.coulomb_feedforward),
         "residual_rms": _f(res.residual_rms),
         "notes": notes,
     }

@@ -41,7 +41,7 @@ Pure numpy; no I/O.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -52,6 +52,8 @@ __all__ = ["BatchResult", "identify_batch"]
 
 FloatArray = npt.NDArray[np.float64]
 
+#: Relative one-sigma of m above which the record is reported as poorly excited.
+POOR_REL_SIGMA = 0.25
 _R_LEADS = range(-3, 4)  # r(k-3) .. r(k+3) in the controller model
 _S_LEADS = range(-2, 3)
 
@@ -82,6 +84,9 @@ class BatchResult:
     iterations: int
     residual_rms: float
     notes: list[str] = field(default_factory=list)
+    #: DC gain [V] of the controller model's sign(v_ref) terms: the Coulomb feedforward the record
+    #: was taken with (0 for a PID-only loop; NaN without a controller model).
+    coulomb_feedforward: float = math.nan
 
 
 def _sgn_series(v: FloatArray, db: float) -> FloatArray:
@@ -380,7 +385,13 @@ def identify_batch(
         cov_p = Hinv @ M @ S @ M.T @ Hinv
     except np.linalg.LinAlgError:
         notes.append("singular information matrix: no uncertainty")
-    return _result(p, cov_p, coulomb, T, scale, Ka, Kf, Kbemf, mode, ctrl_r2, it_done, g, notes)
+    res = _result(p, cov_p, coulomb, T, scale, Ka, Kf, Kbemf, mode, ctrl_r2, it_done, g, notes)
+    if ctrl is not None:
+        nr, ns = len(_R_LEADS), len(_S_LEADS)
+        den = 1.0 - float(ctrl[0]) - float(ctrl[1])
+        cs = float(np.sum(ctrl[5 + nr : 5 + nr + ns]))
+        res = replace(res, coulomb_feedforward=cs / den if abs(den) > 1e-9 else cs)
+    return res
 
 
 def _initial(Y: FloatArray, Phi: FloatArray, T: float, coulomb: bool, np_: int) -> FloatArray:
@@ -455,6 +466,13 @@ def _result(
         else math.nan
     )
     th4 = zoh_theta(K, Tm, T)
+    rel_m = float(sd[2]) / m if m > 0.0 else math.inf
+    if not rel_m < POOR_REL_SIGMA:
+        notes = [
+            *notes,
+            f"poorly excited record: sigma_m/m = {rel_m:.0%} (>= {POOR_REL_SIGMA:.0%}); "
+            "the estimate is not informative (longer, faster or larger moves help)",
+        ]
     valid, reason = True, ""
     if not (math.isfinite(K) and math.isfinite(Tm) and K > 0 and Tm > 0):
         valid, reason = False, "no physical model (K or Tm not positive finite)"
