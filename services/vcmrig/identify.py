@@ -134,8 +134,8 @@ def identify_file(
         "Kbemf": Kbemf,
     }
     if offline:
-        out = _offline(cols, r, T, Ka, Kf, Kbemf, base, notes)
-        cff = out.get("coulomb_feedforward")
+        off = _offline(cols, r, T, Ka, Kf, Kbemf, base, notes)
+        cff = off.get("coulomb_feedforward")
         if method == "default" and cff is not None and abs(cff) > FF_DETECT_V:
             # measured on the family (bench_ident ff_on, heavy_ff_on): with a Coulomb
             # feedforward in the loop clriv's b is off by up to ~30 %, the on-line default's by
@@ -144,12 +144,12 @@ def identify_file(
             notes = [
                 *notes,
                 f"the record's controller has a Coulomb feedforward ({cff:.3g} V): used the "
-                f"on-line default (clriv gave m = {out['m']:.4g} kg, b = {out['b']:.4g} N s/m, "
+                f"on-line default (clriv gave m = {off['m']:.4g} kg, b = {off['b']:.4g} N s/m, "
                 "b biased on such records)",
             ]
-            base = {**base, "offline_estimate": {k: out[k] for k in ("K", "Tm", "m", "b")}}
+            base = {**base, "offline_estimate": {k: off[k] for k in ("K", "Tm", "m", "b")}}
         else:
-            return out
+            return off
     assert cfg is not None
     if cfg.instrument == "reference" and r is None:
         cfg = replace(cfg, instrument="aux")
