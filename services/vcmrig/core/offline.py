@@ -243,7 +243,7 @@ def identify_batch(
     iterations: int = 4,
     scale: float = 1e6,
     deadband: float = 1e-3,
-    hac_lags: int = 30,
+    hac_lags: int = 120,
     p_init: tuple[float, float] | None = None,
     gate: int = 0,
 ) -> BatchResult:
@@ -268,7 +268,11 @@ def identify_batch(
     deadband : float
         Velocity [m/s] below which ``sign(v)`` counts as 0.
     hac_lags : int
-        Bartlett window of the Newey-West covariance.
+        Bartlett window of the Newey-West covariance [samples].  Calibrated on the family of
+        ``bench/bench_ident.py`` (17 closed- and open-loop cells x 6 seeds): RMS of the
+        standardised error of m 0.57 / 0.87 / 1.1 at 30 / 120 / 250 lags (truth inside +-2 sigma
+        in 98 / 96 / 91 % of the runs); the equation error of a noisy integrator is negatively
+        correlated at short lags, so short windows overstate sigma.
     p_init : (K, Tm) or None
         Starting model; ``None`` = prefiltered least squares.
     """
