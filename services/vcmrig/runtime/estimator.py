@@ -126,6 +126,7 @@ class EstimatorProcess:
                     log.info("new rig run (epoch %d): estimators reset", epoch)
                     for est in self.ests:
                         est.reset()
+                    self._idle_since.clear()
                 self.epoch = epoch
                 self.last_k = k - 1
             if k <= self.last_k:
