@@ -219,7 +219,7 @@ def _identify(cell: Cell, rec: Record) -> Estimate:
     controller has a Coulomb feedforward (see ``vcmrig.identify.FF_DETECT_V``)."""
     res = identify_batch(rec.y, rec.u, rec.r, T, KA, KF, KBEMF)
     if abs(res.coulomb_feedforward) > FF_DETECT_V:
-        return _online("default")(cell, rec)
+        return _online("default", sign_source="reference")(cell, rec)
     return Estimate(res.m, res.b, res.sigma_m, res.sigma_b)
 
 
@@ -229,6 +229,8 @@ METHODS: dict[str, Callable[[Cell, Record], Estimate]] = {
     "clriv": _batch(),
     "clriv_gate": _batch(gate=3),
     "default": _online("default"),
+    # the on-line default with the friction sign from the reference (what it was before issue 12)
+    "default_rsign": _online("default", sign_source="reference"),
     "rls": _online("rls"),
     "rive_paper": _online("rive_paper"),
     "rive_reference": _online("rive_reference"),

@@ -151,3 +151,23 @@ def test_uninformative_record_says_so() -> None:
     rec = generate(_BY_NAME["base"], 0)
     res = identify_batch(rec.y, rec.u, rec.r, T, 1.0, 10.0, 10.0)
     assert not any("poorly excited" in n for n in res.notes)
+
+
+@pytest.mark.parametrize("name", ["base", "gain_x0.5", "gain_x2", "white_3um", "heavy_fast_2um_x2"])
+def test_online_default_on_pid_only_records(name: str) -> None:
+    """The on-line default takes the friction sign from its model, not from r: on PID-only
+    records (the axis lags r) m within 2 % and b within 5 %; with the reference sign m was off by
+    3-9 % and b by up to 34 % (bench_ident, column default_rsign)."""
+    cell = _BY_NAME[name]
+    for seed in SEEDS:
+        rec = generate(cell, seed)
+        em, eb = errors(cell, METHODS["default"](cell, rec))
+        assert abs(em) < 0.02 and abs(eb) < 0.05, (name, seed, em, eb)
+
+
+def test_reference_sign_was_the_closed_loop_bias() -> None:
+    cell = _BY_NAME["base"]
+    rec = generate(cell, 0)
+    em_ref, _ = errors(cell, METHODS["default_rsign"](cell, rec))
+    em_model, _ = errors(cell, METHODS["default"](cell, rec))
+    assert em_ref > 0.04 and abs(em_model) < 0.01

@@ -138,9 +138,10 @@ def identify_file(
         cff = off.get("coulomb_feedforward")
         if method == "default" and cff is not None and abs(cff) > FF_DETECT_V:
             # measured on the family (bench_ident ff_on, heavy_ff_on): with a Coulomb
-            # feedforward in the loop clriv's b is off by up to ~30 %, the on-line default's by
-            # < 10 %: use that one and say so
-            cfg = _config("online", None)
+            # feedforward in the loop clriv's b is off by up to ~34 %, the on-line default's
+            # (friction sign from r) by < 10 %: use that one and say so
+            # with feedforward the axis tracks r closely: the reference sign is the right one
+            cfg = replace(_config("online", None), sign_source="reference")
             notes = [
                 *notes,
                 f"the record's controller has a Coulomb feedforward ({cff:.3g} V): used the "

@@ -175,6 +175,7 @@ FloatArray = npt.NDArray[np.float64]
 Method = Literal["rls", "rive"]
 Instrument = Literal["aux", "reference"]
 DualRateMode = Literal["mean", "lifted"]
+SignSource = Literal["reference", "model"]
 
 _METHODS: Final = ("rls", "rive")
 _INSTRUMENTS: Final = ("aux", "reference")
@@ -250,6 +251,13 @@ class EstimatorConfig:
         Samples [-] the estimator keeps learning after the motion stopped (settling).
     excitation_window : float
         Time constant [s] of the velocity-energy smoother of the monitor.
+    sign_source : {"reference", "model"}
+        Where the velocity sign of the Coulomb regressor comes from when ``r`` is given:
+        the reference velocity, or (``"model"``) always the auxiliary model / ``y`` as without
+        ``r``.  In closed loop without feedforward the axis lags the reference, so the reference
+        sign is wrong at every move end: measured on ``bench/bench_ident.py`` it put the default's
+        m off by +7 % and b by up to 34 % on PID-only records, the model sign by < 0.3 % / 1 %.
+        Reference-driven instruments (``instrument="reference"``) always see ``r``.
     """
 
     name: str = "default"
@@ -281,6 +289,7 @@ class EstimatorConfig:
     excitation_velocity: float = 0.0
     excitation_hold: int = 100
     excitation_window: float = 0.01
+    sign_source: SignSource = "reference"
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -323,6 +332,10 @@ class EstimatorConfig:
         _positive("ref_u_max", self.ref_u_max)
         if _positive("ref_model_gain", self.ref_model_gain) > 1.0:
             raise ValueError(f"ref_model_gain must be in (0, 1], got {self.ref_model_gain!r}")
+        if self.sign_source not in ("reference", "model"):
+            raise ValueError(
+                f"sign_source must be 'reference' or 'model', got {self.sign_source!r}"
+            )
         _nonneg("excitation_velocity", self.excitation_velocity)
         _integer("excitation_hold", self.excitation_hold, 0)
         _positive("excitation_window", self.excitation_window)
@@ -359,6 +372,7 @@ DEFAULT_ESTIMATOR: Final = EstimatorConfig(
     coulomb=True,
     prefilter_tau=0.005,
     excitation_velocity=EXCITATION_VELOCITY,
+    sign_source="model",
 )
 
 #: Named presets (``config/vcmrig.toml`` ``[[estimators]] preset = ...``).
@@ -702,8 +716,11 @@ class RecursiveEstimator:
                 exc_thr=self._exc_thr,
                 exc_hold=float(cfg.excitation_hold),
                 exc_beta=self._exc_beta,
+                ref_sign=cfg.sign_source == "reference",
             )
         self._ref = self._iv and cfg.instrument == "reference"
+        # r is used for the friction sign only (aux/RLS): drop it when the sign comes from the model
+        self._drop_r = not self._ref and cfg.sign_source == "model"
         self.controller: InstrumentController | None = None
         if self._ref:
             self.controller = controller or PIDInstrumentController(
@@ -1028,6 +1045,8 @@ class RecursiveEstimator:
         r : float, optional
             Reference ``r(k)`` [m] (closed loop); ``None`` = open loop.
         """
+        if self._drop_r:
+            r = None
         kp = self._kp
         if kp is None:
             return self._update_generic(y, u, r)
@@ -1052,6 +1071,10 @@ class RecursiveEstimator:
         ua = np.asarray(u, dtype=float).reshape(-1).tolist()
         if len(ya) != len(ua):
             raise ValueError("y and u must have the same length")
+        if self._drop_r and r is not None:
+            if np.asarray(r).reshape(-1).shape[0] != len(ya):
+                raise ValueError("r must have the same length as y")
+            r = None
         ra = None if r is None else np.asarray(r, dtype=float).reshape(-1).tolist()
         if ra is not None and len(ra) != len(ya):
             raise ValueError("r must have the same length as y")

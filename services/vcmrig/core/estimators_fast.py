@@ -96,6 +96,9 @@ class KernelParams:
         Regression steps still taken after the last excited sample.
     exc_beta : float
         Pole of the velocity-energy smoother.
+    ref_sign : bool
+        With ``r`` given, take the friction sign from the reference velocity (else from the
+        auxiliary model / ``y``; the scalar path is then simply called without ``r``).
     """
 
     lam: float
@@ -115,6 +118,7 @@ class KernelParams:
     exc_thr: float = 0.0
     exc_hold: float = 0.0
     exc_beta: float = 0.0
+    ref_sign: bool = True
 
 
 def initial_state(theta: Sequence[float], p0: float, theta_fast: Sequence[float]) -> list[float]:
@@ -679,7 +683,7 @@ class BatchEstimator:
                     v = xp - self.xr1 if self._gen_all else np.where(gen_on, xp - self.xr1, v)
                 else:
                     v = np.where(gen_on & ~first, xp - self.xr1, v)
-            if R is not None:
+            if R is not None and kp.ref_sign:
                 v = np.where(self.r1ok, (R - self.r1) * sc, v)
             sk = (v > kp.db).astype(float)
             sk -= v < -kp.db
