@@ -12,12 +12,15 @@ needs K within ~0.5 %.  Measured on these seeds (max |error| over the 5 seeds):
 =============  ==================  ==================  ==================
 case           default m / b       plain RLS m / b     paper RIVE m / b
 =============  ==================  ==================  ==================
-white 1 um     0.6 % / 0.4 %       3.8 % / 32 %        1.6 % / 30 %
-AR(1) 1 um     0.3 % / 0.5 %       0.4 % / 29 %        0.4 % / 29 %
-quant. 1 um    0.5 % / 0.9 %       0.3 % / 29 %        0.3 % / 29 %
+white 1 um     0.4 % / 3.5 %       3.9 % / 32 %        1.6 % / 30 %
+AR(1) 1 um     0.3 % / 3.6 %       0.4 % / 29 %        0.4 % / 29 %
+quant. 1 um    0.3 % / 3.3 %       0.3 % / 29 %        0.3 % / 29 %
 =============  ==================  ==================  ==================
 
-(see the printed tables with ``pytest -s``).  The RLS/paper-RIVE errors in ``b`` come from the
+(see the printed tables with ``pytest -s``).  Since issue 12 the default takes the friction sign
+from its model instead of the reference (``sign_source="model"``): on these feedforward records b
+went from within 0.9 % to within 3.6 %, on PID-only records (``tests/test_ident_family.py``) from
+up to 34 % to within 1 %.  The RLS/paper-RIVE errors in ``b`` come from the
 unmodelled Coulomb friction, which is correlated with ``u`` in both move directions.
 """
 
