@@ -233,7 +233,8 @@ def test_time_optimal_ordering(start: float, dist: float, v: float, a: float, j:
     assert sc.duration >= trap.duration * (1 - 1e-12)
     # an S-curve with a practically unlimited jerk is the trapezoid
     j_huge = 1e9 * max(a * a / v, a**3 / dist, (a / dist) ** 0.5 * a)
-    sc_fast = make_profile("scurve", start, target, v_max=v, a_max=a, j_max=j_huge)
+    # (beyond the physical jerk bound of make_profile: the class constructor itself)
+    sc_fast = SCurveProfile.from_limits(start, target, v, a, j_huge)
     assert sc_fast.duration == pytest.approx(trap.duration, rel=1e-6)
 
 
@@ -476,14 +477,15 @@ def test_sample_profile_rejects_bad_period() -> None:
         ({"start": "abc"}, "start must be a number"),
         ({"target": True}, "target must be a number"),
         ({"duration": math.nan}, "duration must be finite"),
-        ({"duration": 0.0}, r"duration must be > 0"),
-        ({"duration": -1.0}, r"duration must be > 0"),
+        ({"duration": 0.0}, r"duration \(move time\) must lie within \[0.001, 60\] s"),
+        ({"duration": -1.0}, r"duration \(move time\) must lie within"),
+        ({"duration": 5e-324}, r"duration \(move time\) must lie within"),
         ({"duration": None}, "give either duration or the limits"),
         ({"v_max": 1.0}, "not both"),
         ({"duration": None, "v_max": 1.0}, "a_max is required"),
         ({"duration": None, "a_max": 1.0}, "v_max is required"),
-        ({"duration": None, "v_max": 0.0, "a_max": 1.0}, r"v_max must be > 0"),
-        ({"duration": None, "v_max": 1.0, "a_max": -2.0}, r"a_max must be > 0"),
+        ({"duration": None, "v_max": 0.0, "a_max": 1.0}, r"v_max \(velocity limit\) must lie within"),
+        ({"duration": None, "v_max": 1.0, "a_max": -2.0}, r"a_max \(acceleration limit\) must lie within"),
         ({"duration": None, "v_max": math.inf, "a_max": 1.0}, "v_max must be finite"),
         ({"duration": None, "v_max": 1.0, "a_max": math.nan}, "a_max must be finite"),
         ({"j_max": 10.0}, "j_max is only accepted by kind 'scurve'"),
@@ -500,7 +502,7 @@ def test_make_profile_validation(kwargs: dict[str, object], match: str) -> None:
     ("kwargs", "match"),
     [
         ({"duration": None, "v_max": 1.0, "a_max": 1.0}, "j_max is required for kind 'scurve'"),
-        ({"duration": None, "v_max": 1.0, "a_max": 1.0, "j_max": 0.0}, r"j_max must be > 0"),
+        ({"duration": None, "v_max": 1.0, "a_max": 1.0, "j_max": 0.0}, r"j_max \(jerk limit\) must lie within"),
         ({"duration": None, "v_max": 1.0, "a_max": 1.0, "j_max": math.inf}, "j_max must be finite"),
         ({"j_max": 10.0}, "not both"),
         ({"duration": None}, r"limits \(v_max, a_max, j_max\)"),

@@ -33,6 +33,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from vcmrig.settings import DEFAULT_CONFIG_DIR, ConfigError
+from vcmrig.validation import bounded
 
 SCENARIO_DIR = DEFAULT_CONFIG_DIR / "scenarios"
 
@@ -42,34 +43,34 @@ class _Model(BaseModel):
 
 
 class MoveSpec(_Model):
-    target: float
+    target: float = bounded("position")
     profile: Literal["cubic", "quintic", "trapezoid", "scurve"] = "cubic"
-    duration: float | None = Field(None, gt=0)
-    v_max: float | None = Field(None, gt=0)
-    a_max: float | None = Field(None, gt=0)
-    j_max: float | None = Field(None, gt=0)
-    dwell: float = Field(0.1, ge=0)
+    duration: float | None = bounded("duration", None)
+    v_max: float | None = bounded("v_max", None)
+    a_max: float | None = bounded("a_max", None)
+    j_max: float | None = bounded("j_max", None)
+    dwell: float = Field(0.1, ge=0, le=3600)
 
 
 class MassStepSpec(_Model):
     type: Literal["mass_step"]
-    t: float = Field(ge=0)
-    m: float = Field(gt=0)
+    t: float = Field(ge=0, le=1e6)
+    m: float = bounded("mass")
 
 
 class FrictionRampSpec(_Model):
     type: Literal["friction_ramp"]
-    t_start: float = Field(ge=0)
-    t_end: float = Field(ge=0)
-    b_end: float | None = Field(None, ge=0)
-    coulomb_end: float | None = Field(None, ge=0)
+    t_start: float = Field(ge=0, le=1e6)
+    t_end: float = Field(ge=0, le=1e6)
+    b_end: float | None = bounded("viscous", None)
+    coulomb_end: float | None = bounded("coulomb", None)
 
 
 class DisturbanceSpec(_Model):
     type: Literal["disturbance"]
-    t_start: float = Field(ge=0)
-    t_end: float = Field(ge=0)
-    force: float
+    t_start: float = Field(ge=0, le=1e6)
+    t_end: float = Field(ge=0, le=1e6)
+    force: float = bounded("disturbance")
 
 
 ScheduleSpec = Annotated[
@@ -80,7 +81,7 @@ ScheduleSpec = Annotated[
 class ScenarioHeader(_Model):
     description: str = ""
     duration: float | None = Field(None, gt=0, le=3600)
-    start_delay: float = Field(0.02, ge=0)
+    start_delay: float = Field(0.02, ge=0, le=60)
 
 
 class Scenario(_Model):

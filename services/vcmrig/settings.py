@@ -17,6 +17,9 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from vcmrig.core.bounds import time_constant_reason
+from vcmrig.validation import bounded
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG_DIR = REPO_ROOT / "config"
 DEFAULT_CONFIG_FILE = DEFAULT_CONFIG_DIR / "vcmrig.toml"
@@ -33,7 +36,7 @@ class _Section(BaseModel):
 
 class RigSettings(_Section):
     id: str = Field("rig1", pattern=r"^[A-Za-z0-9_\-]{1,64}$")
-    rate_hz: float = Field(1000.0, gt=0, le=20000)
+    rate_hz: float = bounded("rate_hz", 1000.0)
     mode: Literal["realtime", "lockstep"] = "realtime"
     seed: int = 1
     hardware: bool = False
@@ -45,23 +48,26 @@ class RigSettings(_Section):
 
 
 class PlantSettings(_Section):
-    m: float = Field(0.5, gt=0)
-    b: float = Field(5.0, ge=0)
-    ka: float = Field(1.0, gt=0)
-    kf: float = Field(10.0, gt=0)
-    kbemf: float = Field(10.0, ge=0)
-    coulomb_pos: float = Field(0.3, ge=0)
-    coulomb_neg: float = Field(0.3, ge=0)
-    breakaway: float = Field(0.36, ge=0)
-    u_max: float = Field(10.0, gt=0)
-    travel: float = Field(0.025, gt=0)
-    encoder_resolution: float = Field(1e-6, ge=0)
+    m: float = bounded("mass", 0.5)
+    b: float = bounded("viscous", 5.0)
+    ka: float = bounded("amp_gain", 1.0)
+    kf: float = bounded("force_constant", 10.0)
+    kbemf: float = bounded("bemf", 10.0)
+    coulomb_pos: float = bounded("coulomb", 0.3)
+    coulomb_neg: float = bounded("coulomb", 0.3)
+    breakaway: float = bounded("breakaway", 0.36)
+    u_max: float = bounded("u_max", 10.0)
+    travel: float = bounded("travel", 0.025)
+    encoder_resolution: float = bounded("encoder_resolution", 1e-6)
     substeps: int = Field(10, ge=1, le=1000)
 
     @model_validator(mode="after")
     def _breakaway_ge_coulomb(self) -> PlantSettings:
         if self.breakaway < max(self.coulomb_pos, self.coulomb_neg):
             raise ValueError("breakaway must be >= coulomb_pos and coulomb_neg")
+        why = time_constant_reason(self.m, self.b + self.ka * self.kf * self.kbemf)
+        if why:
+            raise ValueError(why)
         return self
 
 
@@ -72,29 +78,29 @@ class ModelSettings(_Section):
     the datasheet values.
     """
 
-    m: float = Field(0.5, gt=0)
-    b: float = Field(5.0, ge=0)
-    coulomb: float = Field(0.3, ge=0)
+    m: float = bounded("mass", 0.5)
+    b: float = bounded("viscous", 5.0)
+    coulomb: float = bounded("coulomb", 0.3)
 
 
 class NoiseSettings(_Section):
     kind: Literal["none", "white", "ar1"] = "white"
-    sigma: float = Field(1e-6, ge=0)
-    ar1_pole: float = Field(0.9, ge=0, lt=1)
+    sigma: float = bounded("noise_sigma", 1e-6)
+    ar1_pole: float = bounded("ar1_pole", 0.9)
 
 
 class ControllerSettings(_Section):
-    kp: float = Field(2577.3, ge=0)
-    ki: float = Field(131213.0, ge=0)
-    kd: float = Field(7.5918, ge=0)
-    d_filter_tau: float = Field(0.00025, ge=0)
+    kp: float = bounded("kp", 2577.3)
+    ki: float = bounded("ki", 131213.0)
+    kd: float = bounded("kd", 7.5918)
+    d_filter_tau: float = bounded("d_filter_tau", 0.00025)
     anti_windup: Literal["clamp", "backcalc", "none"] = "backcalc"
-    kaw: float = Field(131.47, ge=0)
-    soft_limit: float = Field(0.024, gt=0)
-    following_error_limit: float = Field(0.001, ge=0)
-    settle_band: float = Field(1e-5, gt=0)
-    settle_time: float = Field(0.005, ge=0)
-    settle_timeout: float = Field(0.25, gt=0)
+    kaw: float = bounded("kaw", 131.47)
+    soft_limit: float = bounded("soft_limit", 0.024)
+    following_error_limit: float = bounded("following_error_limit", 0.001)
+    settle_band: float = bounded("settle_band", 1e-5)
+    settle_time: float = bounded("settle_time", 0.005)
+    settle_timeout: float = bounded("settle_timeout", 0.25)
     max_queue: int = Field(16, ge=0, le=10000)
 
 
@@ -109,7 +115,7 @@ class CompensationSettings(_Section):
 
 class ProfileSettings(_Section):
     kind: Literal["cubic", "quintic", "trapezoid", "scurve"] = "cubic"
-    duration: float = Field(0.05, gt=0)
+    duration: float = bounded("duration", 0.05)
 
 
 class EstimatorSettings(BaseModel):
@@ -125,8 +131,8 @@ class EstimatorSettings(BaseModel):
 
 
 class RuntimeSettings(_Section):
-    watchdog_ms: float = Field(20.0, gt=0)
-    params_rate_hz: float = Field(50.0, gt=0)
+    watchdog_ms: float = bounded("watchdog_ms", 20.0)
+    params_rate_hz: float = bounded("publish_rate_hz", 50.0)
     status_decimation: int = Field(1, ge=1)
     pin_cores: bool = True
     # --- added by the runtime (services/vcmrig/runtime) ---
@@ -135,8 +141,8 @@ class RuntimeSettings(_Section):
     timer_slack_ns: int = Field(1, ge=1)
     spin_us: float = Field(80.0, ge=0, le=100000)
     realtime_priority: int = Field(0, ge=0, le=99)
-    truth_rate_hz: float = Field(50.0, gt=0)
-    rig_status_rate_hz: float = Field(10.0, gt=0)
+    truth_rate_hz: float = bounded("publish_rate_hz", 50.0)
+    rig_status_rate_hz: float = bounded("publish_rate_hz", 10.0)
     lockstep_params_delay: int = Field(0, ge=0)
     lockstep_max_rate_hz: float = Field(0.0, ge=0)
     request_timeout_s: float = Field(2.0, gt=0)
@@ -173,11 +179,11 @@ class ApiSettings(_Section):
 
 class RecorderSettings(_Section):
     data_dir: str = "data"
-    pre_trigger: float = Field(0.02, ge=0)
-    post_settle: float = Field(0.05, ge=0)
+    pre_trigger: float = Field(0.02, ge=0, le=10)
+    post_settle: float = Field(0.05, ge=0, le=10)
     db_file: str = "vcmrig.sqlite"
     flush_interval: float = Field(0.1, gt=0, le=10)
-    max_move_duration: float = Field(120.0, gt=0)
+    max_move_duration: float = Field(120.0, ge=1, le=3600)
     params_history_rate_hz: float = Field(5.0, ge=0, le=1000)
 
 

@@ -6,13 +6,23 @@ infinities are refused with 422 and a message naming the field.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from fastapi import Query
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from vcmrig.core.bounds import BOUNDS, bound
+from vcmrig.validation import bounded, describe
 
 ProfileKind = Literal["cubic", "quintic", "trapezoid", "scurve"]
 MoveState = Literal["queued", "running", "done", "aborted", "failed"]
 RecordingState = Literal["pending", "recording", "complete", "incomplete", "not_recorded"]
+
+
+def bounded_query(key: str, default: Any = ..., description: str | None = None) -> Any:
+    """A query parameter with ``ge``/``le`` from the physical bound ``key`` (vcmrig.core.bounds)."""
+    b = bound(key)
+    return Query(default, ge=b.lo, le=b.hi, description=describe(key, description))
 
 
 class Strict(BaseModel):
@@ -32,17 +42,18 @@ class MoveCreate(Strict):
     """A point-to-point move. Give ``duration`` *or* the limits (``v_max`` + ``a_max``, plus
     ``j_max`` for ``scurve``); with neither, the configured default duration is used."""
 
-    target: float = Field(
-        description="Target position [m]; must lie within ±controller.soft_limit.",
+    target: float = bounded(
+        "position",
+        description="Target position [m]; must lie within ±controller.soft_limit",
         examples=[0.005],
     )
     profile: ProfileKind | None = Field(
         None, description="Profile kind; default: the configured profile.kind.", examples=["cubic"]
     )
-    duration: float | None = Field(None, gt=0, le=60, description="Move time [s].")
-    v_max: float | None = Field(None, gt=0, le=100, description="Velocity limit [m/s].")
-    a_max: float | None = Field(None, gt=0, le=1e6, description="Acceleration limit [m/s²].")
-    j_max: float | None = Field(None, gt=0, le=1e9, description="Jerk limit [m/s³] (scurve only).")
+    duration: float | None = bounded("duration", None, "Move time [s]")
+    v_max: float | None = bounded("v_max", None, "Velocity limit [m/s]")
+    a_max: float | None = bounded("a_max", None, "Acceleration limit [m/s²]")
+    j_max: float | None = bounded("j_max", None, "Jerk limit [m/s³] (scurve only)")
 
     @model_validator(mode="after")
     def _duration_or_limits(self) -> MoveCreate:
@@ -196,11 +207,11 @@ class Gains(Out):
 class GainsUpdate(Strict):
     """Change some PID gains (others keep their value)."""
 
-    kp: float | None = Field(None, ge=0, le=1e9, description="[V/m]")
-    ki: float | None = Field(None, ge=0, le=1e12, description="[V/(m s)]")
-    kd: float | None = Field(None, ge=0, le=1e6, description="[V s/m]")
-    d_filter_tau: float | None = Field(None, ge=0, le=10, description="[s]")
-    kaw: float | None = Field(None, ge=0, le=1e9, description="[1/s]")
+    kp: float | None = bounded("kp", None, "[V/m]")
+    ki: float | None = bounded("ki", None, "[V/(m s)]")
+    kd: float | None = bounded("kd", None, "[V s/m]")
+    d_filter_tau: float | None = bounded("d_filter_tau", None, "[s]")
+    kaw: float | None = bounded("kaw", None, "[1/s]")
 
 
 class Compensation(Out):
@@ -234,7 +245,7 @@ class DefaultProfile(Out):
 
 class DefaultProfileUpdate(Strict):
     kind: ProfileKind | None = None
-    duration: float | None = Field(None, gt=0, le=60, description="[s]")
+    duration: float | None = bounded("duration", None, "[s]")
 
 
 class ControllerOut(Out):
@@ -271,14 +282,25 @@ class EstimatorUpdate(Strict):
 
     preset: str | None = Field(None, description="Start from this core preset.")
     method: Literal["rls", "rive"] | None = None
-    lam: float | None = Field(None, gt=0, le=1, description="Forgetting factor λ [-].")
-    p0: float | None = Field(None, gt=0, le=1e12, description="Initial covariance (scaled).")
+    lam: float | None = bounded("lam", None, "Forgetting factor λ [-]")
+    p0: float | None = bounded("p0", None, "Initial covariance (scaled)")
     prefilter_tau: float | None = Field(
-        None, ge=0, le=10, description="Prefilter time constant [s]; 0 switches it off."
+        None,
+        ge=0,
+        le=BOUNDS["prefilter_tau"].hi,
+        description="Prefilter time constant [s]; 0 switches it off, otherwise within "
+        f"{BOUNDS['prefilter_tau'].describe()}.",
     )
-    decimation: int | None = Field(None, ge=1, le=1000, description="Estimator rate = rate/N.")
+    decimation: int | None = bounded("decimation", None, "Estimator rate = rate/N")
     instrument: Literal["aux", "reference"] | None = None
     reset: bool = Field(False, description="Reset the estimator state (P, theta).")
+
+    @field_validator("prefilter_tau")
+    @classmethod
+    def _prefilter_off_or_physical(cls, value: float | None) -> float | None:
+        if value:
+            BOUNDS["prefilter_tau"].check("prefilter_tau", value)
+        return value
 
 
 class ParamsOut(Out):
@@ -362,15 +384,15 @@ class RigOut(Out):
 class ScenarioUpdate(Strict):
     """Emulator-only scenario controls (refused with 409 on a hardware rig)."""
 
-    m: float | None = Field(None, gt=0, le=100, description="Moving mass (payload change) [kg].")
-    b: float | None = Field(None, ge=0, le=1e4, description="Viscous friction [N s/m].")
-    coulomb: float | None = Field(
-        None, ge=0, le=100, description="Coulomb level [N] (both directions unless coulomb_neg)."
+    m: float | None = bounded("mass", None, "Moving mass (payload change) [kg]")
+    b: float | None = bounded("viscous", None, "Viscous friction [N s/m]")
+    coulomb: float | None = bounded(
+        "coulomb", None, "Coulomb level [N] (both directions unless coulomb_neg)"
     )
-    coulomb_neg: float | None = Field(None, ge=0, le=100, description="Coulomb level in - [N].")
-    noise_sigma: float | None = Field(None, ge=0, le=1e-3, description="Noise std [m].")
+    coulomb_neg: float | None = bounded("coulomb", None, "Coulomb level in - [N]")
+    noise_sigma: float | None = bounded("noise_sigma", None, "Noise std [m]")
     noise_kind: Literal["none", "white", "ar1"] | None = None
-    disturbance: float | None = Field(None, ge=-100, le=100, description="External force [N].")
+    disturbance: float | None = bounded("disturbance", None, "External force [N]")
 
     @model_validator(mode="after")
     def _something(self) -> ScenarioUpdate:
@@ -389,7 +411,7 @@ class ActionOut(Out):
 class FrictionExperimentCreate(Strict):
     """The paper's friction characterisation: breakaway both ways + constant-velocity sweep."""
 
-    velocities: list[float] | None = Field(
+    velocities: list[Annotated[float, bounded("v_max", ...)]] | None = Field(
         None,
         min_length=2,
         max_length=40,
@@ -400,7 +422,7 @@ class FrictionExperimentCreate(Strict):
     )
     accel: float = Field(2.0, gt=0, le=1000, description="Acceleration of the sweep runs [m/s²].")
     breakaway: bool = Field(True, description="Also run the open-loop breakaway ramps.")
-    ramp_rate: float = Field(0.5, gt=0, le=100, description="Breakaway command ramp rate [V/s].")
+    ramp_rate: float = bounded("ramp_rate", 0.5, "Breakaway command ramp rate [V/s]")
     ramp_u_max: float = Field(
         1.0, gt=0, le=100, description="Largest breakaway ramp command [V] (at most the u limit)."
     )
@@ -410,9 +432,9 @@ class FrictionExperimentCreate(Strict):
 
 
 class MoveSpec(Strict):
-    target: float = Field(description="[m]")
+    target: float = bounded("position", description="[m]")
     profile: ProfileKind | None = None
-    duration: float | None = Field(None, gt=0, le=60, description="[s]")
+    duration: float | None = bounded("duration", None, "[s]")
 
 
 class ABExperimentCreate(Strict):

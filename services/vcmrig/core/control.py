@@ -68,6 +68,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from vcmrig.core._checks import finite as _finite
+from vcmrig.core.bounds import BOUNDS
 from vcmrig.core.model import zoh_theta
 
 AntiWindup = Literal["clamp", "backcalc", "none"]
@@ -113,9 +114,7 @@ class PIDGains:
 
     def __post_init__(self) -> None:
         for name in ("kp", "ki", "kd", "d_filter_tau", "kaw"):
-            v = _finite(name, getattr(self, name))
-            if v < 0.0:
-                raise ValueError(f"{name} must be >= 0, got {v}")
+            BOUNDS[name].check(name, getattr(self, name))  # vcmrig.core.bounds
         if self.anti_windup not in _AW_CODES:
             raise ValueError(
                 f"anti_windup must be one of {sorted(_AW_CODES)}, got {self.anti_windup!r}"

@@ -153,6 +153,7 @@ from vcmrig.core._checks import finite as _finite
 from vcmrig.core._checks import integer as _integer
 from vcmrig.core._checks import nonnegative as _nonneg
 from vcmrig.core._checks import positive as _positive
+from vcmrig.core.bounds import BOUNDS
 from vcmrig.core.control import PID, PIDGains
 from vcmrig.core.estimators_fast import STATE_FIELDS, KernelParams, initial_state, run_kernel4
 from vcmrig.core.model import ModelEstimate, theta_to_model, zoh_theta
@@ -275,13 +276,12 @@ class EstimatorConfig:
             raise ValueError(f"name must be a non-empty string, got {self.name!r}")
         if self.method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}, got {self.method!r}")
-        lam = _positive("lam", self.lam)
-        if lam > 1.0:
-            raise ValueError(f"lam must be in (0, 1], got {self.lam!r}")
-        _positive("p0", self.p0)
+        BOUNDS["lam"].check("lam", self.lam)  # vcmrig.core.bounds
+        BOUNDS["p0"].check("p0", self.p0)
         if self.prefilter_tau is not None:
-            _positive("prefilter_tau", self.prefilter_tau)
+            BOUNDS["prefilter_tau"].check("prefilter_tau", self.prefilter_tau)
         _integer("decimation", self.decimation, 1)
+        BOUNDS["decimation"].check("decimation", self.decimation)
         if self.dual_rate_mode not in _DUAL:
             raise ValueError(f"dual_rate_mode must be one of {_DUAL}, got {self.dual_rate_mode!r}")
         if self.instrument not in _INSTRUMENTS:

@@ -55,6 +55,7 @@ import numpy as np
 from vcmrig.core._checks import finite as _finite
 from vcmrig.core._checks import nonnegative as _nonnegative
 from vcmrig.core._checks import positive as _positive
+from vcmrig.core.bounds import BOUNDS, time_constant_reason
 from vcmrig.core.model import physical_to_KTm
 
 __all__ = [
@@ -147,13 +148,28 @@ class PlantParams:
     x0: float = 0.0
 
     def __post_init__(self) -> None:
-        _positive("m", self.m)
-        _nonnegative("b", self.b)
-        _positive("Ka", self.Ka)
-        _positive("Kf", self.Kf)
-        _nonnegative("Kbemf", self.Kbemf)
+        # physical bounds (vcmrig.core.bounds): no degenerate mass, gain or time constant
+        for name, key in (
+            ("m", "mass"),
+            ("b", "viscous"),
+            ("Ka", "amp_gain"),
+            ("Kf", "force_constant"),
+            ("Kbemf", "bemf"),
+            ("coulomb_pos", "coulomb"),
+            ("coulomb_neg", "coulomb"),
+            ("breakaway_pos", "breakaway"),
+            ("breakaway_neg", "breakaway"),
+            ("u_max", "u_max"),
+            ("T", "period"),
+            ("encoder_resolution", "encoder_resolution"),
+            ("noise_sigma", "noise_sigma"),
+        ):
+            BOUNDS[key].check(name, getattr(self, name))
         if not self.b + self.Ka * self.Kf * self.Kbemf > 0.0:
             raise ValueError("b, Kbemf: total damping b + Ka*Kf*Kbemf must be > 0")
+        why = time_constant_reason(self.m, self.b + self.Ka * self.Kf * self.Kbemf)
+        if why:
+            raise ValueError(why)
         _nonnegative("coulomb_pos", self.coulomb_pos)
         _nonnegative("coulomb_neg", self.coulomb_neg)
         _nonnegative("breakaway_pos", self.breakaway_pos)
@@ -228,7 +244,7 @@ class MassStep:
 
     def __post_init__(self) -> None:
         _nonnegative("t", self.t)
-        _positive("m", self.m)
+        BOUNDS["mass"].check("m", self.m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -267,11 +283,11 @@ class FrictionRamp:
         if self.b_end is None and self.coulomb_end is None and self.coulomb_neg_end is None:
             raise ValueError("b_end, coulomb_end: a FrictionRamp must change at least one value")
         if self.b_end is not None:
-            _nonnegative("b_end", self.b_end)
+            BOUNDS["viscous"].check("b_end", self.b_end)
         if self.coulomb_end is not None:
-            _nonnegative("coulomb_end", self.coulomb_end)
+            BOUNDS["coulomb"].check("coulomb_end", self.coulomb_end)
         if self.coulomb_neg_end is not None:
-            _nonnegative("coulomb_neg_end", self.coulomb_neg_end)
+            BOUNDS["coulomb"].check("coulomb_neg_end", self.coulomb_neg_end)
 
 
 @dataclass(frozen=True, slots=True)
@@ -296,7 +312,7 @@ class Disturbance:
         _nonnegative("t_start", self.t_start)
         if math.isnan(float(self.t_end)) or not self.t_end > self.t_start:
             raise ValueError(f"t_end ({self.t_end}) must be > t_start ({self.t_start})")
-        _finite("force", self.force)
+        BOUNDS["disturbance"].check("force", self.force)
 
 
 ScheduleEvent: TypeAlias = MassStep | FrictionRamp | Disturbance
@@ -511,6 +527,9 @@ class VoiceCoilPlant:
         pending: list[tuple[int, int, ScheduleEvent]] = []
         for i, ev in enumerate(schedule):
             if isinstance(ev, MassStep):
+                why = time_constant_reason(ev.m, self._c)
+                if why:
+                    raise ValueError(f"schedule[{i}]: {why}")
                 pending.append((_sample_index(ev.t, self._T), i, ev))
             elif isinstance(ev, FrictionRamp | Disturbance):
                 pending.append((_sample_index(ev.t_start, self._T), i, ev))
@@ -770,15 +789,26 @@ class VoiceCoilPlant:
 
     # ------------------------------------------------------------------ runtime scenario controls
     def set_mass(self, m: float) -> None:
-        """Set the moving mass [kg] (> 0) from the next period on."""
-        self._m = _positive("m", m)
+        """Set the moving mass [kg] (within ``bounds.mass``) from the next period on.
+
+        Refused with ``ValueError`` (and nothing changed) when ``m`` or the resulting time
+        constant ``m/c`` lies outside its physical bound."""
+        m = BOUNDS["mass"].check("m", m)
+        why = time_constant_reason(m, self._b + self._kakf * self._Kbemf)
+        if why:
+            raise ValueError(why)
+        self._m = m
         self._recompute()
 
     def set_viscous(self, b: float) -> None:
-        """Set the viscous friction coefficient [N s/m] (>= 0) from the next period on."""
-        b = _nonnegative("b", b)
+        """Set the viscous friction coefficient [N s/m] (within ``bounds.viscous``) from the next
+        period on (refused, nothing changed, if the time constant would leave its bound)."""
+        b = BOUNDS["viscous"].check("b", b)
         if not b + self._kakf * self._Kbemf > 0.0:
             raise ValueError("b: total damping b + Ka*Kf*Kbemf must be > 0")
+        why = time_constant_reason(self._m, b + self._kakf * self._Kbemf)
+        if why:
+            raise ValueError(why)
         self._b = b
         self._recompute()
 
@@ -802,15 +832,15 @@ class VoiceCoilPlant:
             breakaway/Coulomb ratio (or, if the old Coulomb level was 0, the old breakaway raised to
             the new Coulomb level if needed).
         """
-        fcp = _nonnegative("fc", fc)
-        fcn = fcp if fc_neg is None else _nonnegative("fc_neg", fc_neg)
+        fcp = BOUNDS["coulomb"].check("fc", fc)
+        fcn = fcp if fc_neg is None else BOUNDS["coulomb"].check("fc_neg", fc_neg)
         bkp = (
             _scaled_breakaway(self._fc_pos, self._bk_pos, fcp)
             if breakaway is None
-            else _nonnegative("breakaway", breakaway)
+            else BOUNDS["breakaway"].check("breakaway", breakaway)
         )
         if breakaway_neg is not None:
-            bkn = _nonnegative("breakaway_neg", breakaway_neg)
+            bkn = BOUNDS["breakaway"].check("breakaway_neg", breakaway_neg)
         elif breakaway is not None and fc_neg is None:
             bkn = bkp
         else:
@@ -829,7 +859,7 @@ class VoiceCoilPlant:
         The AR(1) process is stored normalised (unit stationary variance), so changing ``sigma``
         rescales it immediately without a transient.  Takes effect from the next new sample.
         """
-        sigma = _nonnegative("sigma", sigma)
+        sigma = BOUNDS["noise_sigma"].check("sigma", sigma)
         if kind is not None and kind not in _NOISE_CODES:
             raise ValueError(f"kind must be one of {sorted(_NOISE_CODES)}, got {kind!r}")
         if ar1_pole is not None:
@@ -845,7 +875,7 @@ class VoiceCoilPlant:
 
     def set_disturbance(self, force: float) -> None:
         """Set a constant external force [N] (added to scheduled ones) from the next period on."""
-        self._fdist_user = _finite("force", force)
+        self._fdist_user = BOUNDS["disturbance"].check("force", force)
         self._fdist = self._fdist_sched + self._fdist_user
 
     # ------------------------------------------------------------------ state access

@@ -59,6 +59,7 @@ from numpy.typing import NDArray
 
 from vcmrig.core._checks import finite as _as_finite
 from vcmrig.core._checks import positive as _as_positive
+from vcmrig.core.bounds import BOUNDS
 
 FloatArray = NDArray[np.float64]
 _T = TypeVar("_T", float, FloatArray)
@@ -74,6 +75,10 @@ SCURVE_ACCEL_FRACTION: Final[float] = 1.0 / 3.0
 
 SCURVE_JERK_FRACTION: Final[float] = 0.5
 """``2 t_jerk / t_accel`` of an S-curve built from a duration (half the accel phase is jerk)."""
+
+
+_MIN_DURATION: Final[float] = 1e-12
+"""Shortest non-zero profile duration [s] any constructor accepts (``T^2`` stays normal)."""
 
 
 @dataclass(frozen=True)
@@ -111,6 +116,11 @@ class Profile(ABC):
             raise ValueError(f"duration must be >= 0, got {self.duration!r}")
         if self.duration == 0.0 and self.distance != 0.0:
             raise ValueError("duration must be > 0 for a move of non-zero distance")
+        if 0.0 < self.duration < _MIN_DURATION:
+            raise ValueError(
+                f"duration {self.duration!r} s is degenerate (< {_MIN_DURATION:g} s: the peak "
+                "acceleration would overflow)"
+            )
 
     # ------------------------------------------------------------------ geometry
     @property
@@ -859,8 +869,8 @@ def make_profile(
         message names the offending parameter.
     """
     kind = _check_kind(kind)
-    start_f = _as_finite("start", start)
-    target_f = _as_finite("target", target)
+    start_f = BOUNDS["position"].check("start", start)
+    target_f = BOUNDS["position"].check("target", target)
     if j_max is not None and kind != "scurve":
         raise ValueError(f"j_max is only accepted by kind 'scurve', not {kind!r}")
     given_limits = [
@@ -875,7 +885,7 @@ def make_profile(
         limits = "v_max, a_max, j_max" if kind == "scurve" else "v_max, a_max"
         raise ValueError(f"give either duration or the limits ({limits})")
     if duration is not None:
-        dur = _as_positive("duration", duration)
+        dur = BOUNDS["duration"].check("duration", duration)
         if kind == "cubic":
             return CubicProfile.from_duration(start_f, target_f, dur)
         if kind == "quintic":
@@ -887,17 +897,21 @@ def make_profile(
         raise ValueError(f"v_max is required when the limits are used (kind {kind!r})")
     if a_max is None:
         raise ValueError(f"a_max is required when the limits are used (kind {kind!r})")
-    v = _as_positive("v_max", v_max)
-    a = _as_positive("a_max", a_max)
+    v = BOUNDS["v_max"].check("v_max", v_max)
+    a = BOUNDS["a_max"].check("a_max", a_max)
+    prof: Profile
     if kind == "cubic":
-        return CubicProfile.from_limits(start_f, target_f, v, a)
-    if kind == "quintic":
-        return QuinticProfile.from_limits(start_f, target_f, v, a)
-    if kind == "trapezoid":
-        return TrapezoidProfile.from_limits(start_f, target_f, v, a)
-    if j_max is None:
+        prof = CubicProfile.from_limits(start_f, target_f, v, a)
+    elif kind == "quintic":
+        prof = QuinticProfile.from_limits(start_f, target_f, v, a)
+    elif kind == "trapezoid":
+        prof = TrapezoidProfile.from_limits(start_f, target_f, v, a)
+    elif j_max is None:
         raise ValueError("j_max is required for kind 'scurve' when the limits are used")
-    return SCurveProfile.from_limits(start_f, target_f, v, a, _as_positive("j_max", j_max))
+    else:
+        j = BOUNDS["j_max"].check("j_max", j_max)
+        prof = SCurveProfile.from_limits(start_f, target_f, v, a, j)
+    return prof
 
 
 def profile_from_dict(data: dict[str, object]) -> Profile:

@@ -8,7 +8,13 @@ from fastapi import APIRouter, Query
 
 from vcmrig.api.deps import ReadAuth, SettingsDep
 from vcmrig.api.errors import ApiError
-from vcmrig.api.schemas import ProfileKind, ProfileKindOut, ProfileParameter, ProfilePreview
+from vcmrig.api.schemas import (
+    ProfileKind,
+    ProfileKindOut,
+    ProfileParameter,
+    ProfilePreview,
+    bounded_query,
+)
 from vcmrig.core.profiles import (
     PROFILE_KINDS,
     make_profile,
@@ -49,14 +55,14 @@ async def list_profiles() -> list[ProfileKindOut]:
 async def preview(
     kind: ProfileKind,
     settings: SettingsDep,
-    target: float = Query(description="End position [m]."),
-    start: float = Query(0.0, description="Start position [m]."),
-    duration: float | None = Query(None, gt=0, le=60, description="Move time [s]."),
-    v_max: float | None = Query(None, gt=0, description="Velocity limit [m/s]."),
-    a_max: float | None = Query(None, gt=0, description="Acceleration limit [m/s²]."),
-    j_max: float | None = Query(None, gt=0, description="Jerk limit [m/s³] (scurve)."),
-    period: float | None = Query(
-        None, gt=0, le=1, description="Sample period [s]; default: the rig's 1/rate_hz."
+    target: float = bounded_query("position", description="End position [m]"),
+    start: float = bounded_query("position", 0.0, "Start position [m]"),
+    duration: float | None = bounded_query("duration", None, "Move time [s]"),
+    v_max: float | None = bounded_query("v_max", None, "Velocity limit [m/s]"),
+    a_max: float | None = bounded_query("a_max", None, "Acceleration limit [m/s²]"),
+    j_max: float | None = bounded_query("j_max", None, "Jerk limit [m/s³] (scurve)"),
+    period: float | None = bounded_query(
+        "period", None, "Sample period [s]; default: the rig's 1/rate_hz"
     ),
     max_points: int = Query(2000, ge=2, le=100000, description="Decimate to at most this."),
 ) -> ProfilePreview:
