@@ -484,8 +484,14 @@ def test_sample_profile_rejects_bad_period() -> None:
         ({"v_max": 1.0}, "not both"),
         ({"duration": None, "v_max": 1.0}, "a_max is required"),
         ({"duration": None, "a_max": 1.0}, "v_max is required"),
-        ({"duration": None, "v_max": 0.0, "a_max": 1.0}, r"v_max \(velocity limit\) must lie within"),
-        ({"duration": None, "v_max": 1.0, "a_max": -2.0}, r"a_max \(acceleration limit\) must lie within"),
+        (
+            {"duration": None, "v_max": 0.0, "a_max": 1.0},
+            r"v_max \(velocity limit\)",
+        ),
+        (
+            {"duration": None, "v_max": 1.0, "a_max": -2.0},
+            r"a_max \(acceleration limit\)",
+        ),
         ({"duration": None, "v_max": math.inf, "a_max": 1.0}, "v_max must be finite"),
         ({"duration": None, "v_max": 1.0, "a_max": math.nan}, "a_max must be finite"),
         ({"j_max": 10.0}, "j_max is only accepted by kind 'scurve'"),
@@ -502,7 +508,10 @@ def test_make_profile_validation(kwargs: dict[str, object], match: str) -> None:
     ("kwargs", "match"),
     [
         ({"duration": None, "v_max": 1.0, "a_max": 1.0}, "j_max is required for kind 'scurve'"),
-        ({"duration": None, "v_max": 1.0, "a_max": 1.0, "j_max": 0.0}, r"j_max \(jerk limit\) must lie within"),
+        (
+            {"duration": None, "v_max": 1.0, "a_max": 1.0, "j_max": 0.0},
+            r"j_max \(jerk limit\)",
+        ),
         ({"duration": None, "v_max": 1.0, "a_max": 1.0, "j_max": math.inf}, "j_max must be finite"),
         ({"j_max": 10.0}, "not both"),
         ({"duration": None}, r"limits \(v_max, a_max, j_max\)"),

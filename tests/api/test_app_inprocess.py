@@ -136,3 +136,46 @@ def test_rerun_logger_is_loopback_only_and_blueprint_groups_entities() -> None:
     assert classify(f"{base}/controller/status/u_ff_inertia") == "command"
     assert classify(f"{base}/estimator/params/default/m") == "parameters"
     assert classify(f"{base}/rig/truth/m") == "parameters"
+
+
+@pytest.mark.parametrize(
+    ("method", "path", "body", "field"),
+    [
+        ("post", "/api/rig/scenario", {"m": 5e-324}, "m"),
+        ("post", "/api/rig/scenario", {"m": 1e-12}, "m"),
+        ("post", "/api/rig/scenario", {}, "at least one"),
+        ("post", "/api/rig/scenario", {"mass": 0.8}, "mass"),
+        ("put", "/api/controller/gains", {"kp": 1e300}, "kp"),
+        ("put", "/api/controller/gains", {}, "at least one"),
+        ("put", "/api/controller/profile", {"duration": 5e-324}, "duration"),
+        ("post", "/api/moves", {"target": 0.001, "duration": 5e-324}, "duration"),
+        ("post", "/api/moves", {"target": 0.001, "v_max": 5e-324, "a_max": 1.0}, "v_max"),
+        ("put", "/api/estimators/default", {"lam": 1e-300}, "lam"),
+        ("put", "/api/estimators/default", {"prefilter_tau": 5e-324}, "prefilter_tau"),
+    ],
+)
+def test_degenerate_numbers_are_422_naming_the_field(
+    client: TestClient, method: str, path: str, body: dict[str, object], field: str
+) -> None:
+    r = client.request(method, path, json=body, headers={"Authorization": f"Bearer {TOKEN}"})
+    assert r.status_code == 422, r.text
+    assert field in r.text
+
+
+@pytest.mark.parametrize(
+    ("params", "field"),
+    [
+        ({"duration": 5e-324, "target": 0}, "duration"),
+        ({"duration": 0.05, "target": 1e300}, "target"),
+        ({"v_max": 5e-324, "a_max": 1.0, "target": 0.01}, "v_max"),
+        ({"duration": 0.05, "target": 0.01, "period": 5e-324}, "period"),
+    ],
+)
+def test_profile_preview_degenerate_query_is_422_not_500(
+    client: TestClient, params: dict[str, float], field: str
+) -> None:
+    r = client.get("/api/profiles/cubic/preview", params=params)
+    assert r.status_code == 422, r.text
+    assert field in r.text
+    ok = client.get("/api/profiles/cubic/preview", params={"duration": 0.001, "target": 0})
+    assert ok.status_code == 200, ok.text

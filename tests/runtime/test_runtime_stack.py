@@ -298,6 +298,25 @@ def test_malformed_payloads_on_every_key_are_dropped(stack: Stack, client_of: An
         replies = list(c.session.get(keys.request(role, op), payload=b"\xc1", timeout=2.0))
         reply = m.CODEC.decode(replies[0].ok.payload.to_bytes(), m.Reply)
         assert not reply.ok and "malformed request" in reply.reason
+    # degenerate numbers (m = 5e-324 kg killed the rig loop), only unknown fields, or nothing to
+    # change: refused with the reason, and nothing changes (no "scenario changed" event)
+    forged = [
+        ("rig", "scenario", {"v": 1, "m": 5e-324}, "moving mass"),
+        ("rig", "scenario", {"v": 1, "m": 1e-12}, "moving mass"),
+        ("rig", "scenario", {"v": 1, "mass": 0.8}, "unknown field"),
+        ("rig", "scenario", {"v": 1}, "changes nothing"),
+        ("controller", "gains", {"v": 1, "kpp": 1.0}, "unknown field"),
+        ("controller", "gains", {"v": 1, "kp": 1e300}, "proportional gain"),
+        ("controller", "profile", {"v": 1, "duration": 5e-324}, "move time"),
+        ("controller", "compensation", {"v": 1}, "changes nothing"),
+        ("estimator", "config", {"v": 1, "fields": {"lam": 1e-300}}, "forgetting factor"),
+    ]
+    c.watch_events()
+    for role, op, body, why in forged:
+        payload = msgspec.msgpack.encode(body)
+        replies = list(c.session.get(keys.request(role, op), payload=payload, timeout=2.0))
+        reply = m.CODEC.decode(replies[0].ok.payload.to_bytes(), m.Reply)
+        assert not reply.ok and why in reply.reason, (role, op, reply)
     assert not c.move(float("nan")).ok
     assert not c.move(0.5).ok  # outside the soft limits: refused with a reason
     assert "soft limit" in c.move(0.5).reason
@@ -316,6 +335,8 @@ def test_malformed_payloads_on_every_key_are_dropped(stack: Stack, client_of: An
     assert reply.ok, reply.reason
     assert c.wait_move(reply.data["move_id"], 10) is not None
     assert "malformed payload" in procs["controller"].output()
+    changed = c.wait_event(lambda e: e.kind == "config", 0.0)  # buffered since watch_events()
+    assert changed is None, f"a refused request changed something: {changed}"
 
 
 # ----------------------------------------------------------------------------- operator CLI

@@ -146,11 +146,14 @@ def test_malformed_command_is_rejected(payload: bytes) -> None:
         CODEC.decode(payload, m.Command)
 
 
-def test_unknown_fields_are_ignored_and_requests_default() -> None:
+def test_unknown_fields_are_ignored_in_telemetry_refused_in_requests() -> None:
     data = msgspec.msgpack.encode({"v": 1, "k": 2, "u": 1, "future": [1, 2]})
     assert CODEC.decode(data, m.Command) == m.Command(k=2, u=1.0)
     assert m.decode_request(None, m.Empty) == m.Empty()
-    assert m.decode_request(b"", m.GainsRequest) == m.GainsRequest()
+    with pytest.raises(MalformedPayloadError, match="changes nothing"):
+        m.decode_request(b"", m.GainsRequest)
+    with pytest.raises(MalformedPayloadError, match="unknown field `kpp`"):
+        m.decode_request(msgspec.msgpack.encode({"v": 1, "kpp": 1.0}), m.GainsRequest)
     with pytest.raises(MalformedPayloadError, match="target"):
         m.decode_request(None, m.MoveRequest)
     with pytest.raises(ValueError, match="duration"):

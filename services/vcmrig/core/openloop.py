@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from vcmrig.core.bounds import BOUNDS
+
 __all__ = ["OpenLoopRamp", "ramp_command", "validate_ramp"]
 
 #: Longest ramp accepted [s] (a guard against a typo in ``rate``).
@@ -69,20 +71,18 @@ def validate_ramp(ramp: OpenLoopRamp, u_limit: float) -> str:
     """Why ``ramp`` is invalid for a servo with output limit ``u_limit`` [V] ('' if valid)."""
     if ramp.direction not in (1, -1):
         return f"direction must be +1 or -1, got {ramp.direction!r}"
-    checks = (
-        ("rate", ramp.rate, "V/s"),
-        ("u_max", ramp.u_max, "V"),
-        ("travel", ramp.travel, "m"),
-    )
-    for name, value, unit in checks:
-        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
-            return f"{name} must be a finite number > 0 [{unit}], got {value!r}"
+    for name, key in (("rate", "ramp_rate"), ("u_max", "u_max"), ("travel", "ramp_travel")):
+        why = BOUNDS[key].reason(name, getattr(ramp, name))  # vcmrig.core.bounds
+        if why:
+            return why
     if ramp.u_max > u_limit:
         return f"u_max {ramp.u_max:g} V above the servo output limit {u_limit:g} V"
     if not (math.isfinite(ramp.u_start) and 0.0 <= ramp.u_start < ramp.u_max):
         return f"u_start must be in [0, u_max), got {ramp.u_start!r}"
-    if ramp.timeout is not None and not (math.isfinite(ramp.timeout) and ramp.timeout > 0.0):
-        return f"timeout must be > 0 [s], got {ramp.timeout!r}"
+    if ramp.timeout is not None:
+        why = BOUNDS["ramp_timeout"].reason("timeout", ramp.timeout)
+        if why:
+            return why
     if ramp.duration > MAX_RAMP_S:
         return f"the ramp would take {ramp.duration:.3g} s > {MAX_RAMP_S:g} s (raise rate)"
     return ""

@@ -16,6 +16,8 @@ from typing import Any, ClassVar, Final, Literal, TypeVar
 
 import msgspec
 
+from vcmrig.core.bounds import BOUNDS
+
 ENCODING_PREFIX: Final = "application/msgpack"
 SCHEMA_VERSION: Final = 1
 
@@ -218,7 +220,18 @@ class Empty(Msg):
     TYPE: ClassVar[str] = "empty"
 
 
-class MoveRequest(Msg):
+class Request(Msg, forbid_unknown_fields=True):
+    """Base of request payloads: unknown fields are refused (a typo must not read as 'applied'),
+    every number is checked against its physical bound (:mod:`vcmrig.core.bounds`), and a request
+    that would change nothing is refused.  :func:`validate_request` gives the reason."""
+
+    def __post_init__(self) -> None:
+        why = validate_request(self)
+        if why:
+            raise ValueError(why)
+
+
+class MoveRequest(Request):
     TYPE: ClassVar[str] = "move-request"
     target: float  # [m]
     profile: str | None = None  # cubic | quintic | trapezoid | scurve; None = configured default
@@ -232,13 +245,10 @@ class MoveRequest(Msg):
         _finite(target=self.target)
         if self.move_id is not None and not _MOVE_ID.match(self.move_id):
             raise ValueError("move_id must be 1-64 letters, digits, '_', '-' or '.'")
-        for name in ("duration", "vmax", "amax", "jmax"):
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive finite number")
+        super().__post_init__()
 
 
-class GainsRequest(Msg):
+class GainsRequest(Request):
     TYPE: ClassVar[str] = "gains-request"
     kp: float | None = None
     ki: float | None = None
@@ -247,7 +257,7 @@ class GainsRequest(Msg):
     kaw: float | None = None
 
 
-class OpenLoopRequest(Msg):
+class OpenLoopRequest(Request):
     """An open-loop command ramp from rest (breakaway test): ``u = direction * min(u_start +
     rate t, u_max)`` until the axis has moved ``travel`` (or ``timeout``); then closed-loop hold
     where it stopped. The reply's ``move_id`` tags its controller/status samples."""
@@ -264,9 +274,10 @@ class OpenLoopRequest(Msg):
         _finite(rate=self.rate, u_max=self.u_max, travel=self.travel, u_start=self.u_start)
         if self.direction not in (1, -1):
             raise ValueError("direction must be +1 or -1")
+        super().__post_init__()
 
 
-class CompensationRequest(Msg):
+class CompensationRequest(Request):
     """Feedforward parts on/off, adaptation on/off, and ``source``: the estimator whose
     parameters feed the feedforward (through the guard); None leaves a field unchanged."""
 
@@ -278,13 +289,13 @@ class CompensationRequest(Msg):
     source: str | None = None
 
 
-class ProfileRequest(Msg):
+class ProfileRequest(Request):
     TYPE: ClassVar[str] = "profile-request"
     kind: str | None = None
     duration: float | None = None
 
 
-class EstimatorConfigRequest(Msg):
+class EstimatorConfigRequest(Request):
     """Reconfigure (or reset) an estimator: ``fields`` override its EstimatorConfig."""
 
     TYPE: ClassVar[str] = "estimator-config-request"
@@ -295,7 +306,7 @@ class EstimatorConfigRequest(Msg):
     remove: bool = False
 
 
-class ScenarioRequest(Msg):
+class ScenarioRequest(Request):
     """Emulator scenario controls (refused when rig.hardware is true)."""
 
     TYPE: ClassVar[str] = "scenario-request"
@@ -306,6 +317,85 @@ class ScenarioRequest(Msg):
     noise_sigma: float | None = None  # measurement noise std [m]
     noise_kind: str | None = None  # none | white | ar1
     disturbance: float | None = None  # constant external force [N]
+
+
+# request field -> physical bound (vcmrig.core.bounds); the one table every layer uses
+REQUEST_BOUNDS: Final[dict[str, dict[str, str]]] = {
+    "move-request": {
+        "target": "position",
+        "duration": "duration",
+        "vmax": "v_max",
+        "amax": "a_max",
+        "jmax": "j_max",
+    },
+    "openloop-request": {
+        "rate": "ramp_rate",
+        "u_max": "u_max",
+        "travel": "ramp_travel",
+        "timeout": "ramp_timeout",
+    },
+    "gains-request": {k: k for k in ("kp", "ki", "kd", "d_filter_tau", "kaw")},
+    "profile-request": {"duration": "duration"},
+    "scenario-request": {
+        "m": "mass",
+        "b": "viscous",
+        "coulomb": "coulomb",
+        "coulomb_neg": "coulomb",
+        "noise_sigma": "noise_sigma",
+        "disturbance": "disturbance",
+    },
+    # EstimatorConfigRequest.fields entries
+    "estimator-config-request": {
+        "lam": "lam",
+        "p0": "p0",
+        "prefilter_tau": "prefilter_tau",
+        "decimation": "decimation",
+    },
+}
+
+# requests whose fields are all optional changes: all None (or only unknown fields) = nothing to do
+_CHANGE_REQUESTS: Final = (
+    "gains-request",
+    "compensation-request",
+    "profile-request",
+    "scenario-request",
+)
+
+
+def validate_request(req: Msg) -> str:
+    """Why ``req`` must be refused (``""``: acceptable): a number outside its physical bound, or a
+    request that changes nothing.  Every request struct calls it on construction and decoding,
+    so a payload that fails it never reaches a handler (it is refused as malformed and counted);
+    handlers may call it again on structs built in-process."""
+    table = REQUEST_BOUNDS.get(req.TYPE, {})
+    if req.TYPE == "estimator-config-request":
+        assert isinstance(req, EstimatorConfigRequest)
+        for name, value in req.fields.items():
+            key = table.get(name)
+            if (
+                key is not None
+                and value is not None
+                and not (name == "prefilter_tau" and value == 0)
+            ):
+                why = BOUNDS[key].reason(f"fields.{name}", value)
+                if why:
+                    return why
+        if not (req.reset or req.remove or req.preset is not None or req.fields):
+            return (
+                "estimator config request changes nothing: give fields, a preset, reset or remove"
+            )
+        return ""
+    for name, key in table.items():
+        value = getattr(req, name)
+        if value is not None:
+            why = BOUNDS[key].reason(name, value)
+            if why:
+                return why
+    if req.TYPE in _CHANGE_REQUESTS:
+        fields = [f for f in req.__struct_fields__ if f != "v"]
+        if all(getattr(req, f) is None for f in fields):
+            return f"{req.TYPE} changes nothing: give at least one of {', '.join(fields)}"
+    return ""
 
 
 class Reply(Msg):

@@ -236,7 +236,11 @@ class RigClient:
         return self.request("controller", "compensation", req)
 
     def set_profile(self, kind: str | None = None, duration: float | None = None) -> m.Reply:
-        return self.request("controller", "profile", m.ProfileRequest(kind=kind, duration=duration))
+        try:
+            req = m.ProfileRequest(kind=kind, duration=duration)
+        except ValueError as exc:
+            return m.refuse("profile", str(exc))
+        return self.request("controller", "profile", req)
 
     def configure_estimator(
         self,
@@ -247,9 +251,12 @@ class RigClient:
         remove: bool = False,
         **fields: m.Scalar,
     ) -> m.Reply:
-        req = m.EstimatorConfigRequest(
-            name=name, reset=reset, preset=preset, fields=dict(fields), remove=remove
-        )
+        try:
+            req = m.EstimatorConfigRequest(
+                name=name, reset=reset, preset=preset, fields=dict(fields), remove=remove
+            )
+        except ValueError as exc:
+            return m.refuse("config", str(exc))
         return self.request("estimator", "config", req)
 
     def scenario(self, **changes: float | str) -> m.Reply:
