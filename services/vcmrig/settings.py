@@ -5,7 +5,8 @@ Precedence (highest first): explicit keyword overrides, environment variables
 ``VCMRIG_CONFIG``, then the shipped ``config/vcmrig.toml``.
 
 Bad values fail with :class:`ConfigError` whose message names the offending key, e.g.
-``plant.m: Input should be greater than 0``.
+``plant.m: Input should be greater than or equal to 0.001`` (physical bounds from
+:mod:`vcmrig.core.bounds`).
 """
 
 from __future__ import annotations
