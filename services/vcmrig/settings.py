@@ -176,6 +176,10 @@ class ApiSettings(_Section):
     live_buffer_s: float = Field(10.0, gt=0, le=600)
     static_dir: str = ""
     experiments_max: int = Field(32, ge=1, le=10000)
+    # Host header names accepted besides loopback and api.host ("*" = any; DNS-rebinding guard)
+    allowed_hosts: list[str] = Field(default_factory=list)
+    # browser origins (scheme://host[:port]) accepted without the token besides loopback ones
+    allowed_origins: list[str] = Field(default_factory=list)
 
 
 class RecorderSettings(_Section):

@@ -34,7 +34,7 @@ def client(tmp_path: Path) -> Iterator[TestClient]:
         api={"static_dir": str(static), "query_timeout": 0.3, "max_body_bytes": 2048},
     )
     app = create_app(settings, token=TOKEN)
-    with TestClient(app, client=("127.0.0.1", 50000)) as c:
+    with TestClient(app, base_url="http://127.0.0.1:8000", client=("127.0.0.1", 50000)) as c:
         yield c
 
 
@@ -97,7 +97,9 @@ def test_body_limit_and_empty_history(client: TestClient) -> None:
 
 
 def test_websocket_hello_and_bad_channel(client: TestClient) -> None:
-    with client.websocket_connect("/ws/telemetry?channels=position&rate_hz=20") as ws:
+    with client.websocket_connect(
+        "ws://127.0.0.1:8000/ws/telemetry?channels=position&rate_hz=20"
+    ) as ws:
         hello = ws.receive_json()
         assert hello["type"] == "hello" and hello["channels"] == ["position"]
         frame = ws.receive_json()
@@ -115,7 +117,8 @@ def test_non_loopback_clients_need_the_token_for_reads(tmp_path: Path) -> None:
         zenoh={"port": free_base_port()},
         recorder={"data_dir": str(tmp_path / "data")},
     )
-    with TestClient(create_app(settings, token=TOKEN), client=("192.0.2.7", 4000)) as c:
+    app = create_app(settings, token=TOKEN)
+    with TestClient(app, base_url="http://127.0.0.1:8000", client=("192.0.2.7", 4000)) as c:
         assert c.get("/api/moves").status_code == 401
         ok = c.get("/api/moves", headers={"Authorization": f"Bearer {TOKEN}"})
         assert ok.status_code == 200

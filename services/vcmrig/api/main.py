@@ -22,6 +22,7 @@ from vcmrig import __version__
 from vcmrig.api.auth import check_bind, dashboard_url, resolve_token
 from vcmrig.api.context import ApiContext
 from vcmrig.api.errors import BodySizeLimit, install_error_handlers
+from vcmrig.api.guard import HostOriginGuard
 from vcmrig.api.routes import (
     controller,
     estimator,
@@ -40,6 +41,8 @@ DESCRIPTION = """Operator API of the vcmrig voice-coil test rig.
 
 * Units are SI everywhere (m, s, V, N, kg) and named in every field description.
 * Writes (POST/PUT) need `Authorization: Bearer <token>`; reads are open to loopback clients.
+* `Host` must be a loopback name (or in `api.allowed_hosts`); a foreign browser `Origin` needs the
+  token (or an entry in `api.allowed_origins`), for the WebSocket too.
 * Errors are JSON: `{"detail": "..."}` (422 validation errors also carry `message`).
 * The API is never in the control loop: requests go to the controller's Zenoh queryables.
 """
@@ -90,6 +93,13 @@ def create_app(
     )
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=s.api.max_body_bytes)
+    app.add_middleware(
+        HostOriginGuard,
+        token=token,
+        allowed_hosts=s.api.allowed_hosts,
+        allowed_origins=s.api.allowed_origins,
+        bind_host=s.api.host,
+    )
     for r in (moves, profiles, controller, estimator, params, rig, experiments, telemetry):
         app.include_router(r.router)
 
