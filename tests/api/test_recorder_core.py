@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from vcmrig.recorder.recorder import MoveRecorder, RecorderConfig, default_metrics
-from vcmrig.recorder.store import StoreReader, StoreWriter, encode_sample
+from vcmrig.recorder.store import OUTCOME_UNKNOWN, StoreReader, StoreWriter, encode_sample
 
 
 class FakeClock:
@@ -254,3 +254,90 @@ def test_metrics_of_a_move_stop_where_the_next_queued_move_starts(tmp_path: Path
     assert m1 is not None and m1.metrics is not None
     assert m1.rec_k_last >= 45 + 5  # the window itself still reaches into move 2 (lossless)
     assert abs(m1.metrics["final_error"]) < 1e-12, m1.metrics  # but not the metrics
+
+
+# ------------------------------------------------------------------ every move ends (issue 14)
+def test_move_finished_while_the_recorder_was_down_gets_a_terminal_state(tmp_path: Path) -> None:
+    """Left `running` by a dead recorder and over before the next one starts: failed, with the
+    reason, not `running` for good."""
+    db = tmp_path / "db.sqlite"
+    w = StoreWriter(db)
+    rec = MoveRecorder(w, _cfg(), clock=FakeClock())
+    rec.on_event("move_queued", 10, {"move_id": 9, "target": 1e-3})
+    _run(rec, range(0, 30), {k: (8, "moving") for k in range(20, 100)}, {})
+    rec._flush(force=True)
+    w.close()  # crash: no shutdown()
+    rec2 = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
+    assert sorted(rec2.reconciled) == ["8", "9"]
+    r = StoreReader(db)
+    running, queued = r.get_move("8"), r.get_move("9")
+    assert running is not None and queued is not None
+    assert running.state == "failed" and running.reason == OUTCOME_UNKNOWN
+    assert running.recording == "incomplete"
+    assert queued.state == "failed" and queued.recording == "not_recorded"
+    assert r.count_moves("running") == r.count_moves("queued") == 0
+
+
+def test_start_up_reconciliation_follows_the_controller(tmp_path: Path) -> None:
+    """The controller still queues one move and runs another: both reopen; the running one
+    resumes and ends `done` without the start-up reason."""
+    db = tmp_path / "db.sqlite"
+    w = StoreWriter(db)
+    rec = MoveRecorder(w, _cfg(), clock=FakeClock())
+    rec.on_event("move_queued", 10, {"move_id": 2, "target": 1e-3})
+    _run(rec, range(0, 30), {k: (1, "moving") for k in range(20, 100)}, {})
+    rec._flush(force=True)
+    w.close()
+    rec2 = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
+    assert sorted(rec2.reconcile("1", ["2"])) == ["1", "2"]
+    r = StoreReader(db)
+    assert (r.get_move("2").state, r.get_move("2").recording) == ("queued", "pending")  # type: ignore[union-attr]
+    plan = {k: (1, "moving") for k in range(40, 60)} | {k: (2, "moving") for k in range(60, 80)}
+    _run(rec2, range(40, 100), plan, {})
+    rec2.on_event("move_done", 60, {"move_id": 1})
+    rec2.on_event("move_done", 80, {"move_id": 2})
+    one, two = r.get_move("1"), r.get_move("2")
+    assert one is not None and one.state == "done" and one.reason is None
+    assert one.recording == "incomplete"  # the hole while no recorder ran
+    assert two is not None and two.state == "done" and two.recording == "complete"
+
+
+def test_queue_cleared_moves_get_a_terminal_recording_status(tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    rec = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
+    for mid in (3, 4):
+        rec.on_event("move_queued", 10, {"move_id": mid, "target": 1e-3})
+    rec.on_event("move_aborted", 12, {"move_id": 1, "cleared": [3, 4]})
+    rec._flush(force=True)
+    for mid in ("3", "4"):
+        move = StoreReader(db).get_move(mid)
+        assert move is not None and move.state == "aborted"
+        assert move.recording == "not_recorded" and "cleared" in (move.incomplete_reason or "")
+
+
+def test_controller_lost_mid_move_closes_it_with_the_reason(tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    clock = FakeClock()
+    rec = MoveRecorder(StoreWriter(db), _cfg(), clock=clock)
+    rec.on_controller_alive(True)
+    rec.on_event("move_queued", 5, {"move_id": 7, "target": 1e-3})
+    _run(rec, range(0, 40), {k: (6, "moving") for k in range(20, 100)}, {})
+    rec.on_controller_alive(False)  # liveliness token gone: the controller process died
+    # the rig keeps publishing rig/state; command and status have stopped
+    for k in range(40, 60):
+        data = {"k": k, "y": 0.0, "u": 0.0, "epoch": 7}
+        rec.on_sample("state", k, encode_sample(data), data)
+    clock.t += 5.0
+    rec.tick()
+    r = StoreReader(db)
+    lost, queued = r.get_move("6"), r.get_move("7")
+    assert lost is not None and lost.state == "failed" and lost.reason == "controller lost"
+    assert lost.recording == "incomplete" and lost.k_end == 39
+    assert lost.counts["status"] == 39 - 15 + 1  # every sample up to the loss is kept
+    assert (
+        queued is not None
+        and queued.state == "aborted"
+        and "controller lost" in (queued.reason or "")
+    )
+    assert queued.recording == "not_recorded"
+    assert not rec.active

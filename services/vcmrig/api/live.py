@@ -382,6 +382,22 @@ class LiveState:
                     ring = self.params_rings[name] = Ring(PARAM_FIELDS, self.params_capacity)
                 ring.extend(rows)
 
+    def open_move_verdict(self, move_id: str, state: str) -> tuple[str, str] | None:
+        """``(state, reason)`` to show for a move the database still has ``queued``/``running``
+        when nobody is left to close it (the recorder reconciles the row itself when it runs):
+        the controller is gone (its queue and its move with it), or no recorder runs and the
+        controller is busy with something else. ``None``: the row may well be right."""
+        if state not in ("queued", "running") or not self.alive:
+            return None  # no liveliness seen yet: we know nothing
+        if not self.alive.get("controller", False):
+            return ("aborted" if state == "queued" else "failed"), "controller lost"
+        if self.alive.get("recorder", False) or state != "running":
+            return None
+        st = self.latest_status
+        if st is not None and st.move_id != move_id:
+            return "failed", "recorder not running: outcome unknown"
+        return None
+
     def process_alive(self, role: str, stale_after: float = 2.0) -> dict[str, Any]:
         alive = self.alive.get(role, False)
         return {

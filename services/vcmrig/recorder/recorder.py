@@ -41,7 +41,7 @@ import queue
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -49,6 +49,7 @@ import msgspec
 
 from vcmrig.recorder.store import (
     FINAL_STATES,
+    OUTCOME_UNKNOWN,
     Gap,
     StoreWriter,
     decode_sample,
@@ -65,6 +66,7 @@ STREAM_COMMAND: Final = "command"
 STREAM_STATUS: Final = "status"
 STREAM_TRUTH: Final = "truth"
 PARAMS_PREFIX: Final = "params/"
+STREAM_CONTROLLER_ALIVE: Final = "alive/controller"  # inbox item: the controller's liveliness
 
 
 @dataclass
@@ -165,6 +167,56 @@ class MoveRecorder:
             self._summarize_interrupted(move_id)
         if self.interrupted:
             log.warning("marked %d interrupted recording(s) incomplete", len(self.interrupted))
+        # moves a dead recorder left queued/running: nobody saw how they ended. Terminal now;
+        # reopened by reconcile() if the controller still runs/queues them, resumed by _start if
+        # their status shows up running
+        self.reconciled = writer.close_open_moves(OUTCOME_UNKNOWN)
+        if self.reconciled:
+            log.warning(
+                "closed %d move(s) left open by a previous recorder (%s)",
+                len(self.reconciled),
+                OUTCOME_UNKNOWN,
+            )
+        self.controller_alive: bool | None = None
+
+    def reconcile(self, active_id: str | None, queued_ids: Sequence[str]) -> list[str]:
+        """Reopen the start-up-closed moves the controller reports as running or queued."""
+        reopened = []
+        for move_id in self.reconciled:
+            state = "running" if move_id == active_id else "queued" if move_id in queued_ids else ""
+            if state and self.writer.reopen_move(move_id, state):
+                reopened.append(move_id)
+        return reopened
+
+    def on_controller_alive(self, alive: bool) -> None:
+        """The controller's liveliness token appeared or went. When it goes, the move it was
+        running fails with reason "controller lost" (its window closes on the samples there are)
+        and the moves it had queued are aborted (the queue died with the process)."""
+        was, self.controller_alive = self.controller_alive, alive
+        if alive or was is False:
+            return
+        for rec in list(self.active.values()):
+            if rec.k_end is None:
+                rec.outcome = "failed"
+                rec.reason = "controller lost"
+                k = max(self.last_k.get(s, rec.k_start) for s in DENSE_STREAMS)
+                self._end(rec, k, "lost")
+        active = set(self.active)
+        with self.writer.transaction():
+            for move_id in self.writer.open_move_ids():
+                if move_id in active:
+                    continue
+                self.writer.update_move(
+                    move_id, state="aborted", reason="controller lost: the move was still queued"
+                )
+                row = self.writer.get_move(move_id)
+                if row is not None and row.recording == "pending":
+                    self.writer.update_move(
+                        move_id,
+                        recording="not_recorded",
+                        incomplete_reason="never ran: the controller was lost",
+                    )
+        log.warning("controller lost: %d open recording(s) closing", len(self.active))
 
     def _summarize_interrupted(self, move_id: str) -> None:
         """Counts and gaps of a recording cut short by a recorder crash (up to its last sample)."""
@@ -283,6 +335,7 @@ class MoveRecorder:
         w.update_move(
             move_id,
             state="running",
+            reason=None,  # (re)started: no outcome yet (clears a start-up reconciliation)
             k_start=k,
             rec_k_first=k_first,
             recording="recording",
@@ -387,6 +440,13 @@ class MoveRecorder:
             cid = str(cleared)
             w.create_move(cid, rig_id=self.cfg.rig_id, state="aborted", period=self.cfg.T)
             w.update_move(cid, state="aborted", reason=f"cleared from the queue by {kind}")
+            crow = w.get_move(cid)
+            if crow is not None and crow.recording == "pending":
+                w.update_move(
+                    cid,
+                    recording="not_recorded",
+                    incomplete_reason=f"never ran: cleared from the queue by {kind}",
+                )
         w.add_event(
             kind,
             {**sanitize_json(dict(data)), **({"message": message} if message else {})},
@@ -708,6 +768,11 @@ def run_recorder(
     sub(keys.truth, STREAM_TRUTH)
     sub(keys.params_all, None)
     sub(keys.events, "events")
+    node.watch_alive(
+        "controller", lambda alive: inbox.put(STREAM_CONTROLLER_ALIVE, b"1" if alive else b"0")
+    )
+    if rec.reconciled:
+        _reconcile_from_controller(rec, session, keys, settings.runtime.request_timeout_s)
     node.announce()
     ready_line("recorder", db=str(path), zenoh=plan.describe())
     if ready is not None:
@@ -722,6 +787,32 @@ def run_recorder(
         session.close()
         writer.close()
     return 0
+
+
+def _reconcile_from_controller(rec: MoveRecorder, session: Any, keys: Any, timeout: float) -> None:
+    """Ask the controller which move it runs and queues; reopen those (before the loop runs)."""
+    import zenoh
+
+    from vcmrig.runtime.messages import CODEC, MalformedPayloadError, Reply
+
+    try:
+        replies = list(session.get(keys.request("controller", "status"), timeout=timeout))
+    except zenoh.ZError as exc:
+        log.warning("cannot ask the controller for its moves: %s", exc)
+        return
+    for r in replies:
+        if r.ok is None:
+            continue
+        try:
+            reply = CODEC.decode(r.ok.payload.to_bytes(), Reply)
+        except MalformedPayloadError:
+            continue
+        active = reply.data.get("move_id") or None
+        queued = [str(x) for x in reply.data.get("queued_ids", []) or []]
+        reopened = rec.reconcile(str(active) if active else None, queued)
+        if reopened:
+            log.info("reopened %s: the controller still has them", ", ".join(reopened))
+        return
 
 
 def _loop(rec: MoveRecorder, inbox: _Inbox, stop: threading.Event) -> None:
@@ -768,6 +859,9 @@ _head_decoder = msgspec.msgpack.Decoder(_Head)
 
 
 def _handle(rec: MoveRecorder, stream: str, payload: bytes) -> None:
+    if stream == STREAM_CONTROLLER_ALIVE:
+        rec.on_controller_alive(payload == b"1")
+        return
     if stream == "events":
         try:
             data = decode_sample(payload)

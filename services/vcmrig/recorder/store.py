@@ -5,8 +5,9 @@ One database file (``<data_dir>/vcmrig.sqlite`` by default) holds
 ``moves``
     One row per move: request, state (``queued`` | ``running`` | ``done`` | ``aborted`` |
     ``failed``), sample indices of its life cycle, recording status (``pending`` |
-    ``recording`` | ``complete`` | ``incomplete``), detected gaps, per-stream sample counts and
-    metrics (JSON).
+    ``recording`` | ``complete`` | ``incomplete`` | ``not_recorded``: terminal, the move never
+    ran while a recorder watched, e.g. cleared from the queue), detected gaps, per-stream sample
+    counts and metrics (JSON). Every move ends ``done``, ``aborted`` or ``failed`` with a reason.
 ``samples``
     Every sample of every stream recorded for a move, keyed by ``(move_id, stream, k)``. ``data`` is
     the message as a self-describing msgpack map (field name -> value), so old recordings stay
@@ -39,7 +40,9 @@ SCHEMA_VERSION = 1
 
 MOVE_STATES = ("queued", "running", "done", "aborted", "failed")
 FINAL_STATES = frozenset({"done", "aborted", "failed"})
-RECORDING_STATES = ("pending", "recording", "complete", "incomplete")
+RECORDING_STATES = ("pending", "recording", "complete", "incomplete", "not_recorded")
+OPEN_STATES = frozenset({"queued", "running"})
+OUTCOME_UNKNOWN = "recorder restarted: outcome unknown"
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (
@@ -539,6 +542,51 @@ class StoreWriter(_Base):
             self.add_event("recording_interrupted", {"reason": reason}, move_id=move_id)
         self._conn.commit()
         return ids
+
+    def close_open_moves(
+        self, reason: str, *, states: Sequence[str] = ("queued", "running")
+    ) -> list[str]:
+        """Give every move still ``queued``/``running`` a terminal state (``failed``, ``reason``)
+        and a terminal recording status (a never-started recording becomes ``not_recorded``, an
+        open one ``incomplete``). Used at recorder start-up (the previous recorder died, so nobody
+        saw how these moves ended) and when the controller is lost. Returns the ids concerned."""
+        rows = self._conn.execute(
+            "SELECT id, state, recording FROM moves WHERE state IN ('queued', 'running')"
+        ).fetchall()
+        ids = []
+        for move_id, state, recording in rows:
+            fields: dict[str, Any] = {"state": "failed", "reason": reason}
+            if recording == "pending":
+                fields["recording"] = "not_recorded"
+                fields["incomplete_reason"] = f"never recorded: {reason}"
+            elif recording == "recording":
+                fields["recording"] = "incomplete"
+                fields["incomplete_reason"] = reason
+            self.update_move(move_id, **fields)
+            self.add_event("move_closed", {"reason": reason, "was": state}, move_id=move_id)
+            ids.append(move_id)
+        self._conn.commit()
+        return ids
+
+    def open_move_ids(self) -> list[str]:
+        """Ids of the moves still ``queued`` or ``running``."""
+        rows = self._conn.execute(
+            "SELECT id FROM moves WHERE state IN ('queued', 'running')"
+        ).fetchall()
+        return [r[0] for r in rows]
+
+    def reopen_move(self, move_id: str, state: str) -> bool:
+        """Undo :meth:`close_open_moves` for a move the controller still runs or queues."""
+        row = self.get_move(move_id)
+        if row is None or row.reason != OUTCOME_UNKNOWN or state not in OPEN_STATES:
+            return False
+        fields: dict[str, Any] = {"state": state, "reason": None}
+        if row.recording == "not_recorded":
+            fields["recording"] = "pending"
+            fields["incomplete_reason"] = None
+        self.update_move(move_id, **fields)
+        self._conn.commit()
+        return True
 
     def finalize_counts(
         self,

@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -73,11 +74,28 @@ def _metrics(raw: dict[str, Any] | None, live: LiveMove | None) -> MoveMetrics |
     return None
 
 
-def move_out(row: MoveRow | None, live: LiveMove | None) -> MoveOut:
-    """Merge the recorder's row (authoritative once final) with the API's live knowledge."""
+def move_out(
+    row: MoveRow | None, live: LiveMove | None, verdict: tuple[str, str] | None = None
+) -> MoveOut:
+    """Merge the recorder's row (authoritative once final) with the API's live knowledge.
+
+    ``verdict``: ``(state, reason)`` for an open row nobody is left to close
+    (:meth:`LiveState.open_move_verdict`): shown terminal with that reason."""
     if row is None and live is None:
         raise ValueError("nothing known about the move")
     if row is not None:
+        if verdict is not None and (live is None or live.state in ("queued", "running")):
+            rec_status = {"recording": "incomplete", "pending": "not_recorded"}.get(
+                row.recording, row.recording
+            )
+            row = replace(
+                row,
+                state=verdict[0],
+                reason=row.reason or verdict[1],
+                recording=rec_status,
+                incomplete_reason=row.incomplete_reason
+                or (verdict[1] if rec_status != row.recording else None),
+            )
         state = row.state
         if (
             live is not None
@@ -248,7 +266,10 @@ async def list_moves(
             if mv is None or mid in stored or (state is not None and mv.state != state):
                 continue
             items.append(move_out(None, mv))
-    items.extend(move_out(r, ctx.live.moves.get(r.id)) for r in rows)
+    items.extend(
+        move_out(r, ctx.live.moves.get(r.id), ctx.live.open_move_verdict(r.id, r.state))
+        for r in rows
+    )
     next_cursor = rows[-1].seq if len(rows) == limit else None
     return MoveList(items=items, next_cursor=next_cursor, total=reader.count_moves(state))
 
@@ -258,7 +279,8 @@ def _find(ctx: Any, reader: StoreReader, move_id: str) -> MoveOut:
     live = ctx.live.moves.get(move_id)
     if row is None and live is None:
         raise ApiError(404, f"no move with id {move_id!r}")
-    return move_out(row, live)
+    verdict = ctx.live.open_move_verdict(row.id, row.state) if row is not None else None
+    return move_out(row, live, verdict)
 
 
 @router.get("/{move_id}", response_model=MoveOut, dependencies=[ReadAuth], summary="One move")
