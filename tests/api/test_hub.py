@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import time
 
 import pytest
 from vcmrig.api.hub import Subscription, SubscriptionError, TelemetryHub, _decimate_idx
@@ -93,3 +95,35 @@ def test_slow_client_frames_are_dropped_and_counted_others_unaffected() -> None:
     assert slow_dropped > 5 and total == slow_dropped
     assert fast_dropped == 0
     assert got == list(range(got[0], got[0] + len(got)))  # every sample, in order
+
+
+def test_starvation_is_visible_per_client() -> None:
+    """A blocked event loop (REST load) starves every client without a single drop: the frames
+    are skipped, counted, and the client's measured frames/s says it is starved."""
+
+    async def run() -> tuple[dict[str, object], dict[str, object], int]:
+        live = LiveState(Keys("rig1"), 1000.0, 5.0)
+        hub = TelemetryHub(live, queue_frames=4, max_rate=50)
+        hub.start()
+        client = hub.add(Subscription.parse(["position"], 40, 1, default_rate=30, max_rate=50))
+        client.connected -= 5.0  # as if connected for a while (the fps window is full)
+        loop = asyncio.get_running_loop()
+
+        async def consume(until: float) -> None:
+            while loop.time() < until:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(client.queue.get(), 0.1)
+                    client.mark_sent(time.monotonic())
+
+        await consume(loop.time() + 2.2)  # healthy: ~40 frames/s
+        healthy = client.stats(time.monotonic())
+        time.sleep(2.1)  # the loop is blocked (what heavy REST handlers did to the hub)
+        await consume(loop.time() + 0.05)
+        starved = hub.stats()["ws_clients_detail"][0]  # type: ignore[index]
+        await hub.stop()
+        return healthy, starved, client.dropped
+
+    healthy, starved, dropped = asyncio.run(run())
+    assert healthy["starved"] is False and float(healthy["fps"]) > 20  # type: ignore[arg-type]
+    assert starved["starved"] is True and float(starved["fps"]) < 5  # type: ignore[arg-type]
+    assert int(starved["skipped"]) > 50 and dropped == 0  # type: ignore[call-overload]

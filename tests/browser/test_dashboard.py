@@ -439,6 +439,31 @@ RAF_COUNTER = """() => {
 }"""
 
 
+def test_starved_telemetry_is_shown_and_clears(page: Any, operator_url: str) -> None:
+    """Frames held back between the API and the page (as a stalled API event loop does): the
+    status line says the telemetry is starved; when frames flow again it clears."""
+    state = {"n": 0, "pass_all": False}
+
+    def handler(route: Any) -> None:
+        server = route.connect_to_server()
+
+        def from_server(msg: Any) -> None:
+            state["n"] += 1
+            if state["pass_all"] or state["n"] <= 2 or state["n"] % 20 == 0:
+                route.send(msg)
+
+        server.on_message(from_server)
+
+    page.route_web_socket(re.compile(r"/ws/telemetry"), handler)
+    _open(page, operator_url)
+    info = page.locator("#telemetry-info")
+    expect(info).to_have_attribute("data-starved", "true", timeout=20_000)
+    expect(info).to_contain_text("TELEMETRY STARVED")
+    state["pass_all"] = True
+    expect(info).to_have_attribute("data-starved", "false", timeout=20_000)
+    expect(info).not_to_contain_text("STARVED")
+
+
 def _metrics(cdp: Any) -> dict[str, float]:
     return {m["name"]: float(m["value"]) for m in cdp.send("Performance.getMetrics")["metrics"]}
 

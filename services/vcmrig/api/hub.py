@@ -4,12 +4,14 @@ One asyncio task ticks at the highest rate any client asked for (<= ``api.ws_max
 drains the live inbox into the rings, and for every subscription group (same channels, rate and
 decimation) builds one JSON frame of the samples since that group's last frame. Each client has
 a bounded queue (``api.ws_queue_frames``); when it is full the frame is dropped *for that client*
-and counted (``dropped`` in the next frame and in ``GET /api/rig``). The publisher side (Zenoh
-callbacks) never waits for anything here.
+and counted (``dropped`` in the next frame and in ``GET /api/rig``). Frames the hub could not
+build on time because the event loop stalled are counted as ``skipped``; ``GET /api/rig`` gives
+every client's measured frames/s and flags it ``starved`` below half its requested rate. The
+publisher side (Zenoh callbacks) never waits for anything here.
 
 Frame (JSON text)::
 
-    {"type": "telemetry", "seq": 12, "dropped": 0, "wall": 1765500000.123,
+    {"type": "telemetry", "seq": 12, "dropped": 0, "skipped": 0, "wall": 1765500000.123,
      "rate_hz": 30, "decimate": 1, "newest_k": 52310,
      "k": [...], "t": [...],                      # sample index, rig time k*T [s]
      "position": {"y": [...]},                    # [m]
@@ -35,6 +37,7 @@ import json
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -81,13 +84,48 @@ class Subscription:
         return cls(chans, rate, dec)
 
 
+FPS_WINDOW_S = 2.0  # frames/s per client are measured over this window
+STARVED_FRACTION = 0.5  # below this share of the requested rate a client counts as starved
+
+
 @dataclass(eq=False)
 class Client:
     sub: Subscription
     queue: asyncio.Queue[str]
-    dropped: int = 0
+    dropped: int = 0  # frames dropped for this client (its queue was full)
     sent: int = 0
     seq: int = 0
+    skipped: int = 0  # frames the hub could not build on time (the API's event loop stalled)
+    connected: float = field(default_factory=time.monotonic)
+    sent_at: deque[float] = field(default_factory=lambda: deque(maxlen=512))
+    id: int = 0
+
+    def mark_sent(self, now: float) -> None:
+        self.sent += 1
+        self.sent_at.append(now)
+
+    def fps(self, now: float) -> float:
+        """Frames/s actually sent to this client over the last FPS_WINDOW_S seconds."""
+        span = min(FPS_WINDOW_S, now - self.connected)
+        if span <= 0.0:
+            return 0.0
+        n = sum(1 for t in self.sent_at if t > now - FPS_WINDOW_S)
+        return n / span
+
+    def stats(self, now: float) -> dict[str, Any]:
+        fps = self.fps(now)
+        settled = now - self.connected >= FPS_WINDOW_S
+        return {
+            "id": self.id,
+            "rate_hz": self.sub.rate_hz,
+            "fps": round(fps, 2),
+            "starved": bool(settled and fps < STARVED_FRACTION * self.sub.rate_hz),
+            "sent": self.sent,
+            "dropped": self.dropped,
+            "skipped": self.skipped,
+            "queued": self.queue.qsize(),
+            "age_s": round(now - self.connected, 1),
+        }
 
 
 @dataclass(eq=False)
@@ -120,6 +158,8 @@ class TelemetryHub:
         self.clients: set[Client] = set()
         self.dropped_total = 0
         self.frames_total = 0
+        self.skipped_total = 0
+        self._next_id = 0
         self._task: asyncio.Task[None] | None = None
         self._wake = asyncio.Event()
 
@@ -136,7 +176,8 @@ class TelemetryHub:
 
     # ------------------------------------------------------------------ clients
     def add(self, sub: Subscription) -> Client:
-        client = Client(sub=sub, queue=asyncio.Queue(maxsize=self.queue_frames))
+        self._next_id += 1
+        client = Client(sub=sub, queue=asyncio.Queue(maxsize=self.queue_frames), id=self._next_id)
         self._attach(client)
         self.clients.add(client)
         self._wake.set()
@@ -191,7 +232,11 @@ class TelemetryHub:
                     self._emit(group)
                     period = 1.0 / group.sub.rate_hz
                     group.next_due += period
-                    if group.next_due < now:  # fell behind (stall): do not burst
+                    if group.next_due < now:  # fell behind (stall): do not burst, but count
+                        missed = int((now - group.next_due) / period) + 1
+                        for client in group.clients:
+                            client.skipped += missed
+                        self.skipped_total += missed * len(group.clients)
                         group.next_due = now + period
                 next_due = min(next_due, group.next_due)
             await asyncio.sleep(max(0.0, next_due - time.monotonic()))
@@ -204,12 +249,24 @@ class TelemetryHub:
         body = json.dumps(frame, separators=(",", ":"), allow_nan=False)[1:]
         for client in group.clients:
             client.seq += 1
-            text = f'{{"seq":{client.seq},"dropped":{client.dropped},{body}'
+            text = (
+                f'{{"seq":{client.seq},"dropped":{client.dropped},"skipped":{client.skipped},{body}'
+            )
             try:
                 client.queue.put_nowait(text)
             except asyncio.QueueFull:
                 client.dropped += 1
                 self.dropped_total += 1
+
+    def stats(self) -> dict[str, Any]:
+        """Per-client frames/s (measured at the socket) and the starved ones."""
+        now = time.monotonic()
+        clients = [c.stats(now) for c in sorted(self.clients, key=lambda c: c.id)]
+        return {
+            "ws_clients_detail": clients,
+            "ws_starved": sum(1 for c in clients if c["starved"]),
+            "ws_skipped": self.skipped_total,
+        }
 
     def _build(self, group: _Group) -> dict[str, Any] | None:
         live = self.live

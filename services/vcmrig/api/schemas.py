@@ -378,7 +378,11 @@ class RigOut(Out):
         None, description="Fraction of ticks whose command was not there in time [-]."
     )
     loop: dict[str, Any] = Field(description="The rig's latest loop-health status (counters).")
-    telemetry: dict[str, Any] = Field(description="API telemetry: WebSocket clients, drops.")
+    telemetry: dict[str, Any] = Field(
+        description="API telemetry: WebSocket clients, frames, drops; ws_clients_detail: per "
+        "client id, requested rate_hz, measured fps (last 2 s), starved (fps below half the "
+        "requested rate), sent, dropped (queue full), skipped (event loop stalled); ws_starved."
+    )
 
 
 class ScenarioUpdate(Strict):

@@ -186,6 +186,8 @@ class App {
     let frames = 0;
     let samples = 0;
     let renders = 0;
+    let starvedFor = 0;
+    let wasStarved = false;
     setInterval(() => {
       const now = performance.now();
       const dt = (now - last) / 1000;
@@ -197,7 +199,20 @@ class App {
       samples = this.charts.samples;
       renders = this.charts.renders;
       const ws = this.wsState === "open" ? "live" : this.wsState || "connecting";
-      $("telemetry-info").textContent = `${ws} · ${(df / dt).toFixed(0)} frames/s · ${(ds / dt).toFixed(0)} samples/s · ${(dr / dt).toFixed(0)} redraws/s · dropped ${this.telemetry.dropped}`;
+      const fps = df / dt;
+      // starved: an open socket delivering under half the requested frame rate for 2 s in a row
+      // (the API's event loop is stalled, or frames are dropped for this client)
+      const slow = this.wsState === "open" && fps < 0.5 * this.telemetry.rateHz;
+      starvedFor = slow ? starvedFor + 1 : 0;
+      const starved = starvedFor >= 2;
+      const info = $("telemetry-info");
+      const base = `${ws} · ${fps.toFixed(0)} frames/s · ${(ds / dt).toFixed(0)} samples/s · ${(dr / dt).toFixed(0)} redraws/s · dropped ${this.telemetry.dropped} · skipped ${this.telemetry.skipped}`;
+      info.textContent = starved ? `TELEMETRY STARVED: ${fps.toFixed(1)} of ${this.telemetry.rateHz} frames/s · ${base}` : base;
+      info.classList.toggle("starved", starved);
+      info.dataset.starved = String(starved);
+      if (starved && !wasStarved) logActivity("warn", `telemetry starved: ${fps.toFixed(1)} of ${this.telemetry.rateHz} frames/s (charts lag)`);
+      if (!starved && wasStarved) logActivity("ok", "telemetry rate back to normal");
+      wasStarved = starved;
     }, 1000);
   }
 }

@@ -12,6 +12,7 @@ export class Telemetry {
     this.frames = 0;
     this.bytes = 0;
     this.dropped = 0;
+    this.skipped = 0; // frames the API could not build on time (its event loop stalled)
     this.lastSeq = 0;
     this.closed = false;
   }
@@ -53,6 +54,7 @@ export class Telemetry {
       }
       if (msg.type === "telemetry") {
         this.dropped = msg.dropped ?? this.dropped;
+        this.skipped = msg.skipped ?? this.skipped;
         this.lastSeq = msg.seq ?? this.lastSeq;
       }
       this.onFrame(msg);

@@ -62,6 +62,7 @@ async def rig_status(ctx: ContextDep) -> RigOut:
             "ws_dropped": ctx.hub.dropped_total,
             "status_samples": live.samples,
             "malformed": live.malformed,
+            **ctx.hub.stats(),
         },
     )
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import time
 from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
@@ -139,4 +140,4 @@ async def _send_loop(ws: WebSocket, client: Client) -> None:
     while True:
         frame = await client.queue.get()
         await ws.send_text(frame)
-        client.sent += 1
+        client.mark_sent(time.monotonic())
