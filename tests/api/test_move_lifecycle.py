@@ -7,7 +7,7 @@ from pathlib import Path
 
 from vcmrig.api.live import LiveState
 from vcmrig.api.routes.moves import move_out
-from vcmrig.recorder.store import StoreReader, StoreWriter
+from vcmrig.recorder.store import OUTCOME_UNKNOWN, StoreReader, StoreWriter
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 
@@ -71,3 +71,21 @@ def test_controller_lost_closes_running_and_queued_rows(tmp_path: Path) -> None:
     b = move_out(queued, None, live.open_move_verdict("m2", queued.state))
     assert (a.state, a.reason) == ("failed", "controller lost")
     assert (b.state, b.reason, b.recording.status) == ("aborted", "controller lost", "not_recorded")
+
+
+def test_outcome_unknown_to_the_recorder_is_taken_from_the_api_events(tmp_path: Path) -> None:
+    """The move ended while no recorder ran; the restarted recorder closed it as failed
+    (outcome unknown), but the API saw move_done: it shows done."""
+    w = StoreWriter(tmp_path / "db.sqlite")
+    w.create_move("m5", rig_id="rig1", state="running")
+    w._conn.commit()
+    assert w.close_open_moves(OUTCOME_UNKNOWN) == ["m5"]
+    w.close()
+    row = StoreReader(tmp_path / "db.sqlite").get_move("m5")
+    assert row is not None and row.state == "failed"
+    live = LiveState(KEYS, 1000.0, 1.0)
+    assert move_out(row, None).state == "failed"
+    done = m.Event(kind="move_done", source="controller", k=50, data={"move_id": "m5"})
+    live.on_event(m.CODEC.encode(done))
+    out = move_out(row, live.moves["m5"])
+    assert out.state == "done" and out.reason is None

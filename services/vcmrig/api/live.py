@@ -351,7 +351,8 @@ class LiveState:
                 mv.state = final = "aborted"
                 mv.k_end = k
                 mv.reason = str(data.get("reason") or message or "aborted")
-            for cleared in data.get("cleared", []) or []:
+            cleared_ids = data.get("cleared")
+            for cleared in cleared_ids if isinstance(cleared_ids, list) else []:
                 cm = self._get_or_create(str(cleared), "aborted")
                 cm.state = "aborted"
                 cm.reason = f"cleared from the queue by {kind}"

@@ -51,6 +51,7 @@ from vcmrig.recorder.store import (
     FINAL_STATES,
     OUTCOME_UNKNOWN,
     Gap,
+    StoreError,
     StoreWriter,
     decode_sample,
     find_gaps,
@@ -436,7 +437,8 @@ class MoveRecorder:
             if rec is not None:
                 rec.outcome = "failed" if kind == "fault" else "aborted"
                 rec.reason = str(data.get("reason") or message or kind)
-        for cleared in data.get("cleared", []) or []:
+        cleared_ids = data.get("cleared")
+        for cleared in cleared_ids if isinstance(cleared_ids, list) else []:
             cid = str(cleared)
             w.create_move(cid, rig_id=self.cfg.rig_id, state="aborted", period=self.cfg.T)
             w.update_move(cid, state="aborted", reason=f"cleared from the queue by {kind}")
@@ -865,7 +867,7 @@ def _handle(rec: MoveRecorder, stream: str, payload: bytes) -> None:
     if stream == "events":
         try:
             data = decode_sample(payload)
-        except (ValueError, TypeError) as exc:
+        except (ValueError, TypeError, StoreError) as exc:  # not msgpack / not a map
             rec.counters["malformed"] += 1
             log.debug("malformed event payload: %s", exc)
             return

@@ -35,7 +35,7 @@ from vcmrig.api.schemas import (
 )
 from vcmrig.core.profiles import make_profile
 from vcmrig.recorder.export import MoveData, iter_csv_text, load_move_data, move_rrd
-from vcmrig.recorder.store import MoveRow, StoreReader
+from vcmrig.recorder.store import OUTCOME_UNKNOWN, MoveRow, StoreReader
 
 router = APIRouter(prefix="/api/moves", tags=["moves"])
 
@@ -96,6 +96,13 @@ def move_out(
                 incomplete_reason=row.incomplete_reason
                 or (verdict[1] if rec_status != row.recording else None),
             )
+        if (
+            row.reason == OUTCOME_UNKNOWN
+            and live is not None
+            and live.state in ("done", "aborted", "failed")
+        ):
+            # a restarted recorder could not know how the move ended; this API saw its event
+            row = replace(row, state=live.state, reason=live.reason)
         state = row.state
         if (
             live is not None

@@ -1,0 +1,53 @@
+"""The operator stack as separate processes (rig, controller, estimator, recorder, API), so that
+each one can be killed on its own; built on the API tests' helpers (tests/api/apistack.py)."""
+
+from __future__ import annotations
+
+import signal
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "api"))
+
+from apistack import Proc, Stack
+
+CORE = ("rig", "controller", "estimator")
+
+
+class FaultStack(Stack):
+    def start_core(self) -> None:
+        for role in CORE:
+            self.start_role(role).wait_ready()
+
+    def start_role(self, role: str) -> Proc:
+        argv = [*self.py, role, "--port", str(self.base)]
+        if role == "rig" and self.env["VCMRIG_RIG__MODE"] == "lockstep":
+            argv.append("--lockstep")
+        p = self.procs[role] = Proc(role, argv, self.env, f"READY {role}")
+        return p
+
+    def start(self) -> None:
+        self.start_core()
+        self.start_recorder().wait_ready()
+        self.start_api().wait_ready()
+        self.wait_operational()
+
+    def kill(self, role: str) -> None:
+        self.procs[role].stop(signal.SIGKILL)
+
+    def restart(self, role: str) -> None:
+        if role == "recorder":
+            self.start_recorder().wait_ready()
+        elif role == "api":
+            self.start_api().wait_ready()
+        else:
+            self.start_role(role).wait_ready()
+
+    def stop(self) -> None:
+        for name in ("api", "recorder", "estimator", "controller", "rig"):
+            p = self.procs.get(name)
+            if p is not None:
+                p.stop()
+
+    def dump(self) -> str:
+        return "\n".join(f"----- {n}\n{p.output()[-4000:]}" for n, p in self.procs.items())
