@@ -652,3 +652,10 @@ def test_zz_schemathesis_no_server_errors_anywhere(stack: Stack) -> None:
     assert any(c < 300 for c in statuses.get("POST /api/moves", set())), statuses
     assert any(c < 300 for c in statuses.get("GET /api/profiles/{kind}/preview", set())), statuses
     assert not failures, "\n".join(failures[:10])
+    # no request can kill a process: every one is still there (the 5e-324 kg scenario request
+    # used to end the rig process with a ZeroDivisionError)
+    for name, proc in fuzz_stack.procs.items():
+        assert proc.proc.poll() is None, f"{name} died during fuzzing:\n{proc.output()[-3000:]}"
+    with fuzz_stack.client() as c:
+        alive = c.get("/api/rig").json()["processes"]
+    assert all(alive[r]["alive"] for r in ("rig", "controller", "estimator", "recorder")), alive

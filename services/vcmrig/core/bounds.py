@@ -110,6 +110,7 @@ _TABLE: dict[str, Bound] = {
     "p0": Bound(1e-6, 1e12, "", "initial covariance (scaled units)"),
     "prefilter_tau": Bound(1e-5, 10.0, "s", "prefilter time constant"),
     "decimation": Bound(1, 1000, "", "estimator decimation"),
+    "estimator_scale": Bound(1.0, 1e9, "1/m", "estimator position scale (1e6: micrometres)"),
     # ---- runtime
     "watchdog_ms": Bound(1.0, 1000.0, "ms", "command watchdog"),
     "publish_rate_hz": Bound(0.1, 1000.0, "Hz", "publish rate"),

@@ -297,7 +297,7 @@ class EstimatorConfig:
                 raise ValueError(f"{flag} must be a bool, got {getattr(self, flag)!r}")
         _nonneg("coulomb_deadband", self.coulomb_deadband)
         _integer("motion_gate", self.motion_gate, 0)
-        _positive("scale", self.scale)
+        BOUNDS["estimator_scale"].check("scale", self.scale)
         if self.theta0 is not None:
             if len(self.theta0) != 4:
                 raise ValueError(f"theta0 must have 4 elements, got {self.theta0!r}")

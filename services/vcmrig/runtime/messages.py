@@ -350,6 +350,7 @@ REQUEST_BOUNDS: Final[dict[str, dict[str, str]]] = {
         "p0": "p0",
         "prefilter_tau": "prefilter_tau",
         "decimation": "decimation",
+        "scale": "estimator_scale",
     },
 }
 
