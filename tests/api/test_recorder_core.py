@@ -341,3 +341,18 @@ def test_controller_lost_mid_move_closes_it_with_the_reason(tmp_path: Path) -> N
     )
     assert queued.recording == "not_recorded"
     assert not rec.active
+
+
+def test_an_aborted_move_always_names_a_reason(tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    rec = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
+    plan = {k: (11, "moving") for k in range(20, 40)}
+    _run(rec, range(0, 30), plan, {})
+    rec.on_event("move_aborted", 30, {"move_id": 11})  # no reason in the event
+    _run(rec, range(30, 80), {}, {})
+    rec.on_event("move_aborted", 80, {"move_id": 12})  # never seen running
+    rec._flush(force=True)
+    r = StoreReader(db)
+    for mid in ("11", "12"):
+        move = r.get_move(mid)
+        assert move is not None and move.state == "aborted" and move.reason, move

@@ -423,8 +423,9 @@ class MoveRecorder:
             else:
                 w.create_move(move_id, rig_id=self.cfg.rig_id, state=outcome, period=self.cfg.T)
                 fields: dict[str, Any] = {"state": outcome}
-                if outcome != "done" and (data.get("reason") or message):
-                    fields["reason"] = str(data.get("reason") or message)
+                if outcome != "done":
+                    why = data.get("reason") or message
+                    fields["reason"] = str(why) if why else f"{kind}: no reason given"
                 row = w.get_move(move_id)
                 if row is not None and controller_metrics:
                     fields["metrics"] = {**(row.metrics or {}), "controller": controller_metrics}
@@ -546,6 +547,8 @@ class MoveRecorder:
             fields["metrics"] = metrics
         if rec.reason:
             fields["reason"] = rec.reason
+        elif fields["state"] != "done":  # every aborted/failed move names why
+            fields["reason"] = f"{fields['state']}: the controller gave no reason"
         with w.transaction():
             w.update_move(rec.move_id, **fields)
             w.add_event(
