@@ -177,7 +177,8 @@ def test_travel_trip_faults_during_the_ramp(y_bad: float) -> None:
         (OpenLoopRamp(1, 0.5, 0.2, math.inf), "travel"),
         (OpenLoopRamp(1, 0.5, 0.2, 1e-5, u_start=0.3), "u_start"),
         (OpenLoopRamp(1, 0.5, 0.2, 1e-5, timeout=-1.0), "timeout"),
-        (OpenLoopRamp(1, 1e-4, 0.2, 1e-5), "raise rate"),
+        (OpenLoopRamp(1, 1e-4, 0.2, 1e-5), "ramp rate"),  # below the physical bound
+        (OpenLoopRamp(1, 2e-3, 0.2, 1e-5), "raise rate"),  # 100 s
         (OpenLoopRamp(1, 0.5, 0.2, 0.05), "soft limits"),
     ],
 )
