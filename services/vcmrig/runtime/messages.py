@@ -363,6 +363,14 @@ _CHANGE_REQUESTS: Final = (
 )
 
 
+_PROFILES: Final = ("cubic", "quintic", "trapezoid", "scurve")  # core.profiles.PROFILE_KINDS
+_CHOICES: Final[dict[str, dict[str, tuple[str, ...]]]] = {
+    "move-request": {"profile": _PROFILES},
+    "profile-request": {"kind": _PROFILES},
+    "scenario-request": {"noise_kind": ("none", "white", "ar1")},
+}
+
+
 def validate_request(req: Msg) -> str:
     """Why ``req`` must be refused (``""``: acceptable): a number outside its physical bound, or a
     request that changes nothing.  Every request struct calls it on construction and decoding,
@@ -392,6 +400,10 @@ def validate_request(req: Msg) -> str:
             why = BOUNDS[key].reason(name, value)
             if why:
                 return why
+    for name, allowed in _CHOICES.get(req.TYPE, {}).items():
+        value = getattr(req, name)
+        if value is not None and value not in allowed:
+            return f"{name} must be one of {', '.join(allowed)}, got {value!r}"
     if req.TYPE in _CHANGE_REQUESTS:
         fields = [f for f in req.__struct_fields__ if f != "v"]
         if all(getattr(req, f) is None for f in fields):
