@@ -234,7 +234,7 @@ def _cmd_ramp(args: argparse.Namespace) -> int:
     with _client(args) as client:
         client.watch_events()
         reply = client.open_loop(
-            direction, args.rate, args.u_max, args.travel, u_start=args.u_start
+            direction, args.ramp_rate, args.u_max, args.travel, u_start=args.u_start
         )
         if not reply.ok:
             return _print_reply(reply, args.json)
@@ -350,7 +350,8 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
     )
     _op_common(p)
     p.add_argument("--direction", choices=("+", "-"), default="+", help="ramp direction")
-    p.add_argument("--rate", type=float, default=0.5, help="ramp rate [V/s]")
+    # dest: not "rate", which the shared settings code reads as the rig's sample rate [Hz]
+    p.add_argument("--rate", dest="ramp_rate", type=float, default=0.5, help="ramp rate [V/s]")
     p.add_argument("--u-max", type=float, default=1.0, help="largest command [V]")
     p.add_argument("--u-start", type=float, default=0.0, help="command at the start [V]")
     p.add_argument("--travel", type=float, default=30e-6, help="stop after moving this far [m]")
