@@ -296,6 +296,11 @@ class LiveState:
             mv.t_posted = t_posted
         return mv
 
+    def move_ids(self) -> list[str]:
+        """A snapshot of the known move ids, oldest first (safe from any thread)."""
+        with self._lock:
+            return list(self.move_order)
+
     def _trim_moves(self) -> None:
         while len(self.moves) > 1000:
             old = self.move_order.popleft()

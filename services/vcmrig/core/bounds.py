@@ -105,6 +105,7 @@ _TABLE: dict[str, Bound] = {
     "settle_band": Bound(1e-9, 1e-2, "m", "settling band"),
     "settle_time": Bound(0.0, 10.0, "s", "settling dwell"),
     "settle_timeout": Bound(1e-3, 60.0, "s", "settling timeout"),
+    "bandwidth_hz": Bound(0.1, 1000.0, "Hz", "closed-loop pole frequency"),
     # ---- estimator
     "lam": Bound(0.9, 1.0, "", "forgetting factor"),
     "p0": Bound(1e-6, 1e12, "", "initial covariance (scaled units)"),

@@ -20,6 +20,7 @@ from vcmrig.api.schemas import (
     Gains,
     GainsUpdate,
     ProposedGains,
+    bounded_query,
 )
 from vcmrig.build import pid_gains
 from vcmrig.core.control import design_pid
@@ -117,9 +118,9 @@ async def put_profile(body: DefaultProfileUpdate, ctx: ContextDep) -> ActionOut:
     dependencies=[ReadAuth],
     responses={422: {"description": "No usable model (estimate invalid) or bad bandwidth."}},
 )
-async def proposed_gains(
+def proposed_gains(
     ctx: ContextDep,
-    bandwidth_hz: float = Query(30.0, gt=0, le=1000, description="Closed-loop pole [Hz]."),
+    bandwidth_hz: float = bounded_query("bandwidth_hz", 30.0, "Closed-loop pole [Hz]"),
     estimator: str | None = Query(
         None, description="Use this estimator's latest K, Tm; default: the compensation source."
     ),

@@ -254,7 +254,7 @@ async def create_move(body: MoveCreate, ctx: ContextDep) -> MoveAccepted:
 
 
 @router.get("", response_model=MoveList, dependencies=[ReadAuth], summary="Moves, newest first")
-async def list_moves(
+def list_moves(
     ctx: ContextDep,
     reader: ReaderDep,
     limit: int = Query(50, ge=1, le=500, description="Page size."),
@@ -266,7 +266,7 @@ async def list_moves(
     items: list[MoveOut] = []
     if cursor is None:
         # moves the recorder has not written (yet): queued, or no recorder running
-        live_ids = [mid for mid in reversed(ctx.live.move_order) if mid not in recorded]
+        live_ids = [mid for mid in reversed(ctx.live.move_ids()) if mid not in recorded]
         stored = reader.existing_ids(live_ids)
         for mid in live_ids:
             mv = ctx.live.moves.get(mid)
@@ -291,7 +291,7 @@ def _find(ctx: Any, reader: StoreReader, move_id: str) -> MoveOut:
 
 
 @router.get("/{move_id}", response_model=MoveOut, dependencies=[ReadAuth], summary="One move")
-async def get_move(move_id: str, ctx: ContextDep, reader: ReaderDep) -> MoveOut:
+def get_move(move_id: str, ctx: ContextDep, reader: ReaderDep) -> MoveOut:
     return _find(ctx, reader, move_id)
 
 

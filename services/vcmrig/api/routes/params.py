@@ -60,7 +60,7 @@ async def latest(ctx: ContextDep) -> ParamsLatest:
 
 
 @router.get("/history", response_model=ParamsHistory, dependencies=[ReadAuth])
-async def history(
+def history(
     ctx: ContextDep,
     reader: ReaderDep,
     estimator: str = Query(description="Estimator name."),

@@ -52,7 +52,7 @@ async def list_profiles() -> list[ProfileKindOut]:
     dependencies=[ReadAuth],
     responses={422: {"description": "Invalid parameters (the reason names the parameter)."}},
 )
-async def preview(
+def preview(
     kind: ProfileKind,
     settings: SettingsDep,
     target: float = bounded_query("position", description="End position [m]"),
