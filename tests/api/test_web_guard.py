@@ -122,3 +122,12 @@ def _raw_handshake(api: Stack, host: str) -> bytes:
 def test_websocket_with_a_rebinding_host_is_refused(api: Stack) -> None:
     assert _raw_handshake(api, f"127.0.0.1:{api.api_port}").startswith(b"HTTP/1.1 101")
     assert _raw_handshake(api, "evil.example").startswith(b"HTTP/1.1 403")
+
+
+def test_refusals_are_counted_in_the_rig_status(api: Stack) -> None:
+    before = _get(api, "/api/rig").json()["telemetry"]
+    assert _get(api, "/api/rig", Host="evil.example").status_code == 400
+    assert _get(api, "/api/rig", Origin="http://evil.example").status_code == 403
+    after = _get(api, "/api/rig").json()["telemetry"]
+    assert after["guard_refused_host"] == before["guard_refused_host"] + 1
+    assert after["guard_refused_origin"] == before["guard_refused_origin"] + 1

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from urllib.parse import parse_qs
 
 from starlette.datastructures import Headers
@@ -18,6 +19,14 @@ from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from vcmrig.api.auth import host_allowed, origin_allowed, token_matches
+
+
+@dataclass
+class GuardStats:
+    """Requests refused by the guard (shown in ``GET /api/rig`` -> ``telemetry``)."""
+
+    refused_host: int = 0
+    refused_origin: int = 0
 
 
 class HostOriginGuard:
@@ -29,14 +38,14 @@ class HostOriginGuard:
         allowed_hosts: Sequence[str] = (),
         allowed_origins: Sequence[str] = (),
         bind_host: str = "",
+        stats: GuardStats | None = None,
     ) -> None:
         self.app = app
         self.token = token
         self.allowed_hosts = tuple(allowed_hosts)
         self.allowed_origins = tuple(allowed_origins)
         self.bind_host = bind_host
-        self.refused_host = 0
-        self.refused_origin = 0
+        self.stats = stats if stats is not None else GuardStats()
 
     def _has_token(self, scope: Scope, headers: Headers) -> bool:
         if token_matches(self.token, headers.get("authorization")):
@@ -53,7 +62,7 @@ class HostOriginGuard:
         headers = Headers(scope=scope)
         host = headers.get("host")
         if not host_allowed(host, self.allowed_hosts, self.bind_host):
-            self.refused_host += 1
+            self.stats.refused_host += 1
             await self._refuse(
                 scope,
                 receive,
@@ -67,7 +76,7 @@ class HostOriginGuard:
         if not origin_allowed(origin, host, self.allowed_origins) and not self._has_token(
             scope, headers
         ):
-            self.refused_origin += 1
+            self.stats.refused_origin += 1
             await self._refuse(
                 scope,
                 receive,

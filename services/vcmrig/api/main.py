@@ -22,7 +22,7 @@ from vcmrig import __version__
 from vcmrig.api.auth import check_bind, dashboard_url, resolve_token
 from vcmrig.api.context import ApiContext
 from vcmrig.api.errors import BodySizeLimit, install_error_handlers
-from vcmrig.api.guard import HostOriginGuard
+from vcmrig.api.guard import GuardStats, HostOriginGuard
 from vcmrig.api.routes import (
     controller,
     estimator,
@@ -93,8 +93,10 @@ def create_app(
     )
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=s.api.max_body_bytes)
+    app.state.guard_stats = guard_stats = GuardStats()
     app.add_middleware(
         HostOriginGuard,
+        stats=guard_stats,
         token=token,
         allowed_hosts=s.api.allowed_hosts,
         allowed_origins=s.api.allowed_origins,

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 
 from vcmrig.api.deps import ContextDep, ReadAuth, WriteAuth
 from vcmrig.api.errors import ApiError
@@ -18,7 +18,7 @@ router = APIRouter(prefix="/api/rig", tags=["rig"])
 
 
 @router.get("", response_model=RigOut, dependencies=[ReadAuth])
-async def rig_status(ctx: ContextDep) -> RigOut:
+async def rig_status(ctx: ContextDep, request: Request) -> RigOut:
     """Answered from live telemetry (never queries the control loop)."""
     live = ctx.live
     rs = live.latest_rig_status
@@ -63,6 +63,7 @@ async def rig_status(ctx: ContextDep) -> RigOut:
             "status_samples": live.samples,
             "malformed": live.malformed,
             **ctx.hub.stats(),
+            **{f"guard_{k}": v for k, v in vars(request.app.state.guard_stats).items()},
         },
     )
 
