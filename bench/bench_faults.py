@@ -1,0 +1,139 @@
+"""Fault table for the auxiliary processes (real stack, separate processes, loopback).
+
+Each row injects one fault in the middle of a 0.6 s move and reports what the promise is about:
+the move's terminal state and reason, the recording status, samples lost (recording gaps of the
+per-sample streams state/command/status, and of the sparse ones: params/*, truth), whether
+the rig or controller latched a fault (``loop_fault``: the loop does not depend on these
+processes, but on a loaded host the CPU burst of a dying process can stall it) and the time
+from the restart of the killed process to an operational, idle stack. The controller/rig faults
+(watchdog, e-stop latency) are measured by the runtime benchmarks, not here.
+
+    .venv/bin/python bench/bench_faults.py [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "faults"))
+sys.path.insert(0, str(ROOT / "tests" / "api"))
+
+import zenoh  # noqa: E402
+from apistack import wait_until  # noqa: E402
+from faultstack import FaultStack  # noqa: E402
+from vcmrig.runtime import messages as m  # noqa: E402
+from vcmrig.runtime.keys import Keys  # noqa: E402
+from vcmrig.runtime.ops import RigClient  # noqa: E402
+from vcmrig.settings import load_settings  # noqa: E402
+
+DENSE = ("state", "command", "status")  # per-sample streams; others: params/*, truth
+
+
+def _garbage(stack: FaultStack) -> None:
+    keys = Keys("rig1")
+    client = RigClient.connect(load_settings(environ={"VCMRIG_ZENOH__PORT": str(stack.base)}))
+    try:
+        for key in (keys.state, keys.command, keys.controller_status, keys.events):
+            for payload in (b"\xc1", b"\x92\x01\x02", m.CODEC.encode(m.Empty())):
+                client.session.put(key, payload, encoding=zenoh.Encoding("application/msgpack"))
+        for role, op in (("rig", "scenario"), ("controller", "gains")):
+            list(
+                client.session.get(
+                    keys.request(role, op),
+                    payload=m.CODEC.encode(m.Empty()) + b"",
+                    timeout=5.0,
+                )
+            )
+    finally:
+        client.close()
+
+
+def _row(stack: FaultStack, fault: str, inject: Callable[[], None], restart: str | None) -> Any:
+    stack.wait_operational()
+    with stack.client() as c:
+        faults_before = c.get("/api/rig").json()["faults"]
+        mid = stack.move(c, target=0.004, duration=0.6)["id"]
+        wait_until(
+            lambda: c.get(f"/api/moves/{mid}").json()["recording"]["status"] == "recording",
+            20,
+            "recording",
+        )
+    inject()
+    loop_fault: list[str] | None = None
+    if restart != "api":
+        with stack.client() as c:
+            stack.wait_move(c, mid, timeout=30, recorded=False)
+            loop_fault = [f for f in c.get("/api/rig").json()["faults"] if f not in faults_before]
+    t0 = time.monotonic()
+    if restart is not None:
+        stack.restart(restart)
+    stack.wait_operational()
+    recovered = time.monotonic() - t0
+    with stack.client() as c:
+        move = stack.wait_move(c, mid, timeout=30)
+        if loop_fault is None:
+            loop_fault = list(c.get("/api/rig").json()["faults"])
+    rec = move["recording"]
+    gaps = rec.get("gaps", [])
+    # samples of the move never stored at all (after the last stored one, e.g. while no
+    # recorder ran): up to the end of the move, per dense stream
+    tail = 0
+    if move.get("k_end") is not None and rec.get("k_first") is not None:
+        expected = move["k_end"] - rec["k_first"] + 1
+        tail = sum(max(0, expected - rec["samples"].get(s, 0)) for s in DENSE)
+    return {
+        "fault": fault,
+        "move": move["state"],
+        "reason": move.get("reason") or "",
+        "recording": rec["status"],
+        "lost_dense": max(sum(g["n"] for g in gaps if g["stream"] in DENSE), tail),
+        "lost_other": sum(g["n"] for g in gaps if g["stream"] not in DENSE),
+        "loop_fault": "; ".join(loop_fault) or "none",
+        "recovered_s": round(recovered, 2),
+    }
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        stack = FaultStack(Path(tmp))
+        try:
+            stack.start()
+            plan: list[tuple[str, Callable[[], None], str | None]] = [
+                ("SIGKILL estimator mid-move", lambda: stack.kill("estimator"), "estimator"),
+                ("SIGKILL recorder mid-move", lambda: stack.kill("recorder"), "recorder"),
+                ("SIGKILL API mid-move", lambda: stack.kill("api"), "api"),
+                ("garbage on every key + bad requests", lambda: _garbage(stack), None),
+            ]
+            for fault, inject, restart in plan:
+                rows.append(_row(stack, fault, inject, restart))
+        finally:
+            stack.stop()
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    print(
+        f"Auxiliary-process faults mid-move (0.6 s move, real-time 1 kHz, {os.cpu_count()} CPUs, "
+        f"load average {os.getloadavg()[0]:.1f})"
+    )
+    cols = list(rows[0])
+    print(" | ".join(cols))
+    for r in rows:
+        print(" | ".join(str(r[c]) for c in cols))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
