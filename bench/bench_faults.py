@@ -76,8 +76,14 @@ def _row(stack: FaultStack, fault: str, inject: Callable[[], None], restart: str
     t0 = time.monotonic()
     if restart is not None:
         stack.restart(restart)
-    stack.wait_operational()
-    recovered = time.monotonic() - t0
+    try:
+        stack.wait_operational()
+        recovered: float | str = round(time.monotonic() - t0, 2)
+    except AssertionError:
+        with stack.client() as c:
+            rig = c.get("/api/rig").json()
+        alive = {k: v["alive"] for k, v in rig["processes"].items()}
+        recovered = f"not in 60 s: {rig['controller_state']}, {rig['faults']}, {alive}"
     with stack.client() as c:
         move = stack.wait_move(c, mid, timeout=30)
         if loop_fault is None:
@@ -98,7 +104,7 @@ def _row(stack: FaultStack, fault: str, inject: Callable[[], None], restart: str
         "lost_dense": max(sum(g["n"] for g in gaps if g["stream"] in DENSE), tail),
         "lost_other": sum(g["n"] for g in gaps if g["stream"] not in DENSE),
         "loop_fault": "; ".join(loop_fault) or "none",
-        "recovered_s": round(recovered, 2),
+        "recovered_s": recovered,
     }
 
 
@@ -119,6 +125,7 @@ def main() -> int:
             ]
             for fault, inject, restart in plan:
                 rows.append(_row(stack, fault, inject, restart))
+                print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
         finally:
             stack.stop()
     if args.json:
