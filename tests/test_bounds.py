@@ -172,10 +172,7 @@ def test_bounds_table_is_consistent() -> None:
         assert check(key, b.lo) == b.lo and check(key, b.hi) == b.hi
 
 
-def test_request_choices_are_checked_and_match_the_core() -> None:
-    from vcmrig.core.profiles import PROFILE_KINDS
-
-    assert tuple(PROFILE_KINDS) == m._PROFILES
+def test_request_choices_are_checked() -> None:
     with pytest.raises(ValueError, match="noise_kind must be one of"):
         m.ScenarioRequest(noise_kind="pink")
     with pytest.raises(ValueError, match="kind must be one of"):

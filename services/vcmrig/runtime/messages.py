@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Any, ClassVar, Final, Literal, TypeVar
+from typing import Any, ClassVar, Final, Literal, TypeVar, get_args
 
 import msgspec
 
 from vcmrig.core.bounds import BOUNDS
+from vcmrig.core.plant import NoiseKind
+from vcmrig.core.profiles import PROFILE_KINDS
 
 ENCODING_PREFIX: Final = "application/msgpack"
 SCHEMA_VERSION: Final = 1
@@ -363,11 +365,10 @@ _CHANGE_REQUESTS: Final = (
 )
 
 
-_PROFILES: Final = ("cubic", "quintic", "trapezoid", "scurve")  # core.profiles.PROFILE_KINDS
 _CHOICES: Final[dict[str, dict[str, tuple[str, ...]]]] = {
-    "move-request": {"profile": _PROFILES},
-    "profile-request": {"kind": _PROFILES},
-    "scenario-request": {"noise_kind": ("none", "white", "ar1")},
+    "move-request": {"profile": PROFILE_KINDS},
+    "profile-request": {"kind": PROFILE_KINDS},
+    "scenario-request": {"noise_kind": get_args(NoiseKind)},
 }
 
 
