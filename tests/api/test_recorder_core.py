@@ -356,3 +356,14 @@ def test_an_aborted_move_always_names_a_reason(tmp_path: Path) -> None:
     for mid in ("11", "12"):
         move = r.get_move(mid)
         assert move is not None and move.state == "aborted" and move.reason, move
+
+
+def test_start_up_reconciliation_leaves_other_rigs_moves_alone(tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    w = StoreWriter(db)
+    w.create_move("x1", rig_id="rig2", state="running")
+    w.create_move("x2", rig_id="rig1", state="running")
+    w._conn.commit()
+    rec = MoveRecorder(w, _cfg(), clock=FakeClock())  # cfg: rig1
+    assert rec.reconciled == ["x2"]
+    assert StoreReader(db).get_move("x1").state == "running"  # type: ignore[union-attr]

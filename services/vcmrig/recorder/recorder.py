@@ -171,7 +171,7 @@ class MoveRecorder:
         # moves a dead recorder left queued/running: nobody saw how they ended. Terminal now;
         # reopened by reconcile() if the controller still runs/queues them, resumed by _start if
         # their status shows up running
-        self.reconciled = writer.close_open_moves(OUTCOME_UNKNOWN)
+        self.reconciled = writer.close_open_moves(OUTCOME_UNKNOWN, cfg.rig_id)
         if self.reconciled:
             log.warning(
                 "closed %d move(s) left open by a previous recorder (%s)",
@@ -204,7 +204,7 @@ class MoveRecorder:
                 self._end(rec, k, "lost")
         active = set(self.active)
         with self.writer.transaction():
-            for move_id in self.writer.open_move_ids():
+            for move_id in self.writer.open_move_ids(self.cfg.rig_id):
                 if move_id in active:
                     continue
                 self.writer.update_move(

@@ -543,15 +543,15 @@ class StoreWriter(_Base):
         self._conn.commit()
         return ids
 
-    def close_open_moves(
-        self, reason: str, *, states: Sequence[str] = ("queued", "running")
-    ) -> list[str]:
+    def close_open_moves(self, reason: str, rig_id: str | None = None) -> list[str]:
         """Give every move still ``queued``/``running`` a terminal state (``failed``, ``reason``)
         and a terminal recording status (a never-started recording becomes ``not_recorded``, an
         open one ``incomplete``). Used at recorder start-up (the previous recorder died, so nobody
         saw how these moves ended) and when the controller is lost. Returns the ids concerned."""
         rows = self._conn.execute(
             "SELECT id, state, recording FROM moves WHERE state IN ('queued', 'running')"
+            " AND (? IS NULL OR rig_id = ?)",
+            (rig_id, rig_id),
         ).fetchall()
         ids = []
         for move_id, state, recording in rows:
@@ -568,10 +568,12 @@ class StoreWriter(_Base):
         self._conn.commit()
         return ids
 
-    def open_move_ids(self) -> list[str]:
-        """Ids of the moves still ``queued`` or ``running``."""
+    def open_move_ids(self, rig_id: str | None = None) -> list[str]:
+        """Ids of the moves still ``queued`` or ``running`` (of ``rig_id``; None: any rig)."""
         rows = self._conn.execute(
             "SELECT id FROM moves WHERE state IN ('queued', 'running')"
+            " AND (? IS NULL OR rig_id = ?)",
+            (rig_id, rig_id),
         ).fetchall()
         return [r[0] for r in rows]
 
