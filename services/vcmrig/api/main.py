@@ -66,6 +66,7 @@ def create_app(
     session: Any | None = None,
     db_path: Path | None = None,
     environ: Mapping[str, str] | None = None,
+    bind_host: str | None = None,
 ) -> FastAPI:
     """Build the app. ``session``: reuse a Zenoh session (tests); else one is opened at start-up."""
     s = settings or load_settings()
@@ -100,7 +101,7 @@ def create_app(
         token=token,
         allowed_hosts=s.api.allowed_hosts,
         allowed_origins=s.api.allowed_origins,
-        bind_host=s.api.host,
+        bind_host=s.api.host if bind_host is None else bind_host,
     )
     for r in (moves, profiles, controller, estimator, params, rig, experiments, telemetry):
         app.include_router(r.router)
@@ -127,7 +128,7 @@ def serve(settings: Settings, *, host: str | None = None, port: int | None = Non
     report = setup_process("api", settings.runtime, realtime=False)  # never on the loop CPU
     log.info("timing: %s", report.describe())
     token, source = resolve_token(settings.api.token, os.environ)
-    app = create_app(settings, token=token)
+    app = create_app(settings, token=token, bind_host=host)
     config = uvicorn.Config(
         app, host=host, port=port, log_level="warning", lifespan="on", ws_ping_interval=20
     )
