@@ -3,6 +3,7 @@ each one can be killed on its own; built on the API tests' helpers (tests/api/ap
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from pathlib import Path
@@ -34,6 +35,13 @@ class FaultStack(Stack):
 
     def kill(self, role: str) -> None:
         self.procs[role].stop(signal.SIGKILL)
+
+    def pause(self, role: str) -> None:
+        """SIGSTOP the process (a stalled, not a dead, process: its sockets stay open)."""
+        os.killpg(self.procs[role].proc.pid, signal.SIGSTOP)
+
+    def resume(self, role: str) -> None:
+        os.killpg(self.procs[role].proc.pid, signal.SIGCONT)
 
     def restart(self, role: str) -> None:
         if role == "recorder":

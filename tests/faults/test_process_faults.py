@@ -9,6 +9,7 @@ process is restarted. (Watchdog and e-stop latency are measured elsewhere.)
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import httpx
@@ -25,6 +26,7 @@ from vcmrig.settings import load_settings
 pytestmark = pytest.mark.integration
 
 CLOSED = ("complete", "incomplete", "not_recorded")
+FAULT_S = 1.5  # how long a SIGSTOPped process stays stopped [s]
 
 
 def _get(c: httpx.Client, mid: str) -> dict[str, Any]:
@@ -118,6 +120,31 @@ def test_sigkill_api_mid_move_the_move_completes_and_is_recorded(stack: FaultSta
     with stack.client() as c:
         move = stack.wait_move(c, mid, timeout=30)
         assert move["state"] == "done" and move["recording"]["status"] in CLOSED, move
+        _rig_ok(c)
+        _next_move_works(stack, c)
+
+
+@pytest.mark.parametrize("role", ["estimator", "recorder", "api"])
+def test_sigstop_of_an_auxiliary_process_does_not_stall_the_loop(
+    stack: FaultStack, role: str
+) -> None:
+    """A stopped subscriber (SIGSTOP: its sockets stay open, its buffers fill) must not
+    back-pressure the rig: the move running meanwhile ends done, no fault is latched, and the
+    process catches up after SIGCONT."""
+    stack.wait_operational()
+    with stack.client() as c:
+        mid = stack.move(c, target=0.005, duration=1.0)["id"]
+        _wait_recording(stack, c, mid)
+        stack.pause(role)
+        try:
+            time.sleep(FAULT_S)  # the fault lasts this long (not a synchronisation)
+        finally:
+            stack.resume(role)
+        move = stack.wait_move(c, mid, timeout=60)
+        assert move["state"] == "done", move
+        rec = move["recording"]
+        assert rec["status"] in CLOSED
+        print(f"SIGSTOP {role} {FAULT_S} s: recording {rec['status']}, gaps {rec['gaps']}")
         _rig_ok(c)
         _next_move_works(stack, c)
 
