@@ -1,6 +1,7 @@
 """Fault table for the auxiliary processes (real stack, separate processes, loopback).
 
-Each row injects one fault in the middle of a 0.6 s move and reports what the promise is about:
+Each row injects one fault (SIGKILL, then restart; SIGSTOP for 1.5 s; garbage) in the middle of
+a 0.6 s move and reports what the promise is about:
 the move's terminal state and reason, the recording status, samples lost (recording gaps of the
 per-sample streams state/command/status, and of the sparse ones: params/*, truth), whether
 the rig or controller latched a fault (``loop_fault``: the loop does not depend on these
@@ -36,6 +37,14 @@ from vcmrig.runtime.ops import RigClient  # noqa: E402
 from vcmrig.settings import load_settings  # noqa: E402
 
 DENSE = ("state", "command", "status")  # per-sample streams; others: params/*, truth
+
+
+def _stall(stack: FaultStack, role: str, seconds: float = 1.5) -> None:
+    stack.pause(role)
+    try:
+        time.sleep(seconds)  # the fault's duration
+    finally:
+        stack.resume(role)
 
 
 def _garbage(stack: FaultStack) -> None:
@@ -121,6 +130,9 @@ def main() -> int:
                 ("SIGKILL estimator mid-move", lambda: stack.kill("estimator"), "estimator"),
                 ("SIGKILL recorder mid-move", lambda: stack.kill("recorder"), "recorder"),
                 ("SIGKILL API mid-move", lambda: stack.kill("api"), "api"),
+                ("SIGSTOP estimator 1.5 s mid-move", lambda: _stall(stack, "estimator"), None),
+                ("SIGSTOP recorder 1.5 s mid-move", lambda: _stall(stack, "recorder"), None),
+                ("SIGSTOP API 1.5 s mid-move", lambda: _stall(stack, "api"), None),
                 ("garbage on every key + bad requests", lambda: _garbage(stack), None),
             ]
             for fault, inject, restart in plan:
