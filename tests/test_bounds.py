@@ -179,3 +179,14 @@ def test_request_choices_are_checked() -> None:
         m.ProfileRequest(kind="bogus")
     with pytest.raises(ValueError, match="profile must be one of"):
         m.MoveRequest(target=0.001, profile="bogus")
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("settle_band", 5e-324), ("settle_timeout", 5e-324), ("u_max", 1e-300), ("u_max", 1e9)],
+)
+def test_servo_config_refuses_degenerate_values(field: str, value: float) -> None:
+    from vcmrig.core.servo import ServoConfig
+
+    with pytest.raises(ValueError, match=f"{field} .* must lie within"):
+        ServoConfig(**{field: value})  # type: ignore[arg-type]

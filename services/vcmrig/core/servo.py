@@ -48,6 +48,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from vcmrig.core.bounds import BOUNDS
 from vcmrig.core.control import (
     PID,
     Feedforward,
@@ -162,6 +163,16 @@ class ServoConfig:
         for name, value, ok in checks:
             if not (math.isfinite(value) and ok):
                 raise ValueError(f"invalid {name}: {value!r}")
+        for name, key in (  # physical bounds (vcmrig.core.bounds)
+            ("u_max", "u_max"),
+            ("following_error_limit", "following_error_limit"),
+            ("settle_band", "settle_band"),
+            ("settle_hold_time", "settle_time"),
+            ("settle_timeout", "settle_timeout"),
+        ):
+            BOUNDS[key].check(name, getattr(self, name))
+        for x in self.soft_limits:
+            BOUNDS["position"].check("soft_limits", x)
         if self.travel_trip_margin is not None and not (
             math.isfinite(self.travel_trip_margin) and self.travel_trip_margin >= 0.0
         ):
