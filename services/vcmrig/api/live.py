@@ -303,6 +303,11 @@ class LiveState:
             mv.t_posted = t_posted
         return mv
 
+    def move_ids(self) -> list[str]:
+        """A snapshot of the known move ids, oldest first (safe from any thread)."""
+        with self._lock:
+            return list(self.move_order)
+
     def _trim_moves(self) -> None:
         while len(self.moves) > 1000:
             old = self.move_order.popleft()
@@ -358,7 +363,8 @@ class LiveState:
                 mv.state = final = "aborted"
                 mv.k_end = k
                 mv.reason = str(data.get("reason") or message or "aborted")
-            for cleared in data.get("cleared", []) or []:
+            cleared_ids = data.get("cleared")
+            for cleared in cleared_ids if isinstance(cleared_ids, list) else []:
                 cm = self._get_or_create(str(cleared), "aborted")
                 cm.state = "aborted"
                 cm.reason = f"cleared from the queue by {kind}"
@@ -388,6 +394,22 @@ class LiveState:
                 if ring is None:
                     ring = self.params_rings[name] = Ring(PARAM_FIELDS, self.params_capacity)
                 ring.extend(rows)
+
+    def open_move_verdict(self, move_id: str, state: str) -> tuple[str, str] | None:
+        """``(state, reason)`` to show for a move the database still has ``queued``/``running``
+        when nobody is left to close it (the recorder reconciles the row itself when it runs):
+        the controller is gone (its queue and its move with it), or no recorder runs and the
+        controller is busy with something else. ``None``: the row may well be right."""
+        if state not in ("queued", "running") or not self.alive:
+            return None  # no liveliness seen yet: we know nothing
+        if not self.alive.get("controller", False):
+            return ("aborted" if state == "queued" else "failed"), "controller lost"
+        if self.alive.get("recorder", False) or state != "running":
+            return None
+        st = self.latest_status
+        if st is not None and st.move_id != move_id:
+            return "failed", "recorder not running: outcome unknown"
+        return None
 
     def process_alive(self, role: str, stale_after: float = 2.0) -> dict[str, Any]:
         alive = self.alive.get(role, False)

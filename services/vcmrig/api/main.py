@@ -22,6 +22,7 @@ from vcmrig import __version__
 from vcmrig.api.auth import check_bind, dashboard_url, resolve_token
 from vcmrig.api.context import ApiContext
 from vcmrig.api.errors import BodySizeLimit, install_error_handlers
+from vcmrig.api.guard import GuardStats, HostOriginGuard
 from vcmrig.api.routes import (
     controller,
     estimator,
@@ -40,6 +41,8 @@ DESCRIPTION = """Operator API of the vcmrig voice-coil test rig.
 
 * Units are SI everywhere (m, s, V, N, kg) and named in every field description.
 * Writes (POST/PUT) need `Authorization: Bearer <token>`; reads are open to loopback clients.
+* `Host` must be a loopback name (or in `api.allowed_hosts`); a foreign browser `Origin` needs the
+  token (or an entry in `api.allowed_origins`), for the WebSocket too.
 * Errors are JSON: `{"detail": "..."}` (422 validation errors also carry `message`).
 * The API is never in the control loop: requests go to the controller's Zenoh queryables.
 """
@@ -63,6 +66,7 @@ def create_app(
     session: Any | None = None,
     db_path: Path | None = None,
     environ: Mapping[str, str] | None = None,
+    bind_host: str | None = None,
 ) -> FastAPI:
     """Build the app. ``session``: reuse a Zenoh session (tests); else one is opened at start-up."""
     s = settings or load_settings()
@@ -90,6 +94,15 @@ def create_app(
     )
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=s.api.max_body_bytes)
+    app.state.guard_stats = guard_stats = GuardStats()
+    app.add_middleware(
+        HostOriginGuard,
+        stats=guard_stats,
+        token=token,
+        allowed_hosts=s.api.allowed_hosts,
+        allowed_origins=s.api.allowed_origins,
+        bind_host=s.api.host if bind_host is None else bind_host,
+    )
     for r in (moves, profiles, controller, estimator, params, rig, experiments, telemetry):
         app.include_router(r.router)
 
@@ -115,7 +128,7 @@ def serve(settings: Settings, *, host: str | None = None, port: int | None = Non
     report = setup_process("api", settings.runtime, realtime=False)  # never on the loop CPU
     log.info("timing: %s", report.describe())
     token, source = resolve_token(settings.api.token, os.environ)
-    app = create_app(settings, token=token)
+    app = create_app(settings, token=token, bind_host=host)
     config = uvicorn.Config(
         app, host=host, port=port, log_level="warning", lifespan="on", ws_ping_interval=20
     )

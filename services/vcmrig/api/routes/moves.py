@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -34,7 +35,7 @@ from vcmrig.api.schemas import (
 )
 from vcmrig.core.profiles import make_profile
 from vcmrig.recorder.export import MoveData, iter_csv_text, load_move_data, move_rrd
-from vcmrig.recorder.store import MoveRow, StoreReader
+from vcmrig.recorder.store import OUTCOME_UNKNOWN, MoveRow, StoreReader
 
 router = APIRouter(prefix="/api/moves", tags=["moves"])
 
@@ -73,11 +74,35 @@ def _metrics(raw: dict[str, Any] | None, live: LiveMove | None) -> MoveMetrics |
     return None
 
 
-def move_out(row: MoveRow | None, live: LiveMove | None) -> MoveOut:
-    """Merge the recorder's row (authoritative once final) with the API's live knowledge."""
+def move_out(
+    row: MoveRow | None, live: LiveMove | None, verdict: tuple[str, str] | None = None
+) -> MoveOut:
+    """Merge the recorder's row (authoritative once final) with the API's live knowledge.
+
+    ``verdict``: ``(state, reason)`` for an open row nobody is left to close
+    (:meth:`LiveState.open_move_verdict`): shown terminal with that reason."""
     if row is None and live is None:
         raise ValueError("nothing known about the move")
     if row is not None:
+        if verdict is not None and (live is None or live.state in ("queued", "running")):
+            rec_status = {"recording": "incomplete", "pending": "not_recorded"}.get(
+                row.recording, row.recording
+            )
+            row = replace(
+                row,
+                state=verdict[0],
+                reason=row.reason or verdict[1],
+                recording=rec_status,
+                incomplete_reason=row.incomplete_reason
+                or (verdict[1] if rec_status != row.recording else None),
+            )
+        if (
+            row.reason == OUTCOME_UNKNOWN
+            and live is not None
+            and live.state in ("done", "aborted", "failed")
+        ):
+            # a restarted recorder could not know how the move ended; this API saw its event
+            row = replace(row, state=live.state, reason=live.reason)
         state = row.state
         if (
             live is not None
@@ -229,7 +254,7 @@ async def create_move(body: MoveCreate, ctx: ContextDep) -> MoveAccepted:
 
 
 @router.get("", response_model=MoveList, dependencies=[ReadAuth], summary="Moves, newest first")
-async def list_moves(
+def list_moves(
     ctx: ContextDep,
     reader: ReaderDep,
     limit: int = Query(50, ge=1, le=500, description="Page size."),
@@ -241,14 +266,17 @@ async def list_moves(
     items: list[MoveOut] = []
     if cursor is None:
         # moves the recorder has not written (yet): queued, or no recorder running
-        live_ids = [mid for mid in reversed(ctx.live.move_order) if mid not in recorded]
+        live_ids = [mid for mid in reversed(ctx.live.move_ids()) if mid not in recorded]
         stored = reader.existing_ids(live_ids)
         for mid in live_ids:
             mv = ctx.live.moves.get(mid)
             if mv is None or mid in stored or (state is not None and mv.state != state):
                 continue
             items.append(move_out(None, mv))
-    items.extend(move_out(r, ctx.live.moves.get(r.id)) for r in rows)
+    items.extend(
+        move_out(r, ctx.live.moves.get(r.id), ctx.live.open_move_verdict(r.id, r.state))
+        for r in rows
+    )
     next_cursor = rows[-1].seq if len(rows) == limit else None
     return MoveList(items=items, next_cursor=next_cursor, total=reader.count_moves(state))
 
@@ -258,11 +286,12 @@ def _find(ctx: Any, reader: StoreReader, move_id: str) -> MoveOut:
     live = ctx.live.moves.get(move_id)
     if row is None and live is None:
         raise ApiError(404, f"no move with id {move_id!r}")
-    return move_out(row, live)
+    verdict = ctx.live.open_move_verdict(row.id, row.state) if row is not None else None
+    return move_out(row, live, verdict)
 
 
 @router.get("/{move_id}", response_model=MoveOut, dependencies=[ReadAuth], summary="One move")
-async def get_move(move_id: str, ctx: ContextDep, reader: ReaderDep) -> MoveOut:
+def get_move(move_id: str, ctx: ContextDep, reader: ReaderDep) -> MoveOut:
     return _find(ctx, reader, move_id)
 
 
