@@ -143,3 +143,14 @@ def test_paper_regenerates_figures_and_table(tmp_path: Path) -> None:
     white = data["estimators"]["white 1 um"]
     assert abs(white["default"]["b_err_pct_mean"]) < abs(white["rls"]["b_err_pct_mean"])
     assert np.isfinite(white["default"]["m_err_pct_maxabs"])
+
+
+def test_frf_command_writes_json_and_bode_plots(tmp_path: Path) -> None:
+    from vcmrig.cli import main
+
+    assert main(["frf", "--out", str(tmp_path), "--periods", "3"]) == 0
+    data = json.loads((tmp_path / "frf.json").read_text())
+    assert data["measured_metrics"]["phase_margin_deg"] > 30
+    for name in ("P", "S", "T"):
+        assert (tmp_path / f"bode_{name}.png").stat().st_size > 10_000
+    assert main(["frf", "--f-hi", "900", "--out", str(tmp_path)]) == 2

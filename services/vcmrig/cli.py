@@ -108,6 +108,55 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_frf(args: argparse.Namespace) -> int:
+    from vcmrig.frf import plot_frf, run_frf_sim, spec_from_dict
+
+    settings = load_settings(args.config)
+    fields = {
+        k: getattr(args, k)
+        for k in ("kind", "injection", "amplitude", "f_lo", "f_hi", "periods", "lines", "seed")
+        if getattr(args, k) is not None
+    }
+    if args.period is not None:
+        fields["period_samples"] = args.period
+    spec = spec_from_dict(fields, settings.rig.T)
+    result = run_frf_sim(settings, spec, compensation=args.compensation)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {} if args.no_plots else plot_frf(result, out)
+    (out / "frf.json").write_text(json.dumps(result))
+    files["json"] = str(out / "frf.json")
+    if args.json:
+        print(json.dumps({**result, "files": files}))
+        return 0
+    pred, meas, tr = result["predicted_metrics"], result["measured_metrics"], result["truth"]
+
+    def fmt(x: float | None, unit: str) -> str:
+        return "-" if x is None else f"{x:.2f} {unit}"
+
+    print(
+        f"FRF {spec.kind} ({spec.injection}) {spec.f_lo:g}-{spec.f_hi:g} Hz, "
+        f"{spec.periods} periods of {spec.n_period} samples; model: {result['model']['source']}"
+    )
+    print(f"{'':22s} {'predicted':>12s} {'measured':>12s}")
+    for key, unit, label in (
+        ("bandwidth_hz", "Hz", "bandwidth (-3 dB)"),
+        ("gain_crossover_hz", "Hz", "gain crossover"),
+        ("phase_margin_deg", "deg", "phase margin"),
+        ("gain_margin_db", "dB", "gain margin"),
+    ):
+        print(f"{label:22s} {fmt(pred[key], unit):>12s} {fmt(meas[key], unit):>12s}")
+    if tr.get("max_error_db") is not None:
+        print(
+            f"plant vs true G(z) where coherence > {result['min_coherence']:g}: "
+            f"{tr['max_error_db']:.2f} dB / {tr['max_error_deg']:.2f} deg "
+            f"({tr['coherent_points']}/{tr['points']} points)"
+        )
+    for path in files.values():
+        print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vcmrig",
@@ -145,6 +194,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="settings TOML")
     p.add_argument("--quick", action="store_true", help="fewer seeds (for tests)")
     p.set_defaults(func=_cmd_paper)
+
+    p = sub.add_parser(
+        "frf", help="frequency response on the in-process loop: Bode of P, S, T; margins"
+    )
+    p.add_argument("--config", help="settings TOML")
+    p.add_argument("--kind", choices=["multisine", "sweep", "prbs"], default=None)
+    p.add_argument("--injection", choices=["reference", "command"], default=None)
+    p.add_argument("--amplitude", type=float, default=None, help="[m] (reference) or [V]")
+    p.add_argument("--f-lo", dest="f_lo", type=float, default=None, help="[Hz]")
+    p.add_argument("--f-hi", dest="f_hi", type=float, default=None, help="[Hz]")
+    p.add_argument("--period", type=int, default=None, help="samples per period")
+    p.add_argument("--periods", type=int, default=None, help="measured periods")
+    p.add_argument("--lines", type=int, default=None, help="multisine lines (0 = every bin)")
+    p.add_argument("--seed", type=int, default=None, help="seed of random phases")
+    p.add_argument("--compensation", action="store_true", help="keep the feedforward on")
+    p.add_argument("--out", default="out/frf", help="output directory (frf.json, bode_*.png)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.set_defaults(func=_cmd_frf)
 
     for hook in _extension_hooks():
         hook(sub)

@@ -56,6 +56,7 @@ from vcmrig.core.control import (
     ParameterGuard,
     PIDGains,
 )
+from vcmrig.core.excitation import ExcitationSpec, excitation_signal
 from vcmrig.core.openloop import OpenLoopRamp, ramp_command, validate_ramp
 from vcmrig.core.profiles import make_profile
 
@@ -189,6 +190,10 @@ class MoveRequest:
     move_id : str, optional
         Caller's id, refused when already used by this servo; generated (``'m1'``, ``'m2'``,
         ...) when None.
+    excitation : ExcitationSpec, optional
+        For ``kind='excitation'`` only: the signal (:mod:`vcmrig.core.excitation`) added to the
+        reference or to the command while the axis holds ``target`` (which must be where the
+        move starts); duration and limits are not given.
     """
 
     target: float
@@ -198,6 +203,7 @@ class MoveRequest:
     a_max: float | None = None
     j_max: float | None = None
     move_id: str | None = None
+    excitation: ExcitationSpec | None = None
 
 
 class MoveDecision(NamedTuple):
@@ -244,6 +250,8 @@ class ServoOutput(NamedTuple):
         Controller state after this step.
     events : tuple of dict
         Events of this step (each has ``'type'`` and ``'k'``).
+    u_exc : float
+        Excitation added to the command [V] (an ``excitation`` move with command injection).
     """
 
     u: float
@@ -262,6 +270,7 @@ class ServoOutput(NamedTuple):
     move_id: str | None
     state: str
     events: tuple[Event, ...]
+    u_exc: float = 0.0  # excitation added to the command [V] (command-injection FRF)
 
 
 _NO_EVENTS: tuple[Event, ...] = ()
@@ -274,12 +283,18 @@ class _Trajectory:
     activation; for a stop ramp from the abort) and the feedforward inputs ``ff_lead`` later.
     """
 
-    __slots__ = ("n", "rows", "target")
+    __slots__ = ("n", "rows", "target", "u_add")
 
-    def __init__(self, rows: list[tuple[float, float, float, float, float]], target: float) -> None:
+    def __init__(
+        self,
+        rows: list[tuple[float, float, float, float, float]],
+        target: float,
+        u_add: list[float] | None = None,
+    ) -> None:
         self.rows = rows
         self.n = len(rows)
         self.target = target
+        self.u_add = u_add  # command excitation per row [V] (None: none)
 
 
 def _rows(
@@ -507,6 +522,8 @@ class ServoController:
         if ahead > self.cfg.max_queue:
             return self._refuse(f"queue full ({self.cfg.max_queue} moves waiting)", mid)
         start = self._tail_position()
+        if req.kind == "excitation" or req.excitation is not None:
+            return self._request_excitation(req, start, target, mid, ahead, k)
         try:
             prof = make_profile(
                 req.kind, start, target, req.duration, req.v_max, req.a_max, req.j_max
@@ -898,6 +915,68 @@ class ServoController:
     # ---------------------------------------------------------------------------------------
     # per-sample
     # ---------------------------------------------------------------------------------------
+    def _request_excitation(
+        self, req: MoveRequest, start: float, target: float, mid: str | None, ahead: int, k: int
+    ) -> MoveDecision:
+        """Queue an ``excitation`` move (see :class:`MoveRequest`)."""
+        spec = req.excitation
+        if req.kind != "excitation" or spec is None:
+            return self._refuse("an excitation needs kind 'excitation' and its specification", mid)
+        if any(x is not None for x in (req.duration, req.v_max, req.a_max, req.j_max)):
+            return self._refuse("an excitation takes no duration or limits", mid)
+        if abs(target - start) > 1e-9:
+            return self._refuse(
+                f"an excitation holds where it starts ({start:.9g} m), not at {target:.9g} m", mid
+            )
+        try:
+            sig = excitation_signal(spec, self.T)
+        except ValueError as exc:
+            return self._refuse(f"invalid excitation: {exc}", mid)
+        duration = sig.size * self.T
+        if duration > self.cfg.max_move_duration:
+            return self._refuse(
+                f"excitation takes {duration:.6g} s > max_move_duration "
+                f"{self.cfg.max_move_duration:.6g} s",
+                mid,
+            )
+        if spec.injection == "reference":
+            if start + float(sig.max()) > self._hi or start + float(sig.min()) < self._lo:
+                return self._refuse(
+                    f"excitation of ±{float(np.abs(sig).max()):.6g} m about {start:.6g} m leaves "
+                    f"the soft limits [{self._lo:.6g}, {self._hi:.6g}] m",
+                    mid,
+                )
+        elif float(np.abs(sig).max()) > self.cfg.u_max:
+            return self._refuse(
+                f"command excitation peak {float(np.abs(sig).max()):.6g} V exceeds u_max "
+                f"{self.cfg.u_max:.6g} V",
+                mid,
+            )
+        if mid is None:
+            mid = self._new_id("x")
+        self._used_ids.add(mid)
+        T = self.T
+        x = np.concatenate([[0.0], sig])  # row i holds profile time (i - 1) T
+        n = x.size
+        zero = np.zeros(n)
+        if spec.injection == "reference":
+            p = start + x
+            v = np.gradient(x, T)
+            a = np.gradient(v, T)
+            idx = np.arange(n) + self.cfg.ff_lead_samples
+            vff = np.interp(idx, np.arange(n), v, right=0.0)
+            aff = np.interp(idx, np.arange(n), a, right=0.0)
+            traj = _Trajectory(_rows(p, v, a, vff, aff), target)
+        else:
+            p = np.full(n, start)
+            traj = _Trajectory(_rows(p, zero, zero, zero, zero), target, x.tolist())
+        move = _Move(
+            mid, "excitation", start, target, duration=duration, traj=traj, k_requested=int(k)
+        )
+        self._queue.append(move)
+        self._counters["moves_accepted"] += 1
+        return MoveDecision(True, "queued" if ahead else "accepted", mid, ahead)
+
     def step(self, k: int, y: float) -> ServoOutput:
         """One control sample.
 
@@ -948,10 +1027,13 @@ class ServoController:
                     "latency": k - move.k_requested,
                 }
             )
+        ux = 0.0
         if traj is not None:
             i = k - self._k0
             if 0 <= i < traj.n:
                 r, v, a, vff, aff = traj.rows[i]
+                if traj.u_add is not None:
+                    ux = traj.u_add[i]
             else:
                 r = traj.target
                 v = a = vff = aff = 0.0
@@ -972,7 +1054,7 @@ class ServoController:
         self._v_ref = v
         ui, uv, uc = self._ff.compute(vff, aff)
         pid = self._pid
-        u = pid.step(r, y, ui + uv + uc, (r - r_prev) * self._inv_T)
+        u = pid.step(r, y, ui + uv + uc + ux, (r - r_prev) * self._inv_T)
         e = r - y
         ae = e if e >= 0.0 else -e
         if not (self._trip_lo <= y <= self._trip_hi) or (0.0 < self._ferr < ae):
@@ -1025,6 +1107,7 @@ class ServoController:
             None if active is None else active.move_id,
             state,
             ev,
+            ux,
         )
 
     def _finish(self, move: _Move, k: int, settled: bool, waited: int) -> None:
