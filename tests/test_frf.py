@@ -90,4 +90,6 @@ def test_bad_excitation_fields_are_refused() -> None:
         frf.spec_from_dict({"amplitud": 1e-5}, 1e-3)
     with pytest.raises(ValueError, match="band"):
         frf.spec_from_dict({"f_hi": 600.0}, 1e-3)
+    with pytest.raises(ValueError, match="longest move"):
+        frf.spec_from_dict({"periods": 100}, 1e-3)
     assert math.isfinite(frf.spec_from_dict({"amplitude": 1e-5}, 1e-3).amplitude)

@@ -17,6 +17,7 @@ from vcmrig.core.estimators import (
     make_estimator,
     preset_config,
 )
+from vcmrig.core.excitation import ExcitationSpec
 from vcmrig.core.plant import (
     Disturbance,
     FrictionRamp,
@@ -168,7 +169,19 @@ def move_request(
     a_max: float | None = None,
     j_max: float | None = None,
     move_id: str | None = None,
+    excitation: object | None = None,
 ) -> MoveRequest:
+    """A core move request; ``profile="excitation"`` takes ``excitation`` (any object or mapping
+    with the fields of :class:`~vcmrig.core.excitation.ExcitationSpec`, e.g. the wire
+    ``ExcitationParams``) and ignores ``duration`` (the controller fills in its default profile
+    duration; an excitation's length is its own)."""
+    if profile == "excitation":
+        return MoveRequest(
+            target=target,
+            kind=profile,
+            move_id=move_id,
+            excitation=None if excitation is None else excitation_spec(excitation),
+        )
     return MoveRequest(
         target=target,
         kind=profile,
@@ -178,6 +191,14 @@ def move_request(
         j_max=j_max,
         move_id=move_id,
     )
+
+
+def excitation_spec(x: object) -> ExcitationSpec:
+    """:class:`ExcitationSpec` from a mapping or an object with its fields (missing: default)."""
+    fields = ExcitationSpec.__dataclass_fields__
+    if isinstance(x, dict):
+        return ExcitationSpec(**{k: v for k, v in x.items() if k in fields})
+    return ExcitationSpec(**{k: getattr(x, k) for k in fields if hasattr(x, k)})
 
 
 def scenario_settings(s: Settings, scenario: Scenario) -> Settings:

@@ -42,21 +42,29 @@ from vcmrig import build
 from vcmrig.core.control import PIDGains
 from vcmrig.core.excitation import ExcitationSpec, analysis_bins, excitation_signal
 from vcmrig.core.model import physical_to_KTm, zoh_theta
-from vcmrig.core.servo import MoveRequest
+from vcmrig.core.servo import MoveRequest, ServoConfig
 from vcmrig.core.sim import PlannedMove, run_closed_loop
 from vcmrig.settings import Settings
 
 SPEC_FIELDS = tuple(ExcitationSpec.__dataclass_fields__)
 
 
-def spec_from_dict(d: dict[str, Any] | None, T: float) -> ExcitationSpec:
-    """An :class:`ExcitationSpec` from JSON-like fields (unknown fields refused), validated."""
+def spec_from_dict(
+    d: dict[str, Any] | None, T: float, max_duration: float | None = None
+) -> ExcitationSpec:
+    """An :class:`ExcitationSpec` from JSON-like fields (unknown fields refused), validated;
+    longer than ``max_duration`` [s] (default: the servo's ``max_move_duration``) is refused."""
     d = dict(d or {})
     unknown = sorted(set(d) - set(SPEC_FIELDS))
     if unknown:
         raise ValueError(f"unknown excitation field(s): {', '.join(unknown)}")
     spec = ExcitationSpec(**d)
     spec.validate(T)
+    limit = ServoConfig().max_move_duration if max_duration is None else max_duration
+    if spec.duration(T) > limit:
+        raise ValueError(
+            f"excitation takes {spec.duration(T):.6g} s > {limit:.6g} s (the longest move)"
+        )
     return spec
 
 
@@ -363,6 +371,8 @@ def run_frf_sim(
     last valid estimate, else the nominal one."""
     T = s.rig.T
     spec.validate(T)
+    if spec.duration(T) > build.servo_config(s).max_move_duration:
+        raise ValueError(f"excitation takes {spec.duration(T):.6g} s, longer than any move")
     plant = build.build_plant(s)
     servo = build.build_servo(s)
     if not compensation:

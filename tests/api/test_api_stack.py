@@ -16,13 +16,16 @@ from typing import Any
 
 import httpx
 import hypothesis
+import numpy as np
 import pytest
 import schemathesis
 import websockets
 from apistack import TOKEN, Proc, Stack, wait_until
 from hypothesis import HealthCheck, Phase
+from vcmrig import frf
 from vcmrig.recorder.export import read_csv
 from vcmrig.recorder.store import StoreReader, decode_sample
+from vcmrig.runtime import controller as controller_module
 
 pytestmark = pytest.mark.integration
 
@@ -530,6 +533,79 @@ def test_ab_experiment_estimator_vs_estimator(stack: Stack) -> None:
             assert len(v["moves"]) == 2 and v["mean"]["rms_error"] > 0
         # the source in use before the run is restored
         assert c.get("/api/controller").json()["compensation"]["source"] == "default"
+
+
+def _frf_job(c: httpx.Client, stack: Stack, body: dict[str, Any]) -> dict[str, Any]:
+    r = c.post("/api/experiments/frf", json=body, headers=stack.auth)
+    assert r.status_code == 202, r.text
+    jid = r.json()["id"]
+    return dict(
+        wait_until(
+            lambda: (
+                (j := c.get(f"/api/experiments/{jid}").json())["state"] in ("done", "failed") and j
+            ),
+            90,
+            f"the FRF experiment {jid}",
+            interval=0.2,
+        )
+    )
+
+
+def test_frf_bad_excitation_is_422_and_nothing_runs(stack: Stack) -> None:
+    with stack.client() as c:
+        before = len(c.get("/api/experiments").json()["items"])
+        bad = (
+            {"f_hi": 900.0},
+            {"f_lo": 0.1},
+            {"kind": "chirp"},
+            {"amplitude": -1.0},
+            {"periods": 90},
+        )
+        for exc in bad:
+            r = c.post("/api/experiments/frf", json={"excitation": exc}, headers=stack.auth)
+            assert r.status_code == 422, r.text
+        assert len(c.get("/api/experiments").json()["items"]) == before
+
+
+def test_frf_simulation_job_matches_the_model(stack: Stack) -> None:
+    """source=simulation: the API process runs the excitation on the in-process loop."""
+    body = {"source": "simulation", "excitation": {"amplitude": 40e-6, "periods": 4}}
+    with stack.client() as c:
+        job = _frf_job(c, stack, body)
+    assert job["state"] == "done", job["error"]
+    res = job["result"]
+    assert res["source"] == "simulation" and len(res["measured"]["f"]) == 50
+    pm_pred = res["predicted_metrics"]["phase_margin_deg"]
+    assert abs(res["measured_metrics"]["phase_margin_deg"] - pm_pred) < 3.0
+
+
+@pytest.mark.xfail(
+    not hasattr(controller_module, "MOVE_PROFILES"),
+    reason="runtime/controller.py must accept profile 'excitation' and pass req.excitation to "
+    "build.move_request (lead's file; see the issue 11 report)",
+    strict=True,
+)
+def test_frf_live_job_on_the_stack(stack: Stack) -> None:
+    """The excitation runs as a move on the live controller; the plant FRF from the status
+    samples agrees with the emulator's true G(z) above 10 Hz (Coulomb friction bends the
+    lowest lines), and the compensation flags are restored."""
+    body = {"excitation": {"amplitude": 40e-6, "periods": 4}}
+    with stack.client() as c:
+        job = _frf_job(c, stack, body)
+        assert job["state"] == "done", job["error"]
+        res = job["result"]
+        assert res["source"] == "live" and res["move_id"]
+        f = np.asarray(res["measured"]["f"])
+        coh = np.asarray(res["measured"]["P"]["coherence"])
+        truth = res["truth"]
+        G = frf.plant_tf(truth["K"], truth["Tm"], res["T"])
+        h = frf.model_response(G, f)
+        dmag = np.asarray(res["measured"]["P"]["mag_db"]) - 20 * np.log10(np.abs(h))
+        ok = (coh > 0.9) & (f >= 10.0)
+        assert ok.sum() >= 20
+        assert np.abs(dmag[ok]).max() < 1.0
+        assert c.get("/api/controller").json()["compensation"]["inertia"] is True
+        assert c.get(f"/api/moves/{res['move_id']}").status_code == 200
 
 
 # ---------------------------------------------------------------------------------- rerun logger

@@ -21,6 +21,16 @@
     The same move sequence with compensation off then on (or estimator A then B): both metric sets
     per move and their means.
 
+``frf``
+    Frequency response (:mod:`vcmrig.frf`): ``source="live"`` sends one ``excitation`` move
+    (``profile="excitation"``, the signal of :mod:`vcmrig.core.excitation` added to the reference
+    or the command while the axis holds where it is) and estimates P, S, T from the captured
+    ``controller/status`` samples; ``source="simulation"`` runs the same excitation on the
+    in-process loop built from the API's settings. The compensation is off during a live run
+    unless asked (restored afterwards). Result: measured and model Bode data with coherence,
+    predicted (python-control, from the identified model) and measured margins and bandwidth,
+    and on the emulator the deviation of the measured plant from the true G(z).
+
 A run during which the rig applied a command ``STALL_AGE`` or more samples old
 (``command_age`` of ``controller/status``: a stall of the host, not a property of the plant) is
 repeated, at most ``STALL_RETRIES`` times, and listed in the result's ``repeated``.
@@ -164,6 +174,28 @@ class Capture:
         return out
 
 
+@dataclass
+class RigCapture:
+    """``rig/state`` samples: y(k) and the command the rig really applied over [t_k, t_k+1)."""
+
+    k: list[int] = field(default_factory=list)
+    y: list[float] = field(default_factory=list)
+    u: list[float] = field(default_factory=list)
+
+    def __call__(self, st: m.RigState) -> None:
+        self.k.append(st.k)
+        self.y.append(st.y)
+        self.u.append(st.u)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        n = min(len(self.k), len(self.y), len(self.u))
+        return {
+            "k": np.asarray(self.k[:n], dtype=np.int64),
+            "y": np.asarray(self.y[:n], dtype=np.float64),
+            "u": np.asarray(self.u[:n], dtype=np.float64),
+        }
+
+
 def _json_safe(x: Any) -> Any:
     if isinstance(x, float):
         return x if math.isfinite(x) else None
@@ -238,6 +270,8 @@ class ExperimentManager:
             try:
                 if job.kind == "friction":
                     job.result = await self._friction(job)
+                elif job.kind == "frf":
+                    job.result = await self._frf(job)
                 else:
                     job.result = await self._ab(job)
                 job.state = "done"
@@ -598,6 +632,108 @@ class ExperimentManager:
                 raise ExperimentError(f"{move_id}: no {kind} event in time")
             await asyncio.sleep(0.01)
 
+    # ------------------------------------------------------------------ FRF
+    async def _frf(self, job: Job) -> dict[str, Any]:
+        from vcmrig import frf
+
+        s = self.ctx.settings
+        req = job.request
+        T = s.rig.T
+        try:
+            spec = frf.spec_from_dict(req.get("excitation"), T)
+        except (TypeError, ValueError) as exc:
+            raise ExperimentError(f"excitation: {exc}") from exc
+        min_coh = float(req.get("min_coherence", 0.9))
+        comp = bool(req.get("compensation", False))
+        if req.get("source", "live") == "simulation":
+            job.step = f"simulating {spec.duration(T):.1f} s of excitation"
+            try:
+                out = await asyncio.to_thread(
+                    frf.run_frf_sim, s, spec, compensation=comp, min_coherence=min_coh
+                )
+            except ValueError as exc:
+                raise ExperimentError(str(exc)) from exc
+            return _json_safe(out)
+        live = self.ctx.live
+        st = live.latest_status
+        if st is None:
+            raise ExperimentError("no controller status received: is the controller running?")
+        if st.state != "idle":
+            raise ExperimentError(f"the controller is {st.state}, not idle")
+        centre = float(st.r)
+        saved = await self._compensation()
+        cap = Capture()
+        rig = RigCapture()
+        try:
+            if not comp:
+                await self._set_compensation(
+                    {"inertia": False, "viscous": False, "coulomb": False, "adaptive": False}
+                )
+            self._check(job)
+            live.status_listeners.append(cap)
+            live.state_listeners.append(rig)
+            new_id = self.ctx.next_move_id()
+            params = m.ExcitationParams(**{f: getattr(spec, f) for f in frf.SPEC_FIELDS})
+            reply = await self._call(
+                "controller",
+                lambda c: c.move(centre, profile="excitation", move_id=new_id, excitation=params),
+                "excitation",
+            )
+            mid = str(reply.data.get("move_id"))
+            live.register_move(mid, {"target": centre, "profile": "excitation"}, None, 0)
+            dur = spec.duration(T)
+            deadline = time.monotonic() + 30.0 + 5.0 * dur
+            while True:
+                self._check(job)
+                mv = live.moves.get(mid)
+                if mv is not None and mv.state in ("done", "aborted", "failed"):
+                    break
+                if time.monotonic() > deadline:
+                    raise ExperimentError(f"excitation {mid} did not finish in time")
+                n = len(cap.k)
+                job.progress = min(0.95, n * T / dur)
+                job.step = f"exciting ({n * T:.1f} / {dur:.1f} s)"
+                await asyncio.sleep(0.05)
+            if mv.state != "done":
+                raise ExperimentError(f"excitation {mid} {mv.state}: {mv.reason or 'no reason'}")
+        finally:
+            with contextlib.suppress(ValueError):
+                live.status_listeners.remove(cap)
+            with contextlib.suppress(ValueError):
+                live.state_listeners.remove(rig)
+            with contextlib.suppress(ApiError):
+                await self._set_compensation(saved)
+        job.step = "estimating"
+        data = cap.select(mid)
+        if not data:
+            raise ExperimentError(f"no samples of {mid} captured")
+        k0 = mv.k_start if mv.k_start is not None else int(data["k"][0])
+        out = await asyncio.to_thread(
+            live_frf, data, rig.arrays(), spec, centre, s, self._model(), min_coh, k0
+        )
+        out["move_id"] = mid
+        return _json_safe(out)
+
+    def _model(self) -> tuple[dict[str, float], str, dict[str, float] | None]:
+        """(K, Tm) of the compensation source's last valid estimate (else nominal), its name, and
+        the emulator's truth (None on hardware)."""
+        from vcmrig import frf
+
+        live = self.ctx.live
+        s = self.ctx.settings
+        model, source = frf.nominal_KTm(s), "nominal"
+        st = live.latest_status
+        names = [st.params_source] if st is not None and st.params_source else []
+        names += [s.compensation_source() or "", *sorted(live.latest_params)]
+        for name in names:
+            p = live.latest_params.get(name)
+            if p is not None and p.valid and math.isfinite(p.K) and math.isfinite(p.Tm):
+                model, source = {"K": p.K, "Tm": p.Tm}, f"estimator {name}"
+                break
+        tr = live.latest_truth
+        truth = None if tr is None else {"K": tr.K, "Tm": tr.Tm}
+        return model, source, truth
+
     # ------------------------------------------------------------------ A/B
     async def _ab(self, job: Job) -> dict[str, Any]:
         req = job.request
@@ -679,6 +815,70 @@ class ExperimentManager:
             for key in ("rms_error", "max_error")
         }
         return _json_safe(out)
+
+
+def live_frf(
+    data: dict[str, np.ndarray],
+    rig: dict[str, np.ndarray],
+    spec: Any,
+    centre: float,
+    s: Any,
+    model: tuple[dict[str, float], str, dict[str, float] | None],
+    min_coherence: float,
+    k0: int,
+) -> dict[str, Any]:
+    """FRF result from the ``controller/status`` samples of one excitation move.
+
+    ``k0`` is the move's activation step (its ``move_started`` event); signal sample ``j`` is the
+    reference at ``k0 + 1 + j`` (CONTRACTS.md). ``y`` and the command the rig really applied
+    over ``[t_k, t_k+1)`` come from ``rig/state`` (a late controller command is held by the rig;
+    the status ``u`` of ``k - 1`` would then be wrong), ``r`` from ``controller/status``.
+    Missing samples in the analysed window are an error (no guessing).
+    """
+    from vcmrig import frf
+    from vcmrig.core.excitation import excitation_signal
+
+    T = s.rig.T
+    off, length = frf.window(spec)
+    want = k0 + 1 + off + np.arange(length)
+
+    def index(k: np.ndarray, what: str) -> np.ndarray:
+        pos = np.searchsorted(k, want)
+        if k.size == 0 or pos[-1] >= k.size or not np.array_equal(k[pos], want):
+            got = int(np.count_nonzero(np.isin(want, k)))
+            raise ExperimentError(
+                f"{want.size - got} of {want.size} {what} samples of the analysed window are "
+                "missing (subscriber overrun?); repeat the run"
+            )
+        return pos
+
+    ps = index(data["k"], "controller/status")
+    pr = index(rig["k"], "rig/state")
+    y = rig["y"][pr]
+    u_applied = rig["u"][pr]
+    r = data["r"][ps]
+    if spec.injection == "reference":
+        x = r - centre
+    else:
+        sig = np.concatenate([[0.0], excitation_signal(spec, T)])
+        x = sig[want - k0 - 1]
+    est = frf.estimate_frf(spec, T, x, y, u_applied, r - y)
+    (mdl, source, truth) = model
+    out = frf.frf_result(
+        spec,
+        est,
+        T=T,
+        gains=build.pid_gains(s),
+        model=mdl,
+        truth=truth,
+        min_coherence=min_coherence,
+    )
+    out["model"]["source"] = source
+    out["source"] = "live"
+    out["max_abs_u"] = float(np.abs(u_applied).max())
+    out["max_abs_error"] = float(np.abs(r - y).max())
+    out["max_command_age"] = int(data["command_age"][ps].max())
+    return out
 
 
 def resolve_ab_estimators(

@@ -160,6 +160,7 @@ class LiveState:
         self.first_status_wall: dict[str, float] = {}  # move id -> wall time of its 1st sample
         self.move_listeners: list[Callable[[str, str], None]] = []
         self.status_listeners: list[Callable[[m.ControllerStatus], None]] = []
+        self.state_listeners: list[Callable[[m.RigState], None]] = []  # rig/state, every sample
 
     # ------------------------------------------------------------------ zenoh side
     def on_status(self, payload: bytes) -> None:
@@ -207,6 +208,8 @@ class LiveState:
             return
         self.latest_state = st
         self.latest_wall["state"] = time.time()
+        for fn in self.state_listeners:
+            fn(st)
 
     def on_params(self, payload: bytes) -> None:
         try:
@@ -408,7 +411,7 @@ class LiveLink:
             self._subs.append(session.declare_subscriber(key, _cb))
 
         sub(keys.controller_status, live.on_status)
-        sub(keys.state, _Decimated(live.on_state, 20))
+        sub(keys.state, _Decimated(live.on_state, 20, live.state_listeners))
         sub(keys.params_all, live.on_params)
         sub(keys.truth, live.on_truth)
         sub(keys.rig_status, live.on_rig_status)
@@ -431,15 +434,17 @@ class LiveLink:
 
 
 class _Decimated:
-    """Call ``fn`` for every ``n``-th payload only (the API needs rig/state only as 'latest')."""
+    """Call ``fn`` for every ``n``-th payload only (the API needs rig/state only as 'latest'),
+    and for every payload while ``every`` (a listener list, e.g. an FRF capture) is non-empty."""
 
-    def __init__(self, fn: Callable[[bytes], None], n: int) -> None:
+    def __init__(self, fn: Callable[[bytes], None], n: int, every: list[Any] | None = None) -> None:
         self.fn = fn
         self.n = n
         self.i = 0
+        self.every = every
 
     def __call__(self, payload: bytes) -> None:
         self.i += 1
-        if self.i >= self.n:
+        if self.i >= self.n or self.every:
             self.i = 0
             self.fn(payload)

@@ -430,9 +430,40 @@ class ABExperimentCreate(Strict):
     return_to_start: bool = Field(True, description="Move back to the start before each variant.")
 
 
+class ExcitationIn(Strict):
+    """Excitation signal (vcmrig.core.excitation; amplitudes in m for reference, V for command
+    injection). The servo's soft limits and u_max bound it; bad combinations are 422."""
+
+    kind: Literal["multisine", "sweep", "prbs"] = "multisine"
+    injection: Literal["reference", "command"] = "reference"
+    amplitude: float = Field(20e-6, gt=0, le=10.0, description="[m] or [V]")
+    f_lo: float = Field(2.0, gt=0, description="[Hz]")
+    f_hi: float = Field(400.0, gt=0, description="[Hz] (at most Nyquist)")
+    period_samples: int = Field(1000, ge=16, le=65536)
+    periods: int = Field(6, ge=1, le=100)
+    settle_periods: int = Field(2, ge=1, le=20)
+    lines: int = Field(60, ge=0, le=32768, description="multisine lines (0 = every bin)")
+    phases: Literal["schroeder", "random"] = "schroeder"
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    crest_iterations: int = Field(0, ge=0, le=1000)
+    prbs_order: int = Field(10, ge=5, le=16)
+    prbs_hold: int = Field(1, ge=1, le=64)
+
+
+class FrfExperimentCreate(Strict):
+    """Frequency response: one excitation about the current position, Bode data of P, S, T."""
+
+    source: Literal["live", "simulation"] = Field(
+        "live", description="live: on the running stack; simulation: the in-process loop."
+    )
+    excitation: ExcitationIn = Field(default_factory=ExcitationIn)
+    compensation: bool = Field(False, description="Keep the feedforward on during the run.")
+    min_coherence: float = Field(0.9, gt=0, lt=1, description="Coherence for 'measured'.")
+
+
 class ExperimentOut(Out):
     id: str
-    kind: Literal["friction", "ab"]
+    kind: Literal["friction", "ab", "frf"]
     state: Literal["queued", "running", "done", "failed", "cancelled"]
     progress: float = Field(description="0..1")
     step: str = Field(description="What is running now.")

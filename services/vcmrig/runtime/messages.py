@@ -218,6 +218,25 @@ class Empty(Msg):
     TYPE: ClassVar[str] = "empty"
 
 
+class ExcitationParams(msgspec.Struct, kw_only=True):
+    """Excitation of a ``profile="excitation"`` move (vcmrig.core.excitation.ExcitationSpec)."""
+
+    kind: str = "multisine"  # multisine | sweep | prbs
+    injection: str = "reference"  # reference (added to r, [m]) | command (added to u, [V])
+    amplitude: float = 20e-6  # per line (multisine), sine amplitude (sweep), level (prbs)
+    f_lo: float = 2.0  # [Hz]
+    f_hi: float = 400.0  # [Hz]
+    period_samples: int = 1000  # samples per period (multisine, sweep)
+    periods: int = 6  # measured periods
+    settle_periods: int = 2  # periods before the measured ones (the first faded in)
+    lines: int = 60  # multisine lines, log-spaced (0 = every DFT bin in the band)
+    phases: str = "schroeder"  # schroeder | random
+    seed: int = 0  # random phases
+    crest_iterations: int = 0  # crest-factor reduction rounds
+    prbs_order: int = 10  # PRBS register length 5..16
+    prbs_hold: int = 1  # samples per PRBS bit
+
+
 class MoveRequest(Msg):
     TYPE: ClassVar[str] = "move-request"
     target: float  # [m]
@@ -227,9 +246,16 @@ class MoveRequest(Msg):
     amax: float | None = None  # [m/s^2]
     jmax: float | None = None  # [m/s^3] (scurve)
     move_id: str | None = None  # caller's id (1-64 of A-Z a-z 0-9 _ - .); None = the controller's
+    excitation: ExcitationParams | None = None  # profile "excitation" only: hold target, inject
 
     def __post_init__(self) -> None:
         _finite(target=self.target)
+        if (self.excitation is not None) != (self.profile == "excitation"):
+            raise ValueError("excitation parameters go with profile 'excitation' (and only there)")
+        if self.excitation is not None and any(
+            x is not None for x in (self.duration, self.vmax, self.amax, self.jmax)
+        ):
+            raise ValueError("an excitation takes no duration or limits (its length is its own)")
         if self.move_id is not None and not _MOVE_ID.match(self.move_id):
             raise ValueError("move_id must be 1-64 letters, digits, '_', '-' or '.'")
         for name in ("duration", "vmax", "amax", "jmax"):

@@ -151,9 +151,11 @@ class RigClient:
         amax: float | None = None,
         jmax: float | None = None,
         move_id: str | None = None,
+        excitation: m.ExcitationParams | None = None,
     ) -> m.Reply:
         """Start (or queue) a point-to-point move to ``target`` [m] (``move_id``: the caller's id,
-        refused if already used in this controller run)."""
+        refused if already used in this controller run); ``profile="excitation"`` with
+        ``excitation`` holds ``target`` (where the axis is) and injects the signal."""
         return self._send(
             "move",
             m.MoveRequest,
@@ -164,6 +166,7 @@ class RigClient:
             amax=amax,
             jmax=jmax,
             move_id=move_id,
+            excitation=excitation,
         )
 
     def open_loop(

@@ -1,4 +1,5 @@
-"""``/api/experiments``: friction characterisation (Fig. 2) and A/B runs as jobs with progress."""
+"""``/api/experiments``: friction characterisation (Fig. 2), A/B runs and frequency response as
+jobs with progress."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from vcmrig.api.schemas import (
     ABExperimentCreate,
     ExperimentList,
     ExperimentOut,
+    FrfExperimentCreate,
     FrictionExperimentCreate,
 )
 
@@ -57,6 +59,27 @@ async def ab(body: ABExperimentCreate, ctx: ContextDep) -> ExperimentOut:
         except ValueError as exc:
             raise ApiError(422, str(exc)) from exc
     job = ctx.experiments.submit("ab", body.model_dump())
+    return ExperimentOut.model_validate(job.as_dict())
+
+
+@router.post(
+    "/frf",
+    status_code=202,
+    response_model=ExperimentOut,
+    dependencies=[WriteAuth],
+    responses=WRITE_ERRORS,
+)
+async def frf(body: FrfExperimentCreate, ctx: ContextDep) -> ExperimentOut:
+    """Frequency response (multisine / sweep / PRBS added to the reference or the command):
+    measured P, S, T with coherence, the identified model's Bode and predicted vs measured
+    margins and bandwidth. An excitation the servo would refuse is 422 and nothing runs."""
+    from vcmrig.frf import spec_from_dict
+
+    try:
+        spec_from_dict(body.excitation.model_dump(), ctx.settings.rig.T)
+    except ValueError as exc:
+        raise ApiError(422, f"excitation: {exc}") from exc
+    job = ctx.experiments.submit("frf", body.model_dump())
     return ExperimentOut.model_validate(job.as_dict())
 
 
