@@ -394,6 +394,29 @@ def test_ab_comparison_shows_both_variants(page: Any, operator_url: str, stack: 
     screenshot(page, "10-experiments-ab")
 
 
+def test_frequency_response_page_shows_bode_and_margins(
+    page: Any, operator_url: str, stack: Stack
+) -> None:
+    """The in-process simulation source (the live one needs the controller to accept
+    profile 'excitation', see tests/api): Bode charts with measured points over the model."""
+    _open(page, operator_url)
+    page.get_by_role("tab", name="Frequency response").click()
+    page.get_by_label("run on", exact=True).select_option("simulation")
+    page.get_by_label("measured periods (1 s each)", exact=True).fill("3")
+    page.get_by_role("button", name="Measure frequency response").click()
+    expect(page.locator(".toast.ok", has_text="Frequency response")).to_be_visible()
+    job = page.locator("#frf-job .job")
+    expect(job).to_have_attribute("data-state", "done", timeout=60_000)
+    table = page.get_by_role("table", name="Margins and bandwidth")
+    expect(table).to_contain_text("phase margin")
+    expect(page.locator("#ch-frf-mag .u-legend")).to_contain_text("measured")
+    n_meas = page.evaluate("() => vcmrig.frf.mag.data[2].filter((v) => v !== null).length")
+    assert n_meas >= 40  # 50 multisine lines, the coherent ones
+    page.get_by_label("Response", exact=True).select_option("S")
+    expect(page.get_by_role("img", name="Bode magnitude of S")).to_be_visible()
+    screenshot(page, "11-frequency-response")
+
+
 def test_estop_button_puts_the_rig_in_the_safe_state(
     page: Any, operator_url: str, stack: Stack
 ) -> None:

@@ -3,6 +3,7 @@ import { get } from "./api.js";
 import { hasToken, initToken } from "./auth.js";
 import { $ } from "./dom.js";
 import { ExperimentsPanel } from "./experiments.js";
+import { FrfPanel } from "./frf.js";
 import { logActivity, toast } from "./feedback.js";
 import { HistoryPanel } from "./history.js";
 import { LiveCharts } from "./live.js";
@@ -29,6 +30,7 @@ class App {
     this.settings = new SettingsPanel(this);
     this.history = new HistoryPanel(this);
     this.experiments = new ExperimentsPanel(this);
+    this.frf = new FrfPanel(this);
     this._tabs();
     this._toolbar();
     this.applyWritable();
@@ -97,6 +99,7 @@ class App {
       if (id === "settings") this.settings.load();
       if (id === "history") this.history.load();
       if (id === "experiments") this.experiments.load();
+      if (id === "frf") this.frf.load();
       if (id === "live") for (const c of this.charts.allCharts()) c._drawnKey = "";
       window.location.hash = id === "live" ? "" : id;
     };
