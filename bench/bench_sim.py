@@ -5,7 +5,11 @@ Prints:
   with all configured estimators; goal >= 100k steps/s (100x real time at 1 kHz);
 - mean RMS tracking error on the default cubic moves for PID only, adaptive compensation (from a
   nominal model 40 % off), and true-parameter feedforward; goals: adaptive >= 20x better than PID
-  only and within 1.5x of true-parameter feedforward.
+  only and within 1.5x of true-parameter feedforward;
+- the same with the feedforward from the exact inverse of the discrete ZOH model
+  (``compensation.discrete``), alone and with the integrator release at move start
+  (``compensation.integrator_release``); goal (issue 11): <= 1.2 um where true-parameter
+  continuous feedforward gives ~2.07 um.
 """
 
 from __future__ import annotations
@@ -44,11 +48,25 @@ def main() -> None:
     off = {"inertia": False, "viscous": False, "coulomb": False, "adaptive": False}
     adaptive = {"adaptive": True}
     fixed = {"adaptive": False}
+    disc = {"discrete": True}
+    rel = {"integrator_release": True}
     cases = {
         "PID only": with_overrides(one, compensation=off),
         "fixed feedforward, nominal 40 % off": with_overrides(one, model=wrong, compensation=fixed),
         "adaptive (nominal 40 % off)": with_overrides(one, model=wrong, compensation=adaptive),
         "true-parameter feedforward": with_overrides(one, model=truth, compensation=fixed),
+        "true-param. ff + integrator release": with_overrides(
+            one, model=truth, compensation={**fixed, **rel}
+        ),
+        "discrete inverse, true parameters": with_overrides(
+            one, model=truth, compensation={**fixed, **disc}
+        ),
+        "discrete inverse + release, true param.": with_overrides(
+            one, model=truth, compensation={**fixed, **disc, **rel}
+        ),
+        "adaptive discrete + release (40 % off)": with_overrides(
+            one, model=wrong, compensation={**adaptive, **disc, **rel}
+        ),
     }
     rms_all: dict[str, float] = {}
     rms_last: dict[str, float] = {}
@@ -71,6 +89,12 @@ def main() -> None:
     gain = rms_last["PID only"] / rms_last["adaptive (nominal 40 % off)"]
     print(f"adaptive vs PID only: {gain:.1f}x better (goal >= 20x)")
     print(f"adaptive / true-parameter feedforward = {ratio:.2f} (goal <= 1.5)")
+    best = rms_last["discrete inverse + release, true param."]
+    print(
+        f"discrete-model inverse + integrator release: {best * 1e6:.3f} um vs true-parameter "
+        f"continuous feedforward {rms_last['true-parameter feedforward'] * 1e6:.3f} um and PID "
+        f"only {rms_last['PID only'] * 1e6:.3f} um (goal <= 1.2 um)"
+    )
 
 
 if __name__ == "__main__":

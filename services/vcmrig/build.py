@@ -123,6 +123,8 @@ def servo_config(s: Settings) -> ServoConfig:
             settle_hold_time=c.settle_time,
             settle_timeout=c.settle_timeout,
             max_queue=c.max_queue,
+            ff_discrete=comp.discrete,
+            integrator_release=comp.integrator_release,
         )
     except ValueError as exc:
         raise ConfigError(f"controller: {exc}") from exc

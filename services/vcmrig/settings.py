@@ -105,6 +105,8 @@ class CompensationSettings(_Section):
     adaptive: bool = True
     source: str = "default"  # which estimator feeds the compensation
     min_updates: int = Field(200, ge=0)  # estimator steps before its estimates are offered
+    discrete: bool = False  # inertia+viscous from the exact inverse of the ZOH model G(z)
+    integrator_release: bool = False  # zero a stiction-band integrator when a move starts
 
 
 class ProfileSettings(_Section):

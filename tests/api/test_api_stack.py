@@ -535,6 +535,22 @@ def test_ab_experiment_estimator_vs_estimator(stack: Stack) -> None:
         assert c.get("/api/controller").json()["compensation"]["source"] == "default"
 
 
+def test_ab_experiment_continuous_vs_discrete_feedforward(stack: Stack) -> None:
+    """compare=feedforward: the exact discrete-model inverse runs on the live controller (a
+    broken inverse, e.g. a sign error, would give errors of millimetres); flags restored."""
+    moves = [{"target": 0.004, "duration": 0.05}, {"target": 0.0, "duration": 0.05}]
+    with stack.client() as c:
+        job = _ab_job(c, stack, {"compare": "feedforward", "moves": moves})
+        assert job["state"] == "done", job["error"]
+        res = job["result"]
+        a, b = res["variants"]["A"], res["variants"]["B"]
+        assert a["compensation"]["discrete"] is False and b["compensation"]["discrete"] is True
+        assert len(b["moves"]) == 2
+        assert b["mean"]["max_error"] < 3.0 * a["mean"]["max_error"] + 20e-6
+        comp = c.get("/api/controller").json()["compensation"]
+        assert comp["discrete"] is False and comp["integrator_release"] is False
+
+
 def _frf_job(c: httpx.Client, stack: Stack, body: dict[str, Any]) -> dict[str, Any]:
     r = c.post("/api/experiments/frf", json=body, headers=stack.auth)
     assert r.status_code == 202, r.text

@@ -18,8 +18,9 @@
     fitted lines), the fit, the breakaway levels and, on the emulator, the truth to compare with.
 
 ``ab``
-    The same move sequence with compensation off then on (or estimator A then B): both metric sets
-    per move and their means.
+    The same move sequence with compensation off then on (or estimator A then B, or the
+    continuous feedforward then the exact discrete-model inverse with the integrator release):
+    both metric sets per move and their means.
 
 ``frf``
     Frequency response (:mod:`vcmrig.frf`): ``source="live"`` sends one ``excitation`` move
@@ -392,6 +393,9 @@ class ExperimentManager:
         out: dict[str, bool | str] = {
             k: bool(comp.get(k, True)) for k in ("inertia", "viscous", "coulomb", "adaptive")
         }
+        for k in ("discrete", "integrator_release"):  # newer flags: restore only if reported
+            if k in comp:
+                out[k] = bool(comp[k])
         if reply.data.get("adaptive_source"):
             out["source"] = str(reply.data["adaptive_source"])
         return out
@@ -754,6 +758,12 @@ class ExperimentManager:
                 raise ExperimentError(str(exc)) from exc
             on = {"inertia": True, "viscous": True, "coulomb": True, "adaptive": True}
             variants = [("A", {**on, "source": a_name}), ("B", {**on, "source": b_name})]
+        elif compare == "feedforward":
+            on = {"inertia": True, "viscous": True, "coulomb": True}
+            variants = [
+                ("A", {**on, "discrete": False, "integrator_release": False}),
+                ("B", {**on, "discrete": True, "integrator_release": True}),
+            ]
         else:
             variants = [
                 ("A", {"inertia": False, "viscous": False, "coulomb": False}),

@@ -211,6 +211,12 @@ class Compensation(Out):
     source: str = Field(
         "", description="Estimator whose estimates feed the feedforward ('' = none configured)."
     )
+    discrete: bool = Field(
+        False, description="Inertia + viscous from the exact inverse of the ZOH model G(z)."
+    )
+    integrator_release: bool = Field(
+        False, description="At a move start, zero an integrator inside the stiction band."
+    )
 
 
 class CompensationUpdate(Strict):
@@ -218,6 +224,8 @@ class CompensationUpdate(Strict):
     viscous: bool | None = None
     coulomb: bool | None = None
     adaptive: bool | None = None
+    discrete: bool | None = None
+    integrator_release: bool | None = None
     source: str | None = Field(
         None,
         min_length=1,
@@ -418,10 +426,12 @@ class MoveSpec(Strict):
 class ABExperimentCreate(Strict):
     """The same move sequence twice: compensation off vs on, or estimator A vs B."""
 
-    compare: Literal["compensation", "estimator"] = Field(
+    compare: Literal["compensation", "estimator", "feedforward"] = Field(
         "compensation",
         description="compensation: variant A without, B with feedforward compensation; "
-        "estimator: the compensation fed by estimator A, then by estimator B.",
+        "estimator: the compensation fed by estimator A, then by estimator B; "
+        "feedforward: A the continuous inverse, B the exact discrete-model inverse with the "
+        "integrator release at move start.",
     )
     estimator_a: str | None = Field(None, description="Estimator of variant A (compare=estimator).")
     estimator_b: str | None = Field(None, description="Estimator of variant B (compare=estimator).")

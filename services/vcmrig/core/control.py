@@ -281,6 +281,11 @@ class PID:
         self.u_i = self._i
         self.saturated = False
 
+    def set_integrator(self, u_i: float) -> None:
+        """Set the integrator contribution [V] (other states unchanged)."""
+        self._i = float(u_i)
+        self.u_i = self._i
+
     # -- per-sample --------------------------------------------------------------------------
     def step(self, r: float, y: float, u_ff: float = 0.0, v_ref: float = 0.0) -> float:
         """Fast update: return the saturated command [V]; parts are left in attributes.
@@ -501,6 +506,42 @@ class Feedforward:
         else:
             uc = 0.0
         return ui, uv, uc
+
+
+def discrete_inverse_coefficients(
+    K: float, Tm: float, T: float
+) -> tuple[float, float, float, float]:
+    r"""Exact inverse of the ZOH model, split into viscous and inertia parts.
+
+    Plant from the applied command: :math:`y = q^{-1}B(q^{-1})/A(q^{-1})\,u`,
+    :math:`A = (1 - q^{-1})(1 - e q^{-1})`, :math:`B = b_1 + b_2 q^{-1}` (:func:`zoh_theta`,
+    :math:`e = e^{-T/T_m}`). Tracking :math:`y(k) = r(k)` at every sample needs
+
+    .. math::
+
+        b_1 u(n) + b_2 u(n-1) = A(q^{-1})\,r(n+1)
+            = (1-e)\,\Delta r(n+1) + e\,\Delta^2 r(n+1),
+
+    a recursion whose pole is the plant zero :math:`-b_2/b_1`. For
+    :math:`G(s) = K/(s(T_m s+1))` with ZOH that zero lies inside the unit circle for every
+    :math:`T/T_m > 0` (:math:`0 < b_2 < b_1`), so the causal inverse is stable, but close to
+    −1 (−0.932 at T/Tm = 0.21, → −1 as T/Tm → 0): a lightly damped Nyquist-frequency mode,
+    excited by the reference's acceleration steps and decaying by :math:`b_2/b_1` per sample.
+    The zero's radius is returned so that a caller can refuse a model whose zero is too close
+    to the circle (zero-phase-error tracking would then be the robust choice; its gain error
+    :math:`-b_1b_2/B(1)^2\,\Delta^2 r` is ~6 µm on the bench's 48 m/s² cubic moves, so it is not
+    used here). The command applied over :math:`[t_n, t_{n+1})` is computed at step
+    :math:`n-1`: two samples of reference preview.
+
+    Returns
+    -------
+    tuple of float
+        ``(b2/b1, c_visc, c_inert, zero_radius)``: ``u_v(n) = c_visc Δr(n+1) - (b2/b1)
+        u_v(n-1)``, ``u_i(n) = c_inert Δ²r(n+1) - (b2/b1) u_i(n-1)``, ``c_visc = (1-e)/b1``,
+        ``c_inert = e/b1``.
+    """
+    _a1, a2, b1, b2 = (float(c) for c in zoh_theta(K, Tm, T))
+    return b2 / b1, (1.0 - a2) / b1, a2 / b1, abs(b2 / b1)
 
 
 # --------------------------------------------------------------------------------------------

@@ -55,6 +55,7 @@ from vcmrig.core.control import (
     GuardSettings,
     ParameterGuard,
     PIDGains,
+    discrete_inverse_coefficients,
 )
 from vcmrig.core.excitation import ExcitationSpec, excitation_signal
 from vcmrig.core.openloop import OpenLoopRamp, ramp_command, validate_ramp
@@ -124,6 +125,20 @@ class ServoConfig:
         (``inf`` = hold the current reference at once).
     max_move_duration : float
         Longest accepted move [s] (bounds the precomputed reference).
+    ff_discrete : bool
+        Inertia + viscous feedforward from the exact ZOH model :math:`G(z)` of the parameters in
+        use (adaptive like the continuous one), inverted exactly: a stable recursion with the
+        plant zero as its pole and two samples of reference preview
+        (:func:`vcmrig.core.control.discrete_inverse_coefficients`), instead of the continuous
+        :math:`(T_m/K)a + v/K` at the lead. The Coulomb term is the same in both. Models whose
+        zero lies at radius >= ``ff_discrete_max_zero`` are not inverted (continuous is used).
+    integrator_release : bool
+        When a move starts from rest with the Coulomb compensation on and the PID integrator
+        holds less than twice the Coulomb command in use, reset the integrator to 0: at rest
+        the axis sticks and the integrator hunts inside the static-friction band (its value is
+        then noise, not a load); once moving, the feedforward's Coulomb term does that job and
+        the stale value would act as a step disturbance. A larger value (a real load, e.g.
+        gravity) is kept.
     """
 
     gains: PIDGains = DEFAULT_GAINS
@@ -145,6 +160,9 @@ class ServoConfig:
     max_queue: int = 16
     abort_decel: float = 50.0
     max_move_duration: float = 60.0
+    ff_discrete: bool = False
+    integrator_release: bool = False
+    ff_discrete_max_zero: float = 0.98
 
     def __post_init__(self) -> None:
         lo, hi = self.soft_limits
@@ -159,6 +177,11 @@ class ServoConfig:
             ("settle_hold_time", self.settle_hold_time, self.settle_hold_time >= 0.0),
             ("settle_timeout", self.settle_timeout, self.settle_timeout > 0.0),
             ("max_move_duration", self.max_move_duration, self.max_move_duration > 0.0),
+            (
+                "ff_discrete_max_zero",
+                self.ff_discrete_max_zero,
+                0.0 < self.ff_discrete_max_zero <= 1.0,
+            ),
         )
         for name, value, ok in checks:
             if not (math.isfinite(value) and ok):
@@ -364,6 +387,11 @@ class ServoController:
             cfg.nominal, cfg.ff_inertia, cfg.ff_viscous, cfg.ff_coulomb, cfg.coulomb_velocity_eps
         )
         self._adaptive = bool(cfg.adaptive)
+        self._discrete = bool(cfg.ff_discrete)
+        self._release = bool(cfg.integrator_release)
+        self._zp_params: FeedforwardParams | None = None
+        self._zp = (0.0, 0.0, 0.0, 0.0)
+        self._zx_v = self._zx_i = 0.0  # inverse filter states (last viscous / inertia parts)
         self._lo, self._hi = cfg.soft_limits
         m = cfg.travel_trip_margin
         self._trip_lo = -math.inf if m is None else self._lo - m
@@ -540,8 +568,9 @@ class ServoController:
             mid = self._new_id("m")
         self._used_ids.add(mid)
         T = self.T
-        n = math.ceil(prof.duration / T - 1e-9) + 1
-        t_pos = (np.arange(n, dtype=np.float64) - 1.0) * T
+        hold = 1
+        n = math.ceil(prof.duration / T - 1e-9) + hold
+        t_pos = (np.arange(n, dtype=np.float64) - hold) * T
         p, v, a = prof.sample(t_pos)
         _, vff, aff = prof.sample(t_pos + self.cfg.ff_lead_samples * T)
         traj = _Trajectory(_rows(p, v, a, vff, aff), target)
@@ -828,9 +857,17 @@ class ServoController:
         viscous: bool | None = None,
         coulomb: bool | None = None,
         adaptive: bool | None = None,
+        discrete: bool | None = None,
+        integrator_release: bool | None = None,
     ) -> None:
-        """Switch feedforward terms and adaptation (None = unchanged)."""
+        """Switch feedforward terms, adaptation, the discrete-model inverse and the integrator
+        release at move start (None = unchanged; see :class:`ServoConfig`)."""
         ff = self._ff
+        if discrete is not None:
+            self._discrete = bool(discrete)
+            self._zx_v = self._zx_i = 0.0
+        if integrator_release is not None:
+            self._release = bool(integrator_release)
         if inertia is not None:
             ff.enable_inertia = bool(inertia)
         if viscous is not None:
@@ -1015,6 +1052,10 @@ class ServoController:
             self._err_max = self._err_sq = 0.0
             self._err_n = self._sat_move = 0
             self._counters["moves_started"] += 1
+            if self._release and self._ff.enable_coulomb:
+                uc = self._ff.params.coulomb_volts
+                if abs(self._pid.integrator) < 2.0 * uc:
+                    self._pid.set_integrator(0.0)
             self._pending.append(
                 {
                     "type": "move_started",
@@ -1053,6 +1094,12 @@ class ServoController:
         self._r = r
         self._v_ref = v
         ui, uv, uc = self._ff.compute(vff, aff)
+        if self._discrete:
+            if traj is not None:
+                ui, uv = self._zpetc(traj, k - self._k0)
+            else:
+                ui = self._zx_i = -self._zp[0] * self._zx_i
+                uv = self._zx_v = -self._zp[0] * self._zx_v
         pid = self._pid
         u = pid.step(r, y, ui + uv + uc + ux, (r - r_prev) * self._inv_T)
         e = r - y
@@ -1110,6 +1157,29 @@ class ServoController:
             ux,
         )
 
+    def _zpetc(self, traj: _Trajectory, i: int) -> tuple[float, float]:
+        """(inertia, viscous) parts of the discrete-model inverse for the command computed at
+        row ``i`` (applied over the next interval), see :func:`discrete_inverse_coefficients`."""
+        ff = self._ff
+        p = ff.params
+        if p is not self._zp_params:
+            self._zp = discrete_inverse_coefficients(p.K, p.Tm, self.T)
+            self._zp_params = p
+        rho, cv, ca, radius = self._zp
+        if radius >= self.cfg.ff_discrete_max_zero:  # too close to the unit circle: not inverted
+            self._zx_v = self._zx_i = 0.0
+            return ff.compute(traj.rows[i][3] if i < traj.n else 0.0,
+                              traj.rows[i][4] if i < traj.n else 0.0)[:2]  # fmt: skip
+        rows, n, tgt = traj.rows, traj.n, traj.target
+        r0 = rows[i][0] if i < n else tgt
+        r1 = rows[i + 1][0] if i + 1 < n else tgt
+        r2 = rows[i + 2][0] if i + 2 < n else tgt
+        d1 = r2 - r1
+        uv = cv * d1 - rho * self._zx_v
+        ui = ca * (d1 - r1 + r0) - rho * self._zx_i
+        self._zx_v, self._zx_i = uv, ui
+        return (ui if ff.enable_inertia else 0.0), (uv if ff.enable_viscous else 0.0)
+
     def _finish(self, move: _Move, k: int, settled: bool, waited: int) -> None:
         T = self.T
         c = self._counters
@@ -1165,6 +1235,8 @@ class ServoController:
                 "viscous": self._ff.enable_viscous,
                 "coulomb": self._ff.enable_coulomb,
                 "adaptive": self._adaptive,
+                "discrete": self._discrete,
+                "integrator_release": self._release,
             },
             "guard": {
                 "accepted": gd.accepted,

@@ -302,6 +302,8 @@ class CompensationRequest(Msg):
     coulomb: bool | None = None
     adaptive: bool | None = None
     source: str | None = None
+    discrete: bool | None = None  # inertia+viscous from the exact inverse of the ZOH model G(z)
+    integrator_release: bool | None = None  # zero a stiction-band integrator at a move start
 
 
 class ProfileRequest(Msg):

@@ -33,7 +33,7 @@ export class ExperimentsPanel {
     af.appendChild(field("ab-targets", "targets [mm] (comma-separated)", { type: "text", value: "5, -5" }, "field full"));
     af.appendChild(field("ab-duration", "duration [ms]", { type: "number", step: "5", min: "1", value: "50" }));
     af.appendChild(field("ab-repeats", "repeats", { type: "number", step: "1", min: "1", max: "20", value: "1" }));
-    af.appendChild(selectField("ab-compare", "compare", [["compensation", "compensation off (A) vs on (B)"], ["estimator", "estimator A vs estimator B (compensation on)"]], "compensation", "field full"));
+    af.appendChild(selectField("ab-compare", "compare", [["compensation", "compensation off (A) vs on (B)"], ["estimator", "estimator A vs estimator B (compensation on)"], ["feedforward", "continuous (A) vs discrete-model inverse (B) feedforward"]], "compensation", "field full"));
     af.appendChild(selectField("ab-est-a", "estimator A", [], ""));
     af.appendChild(selectField("ab-est-b", "estimator B", [], ""));
     af.appendChild(h("p", { class: "small muted full", id: "ab-hint", text: "The same moves run twice; each variant starts from the same position." }));
@@ -288,6 +288,7 @@ export class ExperimentsPanel {
     const label = (v) => {
       const c = v.compensation || {};
       if (res.compare === "estimator") return `fed by ${c.source}`;
+      if (res.compare === "feedforward") return c.discrete ? "discrete inverse" : "continuous";
       return c.inertia ? "comp. on" : "comp. off";
     };
     const keys = [

@@ -56,6 +56,8 @@ export class SettingsPanel {
       ["viscous", "viscous feedforward (1/K)·v_ref"],
       ["coulomb", "Coulomb feedforward Fc·sign(v_ref)"],
       ["adaptive", "adaptive: use the live estimates (through the guard)"],
+      ["discrete", "inertia + viscous from the exact inverse of the discrete model G(z)"],
+      ["integrator_release", "release a stiction-band integrator when a move starts"],
     ];
     for (const [k, label] of parts) cf.appendChild(checkbox(`c-${k}`, label, false));
     cf.appendChild(selectField("c-source", "feedforward fed by estimator", [], ""));
@@ -131,7 +133,7 @@ export class SettingsPanel {
       for (const [k] of GAIN_FIELDS) $(`g-${k}`).value = String(c.gains[k]);
       $("g-anti_windup").value = c.gains.anti_windup;
     }
-    if (c.compensation) for (const k of ["inertia", "viscous", "coulomb", "adaptive"]) $(`c-${k}`).checked = !!c.compensation[k];
+    if (c.compensation) for (const k of ["inertia", "viscous", "coulomb", "adaptive", "discrete", "integrator_release"]) $(`c-${k}`).checked = !!c.compensation[k];
     this._fillSource();
     const p = c.params_in_use || {};
     $("c-inuse").textContent = `model in use: K ${si(p.K, 1, 4)} m/(V s), Tm ${si(p.Tm, 1e3, 2)} ms, Coulomb ${si(p.coulomb_volts, 1, 3)} V (${p.source ?? "?"})${c.degraded ? " — degraded" : ""}`;

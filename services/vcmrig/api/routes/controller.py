@@ -62,7 +62,17 @@ async def get_controller(ctx: ContextDep) -> ControllerOut:
         degraded=bool(d.get("degraded", False)),
         gains=_gains(d.get("gains")),
         compensation=Compensation.model_validate(
-            {k: bool(comp.get(k, False)) for k in ("inertia", "viscous", "coulomb", "adaptive")}
+            {
+                k: bool(comp.get(k, False))
+                for k in (
+                    "inertia",
+                    "viscous",
+                    "coulomb",
+                    "adaptive",
+                    "discrete",
+                    "integrator_release",
+                )
+            }
             | {"source": str(d.get("adaptive_source") or "")}
         )
         if isinstance(comp, dict)
