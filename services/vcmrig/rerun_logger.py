@@ -11,11 +11,16 @@
 * Loopback only: it *connects* to a viewer / gRPC server at ``rerun.address`` (refused unless it is
   a loopback address) and never serves anything itself; ``--save`` also writes an .rrd file.
   Analytics are switched off first (``rerun analytics disable``).
+* Save-only: with ``--save`` and nothing listening at the address (and no server spawned), no
+  gRPC sink is added (``viewer=none`` in the READY line): a gRPC sink to nobody buffers, throttled
+  the file to a few samples per second and made ``flush()`` block forever on SIGTERM. Every
+  final flush has a timeout (``FLUSH_TIMEOUT_S``), so a viewer that went away cannot hang the exit.
 """
 
 from __future__ import annotations
 
 import logging
+import socket
 import subprocess
 import threading
 import time
@@ -55,6 +60,7 @@ STATUS_FIELDS = (
     "u_ff_coulomb",
 )
 PARAM_FIELDS = ("m", "b", "K", "Tm", "coulomb")
+FLUSH_TIMEOUT_S = 5.0
 TRUTH_FIELDS = ("m", "b", "coulomb", "K", "Tm")
 
 
@@ -65,6 +71,17 @@ def grpc_url(address: str) -> str:
     if not is_loopback_host(host.strip("[]")):
         raise ValueError(f"rerun.address {address!r} is not a loopback address")
     return f"rerun+http://{addr}/proxy"
+
+
+def viewer_listening(address: str, timeout: float = 0.5) -> bool:
+    """True if something accepts TCP connections at the (loopback) ``address``."""
+    addr = grpc_url(address).removeprefix("rerun+http://").removesuffix("/proxy")
+    host, _, port = addr.rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            return True
+    except (OSError, ValueError):
+        return False
 
 
 def spawn_grpc_server(address: str) -> subprocess.Popen[bytes]:
@@ -176,11 +193,16 @@ def run_logger(
     sinks: list[Any] = []
     target = address if address is not None else settings.rerun.address
     server: subprocess.Popen[bytes] | None = None
+    save_path = save or settings.rerun.save_path
     if target and settings.rerun.spawn_server:
         server = spawn_grpc_server(target)
+    viewer = "none"
     if target:
-        sinks.append(rr.GrpcSink(grpc_url(target)))
-    save_path = save or settings.rerun.save_path
+        if server is not None or not save_path or viewer_listening(target):
+            sinks.append(rr.GrpcSink(grpc_url(target)))
+            viewer = target
+        else:
+            log.warning("no Rerun viewer at %s: saving to %s only", target, save_path)
     if save_path:
         Path(save_path).expanduser().parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(Path(save_path).expanduser())))
@@ -204,7 +226,7 @@ def run_logger(
     sub(keys.params_all, batcher.on_params)
     sub(keys.truth, batcher.on_truth)
     node.announce()
-    ready_line("rerun-logger", sinks=len(sinks))
+    ready_line("rerun-logger", sinks=len(sinks), viewer=viewer)
     if ready is not None:
         ready()
     period = 1.0 / settings.rerun.rate_hz
@@ -227,7 +249,10 @@ def run_logger(
         rows = batcher.take()
         for entity, (ks, vs) in rows.items():
             send_series(rec, entity, np.asarray(ks), np.asarray(vs), T)
-        rec.flush()
+        try:
+            rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except RuntimeError as exc:  # e.g. "gRPC has been unable to connect": data for it lost
+            log.warning("rerun flush: %s", exc)
         rec.disconnect()
         for s in subs:
             s.undeclare()

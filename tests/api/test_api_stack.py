@@ -650,6 +650,41 @@ def test_rerun_logger_writes_batched_live_rrd(stack: Stack, tmp_path: Path) -> N
     assert len(err) >= 1 and sum(ch.num_rows for ch in err) > 50
 
 
+def test_rerun_logger_save_only_without_a_viewer(stack: Stack, tmp_path: Path) -> None:
+    """`--save` with the configured viewer address not listening (regression: it said READY,
+    wrote ~2 samples/s per field and hung in flush() on SIGTERM): the file gets every sample
+    and SIGTERM ends it promptly."""
+    from rerun.chunk import RrdReader
+
+    out = tmp_path / "save-only.rrd"
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        nobody = s.getsockname()[1]  # closed again: nothing listens there
+    env = {**stack.env, "VCMRIG_RERUN__ADDRESS": f"127.0.0.1:{nobody}"}
+    logger = Proc(
+        "rerun", [*stack.py, "rerun-logger", "--save", str(out)], env, "READY rerun-logger"
+    )
+    try:
+        logger.wait_ready()
+        assert "viewer=none" in logger.ready_line, logger.ready_line
+        t0 = time.monotonic()
+        with stack.client() as c:
+            stack.wait_move(c, stack.move(c, target=0.002, duration=0.05)["id"], recorded=False)
+        wait_until(lambda: time.monotonic() - t0 > 2.0, 10, "two seconds of logging")
+        elapsed = time.monotonic() - t0
+    finally:
+        t_stop = time.monotonic()
+        rc = logger.stop(signal.SIGTERM, timeout=20.0)
+        stop_s = time.monotonic() - t_stop
+    assert rc == 0, logger.output()
+    assert stop_s < 10.0, f"SIGTERM took {stop_s:.1f} s"
+    chunks = RrdReader(out).stream().to_chunks()
+    err = [ch for ch in chunks if ch.entity_path == "/vcmrig/rig1/controller/status/error"]
+    rows = sum(ch.num_rows for ch in err)
+    # 1 kHz status: at least a third of the samples of the logged span (loaded CI machines)
+    assert rows > 0.33 * 1000 * elapsed, (rows, elapsed)
+
+
 # ---------------------------------------------------------------------------------- restarts
 def test_recordings_survive_an_api_restart(stack: Stack) -> None:
     with stack.client() as c:
