@@ -512,6 +512,36 @@ def test_ab_experiment_returns_both_metric_sets(stack: Stack) -> None:
     assert b["mean"]["rms_error"] < 0.7 * a["mean"]["rms_error"]
 
 
+def test_ab_experiment_refuses_a_sequence_pid_only_would_fault_on(stack: Stack) -> None:
+    """A sequence PID only would trip the following-error limit with (here +-20 mm in 30 ms
+    against the test stack's 5 mm limit; with the shipped 1 mm limit the old form defaults
+    +-5 mm in 50 ms, tests/test_ab_precheck.py): 422 naming the prediction, nothing runs, no
+    fault. The new form defaults (+-5 mm in 100 ms) run to completion."""
+    old = {"compare": "compensation", "moves": [{"target": 0.005}, {"target": -0.005}]}
+    with stack.client() as c:
+        before = len(c.get("/api/experiments").json()["items"])
+        r = c.post(
+            "/api/experiments/ab",
+            json={
+                "compare": "compensation",
+                "moves": [{"target": t, "duration": 0.03} for t in (0.02, -0.02)],
+            },
+            headers=stack.auth,
+        )
+        assert r.status_code == 422, r.text
+        assert "variant A" in r.text and "following-error limit" in r.text
+        assert len(c.get("/api/experiments").json()["items"]) == before
+        assert c.get("/api/controller").json()["state"] != "fault"
+        new = {**old, "moves": [{**mv, "duration": 0.1} for mv in old["moves"]]}
+        job = _ab_job(c, stack, new)
+        assert job["state"] == "done", job["error"]
+        pre = job["result"]["precheck"]
+        assert pre["checked"] and pre["predicted_max_error"]["A"] < 0.8 * pre["limit"]
+        measured = job["result"]["variants"]["A"]["mean"]["max_error"]
+        assert measured < 1e-3  # survived on the rig too
+        assert measured == pytest.approx(pre["predicted_max_error"]["A"], rel=0.5)
+
+
 def test_ab_experiment_estimator_vs_estimator(stack: Stack) -> None:
     moves = [{"target": 0.002, "duration": 0.1}, {"target": 0.0, "duration": 0.1}]
     with stack.client() as c:

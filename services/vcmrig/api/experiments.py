@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -758,23 +759,19 @@ class ExperimentManager:
                 raise ExperimentError(str(exc)) from exc
             on = {"inertia": True, "viscous": True, "coulomb": True, "adaptive": True}
             variants = [("A", {**on, "source": a_name}), ("B", {**on, "source": b_name})]
-        elif compare == "feedforward":
-            on = {"inertia": True, "viscous": True, "coulomb": True}
-            variants = [
-                ("A", {**on, "discrete": False, "integrator_release": False}),
-                ("B", {**on, "discrete": True, "integrator_release": True}),
-            ]
         else:
-            variants = [
-                ("A", {"inertia": False, "viscous": False, "coulomb": False}),
-                ("B", {"inertia": True, "viscous": True, "coulomb": True}),
-            ]
+            variants = [(n, {**f}) for n, f in ab_variants(compare) or []]
         total = len(variants) * (repeats * len(moves) + 1)
         n = 0
         repeated: list[dict[str, Any]] = []
         out: dict[str, Any] = {"compare": compare, "variants": {}, "repeated": repeated}
         st = self.ctx.live.latest_status
         start = st.r if st is not None else 0.0
+        job.step = "pre-check on the simulation"
+        try:
+            out["precheck"] = await asyncio.to_thread(ab_precheck, self.ctx.settings, req, start)
+        except ValueError as exc:
+            raise ExperimentError(str(exc)) from exc
         try:
             for name, flags in variants:
                 await self._set_compensation(flags)
@@ -889,6 +886,101 @@ def live_frf(
     out["max_abs_error"] = float(np.abs(r - y).max())
     out["max_command_age"] = int(data["command_age"][ps].max())
     return out
+
+
+#: A/B pre-check: a variant whose predicted peak following error exceeds this fraction of the
+#: controller's following-error limit is refused (the live rig adds noise, latency, stalls).
+PRECHECK_MARGIN = 0.8
+#: Longest move sequence [s] the pre-check simulates (longer ones run unchecked).
+PRECHECK_MAX_S = 30.0
+
+
+def predict_max_error(
+    s: Any, moves: list[dict[str, Any]], start: float, flags: dict[str, Any]
+) -> float | None:
+    """Peak |r - y| [m] of the move sequence from ``start`` on the in-process loop of the
+    settings ``s`` (emulator physics, the configured gains and nominal model) with the
+    compensation ``flags``; None when the sequence is longer than ``PRECHECK_MAX_S``."""
+    from vcmrig.core.plant import VoiceCoilPlant
+    from vcmrig.core.servo import MoveRequest, ServoController
+    from vcmrig.core.sim import PlannedMove, run_closed_loop
+    from vcmrig.settings import with_overrides
+
+    T = s.rig.T
+    durs = [float(mv.get("duration") or s.profile.duration) for mv in moves]
+    total = sum(durs) + len(moves) * s.controller.settle_timeout + 0.2
+    if total > PRECHECK_MAX_S:
+        return None
+    sim = with_overrides(s, controller={"following_error_limit": 0.0}, noise={"sigma": 0.0})
+    pp = dataclasses.replace(build.plant_params(sim), x0=float(start))
+    plant = VoiceCoilPlant(pp, np.random.default_rng(0))
+    servo = ServoController(build.servo_config(sim), T, initial_position=float(start))
+    servo.set_compensation(**{k: bool(v) for k, v in flags.items() if k != "source"})
+    plan = [
+        PlannedMove(
+            1, MoveRequest(float(mv["target"]), mv.get("profile") or s.profile.kind, duration=d)
+        )
+        for mv, d in zip(moves, durs, strict=True)
+    ]
+    res = run_closed_loop(
+        plant, servo, [], plan, int((total + 0.3) / T), Ka=s.plant.ka, Kf=s.plant.kf,
+        Kbemf=s.plant.kbemf,
+    )  # fmt: skip
+    moving = np.asarray([st in ("moving", "settling") for st in res.state])
+    if not np.any(moving):
+        return 0.0
+    return float(np.abs(res.error[moving]).max())
+
+
+def ab_variants(compare: str) -> list[tuple[str, dict[str, bool]]] | None:
+    """The compensation flags of variants A and B (None for compare=estimator: both on)."""
+    if compare == "feedforward":
+        on = {"inertia": True, "viscous": True, "coulomb": True}
+        return [
+            ("A", {**on, "discrete": False, "integrator_release": False}),
+            ("B", {**on, "discrete": True, "integrator_release": True}),
+        ]
+    if compare == "compensation":
+        return [
+            ("A", {"inertia": False, "viscous": False, "coulomb": False}),
+            ("B", {"inertia": True, "viscous": True, "coulomb": True}),
+        ]
+    return None
+
+
+def ab_precheck(s: Any, req: dict[str, Any], start: float) -> dict[str, Any]:
+    """Predict each variant's peak following error; ValueError (the message says which variant,
+    the prediction and the limit) when one would trip the controller's following-error limit."""
+    limit = float(s.controller.following_error_limit)
+    out: dict[str, Any] = {"limit": limit, "margin": PRECHECK_MARGIN, "predicted_max_error": {}}
+    variants = ab_variants(str(req.get("compare", "compensation")))
+    if limit <= 0 or variants is None:
+        out["checked"] = False
+        return out
+    for name, flags in variants:
+        peak = predict_max_error(s, list(req["moves"]), start, flags)
+        if peak is None:
+            out["checked"] = False
+            out["reason"] = f"sequence longer than {PRECHECK_MAX_S:g} s: not pre-checked"
+            return out
+        out["predicted_max_error"][name] = peak
+        if peak > PRECHECK_MARGIN * limit:
+            raise ValueError(
+                f"variant {name} ({_flags_text(flags)}) would trip the following-error limit: "
+                f"predicted peak error {peak * 1e3:.3f} mm on the emulator model > "
+                f"{PRECHECK_MARGIN:g} x {limit * 1e3:.3f} mm (controller.following_error_limit); "
+                "use longer or shorter moves"
+            )
+    out["checked"] = True
+    return out
+
+
+def _flags_text(flags: dict[str, bool]) -> str:
+    if flags.get("discrete"):
+        return "discrete-model feedforward"
+    if not any(flags.get(k) for k in ("inertia", "viscous", "coulomb")):
+        return "compensation off, PID only"
+    return "compensation on"
 
 
 def resolve_ab_estimators(

@@ -31,12 +31,12 @@ export class ExperimentsPanel {
 
     const af = $("ab-form");
     af.appendChild(field("ab-targets", "targets [mm] (comma-separated)", { type: "text", value: "5, -5" }, "field full"));
-    af.appendChild(field("ab-duration", "duration [ms]", { type: "number", step: "5", min: "1", value: "50" }));
+    af.appendChild(field("ab-duration", "duration [ms]", { type: "number", step: "5", min: "1", value: "100" }));
     af.appendChild(field("ab-repeats", "repeats", { type: "number", step: "1", min: "1", max: "20", value: "1" }));
     af.appendChild(selectField("ab-compare", "compare", [["compensation", "compensation off (A) vs on (B)"], ["estimator", "estimator A vs estimator B (compensation on)"], ["feedforward", "continuous (A) vs discrete-model inverse (B) feedforward"]], "compensation", "field full"));
     af.appendChild(selectField("ab-est-a", "estimator A", [], ""));
     af.appendChild(selectField("ab-est-b", "estimator B", [], ""));
-    af.appendChild(h("p", { class: "small muted full", id: "ab-hint", text: "The same moves run twice; each variant starts from the same position." }));
+    af.appendChild(h("p", { class: "small muted full", id: "ab-hint", text: "The same moves run twice; each variant starts from the same position. A sequence that would trip the following-error limit with PID only (predicted on the simulation) is refused before anything moves." }));
     const syncCompare = () => {
       const est = $("ab-compare").value === "estimator";
       $("ab-est-a").disabled = !est;

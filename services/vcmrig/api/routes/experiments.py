@@ -3,11 +3,13 @@ jobs with progress."""
 
 from __future__ import annotations
 
+import asyncio
+
 from fastapi import APIRouter
 
 from vcmrig.api.deps import ContextDep, ReadAuth, WriteAuth
 from vcmrig.api.errors import ApiError
-from vcmrig.api.experiments import resolve_ab_estimators
+from vcmrig.api.experiments import ab_precheck, resolve_ab_estimators
 from vcmrig.api.routes.moves import WRITE_ERRORS
 from vcmrig.api.schemas import (
     ABExperimentCreate,
@@ -46,7 +48,12 @@ async def ab(body: ABExperimentCreate, ctx: ContextDep) -> ExperimentOut:
     ``compare="compensation"``: A without, B with the feedforward compensation.
     ``compare="estimator"``: compensation on, fed by ``estimator_a`` then ``estimator_b``
     (defaults: the controller's current source and the first other running estimator); a name
-    that publishes no parameters, or A = B, is 422 and nothing runs."""
+    that publishes no parameters, or A = B, is 422 and nothing runs.
+    ``compare="feedforward"``: A the continuous, B the discrete-model feedforward.
+
+    Pre-check: each variant runs first on the in-process loop of the API's settings; one whose
+    predicted peak error exceeds 0.8 x ``controller.following_error_limit`` (it would latch a
+    fault on the rig) is 422 with the prediction, and nothing runs."""
     if body.compare == "estimator":
         reply = await ctx.call("controller", lambda c: c.status("controller"), what="status")
         try:
@@ -58,6 +65,13 @@ async def ab(body: ABExperimentCreate, ctx: ContextDep) -> ExperimentOut:
             )
         except ValueError as exc:
             raise ApiError(422, str(exc)) from exc
+    st = ctx.live.latest_status
+    try:
+        await asyncio.to_thread(
+            ab_precheck, ctx.settings, body.model_dump(), st.r if st is not None else 0.0
+        )
+    except ValueError as exc:
+        raise ApiError(422, str(exc)) from exc
     job = ctx.experiments.submit("ab", body.model_dump())
     return ExperimentOut.model_validate(job.as_dict())
 
