@@ -581,6 +581,92 @@ def test_ab_experiment_continuous_vs_discrete_feedforward(stack: Stack) -> None:
         assert comp["discrete"] is False and comp["integrator_release"] is False
 
 
+def _wait_job(c: httpx.Client, path: str, timeout: float = 90) -> dict[str, Any]:
+    return dict(
+        wait_until(
+            lambda: (j := c.get(path).json())["state"] in ("done", "failed", "cancelled") and j,
+            timeout,
+            path,
+            interval=0.1,
+        )
+    )
+
+
+def test_sequence_runs_steps_with_dwells_and_repeats_one_recording_per_move(stack: Stack) -> None:
+    body = {
+        "steps": [
+            {"target": 0.002, "duration": 0.05, "dwell": 0.05},
+            {"target": -0.001, "profile": "quintic", "duration": 0.08},
+        ],
+        "repeats": 2,
+    }
+    with stack.client() as c:
+        r = c.post("/api/sequences", json=body, headers=stack.auth)
+        assert r.status_code == 202, r.text
+        sid = r.json()["id"]
+        job = _wait_job(c, f"/api/sequences/{sid}")
+        assert job["state"] == "done", job["error"]
+        res = job["result"]
+        assert res["sequence_id"] == sid and res["summary"]["moves"] == 4
+        assert [(m["step"], m["repeat"]) for m in res["moves"]] == [(0, 0), (1, 0), (0, 1), (1, 1)]
+        ids = [m["move_id"] for m in res["moves"]]
+        assert len(set(ids)) == 4
+        for mid in ids:
+            stack.wait_move(c, mid)  # recorded, complete
+        assert res["moves"][1]["target"] == pytest.approx(-0.001)
+        assert all(m["max_error"] < 1e-3 for m in res["moves"])
+        listed = c.get("/api/sequences").json()["items"]
+        assert sid in [j["id"] for j in listed]
+
+
+def test_sequence_from_a_scenario_and_bad_requests(stack: Stack) -> None:
+    with stack.client() as c:
+        for bad in (
+            {},
+            {"steps": [{"target": 0.0}], "scenario": "default"},
+            {"scenario": "no_such_scenario"},
+            {"scenario": "../etc"},
+            {"steps": [{"target": 0.5}]},
+            {"steps": [{"target": 0.0, "dwell": -1}]},
+        ):
+            r = c.post("/api/sequences", json=bad, headers=stack.auth)
+            assert r.status_code == 422, (bad, r.text)
+        r = c.post("/api/sequences", json={"scenario": "default", "repeats": 1}, headers=stack.auth)
+        assert r.status_code == 202, r.text
+        job = _wait_job(c, f"/api/sequences/{r.json()['id']}")
+        assert job["state"] == "done", job["error"]
+        assert job["result"]["summary"]["moves"] == 3  # the default scenario's three moves
+
+
+def test_sequence_abort_stops_the_running_move(stack: Stack) -> None:
+    body = {"steps": [{"target": 0.01, "duration": 2.0}, {"target": 0.0}], "repeats": 3}
+    with stack.client() as c:
+        sid = c.post("/api/sequences", json=body, headers=stack.auth).json()["id"]
+        wait_until(
+            lambda: (
+                c.get(f"/api/sequences/{sid}").json()["state"] == "running"
+                and c.get("/api/controller").json()["state"] == "moving"
+            ),
+            30,
+            "the sequence's first move",
+        )
+        r = c.post(f"/api/sequences/{sid}/abort", headers=stack.auth)
+        assert r.status_code == 200, r.text
+        job = _wait_job(c, f"/api/sequences/{sid}")
+        assert job["state"] == "cancelled"
+        assert len(job["result"]["moves"]) == 0  # the aborted move is not a finished one
+        wait_until(
+            lambda: c.get("/api/controller").json()["state"] == "idle", 10, "controller idle"
+        )
+        newest = c.get("/api/moves", params={"limit": 1}).json()["items"][0]
+        wait_until(
+            lambda: c.get(f"/api/moves/{newest['id']}").json()["state"] != "running",
+            10,
+            "the aborted move's end",
+        )
+        assert c.get(f"/api/moves/{newest['id']}").json()["state"] == "aborted"
+
+
 def _frf_job(c: httpx.Client, stack: Stack, body: dict[str, Any]) -> dict[str, Any]:
     r = c.post("/api/experiments/frf", json=body, headers=stack.auth)
     assert r.status_code == 202, r.text

@@ -274,6 +274,10 @@ class ExperimentManager:
                     job.result = await self._friction(job)
                 elif job.kind == "frf":
                     job.result = await self._frf(job)
+                elif job.kind == "sequence":
+                    from vcmrig.api.sequences import run_sequence
+
+                    job.result = await run_sequence(self, job)
                 else:
                     job.result = await self._ab(job)
                 job.state = "done"

@@ -30,6 +30,7 @@ from vcmrig.api.routes import (
     params,
     profiles,
     rig,
+    sequences,
     telemetry,
 )
 from vcmrig.settings import REPO_ROOT, Settings, load_settings
@@ -90,7 +91,17 @@ def create_app(
     )
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=s.api.max_body_bytes)
-    for r in (moves, profiles, controller, estimator, params, rig, experiments, telemetry):
+    for r in (
+        moves,
+        profiles,
+        controller,
+        estimator,
+        params,
+        rig,
+        experiments,
+        sequences,
+        telemetry,
+    ):
         app.include_router(r.router)
 
     @app.get("/api/health", tags=["rig"], summary="Liveness of the API itself")

@@ -471,9 +471,34 @@ class FrfExperimentCreate(Strict):
     min_coherence: float = Field(0.9, gt=0, lt=1, description="Coherence for 'measured'.")
 
 
+class SequenceStep(Strict):
+    target: float = Field(description="[m]")
+    profile: ProfileKind | None = None
+    duration: float | None = Field(None, gt=0, le=60, description="[s] (or vmax + amax)")
+    vmax: float | None = Field(None, gt=0, le=10, description="[m/s]")
+    amax: float | None = Field(None, gt=0, le=1e4, description="[m/s²]")
+    dwell: float = Field(0.0, ge=0, le=60, description="Rest after the move is done [s].")
+
+
+class SequenceCreate(Strict):
+    """A live move sequence: ``steps`` (or a shipped ``scenario``'s moves), ``repeats`` times."""
+
+    steps: list[SequenceStep] | None = Field(None, min_length=1, max_length=200)
+    scenario: str | None = Field(
+        None,
+        min_length=1,
+        max_length=64,
+        pattern=r"^[A-Za-z0-9_\-]+$",
+        description="Name of a scenario in config/scenarios (its moves, dwells and repeat).",
+    )
+    repeats: int | None = Field(
+        None, ge=1, le=1000, description="Default: 1 (steps) or the scenario's repeat."
+    )
+
+
 class ExperimentOut(Out):
     id: str
-    kind: Literal["friction", "ab", "frf"]
+    kind: Literal["friction", "ab", "frf", "sequence"]
     state: Literal["queued", "running", "done", "failed", "cancelled"]
     progress: float = Field(description="0..1")
     step: str = Field(description="What is running now.")
