@@ -377,7 +377,8 @@ def run_frf_sim(
     servo = build.build_servo(s)
     if not compensation:
         servo.set_compensation(inertia=False, viscous=False, coulomb=False)
-    ests = build.build_estimators(s)
+    src = s.compensation_source()
+    ests = [e for e in build.build_estimators(s) if e.name == src]  # the one that gives the model
     k_req = 50
     start = 0.0
     req = MoveRequest(target=start, kind="excitation", excitation=spec, move_id="frf")
@@ -409,7 +410,6 @@ def run_frf_sim(
     x = res.r[ks] - start if spec.injection == "reference" else sig[ks - k0 - 1]
     est = estimate_frf(spec, T, x, res.y[ks], res.u[ks], res.r[ks] - res.y[ks])
     model, source = nominal_KTm(s), "nominal"
-    src = s.compensation_source()
     tr = res.params.get(src) if src is not None else None
     if tr is not None and tr.valid.size and bool(tr.valid[-1]):
         model, source = {"K": float(tr.K[-1]), "Tm": float(tr.Tm[-1])}, f"estimator {src}"

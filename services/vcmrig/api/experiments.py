@@ -45,6 +45,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -220,6 +221,7 @@ class ExperimentManager:
         self.jobs: dict[str, Job] = {}
         self._lock = asyncio.Lock()
         self.dir = Path(ctx.settings.data_dir()) / "experiments"
+        self._pool: Any = None  # ProcessPoolExecutor for simulations, created on first use
 
     # ------------------------------------------------------------------ jobs
     def submit(self, kind: str, request: dict[str, Any]) -> Job:
@@ -261,6 +263,22 @@ class ExperimentManager:
                 job.task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await job.task
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    async def compute(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        """Run a CPU-heavy pure function (a simulation) in a worker *process*: in a thread it
+        would hold the GIL for seconds and starve the API's Zenoh callbacks and replies."""
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(
+                max_workers=1, mp_context=multiprocessing.get_context("spawn")
+            )
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._pool, functools.partial(fn, *args, **kwargs))
 
     async def _run(self, job: Job) -> None:
         async with self._lock:
@@ -657,7 +675,7 @@ class ExperimentManager:
         if req.get("source", "live") == "simulation":
             job.step = f"simulating {spec.duration(T):.1f} s of excitation"
             try:
-                out = await asyncio.to_thread(
+                out = await self.compute(
                     frf.run_frf_sim, s, spec, compensation=comp, min_coherence=min_coh
                 )
             except ValueError as exc:
@@ -773,7 +791,7 @@ class ExperimentManager:
         start = st.r if st is not None else 0.0
         job.step = "pre-check on the simulation"
         try:
-            out["precheck"] = await asyncio.to_thread(ab_precheck, self.ctx.settings, req, start)
+            out["precheck"] = await self.compute(ab_precheck, self.ctx.settings, req, start)
         except ValueError as exc:
             raise ExperimentError(str(exc)) from exc
         try:

@@ -3,8 +3,6 @@ jobs with progress."""
 
 from __future__ import annotations
 
-import asyncio
-
 from fastapi import APIRouter
 
 from vcmrig.api.deps import ContextDep, ReadAuth, WriteAuth
@@ -67,7 +65,7 @@ async def ab(body: ABExperimentCreate, ctx: ContextDep) -> ExperimentOut:
             raise ApiError(422, str(exc)) from exc
     st = ctx.live.latest_status
     try:
-        await asyncio.to_thread(
+        await ctx.experiments.compute(
             ab_precheck, ctx.settings, body.model_dump(), st.r if st is not None else 0.0
         )
     except ValueError as exc:
