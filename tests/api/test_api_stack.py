@@ -16,11 +16,13 @@ from typing import Any
 
 import httpx
 import hypothesis
+import numpy as np
 import pytest
 import schemathesis
 import websockets
 from apistack import TOKEN, Proc, Stack, wait_until
 from hypothesis import HealthCheck, Phase
+from vcmrig import frf
 from vcmrig.recorder.export import read_csv
 from vcmrig.recorder.store import StoreReader, decode_sample
 
@@ -510,6 +512,36 @@ def test_ab_experiment_returns_both_metric_sets(stack: Stack) -> None:
     assert b["mean"]["rms_error"] < 0.7 * a["mean"]["rms_error"]
 
 
+def test_ab_experiment_refuses_a_sequence_pid_only_would_fault_on(stack: Stack) -> None:
+    """A sequence PID only would trip the following-error limit with (here +-20 mm in 30 ms
+    against the test stack's 5 mm limit; with the shipped 1 mm limit the old form defaults
+    +-5 mm in 50 ms, tests/test_ab_precheck.py): 422 naming the prediction, nothing runs, no
+    fault. The new form defaults (+-5 mm in 100 ms) run to completion."""
+    old = {"compare": "compensation", "moves": [{"target": 0.005}, {"target": -0.005}]}
+    with stack.client() as c:
+        before = len(c.get("/api/experiments").json()["items"])
+        r = c.post(
+            "/api/experiments/ab",
+            json={
+                "compare": "compensation",
+                "moves": [{"target": t, "duration": 0.03} for t in (0.02, -0.02)],
+            },
+            headers=stack.auth,
+        )
+        assert r.status_code == 422, r.text
+        assert "variant A" in r.text and "following-error limit" in r.text
+        assert len(c.get("/api/experiments").json()["items"]) == before
+        assert c.get("/api/controller").json()["state"] != "fault"
+        new = {**old, "moves": [{**mv, "duration": 0.1} for mv in old["moves"]]}
+        job = _ab_job(c, stack, new)
+        assert job["state"] == "done", job["error"]
+        pre = job["result"]["precheck"]
+        assert pre["checked"] and pre["predicted_max_error"]["A"] < 0.8 * pre["limit"]
+        measured = job["result"]["variants"]["A"]["mean"]["max_error"]
+        assert measured < 1e-3  # survived on the rig too
+        assert measured == pytest.approx(pre["predicted_max_error"]["A"], rel=0.5)
+
+
 def test_ab_experiment_estimator_vs_estimator(stack: Stack) -> None:
     moves = [{"target": 0.002, "duration": 0.1}, {"target": 0.0, "duration": 0.1}]
     with stack.client() as c:
@@ -531,6 +563,175 @@ def test_ab_experiment_estimator_vs_estimator(stack: Stack) -> None:
             assert len(v["moves"]) == 2 and v["mean"]["rms_error"] > 0
         # the source in use before the run is restored
         assert c.get("/api/controller").json()["compensation"]["source"] == "default"
+
+
+def test_ab_experiment_continuous_vs_discrete_feedforward(stack: Stack) -> None:
+    """compare=feedforward: the exact discrete-model inverse runs on the live controller (a
+    broken inverse, e.g. a sign error, would give errors of millimetres); flags restored."""
+    moves = [{"target": 0.004, "duration": 0.05}, {"target": 0.0, "duration": 0.05}]
+    with stack.client() as c:
+        job = _ab_job(c, stack, {"compare": "feedforward", "moves": moves})
+        assert job["state"] == "done", job["error"]
+        res = job["result"]
+        a, b = res["variants"]["A"], res["variants"]["B"]
+        assert a["compensation"]["discrete"] is False and b["compensation"]["discrete"] is True
+        assert len(b["moves"]) == 2
+        assert b["mean"]["max_error"] < 3.0 * a["mean"]["max_error"] + 20e-6
+        comp = c.get("/api/controller").json()["compensation"]
+        assert comp["discrete"] is False and comp["integrator_release"] is False
+
+
+def _wait_job(c: httpx.Client, path: str, timeout: float = 90) -> dict[str, Any]:
+    return dict(
+        wait_until(
+            lambda: (j := c.get(path).json())["state"] in ("done", "failed", "cancelled") and j,
+            timeout,
+            path,
+            interval=0.1,
+        )
+    )
+
+
+def test_sequence_runs_steps_with_dwells_and_repeats_one_recording_per_move(stack: Stack) -> None:
+    body = {
+        "steps": [
+            {"target": 0.002, "duration": 0.05, "dwell": 0.05},
+            {"target": -0.001, "profile": "quintic", "duration": 0.08},
+        ],
+        "repeats": 2,
+    }
+    with stack.client() as c:
+        r = c.post("/api/sequences", json=body, headers=stack.auth)
+        assert r.status_code == 202, r.text
+        sid = r.json()["id"]
+        job = _wait_job(c, f"/api/sequences/{sid}")
+        assert job["state"] == "done", job["error"]
+        res = job["result"]
+        assert res["sequence_id"] == sid and res["summary"]["moves"] == 4
+        assert [(m["step"], m["repeat"]) for m in res["moves"]] == [(0, 0), (1, 0), (0, 1), (1, 1)]
+        ids = [m["move_id"] for m in res["moves"]]
+        assert len(set(ids)) == 4
+        for mid in ids:
+            stack.wait_move(c, mid)  # recorded, complete
+        assert res["moves"][1]["target"] == pytest.approx(-0.001)
+        assert all(m["max_error"] < 1e-3 for m in res["moves"])
+        listed = c.get("/api/sequences").json()["items"]
+        assert sid in [j["id"] for j in listed]
+
+
+def test_sequence_from_a_scenario_and_bad_requests(stack: Stack) -> None:
+    with stack.client() as c:
+        for bad in (
+            {},
+            {"steps": [{"target": 0.0}], "scenario": "default"},
+            {"scenario": "no_such_scenario"},
+            {"scenario": "../etc"},
+            {"steps": [{"target": 0.5}]},
+            {"steps": [{"target": 0.0, "dwell": -1}]},
+        ):
+            r = c.post("/api/sequences", json=bad, headers=stack.auth)
+            assert r.status_code == 422, (bad, r.text)
+        r = c.post("/api/sequences", json={"scenario": "default", "repeats": 1}, headers=stack.auth)
+        assert r.status_code == 202, r.text
+        job = _wait_job(c, f"/api/sequences/{r.json()['id']}")
+        assert job["state"] == "done", job["error"]
+        assert job["result"]["summary"]["moves"] == 3  # the default scenario's three moves
+
+
+def test_sequence_abort_stops_the_running_move(stack: Stack) -> None:
+    body = {"steps": [{"target": 0.01, "duration": 2.0}, {"target": 0.0}], "repeats": 3}
+    with stack.client() as c:
+        sid = c.post("/api/sequences", json=body, headers=stack.auth).json()["id"]
+        wait_until(
+            lambda: (
+                c.get(f"/api/sequences/{sid}").json()["state"] == "running"
+                and c.get("/api/controller").json()["state"] == "moving"
+            ),
+            30,
+            "the sequence's first move",
+        )
+        r = c.post(f"/api/sequences/{sid}/abort", headers=stack.auth)
+        assert r.status_code == 200, r.text
+        job = _wait_job(c, f"/api/sequences/{sid}")
+        assert job["state"] == "cancelled"
+        assert len(job["result"]["moves"]) == 0  # the aborted move is not a finished one
+        wait_until(
+            lambda: c.get("/api/controller").json()["state"] == "idle", 10, "controller idle"
+        )
+        newest = c.get("/api/moves", params={"limit": 1}).json()["items"][0]
+        wait_until(
+            lambda: c.get(f"/api/moves/{newest['id']}").json()["state"] != "running",
+            10,
+            "the aborted move's end",
+        )
+        assert c.get(f"/api/moves/{newest['id']}").json()["state"] == "aborted"
+
+
+def _frf_job(c: httpx.Client, stack: Stack, body: dict[str, Any]) -> dict[str, Any]:
+    r = c.post("/api/experiments/frf", json=body, headers=stack.auth)
+    assert r.status_code == 202, r.text
+    jid = r.json()["id"]
+    return dict(
+        wait_until(
+            lambda: (
+                (j := c.get(f"/api/experiments/{jid}").json())["state"] in ("done", "failed") and j
+            ),
+            90,
+            f"the FRF experiment {jid}",
+            interval=0.2,
+        )
+    )
+
+
+def test_frf_bad_excitation_is_422_and_nothing_runs(stack: Stack) -> None:
+    with stack.client() as c:
+        before = len(c.get("/api/experiments").json()["items"])
+        bad = (
+            {"f_hi": 900.0},
+            {"f_lo": 0.1},
+            {"kind": "chirp"},
+            {"amplitude": -1.0},
+            {"periods": 90},
+        )
+        for exc in bad:
+            r = c.post("/api/experiments/frf", json={"excitation": exc}, headers=stack.auth)
+            assert r.status_code == 422, r.text
+        assert len(c.get("/api/experiments").json()["items"]) == before
+
+
+def test_frf_simulation_job_matches_the_model(stack: Stack) -> None:
+    """source=simulation: the API process runs the excitation on the in-process loop."""
+    body = {"source": "simulation", "excitation": {"amplitude": 40e-6, "periods": 4}}
+    with stack.client() as c:
+        job = _frf_job(c, stack, body)
+    assert job["state"] == "done", job["error"]
+    res = job["result"]
+    assert res["source"] == "simulation" and len(res["measured"]["f"]) == 50
+    pm_pred = res["predicted_metrics"]["phase_margin_deg"]
+    assert abs(res["measured_metrics"]["phase_margin_deg"] - pm_pred) < 3.0
+
+
+def test_frf_live_job_on_the_stack(stack: Stack) -> None:
+    """The excitation runs as a move on the live controller; the plant FRF from the status
+    samples agrees with the emulator's true G(z) above 10 Hz (Coulomb friction bends the
+    lowest lines), and the compensation flags are restored."""
+    body = {"excitation": {"amplitude": 40e-6, "periods": 4}}
+    with stack.client() as c:
+        job = _frf_job(c, stack, body)
+        assert job["state"] == "done", job["error"]
+        res = job["result"]
+        assert res["source"] == "live" and res["move_id"]
+        f = np.asarray(res["measured"]["f"])
+        coh = np.asarray(res["measured"]["P"]["coherence"])
+        truth = res["truth"]
+        G = frf.plant_tf(truth["K"], truth["Tm"], res["T"])
+        h = frf.model_response(G, f)
+        dmag = np.asarray(res["measured"]["P"]["mag_db"]) - 20 * np.log10(np.abs(h))
+        ok = (coh > 0.9) & (f >= 10.0)
+        assert ok.sum() >= 20
+        assert np.abs(dmag[ok]).max() < 1.0
+        assert c.get("/api/controller").json()["compensation"]["inertia"] is True
+        assert c.get(f"/api/moves/{res['move_id']}").status_code == 200
 
 
 # ---------------------------------------------------------------------------------- rerun logger
@@ -557,6 +758,41 @@ def test_rerun_logger_writes_batched_live_rrd(stack: Stack, tmp_path: Path) -> N
     assert "/vcmrig/rig1/controller/status/error" in paths
     err = [ch for ch in chunks if ch.entity_path == "/vcmrig/rig1/controller/status/error"]
     assert len(err) >= 1 and sum(ch.num_rows for ch in err) > 50
+
+
+def test_rerun_logger_save_only_without_a_viewer(stack: Stack, tmp_path: Path) -> None:
+    """`--save` with the configured viewer address not listening (regression: it said READY,
+    wrote ~2 samples/s per field and hung in flush() on SIGTERM): the file gets every sample
+    and SIGTERM ends it promptly."""
+    from rerun.chunk import RrdReader
+
+    out = tmp_path / "save-only.rrd"
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        nobody = s.getsockname()[1]  # closed again: nothing listens there
+    env = {**stack.env, "VCMRIG_RERUN__ADDRESS": f"127.0.0.1:{nobody}"}
+    logger = Proc(
+        "rerun", [*stack.py, "rerun-logger", "--save", str(out)], env, "READY rerun-logger"
+    )
+    try:
+        logger.wait_ready()
+        assert "viewer=none" in logger.ready_line, logger.ready_line
+        t0 = time.monotonic()
+        with stack.client() as c:
+            stack.wait_move(c, stack.move(c, target=0.002, duration=0.05)["id"], recorded=False)
+        wait_until(lambda: time.monotonic() - t0 > 2.0, 10, "two seconds of logging")
+        elapsed = time.monotonic() - t0
+    finally:
+        t_stop = time.monotonic()
+        rc = logger.stop(signal.SIGTERM, timeout=20.0)
+        stop_s = time.monotonic() - t_stop
+    assert rc == 0, logger.output()
+    assert stop_s < 10.0, f"SIGTERM took {stop_s:.1f} s"
+    chunks = RrdReader(out).stream().to_chunks()
+    err = [ch for ch in chunks if ch.entity_path == "/vcmrig/rig1/controller/status/error"]
+    rows = sum(ch.num_rows for ch in err)
+    # 1 kHz status: at least a third of the samples of the logged span (loaded CI machines)
+    assert rows > 0.33 * 1000 * elapsed, (rows, elapsed)
 
 
 # ---------------------------------------------------------------------------------- restarts

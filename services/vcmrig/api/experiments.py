@@ -18,8 +18,19 @@
     fitted lines), the fit, the breakaway levels and, on the emulator, the truth to compare with.
 
 ``ab``
-    The same move sequence with compensation off then on (or estimator A then B): both metric sets
-    per move and their means.
+    The same move sequence with compensation off then on (or estimator A then B, or the
+    continuous feedforward then the exact discrete-model inverse with the integrator release):
+    both metric sets per move and their means.
+
+``frf``
+    Frequency response (:mod:`vcmrig.frf`): ``source="live"`` sends one ``excitation`` move
+    (``profile="excitation"``, the signal of :mod:`vcmrig.core.excitation` added to the reference
+    or the command while the axis holds where it is) and estimates P, S, T from the captured
+    ``controller/status`` samples; ``source="simulation"`` runs the same excitation on the
+    in-process loop built from the API's settings. The compensation is off during a live run
+    unless asked (restored afterwards). Result: measured and model Bode data with coherence,
+    predicted (python-control, from the identified model) and measured margins and bandwidth,
+    and on the emulator the deviation of the measured plant from the true G(z).
 
 A run during which the rig applied a command ``STALL_AGE`` or more samples old
 (``command_age`` of ``controller/status``: a stall of the host, not a property of the plant) is
@@ -33,6 +44,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
+import functools
 import json
 import logging
 import math
@@ -164,6 +177,28 @@ class Capture:
         return out
 
 
+@dataclass
+class RigCapture:
+    """``rig/state`` samples: y(k) and the command the rig really applied over [t_k, t_k+1)."""
+
+    k: list[int] = field(default_factory=list)
+    y: list[float] = field(default_factory=list)
+    u: list[float] = field(default_factory=list)
+
+    def __call__(self, st: m.RigState) -> None:
+        self.k.append(st.k)
+        self.y.append(st.y)
+        self.u.append(st.u)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        n = min(len(self.k), len(self.y), len(self.u))
+        return {
+            "k": np.asarray(self.k[:n], dtype=np.int64),
+            "y": np.asarray(self.y[:n], dtype=np.float64),
+            "u": np.asarray(self.u[:n], dtype=np.float64),
+        }
+
+
 def _json_safe(x: Any) -> Any:
     if isinstance(x, float):
         return x if math.isfinite(x) else None
@@ -186,6 +221,7 @@ class ExperimentManager:
         self.jobs: dict[str, Job] = {}
         self._lock = asyncio.Lock()
         self.dir = Path(ctx.settings.data_dir()) / "experiments"
+        self._pool: Any = None  # ProcessPoolExecutor for simulations, created on first use
 
     # ------------------------------------------------------------------ jobs
     def submit(self, kind: str, request: dict[str, Any]) -> Job:
@@ -227,6 +263,22 @@ class ExperimentManager:
                 job.task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await job.task
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    async def compute(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        """Run a CPU-heavy pure function (a simulation) in a worker *process*: in a thread it
+        would hold the GIL for seconds and starve the API's Zenoh callbacks and replies."""
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(
+                max_workers=1, mp_context=multiprocessing.get_context("spawn")
+            )
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._pool, functools.partial(fn, *args, **kwargs))
 
     async def _run(self, job: Job) -> None:
         async with self._lock:
@@ -238,6 +290,12 @@ class ExperimentManager:
             try:
                 if job.kind == "friction":
                     job.result = await self._friction(job)
+                elif job.kind == "frf":
+                    job.result = await self._frf(job)
+                elif job.kind == "sequence":
+                    from vcmrig.api.sequences import run_sequence
+
+                    job.result = await run_sequence(self, job)
                 else:
                     job.result = await self._ab(job)
                 job.state = "done"
@@ -358,6 +416,9 @@ class ExperimentManager:
         out: dict[str, bool | str] = {
             k: bool(comp.get(k, True)) for k in ("inertia", "viscous", "coulomb", "adaptive")
         }
+        for k in ("discrete", "integrator_release"):  # newer flags: restore only if reported
+            if k in comp:
+                out[k] = bool(comp[k])
         if reply.data.get("adaptive_source"):
             out["source"] = str(reply.data["adaptive_source"])
         return out
@@ -598,6 +659,108 @@ class ExperimentManager:
                 raise ExperimentError(f"{move_id}: no {kind} event in time")
             await asyncio.sleep(0.01)
 
+    # ------------------------------------------------------------------ FRF
+    async def _frf(self, job: Job) -> dict[str, Any]:
+        from vcmrig import frf
+
+        s = self.ctx.settings
+        req = job.request
+        T = s.rig.T
+        try:
+            spec = frf.spec_from_dict(req.get("excitation"), T)
+        except (TypeError, ValueError) as exc:
+            raise ExperimentError(f"excitation: {exc}") from exc
+        min_coh = float(req.get("min_coherence", 0.9))
+        comp = bool(req.get("compensation", False))
+        if req.get("source", "live") == "simulation":
+            job.step = f"simulating {spec.duration(T):.1f} s of excitation"
+            try:
+                out = await self.compute(
+                    frf.run_frf_sim, s, spec, compensation=comp, min_coherence=min_coh
+                )
+            except ValueError as exc:
+                raise ExperimentError(str(exc)) from exc
+            return _json_safe(out)
+        live = self.ctx.live
+        st = live.latest_status
+        if st is None:
+            raise ExperimentError("no controller status received: is the controller running?")
+        if st.state != "idle":
+            raise ExperimentError(f"the controller is {st.state}, not idle")
+        centre = float(st.r)
+        saved = await self._compensation()
+        cap = Capture()
+        rig = RigCapture()
+        try:
+            if not comp:
+                await self._set_compensation(
+                    {"inertia": False, "viscous": False, "coulomb": False, "adaptive": False}
+                )
+            self._check(job)
+            live.status_listeners.append(cap)
+            live.state_listeners.append(rig)
+            new_id = self.ctx.next_move_id()
+            params = m.ExcitationParams(**{f: getattr(spec, f) for f in frf.SPEC_FIELDS})
+            reply = await self._call(
+                "controller",
+                lambda c: c.move(centre, profile="excitation", move_id=new_id, excitation=params),
+                "excitation",
+            )
+            mid = str(reply.data.get("move_id"))
+            live.register_move(mid, {"target": centre, "profile": "excitation"}, None, 0)
+            dur = spec.duration(T)
+            deadline = time.monotonic() + 30.0 + 5.0 * dur
+            while True:
+                self._check(job)
+                mv = live.moves.get(mid)
+                if mv is not None and mv.state in ("done", "aborted", "failed"):
+                    break
+                if time.monotonic() > deadline:
+                    raise ExperimentError(f"excitation {mid} did not finish in time")
+                n = len(cap.k)
+                job.progress = min(0.95, n * T / dur)
+                job.step = f"exciting ({n * T:.1f} / {dur:.1f} s)"
+                await asyncio.sleep(0.05)
+            if mv.state != "done":
+                raise ExperimentError(f"excitation {mid} {mv.state}: {mv.reason or 'no reason'}")
+        finally:
+            with contextlib.suppress(ValueError):
+                live.status_listeners.remove(cap)
+            with contextlib.suppress(ValueError):
+                live.state_listeners.remove(rig)
+            with contextlib.suppress(ApiError):
+                await self._set_compensation(saved)
+        job.step = "estimating"
+        data = cap.select(mid)
+        if not data:
+            raise ExperimentError(f"no samples of {mid} captured")
+        k0 = mv.k_start if mv.k_start is not None else int(data["k"][0])
+        out = await asyncio.to_thread(
+            live_frf, data, rig.arrays(), spec, centre, s, self._model(), min_coh, k0
+        )
+        out["move_id"] = mid
+        return _json_safe(out)
+
+    def _model(self) -> tuple[dict[str, float], str, dict[str, float] | None]:
+        """(K, Tm) of the compensation source's last valid estimate (else nominal), its name, and
+        the emulator's truth (None on hardware)."""
+        from vcmrig import frf
+
+        live = self.ctx.live
+        s = self.ctx.settings
+        model, source = frf.nominal_KTm(s), "nominal"
+        st = live.latest_status
+        names = [st.params_source] if st is not None and st.params_source else []
+        names += [s.compensation_source() or "", *sorted(live.latest_params)]
+        for name in names:
+            p = live.latest_params.get(name)
+            if p is not None and p.valid and math.isfinite(p.K) and math.isfinite(p.Tm):
+                model, source = {"K": p.K, "Tm": p.Tm}, f"estimator {name}"
+                break
+        tr = live.latest_truth
+        truth = None if tr is None else {"K": tr.K, "Tm": tr.Tm}
+        return model, source, truth
+
     # ------------------------------------------------------------------ A/B
     async def _ab(self, job: Job) -> dict[str, Any]:
         req = job.request
@@ -619,16 +782,18 @@ class ExperimentManager:
             on = {"inertia": True, "viscous": True, "coulomb": True, "adaptive": True}
             variants = [("A", {**on, "source": a_name}), ("B", {**on, "source": b_name})]
         else:
-            variants = [
-                ("A", {"inertia": False, "viscous": False, "coulomb": False}),
-                ("B", {"inertia": True, "viscous": True, "coulomb": True}),
-            ]
+            variants = [(n, {**f}) for n, f in ab_variants(compare) or []]
         total = len(variants) * (repeats * len(moves) + 1)
         n = 0
         repeated: list[dict[str, Any]] = []
         out: dict[str, Any] = {"compare": compare, "variants": {}, "repeated": repeated}
         st = self.ctx.live.latest_status
         start = st.r if st is not None else 0.0
+        job.step = "pre-check on the simulation"
+        try:
+            out["precheck"] = await self.compute(ab_precheck, self.ctx.settings, req, start)
+        except ValueError as exc:
+            raise ExperimentError(str(exc)) from exc
         try:
             for name, flags in variants:
                 await self._set_compensation(flags)
@@ -679,6 +844,165 @@ class ExperimentManager:
             for key in ("rms_error", "max_error")
         }
         return _json_safe(out)
+
+
+def live_frf(
+    data: dict[str, np.ndarray],
+    rig: dict[str, np.ndarray],
+    spec: Any,
+    centre: float,
+    s: Any,
+    model: tuple[dict[str, float], str, dict[str, float] | None],
+    min_coherence: float,
+    k0: int,
+) -> dict[str, Any]:
+    """FRF result from the ``controller/status`` samples of one excitation move.
+
+    ``k0`` is the move's activation step (its ``move_started`` event); signal sample ``j`` is the
+    reference at ``k0 + 1 + j`` (CONTRACTS.md). ``y`` and the command the rig really applied
+    over ``[t_k, t_k+1)`` come from ``rig/state`` (a late controller command is held by the rig;
+    the status ``u`` of ``k - 1`` would then be wrong), ``r`` from ``controller/status``.
+    Missing samples in the analysed window are an error (no guessing).
+    """
+    from vcmrig import frf
+    from vcmrig.core.excitation import excitation_signal
+
+    T = s.rig.T
+    off, length = frf.window(spec)
+    want = k0 + 1 + off + np.arange(length)
+
+    def index(k: np.ndarray, what: str) -> np.ndarray:
+        pos = np.searchsorted(k, want)
+        if k.size == 0 or pos[-1] >= k.size or not np.array_equal(k[pos], want):
+            got = int(np.count_nonzero(np.isin(want, k)))
+            raise ExperimentError(
+                f"{want.size - got} of {want.size} {what} samples of the analysed window are "
+                "missing (subscriber overrun?); repeat the run"
+            )
+        return pos
+
+    ps = index(data["k"], "controller/status")
+    pr = index(rig["k"], "rig/state")
+    y = rig["y"][pr]
+    u_applied = rig["u"][pr]
+    r = data["r"][ps]
+    if spec.injection == "reference":
+        x = r - centre
+    else:
+        sig = np.concatenate([[0.0], excitation_signal(spec, T)])
+        x = sig[want - k0 - 1]
+    est = frf.estimate_frf(spec, T, x, y, u_applied, r - y)
+    (mdl, source, truth) = model
+    out = frf.frf_result(
+        spec,
+        est,
+        T=T,
+        gains=build.pid_gains(s),
+        model=mdl,
+        truth=truth,
+        min_coherence=min_coherence,
+    )
+    out["model"]["source"] = source
+    out["source"] = "live"
+    out["max_abs_u"] = float(np.abs(u_applied).max())
+    out["max_abs_error"] = float(np.abs(r - y).max())
+    out["max_command_age"] = int(data["command_age"][ps].max())
+    return out
+
+
+#: A/B pre-check: a variant whose predicted peak following error exceeds this fraction of the
+#: controller's following-error limit is refused (the live rig adds noise, latency, stalls).
+PRECHECK_MARGIN = 0.8
+#: Longest move sequence [s] the pre-check simulates (longer ones run unchecked).
+PRECHECK_MAX_S = 30.0
+
+
+def predict_max_error(
+    s: Any, moves: list[dict[str, Any]], start: float, flags: dict[str, Any]
+) -> float | None:
+    """Peak |r - y| [m] of the move sequence from ``start`` on the in-process loop of the
+    settings ``s`` (emulator physics, the configured gains and nominal model) with the
+    compensation ``flags``; None when the sequence is longer than ``PRECHECK_MAX_S``."""
+    from vcmrig.core.plant import VoiceCoilPlant
+    from vcmrig.core.servo import MoveRequest, ServoController
+    from vcmrig.core.sim import PlannedMove, run_closed_loop
+    from vcmrig.settings import with_overrides
+
+    T = s.rig.T
+    durs = [float(mv.get("duration") or s.profile.duration) for mv in moves]
+    total = sum(durs) + len(moves) * s.controller.settle_timeout + 0.2
+    if total > PRECHECK_MAX_S:
+        return None
+    sim = with_overrides(s, controller={"following_error_limit": 0.0}, noise={"sigma": 0.0})
+    pp = dataclasses.replace(build.plant_params(sim), x0=float(start))
+    plant = VoiceCoilPlant(pp, np.random.default_rng(0))
+    servo = ServoController(build.servo_config(sim), T, initial_position=float(start))
+    servo.set_compensation(**{k: bool(v) for k, v in flags.items() if k != "source"})
+    plan = [
+        PlannedMove(
+            1, MoveRequest(float(mv["target"]), mv.get("profile") or s.profile.kind, duration=d)
+        )
+        for mv, d in zip(moves, durs, strict=True)
+    ]
+    res = run_closed_loop(
+        plant, servo, [], plan, int((total + 0.3) / T), Ka=s.plant.ka, Kf=s.plant.kf,
+        Kbemf=s.plant.kbemf,
+    )  # fmt: skip
+    moving = np.asarray([st in ("moving", "settling") for st in res.state])
+    if not np.any(moving):
+        return 0.0
+    return float(np.abs(res.error[moving]).max())
+
+
+def ab_variants(compare: str) -> list[tuple[str, dict[str, bool]]] | None:
+    """The compensation flags of variants A and B (None for compare=estimator: both on)."""
+    if compare == "feedforward":
+        on = {"inertia": True, "viscous": True, "coulomb": True}
+        return [
+            ("A", {**on, "discrete": False, "integrator_release": False}),
+            ("B", {**on, "discrete": True, "integrator_release": True}),
+        ]
+    if compare == "compensation":
+        return [
+            ("A", {"inertia": False, "viscous": False, "coulomb": False}),
+            ("B", {"inertia": True, "viscous": True, "coulomb": True}),
+        ]
+    return None
+
+
+def ab_precheck(s: Any, req: dict[str, Any], start: float) -> dict[str, Any]:
+    """Predict each variant's peak following error; ValueError (the message says which variant,
+    the prediction and the limit) when one would trip the controller's following-error limit."""
+    limit = float(s.controller.following_error_limit)
+    out: dict[str, Any] = {"limit": limit, "margin": PRECHECK_MARGIN, "predicted_max_error": {}}
+    variants = ab_variants(str(req.get("compare", "compensation")))
+    if limit <= 0 or variants is None:
+        out["checked"] = False
+        return out
+    for name, flags in variants:
+        peak = predict_max_error(s, list(req["moves"]), start, flags)
+        if peak is None:
+            out["checked"] = False
+            out["reason"] = f"sequence longer than {PRECHECK_MAX_S:g} s: not pre-checked"
+            return out
+        out["predicted_max_error"][name] = peak
+        if peak > PRECHECK_MARGIN * limit:
+            raise ValueError(
+                f"variant {name} ({_flags_text(flags)}) would trip the following-error limit: "
+                f"predicted peak error {peak * 1e3:.3f} mm on the emulator model > "
+                f"{PRECHECK_MARGIN:g} x {limit * 1e3:.3f} mm (controller.following_error_limit); "
+                "use longer or shorter moves"
+            )
+    out["checked"] = True
+    return out
+
+
+def _flags_text(flags: dict[str, bool]) -> str:
+    if flags.get("discrete"):
+        return "discrete-model feedforward"
+    if not any(flags.get(k) for k in ("inertia", "viscous", "coulomb")):
+        return "compensation off, PID only"
+    return "compensation on"
 
 
 def resolve_ab_estimators(

@@ -164,6 +164,7 @@ class LiveState:
         self.first_status_wall: dict[str, float] = {}  # move id -> wall time of its 1st sample
         self.move_listeners: list[Callable[[str, str], None]] = []
         self.status_listeners: list[Callable[[m.ControllerStatus], None]] = []
+        self.state_listeners: list[Callable[[m.RigState], None]] = []  # rig/state, every sample
 
     # ------------------------------------------------------------------ zenoh side
     def on_status(self, payload: bytes) -> None:
@@ -211,6 +212,8 @@ class LiveState:
             return
         self.latest_state = st
         self.latest_wall["state"] = time.time()
+        for fn in self.state_listeners:
+            fn(st)
 
     def on_params(self, payload: bytes) -> None:
         try:
@@ -437,7 +440,18 @@ class LiveLink:
             self._subs.append(session.declare_subscriber(key, _cb))
 
         sub(keys.controller_trace, m.feed_rows(m.ControllerTrace, live.on_status))
-        sub(keys.rig_trace, m.feed_rows(m.RigTrace, live.on_state, last_only=True))
+
+        def _state_rows(payload: bytes) -> None:
+            """rig/state is needed only as 'latest', except while a listener (an FRF capture)
+            wants every sample."""
+            try:
+                rows = CODEC.decode(payload, m.RigTrace).rows
+            except MalformedPayloadError:
+                return
+            for row in rows if live.state_listeners else rows[-1:]:
+                live.on_state(CODEC.encode(row))
+
+        sub(keys.rig_trace, _state_rows)
         sub(keys.params_all, live.on_params)
         sub(keys.truth, live.on_truth)
         sub(keys.rig_status, live.on_rig_status)

@@ -31,6 +31,7 @@ from vcmrig.api.routes import (
     params,
     profiles,
     rig,
+    sequences,
     telemetry,
 )
 from vcmrig.settings import REPO_ROOT, Settings, load_settings
@@ -103,7 +104,17 @@ def create_app(
         allowed_origins=s.api.allowed_origins,
         bind_host=s.api.host if bind_host is None else bind_host,
     )
-    for r in (moves, profiles, controller, estimator, params, rig, experiments, telemetry):
+    for r in (
+        moves,
+        profiles,
+        controller,
+        estimator,
+        params,
+        rig,
+        experiments,
+        sequences,
+        telemetry,
+    ):
         app.include_router(r.router)
 
     @app.get("/api/health", tags=["rig"], summary="Liveness of the API itself")

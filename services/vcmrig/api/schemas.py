@@ -222,6 +222,12 @@ class Compensation(Out):
     source: str = Field(
         "", description="Estimator whose estimates feed the feedforward ('' = none configured)."
     )
+    discrete: bool = Field(
+        False, description="Inertia + viscous from the exact inverse of the ZOH model G(z)."
+    )
+    integrator_release: bool = Field(
+        False, description="At a move start, zero an integrator inside the stiction band."
+    )
 
 
 class CompensationUpdate(Strict):
@@ -229,6 +235,8 @@ class CompensationUpdate(Strict):
     viscous: bool | None = None
     coulomb: bool | None = None
     adaptive: bool | None = None
+    discrete: bool | None = None
+    integrator_release: bool | None = None
     source: str | None = Field(
         None,
         min_length=1,
@@ -450,10 +458,12 @@ class MoveSpec(Strict):
 class ABExperimentCreate(Strict):
     """The same move sequence twice: compensation off vs on, or estimator A vs B."""
 
-    compare: Literal["compensation", "estimator"] = Field(
+    compare: Literal["compensation", "estimator", "feedforward"] = Field(
         "compensation",
         description="compensation: variant A without, B with feedforward compensation; "
-        "estimator: the compensation fed by estimator A, then by estimator B.",
+        "estimator: the compensation fed by estimator A, then by estimator B; "
+        "feedforward: A the continuous inverse, B the exact discrete-model inverse with the "
+        "integrator release at move start.",
     )
     estimator_a: str | None = Field(None, description="Estimator of variant A (compare=estimator).")
     estimator_b: str | None = Field(None, description="Estimator of variant B (compare=estimator).")
@@ -462,9 +472,65 @@ class ABExperimentCreate(Strict):
     return_to_start: bool = Field(True, description="Move back to the start before each variant.")
 
 
+class ExcitationIn(Strict):
+    """Excitation signal (vcmrig.core.excitation; amplitudes in m for reference, V for command
+    injection). The servo's soft limits and u_max bound it; bad combinations are 422."""
+
+    kind: Literal["multisine", "sweep", "prbs"] = "multisine"
+    injection: Literal["reference", "command"] = "reference"
+    amplitude: float = Field(20e-6, gt=0, le=10.0, description="[m] or [V]")
+    f_lo: float = Field(2.0, gt=0, description="[Hz]")
+    f_hi: float = Field(400.0, gt=0, description="[Hz] (at most Nyquist)")
+    period_samples: int = Field(1000, ge=16, le=65536)
+    periods: int = Field(6, ge=1, le=100)
+    settle_periods: int = Field(2, ge=1, le=20)
+    lines: int = Field(60, ge=0, le=32768, description="multisine lines (0 = every bin)")
+    phases: Literal["schroeder", "random"] = "schroeder"
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    crest_iterations: int = Field(0, ge=0, le=1000)
+    prbs_order: int = Field(10, ge=5, le=16)
+    prbs_hold: int = Field(1, ge=1, le=64)
+
+
+class FrfExperimentCreate(Strict):
+    """Frequency response: one excitation about the current position, Bode data of P, S, T."""
+
+    source: Literal["live", "simulation"] = Field(
+        "live", description="live: on the running stack; simulation: the in-process loop."
+    )
+    excitation: ExcitationIn = Field(default_factory=ExcitationIn)
+    compensation: bool = Field(False, description="Keep the feedforward on during the run.")
+    min_coherence: float = Field(0.9, gt=0, lt=1, description="Coherence for 'measured'.")
+
+
+class SequenceStep(Strict):
+    target: float = Field(description="[m]")
+    profile: ProfileKind | None = None
+    duration: float | None = Field(None, gt=0, le=60, description="[s] (or vmax + amax)")
+    vmax: float | None = Field(None, gt=0, le=10, description="[m/s]")
+    amax: float | None = Field(None, gt=0, le=1e4, description="[m/s²]")
+    dwell: float = Field(0.0, ge=0, le=60, description="Rest after the move is done [s].")
+
+
+class SequenceCreate(Strict):
+    """A live move sequence: ``steps`` (or a shipped ``scenario``'s moves), ``repeats`` times."""
+
+    steps: list[SequenceStep] | None = Field(None, min_length=1, max_length=200)
+    scenario: str | None = Field(
+        None,
+        min_length=1,
+        max_length=64,
+        pattern=r"^[A-Za-z0-9_\-]+$",
+        description="Name of a scenario in config/scenarios (its moves, dwells and repeat).",
+    )
+    repeats: int | None = Field(
+        None, ge=1, le=1000, description="Default: 1 (steps) or the scenario's repeat."
+    )
+
+
 class ExperimentOut(Out):
     id: str
-    kind: Literal["friction", "ab"]
+    kind: Literal["friction", "ab", "frf", "sequence"]
     state: Literal["queued", "running", "done", "failed", "cancelled"]
     progress: float = Field(description="0..1")
     step: str = Field(description="What is running now.")

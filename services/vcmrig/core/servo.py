@@ -56,7 +56,9 @@ from vcmrig.core.control import (
     GuardSettings,
     ParameterGuard,
     PIDGains,
+    discrete_inverse_coefficients,
 )
+from vcmrig.core.excitation import ExcitationSpec, excitation_signal
 from vcmrig.core.openloop import OpenLoopRamp, ramp_command, validate_ramp
 from vcmrig.core.profiles import make_profile
 
@@ -124,6 +126,20 @@ class ServoConfig:
         (``inf`` = hold the current reference at once).
     max_move_duration : float
         Longest accepted move [s] (bounds the precomputed reference).
+    ff_discrete : bool
+        Inertia + viscous feedforward from the exact ZOH model :math:`G(z)` of the parameters in
+        use (adaptive like the continuous one), inverted exactly: a stable recursion with the
+        plant zero as its pole and two samples of reference preview
+        (:func:`vcmrig.core.control.discrete_inverse_coefficients`), instead of the continuous
+        :math:`(T_m/K)a + v/K` at the lead. The Coulomb term is the same in both. Models whose
+        zero lies at radius >= ``ff_discrete_max_zero`` are not inverted (continuous is used).
+    integrator_release : bool
+        When a move starts from rest with the Coulomb compensation on and the PID integrator
+        holds less than twice the Coulomb command in use, reset the integrator to 0: at rest
+        the axis sticks and the integrator hunts inside the static-friction band (its value is
+        then noise, not a load); once moving, the feedforward's Coulomb term does that job and
+        the stale value would act as a step disturbance. A larger value (a real load, e.g.
+        gravity) is kept.
     """
 
     gains: PIDGains = DEFAULT_GAINS
@@ -145,6 +161,9 @@ class ServoConfig:
     max_queue: int = 16
     abort_decel: float = 50.0
     max_move_duration: float = 60.0
+    ff_discrete: bool = False
+    integrator_release: bool = False
+    ff_discrete_max_zero: float = 0.98
 
     def __post_init__(self) -> None:
         lo, hi = self.soft_limits
@@ -159,6 +178,11 @@ class ServoConfig:
             ("settle_hold_time", self.settle_hold_time, self.settle_hold_time >= 0.0),
             ("settle_timeout", self.settle_timeout, self.settle_timeout > 0.0),
             ("max_move_duration", self.max_move_duration, self.max_move_duration > 0.0),
+            (
+                "ff_discrete_max_zero",
+                self.ff_discrete_max_zero,
+                0.0 < self.ff_discrete_max_zero <= 1.0,
+            ),
         )
         for name, value, ok in checks:
             if not (math.isfinite(value) and ok):
@@ -200,6 +224,10 @@ class MoveRequest:
     move_id : str, optional
         Caller's id, refused when already used by this servo; generated (``'m1'``, ``'m2'``,
         ...) when None.
+    excitation : ExcitationSpec, optional
+        For ``kind='excitation'`` only: the signal (:mod:`vcmrig.core.excitation`) added to the
+        reference or to the command while the axis holds ``target`` (which must be where the
+        move starts); duration and limits are not given.
     """
 
     target: float
@@ -209,6 +237,7 @@ class MoveRequest:
     a_max: float | None = None
     j_max: float | None = None
     move_id: str | None = None
+    excitation: ExcitationSpec | None = None
 
 
 class MoveDecision(NamedTuple):
@@ -255,6 +284,8 @@ class ServoOutput(NamedTuple):
         Controller state after this step.
     events : tuple of dict
         Events of this step (each has ``'type'`` and ``'k'``).
+    u_exc : float
+        Excitation added to the command [V] (an ``excitation`` move with command injection).
     """
 
     u: float
@@ -273,6 +304,7 @@ class ServoOutput(NamedTuple):
     move_id: str | None
     state: str
     events: tuple[Event, ...]
+    u_exc: float = 0.0  # excitation added to the command [V] (command-injection FRF)
 
 
 _NO_EVENTS: tuple[Event, ...] = ()
@@ -285,12 +317,18 @@ class _Trajectory:
     activation; for a stop ramp from the abort) and the feedforward inputs ``ff_lead`` later.
     """
 
-    __slots__ = ("n", "rows", "target")
+    __slots__ = ("n", "rows", "target", "u_add")
 
-    def __init__(self, rows: list[tuple[float, float, float, float, float]], target: float) -> None:
+    def __init__(
+        self,
+        rows: list[tuple[float, float, float, float, float]],
+        target: float,
+        u_add: list[float] | None = None,
+    ) -> None:
         self.rows = rows
         self.n = len(rows)
         self.target = target
+        self.u_add = u_add  # command excitation per row [V] (None: none)
 
 
 def _rows(
@@ -360,6 +398,11 @@ class ServoController:
             cfg.nominal, cfg.ff_inertia, cfg.ff_viscous, cfg.ff_coulomb, cfg.coulomb_velocity_eps
         )
         self._adaptive = bool(cfg.adaptive)
+        self._discrete = bool(cfg.ff_discrete)
+        self._release = bool(cfg.integrator_release)
+        self._zp_params: FeedforwardParams | None = None
+        self._zp = (0.0, 0.0, 0.0, 0.0)
+        self._zx_v = self._zx_i = 0.0  # inverse filter states (last viscous / inertia parts)
         self._lo, self._hi = cfg.soft_limits
         m = cfg.travel_trip_margin
         self._trip_lo = -math.inf if m is None else self._lo - m
@@ -518,6 +561,8 @@ class ServoController:
         if ahead > self.cfg.max_queue:
             return self._refuse(f"queue full ({self.cfg.max_queue} moves waiting)", mid)
         start = self._tail_position()
+        if req.kind == "excitation" or req.excitation is not None:
+            return self._request_excitation(req, start, target, mid, ahead, k)
         try:
             prof = make_profile(
                 req.kind, start, target, req.duration, req.v_max, req.a_max, req.j_max
@@ -534,8 +579,9 @@ class ServoController:
             mid = self._new_id("m")
         self._used_ids.add(mid)
         T = self.T
-        n = math.ceil(prof.duration / T - 1e-9) + 1
-        t_pos = (np.arange(n, dtype=np.float64) - 1.0) * T
+        hold = 1
+        n = math.ceil(prof.duration / T - 1e-9) + hold
+        t_pos = (np.arange(n, dtype=np.float64) - hold) * T
         p, v, a = prof.sample(t_pos)
         _, vff, aff = prof.sample(t_pos + self.cfg.ff_lead_samples * T)
         traj = _Trajectory(_rows(p, v, a, vff, aff), target)
@@ -822,9 +868,17 @@ class ServoController:
         viscous: bool | None = None,
         coulomb: bool | None = None,
         adaptive: bool | None = None,
+        discrete: bool | None = None,
+        integrator_release: bool | None = None,
     ) -> None:
-        """Switch feedforward terms and adaptation (None = unchanged)."""
+        """Switch feedforward terms, adaptation, the discrete-model inverse and the integrator
+        release at move start (None = unchanged; see :class:`ServoConfig`)."""
         ff = self._ff
+        if discrete is not None:
+            self._discrete = bool(discrete)
+            self._zx_v = self._zx_i = 0.0
+        if integrator_release is not None:
+            self._release = bool(integrator_release)
         if inertia is not None:
             ff.enable_inertia = bool(inertia)
         if viscous is not None:
@@ -909,6 +963,68 @@ class ServoController:
     # ---------------------------------------------------------------------------------------
     # per-sample
     # ---------------------------------------------------------------------------------------
+    def _request_excitation(
+        self, req: MoveRequest, start: float, target: float, mid: str | None, ahead: int, k: int
+    ) -> MoveDecision:
+        """Queue an ``excitation`` move (see :class:`MoveRequest`)."""
+        spec = req.excitation
+        if req.kind != "excitation" or spec is None:
+            return self._refuse("an excitation needs kind 'excitation' and its specification", mid)
+        if any(x is not None for x in (req.duration, req.v_max, req.a_max, req.j_max)):
+            return self._refuse("an excitation takes no duration or limits", mid)
+        if abs(target - start) > 1e-9:
+            return self._refuse(
+                f"an excitation holds where it starts ({start:.9g} m), not at {target:.9g} m", mid
+            )
+        try:
+            sig = excitation_signal(spec, self.T)
+        except ValueError as exc:
+            return self._refuse(f"invalid excitation: {exc}", mid)
+        duration = sig.size * self.T
+        if duration > self.cfg.max_move_duration:
+            return self._refuse(
+                f"excitation takes {duration:.6g} s > max_move_duration "
+                f"{self.cfg.max_move_duration:.6g} s",
+                mid,
+            )
+        if spec.injection == "reference":
+            if start + float(sig.max()) > self._hi or start + float(sig.min()) < self._lo:
+                return self._refuse(
+                    f"excitation of ±{float(np.abs(sig).max()):.6g} m about {start:.6g} m leaves "
+                    f"the soft limits [{self._lo:.6g}, {self._hi:.6g}] m",
+                    mid,
+                )
+        elif float(np.abs(sig).max()) > self.cfg.u_max:
+            return self._refuse(
+                f"command excitation peak {float(np.abs(sig).max()):.6g} V exceeds u_max "
+                f"{self.cfg.u_max:.6g} V",
+                mid,
+            )
+        if mid is None:
+            mid = self._new_id("x")
+        self._used_ids.add(mid)
+        T = self.T
+        x = np.concatenate([[0.0], sig])  # row i holds profile time (i - 1) T
+        n = x.size
+        zero = np.zeros(n)
+        if spec.injection == "reference":
+            p = start + x
+            v = np.gradient(x, T)
+            a = np.gradient(v, T)
+            idx = np.arange(n) + self.cfg.ff_lead_samples
+            vff = np.interp(idx, np.arange(n), v, right=0.0)
+            aff = np.interp(idx, np.arange(n), a, right=0.0)
+            traj = _Trajectory(_rows(p, v, a, vff, aff), target)
+        else:
+            p = np.full(n, start)
+            traj = _Trajectory(_rows(p, zero, zero, zero, zero), target, x.tolist())
+        move = _Move(
+            mid, "excitation", start, target, duration=duration, traj=traj, k_requested=int(k)
+        )
+        self._queue.append(move)
+        self._counters["moves_accepted"] += 1
+        return MoveDecision(True, "queued" if ahead else "accepted", mid, ahead)
+
     def step(self, k: int, y: float) -> ServoOutput:
         """One control sample.
 
@@ -947,6 +1063,10 @@ class ServoController:
             self._err_max = self._err_sq = 0.0
             self._err_n = self._sat_move = 0
             self._counters["moves_started"] += 1
+            if self._release and self._ff.enable_coulomb:
+                uc = self._ff.params.coulomb_volts
+                if abs(self._pid.integrator) < 2.0 * uc:
+                    self._pid.set_integrator(0.0)
             self._pending.append(
                 {
                     "type": "move_started",
@@ -959,10 +1079,13 @@ class ServoController:
                     "latency": k - move.k_requested,
                 }
             )
+        ux = 0.0
         if traj is not None:
             i = k - self._k0
             if 0 <= i < traj.n:
                 r, v, a, vff, aff = traj.rows[i]
+                if traj.u_add is not None:
+                    ux = traj.u_add[i]
             else:
                 r = traj.target
                 v = a = vff = aff = 0.0
@@ -982,8 +1105,14 @@ class ServoController:
         self._r = r
         self._v_ref = v
         ui, uv, uc = self._ff.compute(vff, aff)
+        if self._discrete:
+            if traj is not None:
+                ui, uv = self._zpetc(traj, k - self._k0)
+            else:
+                ui = self._zx_i = -self._zp[0] * self._zx_i
+                uv = self._zx_v = -self._zp[0] * self._zx_v
         pid = self._pid
-        u = pid.step(r, y, ui + uv + uc, (r - r_prev) * self._inv_T)
+        u = pid.step(r, y, ui + uv + uc + ux, (r - r_prev) * self._inv_T)
         e = r - y
         ae = e if e >= 0.0 else -e
         if not (self._trip_lo <= y <= self._trip_hi) or (0.0 < self._ferr < ae):
@@ -1036,7 +1165,31 @@ class ServoController:
             None if active is None else active.move_id,
             state,
             ev,
+            ux,
         )
+
+    def _zpetc(self, traj: _Trajectory, i: int) -> tuple[float, float]:
+        """(inertia, viscous) parts of the discrete-model inverse for the command computed at
+        row ``i`` (applied over the next interval), see :func:`discrete_inverse_coefficients`."""
+        ff = self._ff
+        p = ff.params
+        if p is not self._zp_params:
+            self._zp = discrete_inverse_coefficients(p.K, p.Tm, self.T)
+            self._zp_params = p
+        rho, cv, ca, radius = self._zp
+        if radius >= self.cfg.ff_discrete_max_zero:  # too close to the unit circle: not inverted
+            self._zx_v = self._zx_i = 0.0
+            return ff.compute(traj.rows[i][3] if i < traj.n else 0.0,
+                              traj.rows[i][4] if i < traj.n else 0.0)[:2]  # fmt: skip
+        rows, n, tgt = traj.rows, traj.n, traj.target
+        r0 = rows[i][0] if i < n else tgt
+        r1 = rows[i + 1][0] if i + 1 < n else tgt
+        r2 = rows[i + 2][0] if i + 2 < n else tgt
+        d1 = r2 - r1
+        uv = cv * d1 - rho * self._zx_v
+        ui = ca * (d1 - r1 + r0) - rho * self._zx_i
+        self._zx_v, self._zx_i = uv, ui
+        return (ui if ff.enable_inertia else 0.0), (uv if ff.enable_viscous else 0.0)
 
     def _finish(self, move: _Move, k: int, settled: bool, waited: int) -> None:
         T = self.T
@@ -1093,6 +1246,8 @@ class ServoController:
                 "viscous": self._ff.enable_viscous,
                 "coulomb": self._ff.enable_coulomb,
                 "adaptive": self._adaptive,
+                "discrete": self._discrete,
+                "integrator_release": self._release,
             },
             "guard": {
                 "accepted": gd.accepted,

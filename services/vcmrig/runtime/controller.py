@@ -45,6 +45,7 @@ from vcmrig.settings import Settings
 
 log = logging.getLogger("vcmrig.runtime.controller")
 PROFILES = ("cubic", "quintic", "trapezoid", "scurve")
+MOVE_PROFILES = (*PROFILES, "excitation")  # "excitation": vcmrig.core.excitation via MoveRequest
 PARAMS_WAIT_S = 0.5
 RIG_SILENT_S = 0.5
 
@@ -405,15 +406,22 @@ class Controller:
             if servo is None:
                 return refusal or m.refuse("move", "no servo")
             kind = req.profile or self.profile_kind
-            if kind not in PROFILES:
+            if kind not in MOVE_PROFILES:
                 return m.refuse(
-                    "move", f"unknown profile {kind!r}; use one of {', '.join(PROFILES)}"
+                    "move", f"unknown profile {kind!r}; use one of {', '.join(MOVE_PROFILES)}"
                 )
             duration = req.duration
             if duration is None and req.vmax is None:
                 duration = self.profile_duration
             core_req = build.move_request(
-                req.target, kind, duration, req.vmax, req.amax, req.jmax, move_id=req.move_id
+                req.target,
+                kind,
+                duration,
+                req.vmax,
+                req.amax,
+                req.jmax,
+                move_id=req.move_id,
+                excitation=req.excitation,
             )
             k = self.last_k + 1
             dec = servo.request_move(core_req, k)
