@@ -51,7 +51,7 @@ def _garbage(stack: FaultStack) -> None:
     keys = Keys("rig1")
     client = RigClient.connect(load_settings(environ={"VCMRIG_ZENOH__PORT": str(stack.base)}))
     try:
-        for key in (keys.state, keys.command, keys.controller_status, keys.events):
+        for key in (keys.state, keys.command, keys.rig_trace, keys.controller_trace, keys.events):
             for payload in (b"\xc1", b"\x92\x01\x02", m.CODEC.encode(m.Empty())):
                 client.session.put(key, payload, encoding=zenoh.Encoding("application/msgpack"))
         for role, op in (("rig", "scenario"), ("controller", "gains")):

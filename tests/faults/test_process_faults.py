@@ -160,6 +160,8 @@ def test_garbage_on_every_key_is_counted_and_dropped(stack: FaultStack) -> None:
         keys.state,
         keys.command,
         keys.controller_status,
+        keys.rig_trace,
+        keys.controller_trace,
         keys.params("default"),
         keys.truth,
         keys.rig_status,
@@ -175,10 +177,10 @@ def test_garbage_on_every_key_is_counted_and_dropped(stack: FaultStack) -> None:
             client.session.put(keys.events, m.CODEC.encode(forged))
         finally:
             client.close()
-        # the API decodes status, params, truth, rig status and events (rig/state only every
-        # 20th sample): each bad payload on those is counted
+        # the API decodes the two trace blocks, params, truth, rig status and events (the
+        # per-sample rig/state and controller/status are not its): each bad payload is counted
         wait_until(
-            lambda: c.get("/api/rig").json()["telemetry"]["malformed"] >= before + 5 * len(bad),
+            lambda: c.get("/api/rig").json()["telemetry"]["malformed"] >= before + 6 * len(bad),
             10,
             "the API to count the malformed payloads",
         )

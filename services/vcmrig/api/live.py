@@ -167,6 +167,9 @@ class LiveState:
         self.state_listeners: list[Callable[[m.RigState], None]] = []  # rig/state, every sample
 
     # ------------------------------------------------------------------ zenoh side
+    def count_malformed(self) -> None:
+        self.malformed += 1
+
     def on_status(self, payload: bytes) -> None:
         try:
             st = CODEC.decode(payload, m.ControllerStatus)
@@ -439,7 +442,8 @@ class LiveLink:
 
             self._subs.append(session.declare_subscriber(key, _cb))
 
-        sub(keys.controller_trace, m.feed_rows(m.ControllerTrace, live.on_status))
+        sub(keys.controller_trace, m.feed_rows(m.ControllerTrace, live.on_status,
+                                               on_malformed=live.count_malformed))  # fmt: skip
 
         def _state_rows(payload: bytes) -> None:
             """rig/state is needed only as 'latest', except while a listener (an FRF capture)
@@ -447,6 +451,7 @@ class LiveLink:
             try:
                 rows = CODEC.decode(payload, m.RigTrace).rows
             except MalformedPayloadError:
+                live.count_malformed()
                 return
             for row in rows if live.state_listeners else rows[-1:]:
                 live.on_state(CODEC.encode(row))

@@ -246,15 +246,18 @@ def feed_rows(
     fn: Callable[[bytes], None],
     *,
     last_only: bool = False,
+    on_malformed: Callable[[], None] | None = None,
 ) -> Callable[[bytes], None]:
     """Adapt a per-sample payload handler to a trace key: ``fn`` gets each row of a block
     encoded as the per-sample message (``last_only``: just the newest one). A malformed block
-    is dropped."""
+    is dropped (and ``on_malformed`` called)."""
 
     def _feed(payload: bytes) -> None:
         try:
             rows: list[Any] = list(CODEC.decode(payload, cls).rows)
         except MalformedPayloadError:
+            if on_malformed is not None:
+                on_malformed()
             return
         for row in rows[-1:] if last_only else rows:
             fn(CODEC.encode(row))
