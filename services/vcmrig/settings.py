@@ -147,6 +147,7 @@ class RuntimeSettings(_Section):
     wait: Literal["auto", "spin", "sleep"] = "auto"
     spin_us: float = Field(80.0, ge=0, le=100000)  # with wait = "sleep": the spin tail [us]
     realtime_priority: int = Field(0, ge=0, le=99)
+    gil_switch_us: float = Field(100.0, ge=10, le=10000)  # loop processes' GIL switch interval
     truth_rate_hz: float = bounded("publish_rate_hz", 50.0)
     rig_status_rate_hz: float = bounded("publish_rate_hz", 10.0)
     lockstep_params_delay: int = Field(0, ge=0)

@@ -16,6 +16,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -172,6 +173,10 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
         rep.wait, why = _choose_wait(rt.wait, rep.cpus)
         rep.applied.append(f"wait={rep.wait}{why}")
     if group == "loop":
+        # a request handler (a Zenoh thread) computing a move plan holds the GIL; the loop thread
+        # waiting for it would get it only after the 5 ms default switch interval
+        sys.setswitchinterval(rt.gil_switch_us * 1e-6)
+        rep.applied.append(f"gil switch {rt.gil_switch_us:g}us")
         # no cyclic garbage is created per sample; collect once now and freeze what exists
         gc.collect()
         gc.freeze()
