@@ -458,3 +458,40 @@ def test_move_ids_are_unique_per_servo() -> None:
     assert servo.request_move(MoveRequest(0.001, "cubic", duration=0.05), 0).move_id == "m3"
     again = servo.request_move(MoveRequest(0.0, "cubic", duration=0.05, move_id="m2"), 0)
     assert not again.accepted and "already used" in again.reason
+
+
+def test_plan_then_commit_equals_request_move_and_replans_when_the_queue_end_moved() -> None:
+    """(Targets below the 1 mm following-error limit: the axis stands still at y = 0.)
+    The real-time controller plans a move outside its lock and commits it under the lock:
+    the result is the move request_move would have queued; if another move was queued in
+    between, the commit re-plans from the new queue end."""
+    from vcmrig import build
+    from vcmrig.core.servo import MoveDecision
+    from vcmrig.settings import load_settings
+
+    s = load_settings(environ={})
+    a, b = build.build_servo(s), build.build_servo(s)
+    for k in range(3):
+        a.step(k, 0.0)
+        b.step(k, 0.0)
+    planned = a.plan_move(build.move_request(0.0004, "quintic", 0.05, move_id="p1"), 3)
+    assert not isinstance(planned, MoveDecision)
+    dec_a = a.commit_move(planned, 3)
+    dec_b = b.request_move(build.move_request(0.0004, "quintic", 0.05, move_id="p1"), 3)
+    assert dec_a == dec_b and dec_a.accepted
+    ra = [a.step(k, 0.0).r for k in range(3, 100)]
+    rb = [b.step(k, 0.0).r for k in range(3, 100)]
+    assert ra == rb and max(ra) == pytest.approx(0.0004)
+    # a plan made before another move was queued is re-planned from the new queue end
+    c = build.build_servo(s)
+    c.step(0, 0.0)
+    stale = c.plan_move(build.move_request(0.0002, "cubic", 0.05, move_id="late"), 1)
+    assert not isinstance(stale, MoveDecision) and stale.start == 0.0
+    assert c.request_move(build.move_request(0.0006, "cubic", 0.05, move_id="first"), 1).accepted
+    dec = c.commit_move(stale, 1)
+    assert dec.accepted and dec.queued_position == 1
+    r = [c.step(k, 0.0).r for k in range(1, 400)]
+    assert max(r) == pytest.approx(0.0006) and r[-1] == pytest.approx(0.0002)
+    # a refusal found when planning is the same refusal request_move gives
+    bad = c.plan_move(build.move_request(1.0, "cubic", 0.05), 400)
+    assert isinstance(bad, MoveDecision) and not bad.accepted and "soft limit" in bad.reason

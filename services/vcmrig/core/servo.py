@@ -240,6 +240,15 @@ class MoveRequest:
     excitation: ExcitationSpec | None = None
 
 
+class PlannedMove(NamedTuple):
+    """A validated move with its sampled trajectory, not yet queued (see
+    :meth:`ServoController.plan_move`); ``plan`` is None for an excitation."""
+
+    request: MoveRequest
+    start: float
+    plan: tuple[_Trajectory, float] | None
+
+
 class MoveDecision(NamedTuple):
     """Answer to :meth:`ServoController.request_move`.
 
@@ -539,6 +548,19 @@ class ServoController:
             ``ValueError`` message), the move is longer than ``max_move_duration``, or the
             queue is full.
         """
+        planned = self.plan_move(req, k)
+        if isinstance(planned, MoveDecision):
+            return planned
+        return self.commit_move(planned, k)
+
+    def plan_move(self, req: MoveRequest, k: int) -> PlannedMove | MoveDecision:
+        r"""Validate ``req`` and sample its profile from the current queue end, without queueing it.
+
+        This is the expensive part of :meth:`request_move` (hundreds of microseconds for the
+        profile): a real-time caller does it outside its lock and then :meth:`commit_move`\ s the
+        result (which plans again, in place, if the queue end moved meanwhile). Returns the
+        refusal instead when the request cannot be queued now.
+        """
         mid = req.move_id
         refused = self._refuse_unavailable(mid)
         if refused is not None:
@@ -557,12 +579,9 @@ class ServoController:
             return self._refuse(
                 f"target {target:.6g} m below the lower soft limit {self._lo:.6g} m", mid
             )
-        ahead = len(self._queue) + (1 if self._traj is not None or self._state != IDLE else 0)
-        if ahead > self.cfg.max_queue:
-            return self._refuse(f"queue full ({self.cfg.max_queue} moves waiting)", mid)
         start = self._tail_position()
         if req.kind == "excitation" or req.excitation is not None:
-            return self._request_excitation(req, start, target, mid, ahead, k)
+            return PlannedMove(req, start, None)
         try:
             prof = make_profile(
                 req.kind, start, target, req.duration, req.v_max, req.a_max, req.j_max
@@ -575,9 +594,6 @@ class ServoController:
                 f"{self.cfg.max_move_duration:.6g} s",
                 mid,
             )
-        if mid is None:
-            mid = self._new_id("m")
-        self._used_ids.add(mid)
         T = self.T
         hold = 1
         n = math.ceil(prof.duration / T - 1e-9) + hold
@@ -585,8 +601,33 @@ class ServoController:
         p, v, a = prof.sample(t_pos)
         _, vff, aff = prof.sample(t_pos + self.cfg.ff_lead_samples * T)
         traj = _Trajectory(_rows(p, v, a, vff, aff), target)
+        return PlannedMove(req, start, (traj, prof.duration))
+
+    def commit_move(self, planned: PlannedMove, k: int) -> MoveDecision:
+        """Queue a move from :meth:`plan_move` (re-planned here if the queue end has moved)."""
+        req = planned.request
+        mid = req.move_id
+        refused = self._refuse_unavailable(mid)
+        if refused is not None:
+            return refused
+        ahead = len(self._queue) + (1 if self._traj is not None or self._state != IDLE else 0)
+        if ahead > self.cfg.max_queue:
+            return self._refuse(f"queue full ({self.cfg.max_queue} moves waiting)", mid)
+        start = self._tail_position()
+        if planned.plan is None:  # an excitation: planned here, it is cheap to check
+            return self._request_excitation(req, start, float(req.target), mid, ahead, k)
+        if start != planned.start:  # another move was queued or aborted meanwhile
+            again = self.plan_move(req, k)
+            if isinstance(again, MoveDecision):
+                return again
+            planned = again
+        assert planned.plan is not None
+        traj, duration = planned.plan
+        if mid is None:
+            mid = self._new_id("m")
+        self._used_ids.add(mid)
         move = _Move(
-            mid, req.kind, start, target, duration=prof.duration, traj=traj, k_requested=int(k)
+            mid, req.kind, start, traj.target, duration=duration, traj=traj, k_requested=int(k)
         )
         self._queue.append(move)
         self._counters["moves_accepted"] += 1

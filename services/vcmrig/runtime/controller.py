@@ -24,6 +24,7 @@ import math
 import os
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Literal
@@ -33,7 +34,14 @@ import zenoh
 from vcmrig import build
 from vcmrig.core.control import PIDGains
 from vcmrig.core.openloop import OpenLoopRamp
-from vcmrig.core.servo import ESTOP, FAULT, ServoController, ServoOutput
+from vcmrig.core.servo import (
+    ESTOP,
+    FAULT,
+    MoveDecision,
+    PlannedMove,
+    ServoController,
+    ServoOutput,
+)
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC
@@ -105,6 +113,8 @@ class Controller:
         self._trace_pub = node.publisher(keys.controller_trace, m.ControllerTrace)
         self._trace: list[m.ControllerStatus] = []
         self.trace_block = rt.trace_block
+        self._outbox: deque[tuple[str, str, str, int, dict[str, Any]]] = deque()
+        self._outbox_ready = threading.Event()
         self._state_sub = node.channel(keys.state)
         # every estimator's stream; only the current source is used (switchable at run time)
         self.sources_seen: set[str] = {e.name for e in settings.estimators}
@@ -285,6 +295,17 @@ class Controller:
                 self.rig_safe_reason = ""
             if kind == "move_done":
                 message = "settled" if ev.get("settled") else "not settled (timeout)"
+            # published (and logged) by the main thread: off the loop thread's path
+            self._outbox.append((kind, message, severity, k, data))
+        self._outbox_ready.set()
+
+    def flush_events(self, timeout: float) -> None:
+        """Main thread: publish the servo's events queued by the loop thread, in order."""
+        if self._outbox_ready.wait(timeout):
+            self._outbox_ready.clear()
+        box = self._outbox
+        while box:
+            kind, message, severity, k, data = box.popleft()
             self.node.event(kind, message, severity=severity, k=k, data=data)
 
     # ------------------------------------------------------------------ estimator params
@@ -401,30 +422,44 @@ class Controller:
         return servo, None
 
     def _req_move(self, req: m.MoveRequest) -> m.Reply:
+        """Plan the move outside the loop's lock (sampling a profile takes 0.3-0.5 ms, which the
+        loop thread used to wait for), then queue it under the lock."""
+        kind = req.profile or self.profile_kind
+        if kind not in MOVE_PROFILES:
+            return m.refuse(
+                "move", f"unknown profile {kind!r}; use one of {', '.join(MOVE_PROFILES)}"
+            )
+        duration = req.duration
+        if duration is None and req.vmax is None:
+            duration = self.profile_duration
+        core_req = build.move_request(
+            req.target,
+            kind,
+            duration,
+            req.vmax,
+            req.amax,
+            req.jmax,
+            move_id=req.move_id,
+            excitation=req.excitation,
+        )
+        servo, refusal = self._motion_servo("move")
+        if servo is None:
+            return refusal or m.refuse("move", "no servo")
+        try:
+            planned: PlannedMove | MoveDecision | None = servo.plan_move(core_req, self.last_k + 1)
+        except IndexError:  # the queue changed under the unlocked look: plan under the lock
+            planned = None
+        if isinstance(planned, MoveDecision):
+            return m.refuse("move", planned.reason)
         with self._lock:
-            servo, refusal = self._motion_servo("move")
+            servo, refusal = self._motion_servo("move")  # again: the state may have changed
             if servo is None:
                 return refusal or m.refuse("move", "no servo")
-            kind = req.profile or self.profile_kind
-            if kind not in MOVE_PROFILES:
-                return m.refuse(
-                    "move", f"unknown profile {kind!r}; use one of {', '.join(MOVE_PROFILES)}"
-                )
-            duration = req.duration
-            if duration is None and req.vmax is None:
-                duration = self.profile_duration
-            core_req = build.move_request(
-                req.target,
-                kind,
-                duration,
-                req.vmax,
-                req.amax,
-                req.jmax,
-                move_id=req.move_id,
-                excitation=req.excitation,
-            )
             k = self.last_k + 1
-            dec = servo.request_move(core_req, k)
+            if planned is None:
+                dec = servo.request_move(core_req, k)
+            else:
+                dec = servo.commit_move(planned, k)  # re-plans if the queue end has moved
         if not dec.accepted:
             return m.refuse("move", dec.reason)
         return m.ok(
@@ -599,12 +634,13 @@ def main(
         loop = threading.Thread(target=target, name="controller-loop", daemon=True)
         loop.start()
         try:
-            while loop.is_alive() and not node.stop.wait(0.2):
-                pass
+            while loop.is_alive() and not node.stop.is_set():
+                ctl.flush_events(0.2)
         finally:
             node.stop.set()
             ctl.wake()
             loop.join(2.0)
+            ctl.flush_events(0.0)
             log.info("controller stopped at k=%d", ctl.last_k)
             node.close()
     return 0
