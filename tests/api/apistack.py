@@ -144,6 +144,10 @@ class Stack:
                 "VCMRIG_RIG__MODE": mode,
                 "VCMRIG_RUNTIME__WATCHDOG_MS": "200",
                 "VCMRIG_API__QUERY_TIMEOUT": "15",
+                # the API and dashboard suites share the machine with chromium and every other
+                # process of the stack: the rig sleeps between ticks instead of spinning a CPU
+                # (the loop's timing is tested in tests/runtime and measured in bench/)
+                "VCMRIG_RUNTIME__WAIT": "sleep",
                 # a loaded 2-core VM stalls the real-time loop now and then (held commands); the
                 # API tests must not fail on a following-error trip caused by that
                 "VCMRIG_CONTROLLER__FOLLOWING_ERROR_LIMIT": "0.005",
