@@ -120,6 +120,8 @@ def test_sigkill_api_mid_move_the_move_completes_and_is_recorded(stack: FaultSta
     with stack.client() as c:
         move = stack.wait_move(c, mid, timeout=30)
         assert move["state"] == "done" and move["recording"]["status"] in CLOSED, move
+        # the restarted API knows the rig's state from its first rig/status (10 Hz)
+        wait_until(lambda: c.get("/api/rig").json()["state"] is not None, 10, "rig/status")
         _rig_ok(c)
         _next_move_works(stack, c)
 

@@ -239,7 +239,9 @@ def test_estimator_killed_loop_continues_degraded(stack: Stack, client_of: Any) 
     assert reply.ok, reply.reason
     done = c.wait_move(reply.data["move_id"], 10)
     assert done is not None and done.kind == "move_done"
-    assert status.last().k > k0 + 50 and status.last().degraded
+    # controller/status comes every 20 samples: wait for one 50 samples on
+    wait_for(lambda: status.last().k > k0 + 50, 5, "controller/status 50 samples later")
+    assert status.last().degraded
     assert rig_running(c)
     status.close()
 

@@ -625,14 +625,15 @@ def main(
         node = Node(session, keys, "controller", settings.runtime.malformed_log_interval_s)
         node.install_signal_handlers()
         ctl = Controller(node, settings, planned)
+        target = ctl.run_noop if noop else ctl.run
+        # the loop answers from now on: before the token and READY, as callbacks used to
+        loop = threading.Thread(target=target, name="controller-loop", daemon=True)
+        loop.start()
         node.announce()
         report.repin()
         log.info("controller %s: %s", keys.rig_id, plan.describe())
         log.info("timing: %s", report.describe())
         ready_line("controller", rig=keys.rig_id, pid=os.getpid())
-        target = ctl.run_noop if noop else ctl.run
-        loop = threading.Thread(target=target, name="controller-loop", daemon=True)
-        loop.start()
         try:
             while loop.is_alive() and not node.stop.is_set():
                 ctl.flush_events(0.2)
