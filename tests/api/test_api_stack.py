@@ -576,7 +576,9 @@ def test_ab_experiment_continuous_vs_discrete_feedforward(stack: Stack) -> None:
         a, b = res["variants"]["A"], res["variants"]["B"]
         assert a["compensation"]["discrete"] is False and b["compensation"]["discrete"] is True
         assert len(b["moves"]) == 2
-        assert b["mean"]["max_error"] < 3.0 * a["mean"]["max_error"] + 20e-6
+        # the bound is the docstring's: a broken inverse gives millimetres; a live run disturbed
+        # by a few held commands (the API suites' rig sleeps between ticks) gives tens of um
+        assert b["mean"]["max_error"] < 3.0 * a["mean"]["max_error"] + 0.2e-3
         comp = c.get("/api/controller").json()["compensation"]
         assert comp["discrete"] is False and comp["integrator_release"] is False
 
