@@ -77,8 +77,11 @@ class Proc:
         self.lines: list[str] = []
         self.p = subprocess.Popen(
             argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            start_new_session=True,
+            process_group=0,
         )  # fmt: skip
+        # own process group (stop() signals it) but this session: rig and controller must share
+        # a session, as under `vcmrig up`; with Linux autogroups each session is a scheduling
+        # group of its own and the rig's sched_yield() no longer hands the CPU to the controller
         self._t = threading.Thread(target=self._read, daemon=True)
         self._t.start()
 

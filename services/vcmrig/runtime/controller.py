@@ -218,6 +218,9 @@ class Controller:
             out = servo.step(k, st.y)
             cmd = CODEC.encode(m.Command(k=k, u=out.u, epoch=st.epoch))
             self._cmd_pub.put(cmd)  # first: everything below is off the loop's critical path
+            # hand the CPU to Zenoh's tx thread now: on the loop CPU it would otherwise wait for
+            # the rest of this step (EEVDF lets the running thread finish its slice)
+            os.sched_yield()
             self.last_k = k
             self._last_cmd = cmd
             self._record_status(servo, k, st, out)

@@ -89,6 +89,9 @@ class Rig:
         mx = rt.lockstep_max_rate_hz
         self.lockstep_period_s = 1.0 / mx if mx > 0 else 0.0
         self.status_every = max(1, round(settings.rig.rate_hz / rt.rig_status_rate_hz))
+        # phases: the trace block goes out at k = block - 1 (mod block)
+        self.truth_phase = self.truth_every // 2
+        self.status_phase = 1 if self.status_every > 1 else 0
         # command slot: written by the zenoh callback, read by the loop (tuple assignment is atomic)
         self._slot: tuple[int, float] | None = None
         self._last_rx_ns = 0
@@ -115,6 +118,7 @@ class Rig:
         self.ticks = self.on_time = self.held = self.late = self.stale = self.overruns = 0
         self.max_lag_ns = 0
         self._last_state = b""
+        self._pending: m.RigState | None = None  # the last tick's sample, not yet housekept
         self._record: list[tuple[int, float, float, float, int]] = []
         self.done = threading.Event()
         self.t_first = self.t_last = 0.0  # wall time of the first / last tick (steps/s)
@@ -232,20 +236,39 @@ class Rig:
         self._state_pub.put(data)
         self._last_state = data
         self._u = u
-        trace = self._trace
-        trace.append(state)
-        if len(trace) >= self.trace_block:
-            self._flush_trace()
+        self._pending = state
         self.ticks += 1
         if k == 0:
             self.t_first = time.perf_counter()
         self.t_last = time.perf_counter()
+
+    def _housekeep(self) -> None:
+        """Everything of a tick that is not the sample itself: trace, record, truth, status.
+
+        Run once the sample's answer is in (or half a period has gone), never between the
+        ``put()`` and the answer: on the loop CPU, Python work here would hold the CPU the
+        controller needs to answer (the scheduler lets the running thread finish its slice)."""
+        state = self._pending
+        if state is None:
+            return
+        self._pending = None
+        k = state.k
+        trace = self._trace
+        trace.append(state)
+        if len(trace) >= self.trace_block:
+            self._flush_trace()
         if self.opts.record is not None:
-            self._record.append((k, t, y, u, flags))
-        if not self.hardware and k % self.truth_every == 0:
+            self._record.append((k, state.t, state.y, state.u, state.flags))
+        # at most one telemetry put per tick: truth, trace blocks and status on different ticks
+        if not self.hardware and k % self.truth_every == self.truth_phase:
             self._publish_truth(k)
-        if k % self.status_every == 0:
+        if k % self.status_every == self.status_phase:
             self._publish_status()
+
+    def _answered(self) -> bool:
+        """True once the command answering the last published sample is in the slot."""
+        slot = self._slot
+        return slot is not None and slot[0] == self._published_k
 
     def _flush_trace(self) -> None:
         if self._trace:
@@ -267,6 +290,7 @@ class Rig:
         self.plant.advance(self._u)
         k = self._published_k + 1
         if self.opts.steps is not None and k >= self.opts.steps:
+            self._housekeep()
             self._flush_trace()
             self._publish_status()
             self.done.set()
@@ -276,6 +300,8 @@ class Rig:
             if wait > 0:
                 time.sleep(wait)
         self._tick(k)
+        os.sched_yield()  # let Zenoh's tx thread send the sample before the housekeeping
+        self._housekeep()
 
     # ------------------------------------------------------------------ telemetry
     def _publish_truth(self, k: int) -> None:
@@ -457,8 +483,10 @@ class Rig:
         plant = self.plant
         max_catchup = self.max_catchup_ns
         lags: list[int] = []
+        housekeep = self._housekeep
+        answered = self._answered
         while not stop.is_set() and (steps is None or k < steps):
-            lag = clock.wait_until(clock.deadline(k))
+            lag = clock.wait_until(clock.deadline(k), housekeep, answered)
             self.max_lag_ns = max(self.max_lag_ns, lag)
             if lag > period:
                 self.overruns += 1
@@ -481,6 +509,7 @@ class Rig:
                 lags.append(lag)
                 if k == SELFTEST_TICKS:
                     self._report_selftest(lags, period)
+        self._housekeep()
         self._flush_trace()
         self._publish_status()
 
@@ -528,6 +557,7 @@ class Rig:
         recv = self._cmd_sub.handler.recv
         decode = self.node.decode_sample
         self._tick(0)
+        self._housekeep()
         while not stop.is_set() and not self.done.is_set():
             try:
                 sample = recv()
@@ -545,6 +575,7 @@ class Rig:
                 continue
             if self._accept(msg, time.monotonic_ns()) and not self.done.is_set():
                 self._advance_and_tick()
+        self._housekeep()
         self._flush_trace()
         self._publish_status()
 

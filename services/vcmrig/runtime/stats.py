@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from bisect import bisect_left
-from itertools import accumulate
+from array import array
+
+import numpy as np
 
 # [µs]: 1 µs bins below 1 ms, 10 µs bins below 10 ms, 100 µs bins below 100 ms
 _B1, _B2, _B3 = 1000, 10_000, 100_000
@@ -37,7 +38,7 @@ class LatencyHistogram:
     __slots__ = ("counts", "max_ns", "n")
 
     def __init__(self) -> None:
-        self.counts = [0] * _N
+        self.counts = array("q", bytes(8 * _N))  # numpy reads it in place for the quantiles
         self.n = 0
         self.max_ns = 0
 
@@ -47,11 +48,13 @@ class LatencyHistogram:
         self.max_ns = max(self.max_ns, ns)
 
     def quantiles_us(self, qs: tuple[float, ...]) -> list[float]:
+        """Quantiles [µs] (~10 µs for all bins: it runs in the rig's loop thread)."""
         if self.n == 0:
             return [0.0 for _ in qs]
-        cum = list(accumulate(self.counts))
-        total = cum[-1]
-        return [_value(min(bisect_left(cum, max(1, q * total)), _N - 1)) for q in qs]
+        cum = np.cumsum(np.frombuffer(self.counts, dtype=np.int64))
+        total = int(cum[-1])
+        idx = np.searchsorted(cum, [max(1.0, q * total) for q in qs], side="left")
+        return [_value(min(int(i), _N - 1)) for i in idx]
 
     def summary_us(self) -> tuple[float, float, float, float, int]:
         """(p50, p99, p99.9, max) in µs and the count."""

@@ -18,7 +18,7 @@ import gc
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Final, Literal
@@ -173,6 +173,10 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
         rep.wait, why = _choose_wait(rt.wait, rep.cpus)
         rep.applied.append(f"wait={rep.wait}{why}")
     if group == "loop":
+        group_name = autogroup()
+        if group_name:  # rig and controller must share it (README: Real time)
+            rep.applied.append(group_name)
+    if group == "loop":
         # a request handler (a Zenoh thread) computing a move plan holds the GIL; the loop thread
         # waiting for it would get it only after the 5 ms default switch interval
         sys.setswitchinterval(rt.gil_switch_us * 1e-6)
@@ -183,6 +187,21 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
         gc.disable()
         rep.applied.append("gc frozen+disabled")
     return rep
+
+
+def autogroup() -> str:
+    """This process's Linux scheduling autogroup (one per session, when
+    ``kernel.sched_autogroup_enabled`` is 1), e.g. ``"autogroup-1528"``; "" when there is none.
+
+    A spinning rig hands the CPU to the controller with ``sched_yield()`` only within one group:
+    started from different sessions (two terminals, ``setsid``) the two are scheduled as separate
+    groups and the answer waits for the rig's time slice (measured +30-60 us round trip)."""
+    try:
+        if Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() != "1":
+            return ""
+        return Path("/proc/self/autogroup").read_text().split()[0].lstrip("/")
+    except (OSError, IndexError):
+        return ""
 
 
 _SPIN_LOCKS: list[int] = []  # flock'ed file descriptors, held for the life of the process
@@ -258,12 +277,31 @@ class DeadlineClock:
         if remaining > 0:
             time.sleep(remaining / 1e9)
 
-    def wait_until(self, deadline_ns: int) -> int:
-        """Wait for ``deadline_ns`` (see the class doc); return the lag [ns] (>= 0)."""
+    def wait_until(
+        self,
+        deadline_ns: int,
+        work: Callable[[], None] | None = None,
+        ready: Callable[[], bool] | None = None,
+    ) -> int:
+        """Wait for ``deadline_ns`` (see the class doc); return the lag [ns] (>= 0).
+
+        ``work`` (the last tick's housekeeping) runs once during the wait, when ``ready()`` says
+        the answer to the last sample is in or half a period before the deadline, whichever
+        comes first: never between a ``put()`` and its answer, when the loop CPU is the
+        controller's (the scheduler would let this thread finish its slice first). Blocking
+        instead of spinning until the answer was measured slower: an idle vCPU halts, and waking
+        it costs more than the spin (bench/bench_runtime.py)."""
         clock = time.monotonic_ns
+        yield_ = os.sched_yield
+        now = clock()
+        if work is not None:
+            late_start = deadline_ns - self.period_ns // 2
+            while now < late_start and (ready is None or not ready()):
+                yield_()
+                now = clock()
+            work()
         if self.wait == "sleep" and deadline_ns - clock() > self.spin_ns:
             self.sleep_until(deadline_ns - self.spin_ns)
-        yield_ = os.sched_yield
         now = clock()
         while now < deadline_ns:
             yield_()
