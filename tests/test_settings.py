@@ -48,3 +48,19 @@ def test_cross_field_checks() -> None:
         load_settings(environ={}, controller={"soft_limit": 0.03})
     with pytest.raises(ConfigError, match="unique"):
         load_settings(environ={}, estimators=[{"name": "a"}, {"name": "a"}])
+
+
+@pytest.mark.parametrize(
+    "value",
+    ["(rx: (worker_thread: 1))", "(rx: (worker_threads: 0))", "(rx: (worker_threads: 1)", "1"],
+)
+def test_zenoh_runtime_outside_zenohs_form_is_refused(value: str) -> None:
+    # Zenoh panics on a malformed ZENOH_RUNTIME: the loop processes would die at session open
+    with pytest.raises(ConfigError, match="zenoh_runtime"):
+        load_settings(environ={"VCMRIG_RUNTIME__ZENOH_RUNTIME": value})
+
+
+def test_zenoh_runtime_accepts_zenohs_form_and_empty() -> None:
+    for value in ("", "(rx: (worker_threads: 2), tx: (max_blocking_threads: 4),)"):
+        s = load_settings(environ={"VCMRIG_RUNTIME__ZENOH_RUNTIME": value})
+        assert s.runtime.zenoh_runtime == value.strip()

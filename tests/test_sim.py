@@ -103,3 +103,53 @@ def test_unknown_compensation_source_and_bad_counts() -> None:
         run_closed_loop(
             build.build_plant(s), build.build_servo(s), [], [], -1, Ka=1, Kf=10, Kbemf=10
         )
+
+
+class _OfferLog(build.ServoController):
+    """The real servo, noting before which step each estimate was offered."""
+
+    def __init__(self, *args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(*args, **kwargs)
+        self.next_k = 0
+        self.offers: list[tuple[int, int]] = []  # (step it precedes, sample it is from)
+
+    def step(self, k, y):  # type: ignore[no-untyped-def]
+        out = super().step(k, y)
+        self.next_k = k + 1
+        return out
+
+    def offer_params(self, K, Tm, coulomb_volts=None, k=None):  # type: ignore[no-untyped-def]
+        self.offers.append((self.next_k, k))
+        return super().offer_params(K, Tm, coulomb_volts, k)
+
+
+@pytest.mark.parametrize("delay", [0, 20, 37])
+def test_params_delay_offers_estimate_of_j_before_step_j_plus_1_plus_delay(delay: int) -> None:
+    s = load_settings(environ={})
+    servo = _OfferLog(build.servo_config(s), s.rig.T)
+    sc = load_scenario("default")
+    plan = plan_moves(s, sc)
+    moves = [
+        PlannedMove(e.k_request, build.move_request(0.005, "cubic", e.duration)) for e in plan[:2]
+    ]
+    run_closed_loop(
+        build.build_plant(s),
+        servo,
+        build.build_estimators(s),
+        moves,
+        600,
+        Ka=s.plant.ka,
+        Kf=s.plant.kf,
+        Kbemf=s.plant.kbemf,
+        params_every=20,
+        params_delay=delay,
+        compensation_source=s.compensation_source(),
+    )
+    assert servo.offers, "no estimate was offered"
+    assert all(step == j + 1 + delay for step, j in servo.offers), servo.offers[:5]
+    assert all((j + 1) % 20 == 0 for _, j in servo.offers)
+    assert max(step for step, _ in servo.offers) < 600
+    with pytest.raises(ValueError, match="params_delay"):
+        run_closed_loop(
+            build.build_plant(s), servo, [], [], 1, Ka=1, Kf=10, Kbemf=10, params_delay=-1
+        )

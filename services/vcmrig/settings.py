@@ -12,11 +12,12 @@ Bad values fail with :class:`ConfigError` whose message names the offending key,
 from __future__ import annotations
 
 import os
+import re
 import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from vcmrig.core.bounds import time_constant_reason
 from vcmrig.validation import bounded
@@ -133,6 +134,13 @@ class EstimatorSettings(BaseModel):
         return dict(self.model_extra or {})
 
 
+_POOL = r"(?:app|acc|tx|rx|net)"
+_THREADS = r"(?:worker_threads|max_blocking_threads)\s*:\s*[1-9][0-9]{0,2}"
+_POOL_PARAM = rf"(?:{_THREADS}|handover\s*:\s*{_POOL})"
+_POOL_ENTRY = rf"{_POOL}\s*:\s*\(\s*{_POOL_PARAM}(?:\s*,\s*{_POOL_PARAM})*\s*,?\s*\)"
+_ZENOH_RUNTIME_RX = re.compile(rf"\(\s*{_POOL_ENTRY}(?:\s*,\s*{_POOL_ENTRY})*\s*,?\s*\)")
+
+
 class RuntimeSettings(_Section):
     watchdog_ms: float = bounded("watchdog_ms", 20.0)
     params_rate_hz: float = bounded("publish_rate_hz", 50.0)
@@ -148,12 +156,26 @@ class RuntimeSettings(_Section):
     spin_us: float = Field(80.0, ge=0, le=100000)  # with wait = "sleep": the spin tail [us]
     realtime_priority: int = Field(0, ge=0, le=99)
     gil_switch_us: float = Field(100.0, ge=10, le=10000)  # loop processes' GIL switch interval
+    # ZENOH_RUNTIME for the loop processes (unless set in the environment): one rx worker, so a
+    # received sample does not also wake a second, work-stealing thread on the loop CPU
+    zenoh_runtime: str = Field("(rx: (worker_threads: 1))", max_length=500)
     truth_rate_hz: float = bounded("publish_rate_hz", 50.0)
     rig_status_rate_hz: float = bounded("publish_rate_hz", 10.0)
-    lockstep_params_delay: int = Field(0, ge=0)
+    lockstep_params_delay: int = Field(20, ge=0, le=100_000)
     lockstep_max_rate_hz: float = Field(0.0, ge=0)
     request_timeout_s: float = Field(2.0, gt=0)
     malformed_log_interval_s: float = Field(5.0, gt=0)
+
+    @field_validator("zenoh_runtime")
+    @classmethod
+    def _zenoh_runtime_form(cls, v: str) -> str:
+        # Zenoh panics on a malformed ZENOH_RUNTIME: only its documented form gets through
+        if v.strip() and not _ZENOH_RUNTIME_RX.fullmatch(v.strip()):
+            raise ValueError(
+                "expected Zenoh's ZENOH_RUNTIME form, e.g. '(rx: (worker_threads: 1))': pools "
+                "app/acc/tx/rx/net with worker_threads or max_blocking_threads 1-999, or handover"
+            )
+        return v.strip()
 
 
 class ZenohSettings(_Section):

@@ -143,6 +143,7 @@ def run_scenario(s: Settings, scenario: Scenario) -> SimulationRun:
         Kf=s.plant.kf,
         Kbemf=s.plant.kbemf,
         params_every=max(1, int(round(s.rig.rate_hz / s.runtime.params_rate_hz))),
+        params_delay=s.runtime.lockstep_params_delay,
         compensation_source=source,
         min_updates=s.compensation.min_updates,
     )

@@ -16,6 +16,7 @@ Pure: no clock, no I/O. Randomness lives in the plant (its generator is passed i
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -139,6 +140,7 @@ def run_closed_loop(
     Kf: float,
     Kbemf: float,
     params_every: int = 20,
+    params_delay: int = 0,
     compensation_source: str | None = None,
     min_updates: int = 0,
     record_truth: bool = True,
@@ -158,6 +160,11 @@ def run_closed_loop(
     params_every
         Every this many samples each estimator's estimate is sampled; the one named
         ``compensation_source`` is offered to the servo (``None``: no adaptation).
+    params_delay
+        An estimate computed from the samples up to ``j`` is offered before step
+        ``j + 1 + params_delay`` (0: at once), as the lock-step runtime does with
+        ``runtime.lockstep_params_delay``: a delay lets the estimator process run beside the
+        loop instead of the loop waiting for it.
     min_updates
         Estimates are offered only after the source estimator has taken this many regression
         steps (its start-up transient never reaches the feedforward).
@@ -168,6 +175,8 @@ def run_closed_loop(
         raise ValueError("n_samples must be >= 0")
     if params_every < 1:
         raise ValueError("params_every must be >= 1")
+    if params_delay < 0:
+        raise ValueError("params_delay must be >= 0")
     names = [e.name for e in estimators]
     if compensation_source is not None and compensation_source not in names:
         raise ValueError(f"compensation_source {compensation_source!r} is not one of {names}")
@@ -207,7 +216,12 @@ def run_closed_loop(
     ap = {key: lst.append for key, lst in cols.items()}
     sat_ap, st_ap, mid_ap = sat.append, states.append, move_ids.append
     u_next = 0.0
+    # offers waiting for their step: (apply before step, K, Tm, coulomb volts or None, j)
+    offers: deque[tuple[int, float, float, float | None, int]] = deque()
     for k in range(n_samples):
+        while offers and offers[0][0] <= k:
+            _, oK, oTm, ocv, oj = offers.popleft()
+            servo.offer_params(oK, oTm, ocv, oj)
         while plan_i < len(plan) and plan[plan_i].k <= k:
             decision = servo.request_move(plan[plan_i].request, k)
             events.append(
@@ -240,7 +254,8 @@ def run_closed_loop(
                 tr["theta"].append(np.asarray(est.theta, dtype=float).copy())
                 if est.name == compensation_source and e.valid and est.n_updates >= min_updates:
                     cv = est.coulomb_volts
-                    servo.offer_params(e.K, e.Tm, cv if math.isfinite(cv) else None, k)
+                    offers.append((k + 1 + params_delay, e.K, e.Tm,
+                                   cv if math.isfinite(cv) else None, k))  # fmt: skip
         if record_truth:
             ap["x_true"](plant.position)
             ap["v_true"](plant.velocity)

@@ -64,6 +64,9 @@ class PlannedRequest:
     request: Any  # core MoveRequest
 
 
+_NOYIELD = os.environ.get("X_NOYIELD") == "1"
+
+
 class Controller:
     """State callback, params handling and request handlers of the controller process."""
 
@@ -205,6 +208,7 @@ class Controller:
             self._last_state_t = time.monotonic()
             self.rig_flags = st.flags
             self.lockstep = bool(st.flags & m.FLAG_LOCKSTEP)
+            self._apply_params(servo, k)  # before the planned moves, as vcmrig simulate does
             planned = self._planned
             while planned and planned[0].k <= k:
                 dec = servo.request_move(planned.pop(0).request, k)
@@ -214,13 +218,13 @@ class Controller:
                 why = m.flag_names(st.flags & m.FLAG_SAFE)
                 self.rig_safe_reason = "rig in safe state (" + ",".join(why) + ")"
                 servo.estop(k)
-            self._apply_params(servo, k)
             out = servo.step(k, st.y)
             cmd = CODEC.encode(m.Command(k=k, u=out.u, epoch=st.epoch))
             self._cmd_pub.put(cmd)  # first: everything below is off the loop's critical path
             # hand the CPU to Zenoh's tx thread now: on the loop CPU it would otherwise wait for
             # the rest of this step (EEVDF lets the running thread finish its slice)
-            os.sched_yield()
+            if not _NOYIELD:
+                os.sched_yield()
             self.last_k = k
             self._last_cmd = cmd
             self._record_status(servo, k, st, out)

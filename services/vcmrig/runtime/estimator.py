@@ -120,45 +120,74 @@ class EstimatorProcess:
             self.drain()
 
     def drain(self) -> None:
+        """Feed the buffered samples to the estimators, in order, and publish every N samples.
+
+        Runs of samples between two publications go to each estimator in one ``update_many``
+        call (the same arithmetic as one ``update`` per sample, a fraction of the Python cost)."""
         states, refs = self._states, self._refs
-        while states:
-            k, y, u, epoch, _flags = states[0]
-            r = refs.pop(k, None)
-            if r is None and self.use_wait and self.controller_alive:
-                now = time.monotonic()
-                if states[-1][0] - k < self.ref_lag:
-                    if not self._waiting_since:
-                        self._waiting_since = now
-                    if now - self._waiting_since < self.ref_wait_s:
-                        return  # the reference for k is probably on its way
-            self._waiting_since = 0.0
-            states.popleft()
-            if epoch != self.epoch:
-                if self.epoch is not None:
-                    log.info("new rig run (epoch %d): estimators reset", epoch)
+        ys: list[float] = []
+        us: list[float] = []
+        rs: list[float] = []
+        try:
+            while states:
+                k, y, u, epoch, _flags = states[0]
+                r = refs.pop(k, None)
+                if r is None and self.use_wait and self.controller_alive:
+                    now = time.monotonic()
+                    if states[-1][0] - k < self.ref_lag:
+                        if not self._waiting_since:
+                            self._waiting_since = now
+                        if now - self._waiting_since < self.ref_wait_s:
+                            return  # the reference for k is probably on its way
+                self._waiting_since = 0.0
+                states.popleft()
+                if epoch != self.epoch:
+                    self._feed(ys, us, rs)
+                    if self.epoch is not None:
+                        log.info("new rig run (epoch %d): estimators reset", epoch)
+                        for est in self.ests:
+                            est.reset()
+                        self._idle_since.clear()
+                    self.epoch = epoch
+                    self.last_k = k - 1
+                if k <= self.last_k:
+                    continue  # duplicate (a lock-step re-offer)
+                if k != self.last_k + 1:
+                    self.gaps += 1
+                self.last_k = k
+                if r is None:
+                    r = self.last_r
+                else:
+                    self.last_r = r
+                if r is None:  # no reference yet: open-loop sample
+                    self._feed(ys, us, rs)
                     for est in self.ests:
-                        est.reset()
-                    self._idle_since.clear()
-                self.epoch = epoch
-                self.last_k = k - 1
-            if k <= self.last_k:
-                continue  # duplicate (a lock-step re-offer)
-            if k != self.last_k + 1:
-                self.gaps += 1
-            self.last_k = k
-            if r is None:
-                r = self.last_r
-            else:
-                self.last_r = r
-            for est in self.ests:
-                est.update(y, u, r)
-            self.samples += 1
-            if (k + 1) % self.N == 0:
-                self.publish(k)
+                        est.update(y, u, None)
+                    self.samples += 1
+                else:
+                    ys.append(y)
+                    us.append(u)
+                    rs.append(r)
+                if (k + 1) % self.N == 0:
+                    self._feed(ys, us, rs)
+                    self.publish(k)
+        finally:
+            self._feed(ys, us, rs)
         if len(refs) > 4 * self.ref_lag:
             cut = self.last_k
             for old in [kk for kk in list(refs) if kk <= cut]:  # the callback inserts meanwhile
                 del refs[old]
+
+    def _feed(self, ys: list[float], us: list[float], rs: list[float]) -> None:
+        """Give the collected run of samples to every estimator and empty the lists."""
+        if not ys:
+            return
+        for est in self.ests:
+            est.update_many(ys, us, rs)
+        self.samples += len(ys)
+        ys.clear()
+        us.clear()
+        rs.clear()
 
     def _excitation(self, est: RecursiveEstimator, k: int) -> tuple[bool, str, int]:
         """(excited, reason, first sample of the rest period) of one estimator at sample k."""

@@ -300,7 +300,6 @@ class Rig:
             if wait > 0:
                 time.sleep(wait)
         self._tick(k)
-        os.sched_yield()  # let Zenoh's tx thread send the sample before the housekeeping
         self._housekeep()
 
     # ------------------------------------------------------------------ telemetry

@@ -176,6 +176,9 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
         group_name = autogroup()
         if group_name:  # rig and controller must share it (README: Real time)
             rep.applied.append(group_name)
+    if group == "loop" and rt.zenoh_runtime and "ZENOH_RUNTIME" not in os.environ:
+        os.environ["ZENOH_RUNTIME"] = rt.zenoh_runtime  # read when the first session opens
+        rep.applied.append(f"ZENOH_RUNTIME={rt.zenoh_runtime}")
     if group == "loop":
         # a request handler (a Zenoh thread) computing a move plan holds the GIL; the loop thread
         # waiting for it would get it only after the 5 ms default switch interval
