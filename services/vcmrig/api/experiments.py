@@ -34,7 +34,8 @@
 
 A run during which the rig applied a command ``STALL_AGE`` or more samples old
 (``command_age`` of ``controller/status``: a stall of the host, not a property of the plant) is
-repeated, at most ``STALL_RETRIES`` times, and listed in the result's ``repeated``.
+listed in the result's ``disturbed`` (it is not repeated: the rig pauses emulated time through a
+host stall longer than half its watchdog, so a stall cannot coast the axis on a stale command).
 
 Jobs run one at a time (a second one waits); progress and results are kept in memory (the last
 ``api.experiments_max``) and written to ``<data_dir>/experiments/<id>.json``.
@@ -70,9 +71,8 @@ if TYPE_CHECKING:
 log = logging.getLogger("vcmrig.api.experiments")
 
 #: A run during which the rig applied a command STALL_AGE or more samples old (a host stall) is
-#: repeated, at most STALL_RETRIES times.
+#: listed in the result's ``disturbed``.
 STALL_AGE = 10
-STALL_RETRIES = 2
 DEFAULT_SPEEDS = (0.01, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2)
 
 
@@ -387,27 +387,23 @@ class ExperimentManager:
         age = int(data["command_age"].max()) if data and data["command_age"].size else 0
         return mid, data, {**mv.controller_metrics, "max_command_age": age}
 
-    async def _run_move_unstalled(
+    async def _run_move_noted(
         self,
         job: Job,
         target: float,
         *,
-        back_to: float,
-        repeated: list[dict[str, Any]],
+        disturbed: list[dict[str, Any]],
         label: dict[str, Any],
         **move: Any,
     ) -> tuple[str, dict[str, np.ndarray], dict[str, Any]]:
-        """:meth:`_run_move`, repeated (from ``back_to``) while the rig applied a command
-        ``STALL_AGE`` or more samples old: a host stall disturbed the run, not the plant or the
-        configuration. Each discarded run is appended to ``repeated`` with ``label``."""
-        for _ in range(STALL_RETRIES):
-            mid, data, ctl = await self._run_move(job, target, **move)
-            age = int(ctl.get("max_command_age") or 0)
-            if age < STALL_AGE:
-                return mid, data, ctl
-            repeated.append({**label, "move_id": mid, "max_command_age": age})
-            await self._run_move(job, back_to, profile="quintic", duration=0.3)
-        return await self._run_move(job, target, **move)
+        """:meth:`_run_move`; a run during which the rig applied a command ``STALL_AGE`` or more
+        samples old (a host stall, not the plant or the configuration) is appended to
+        ``disturbed`` with ``label``, for the result to say so."""
+        mid, data, ctl = await self._run_move(job, target, **move)
+        age = int(ctl.get("max_command_age") or 0)
+        if age >= STALL_AGE:
+            disturbed.append({**label, "move_id": mid, "max_command_age": age})
+        return mid, data, ctl
 
     async def _compensation(self) -> dict[str, bool | str]:
         """The controller's compensation flags and source (to restore after an experiment)."""
@@ -490,14 +486,13 @@ class ExperimentManager:
             await self._run_move(job, first.start, profile="quintic", duration=0.3)
             points: list[dict[str, Any]] = []
             vps: list[fr.VelocityPoint] = []
-            repeated: list[dict[str, Any]] = []
+            disturbed: list[dict[str, Any]] = []
             for seg in plan.segments:
                 step(f"constant velocity {seg.velocity * 1e3:+.1f} mm/s")
-                _, data, _ = await self._run_move_unstalled(
+                _, data, _ = await self._run_move_noted(
                     job,
                     seg.end,
-                    back_to=seg.start,
-                    repeated=repeated,
+                    disturbed=disturbed,
                     label={"speed": seg.velocity},
                     profile="trapezoid",
                     vmax=abs(seg.velocity),
@@ -559,7 +554,7 @@ class ExperimentManager:
             },
             "breakaway": breakaway,
             "skipped": [{"speed": v, "reason": why} for v, why in plan.skipped],
-            "repeated": repeated,
+            "disturbed": disturbed,
             "units": {
                 "velocity": "m/s",
                 "force": "N",
@@ -785,8 +780,8 @@ class ExperimentManager:
             variants = [(n, {**f}) for n, f in ab_variants(compare) or []]
         total = len(variants) * (repeats * len(moves) + 1)
         n = 0
-        repeated: list[dict[str, Any]] = []
-        out: dict[str, Any] = {"compare": compare, "variants": {}, "repeated": repeated}
+        disturbed: list[dict[str, Any]] = []
+        out: dict[str, Any] = {"compare": compare, "variants": {}, "disturbed": disturbed}
         st = self.ctx.live.latest_status
         start = st.r if st is not None else 0.0
         job.step = "pre-check on the simulation"
@@ -802,23 +797,19 @@ class ExperimentManager:
                     job.step = f"{name}: back to the start"
                     await self._run_move(job, start, profile="quintic", duration=0.2)
                     n += 1
-                now = self.ctx.live.latest_status
-                pos = now.r if now is not None else start
                 for rep in range(repeats):
                     for i, mv in enumerate(moves):
                         job.step = f"{name}: move {i + 1}/{len(moves)} (repeat {rep + 1})"
                         job.progress = n / total
-                        mid, data, ctl = await self._run_move_unstalled(
+                        mid, data, ctl = await self._run_move_noted(
                             job,
                             mv["target"],
-                            back_to=pos,
-                            repeated=repeated,
+                            disturbed=disturbed,
                             label={"variant": name},
                             profile=mv.get("profile") or self.ctx.settings.profile.kind,
                             duration=mv.get("duration") or self.ctx.settings.profile.duration,
                             post_s=0.02,
                         )
-                        pos = mv["target"]
                         metrics = self._metrics(data, mv["target"])
                         rows.append(
                             {

@@ -219,7 +219,7 @@ export class ExperimentsPanel {
         h("tbody", {}, rows.map(([label, v, t, d]) => h("tr", {}, h("td", { class: "l", text: label }), h("td", { text: si(v, 1, d) }), h("td", { text: si(t, 1, d) })))),
       ),
     );
-    if (res.repeated?.length) box.appendChild(h("div", { class: "small muted", text: `repeated ${res.repeated.length} run(s) disturbed by late rig commands (host stall)` }));
+    if (res.disturbed?.length) box.appendChild(h("div", { class: "small warn", text: `${res.disturbed.length} run(s) had rig commands ${res.disturbed[0].max_command_age}+ samples late (host stall): those points may be disturbed` }));
     box.appendChild(h("div", { class: "small muted", text: `R² ${si(fit.r2, 1, 4)}, residual RMS ${si(fit.residual_rms, 1, 4)} N, ${fit.n_points ?? 0} points${res.skipped?.length ? `; skipped: ${res.skipped.map((s) => `${s.speed} m/s (${s.reason})`).join(", ")}` : ""}` }));
     const f2 = res.fig2 || {};
     this._fig2(
@@ -324,7 +324,7 @@ export class ExperimentsPanel {
       }
     }
     per.appendChild(tb);
-    if (res.repeated?.length) box.appendChild(h("div", { class: "small muted", text: `repeated ${res.repeated.length} move(s) disturbed by late rig commands (host stall)` }));
+    if (res.disturbed?.length) box.appendChild(h("div", { class: "small warn", text: `${res.disturbed.length} move(s) had rig commands ${res.disturbed[0].max_command_age}+ samples late (host stall): their metrics may be disturbed` }));
     box.appendChild(h("h3", { text: "Per move" }));
     box.appendChild(per);
   }
