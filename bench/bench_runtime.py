@@ -414,6 +414,25 @@ def reference_run() -> list[dict[str, Any]]:
     return rows
 
 
+#: rtref's lock-step cases beside ours: rig and controller on one CPU, blocking recv / callbacks
+#: with a full-rate logger (the issue's 12.4-15.4k and 8.2-9.0k)
+RTREF_LOCKSTEP = ("lock_block_recv_pin_same_cpu", "lock_cb_cb_pin_same_cpu_logger")
+
+
+def reference_lockstep() -> list[dict[str, Any]]:
+    """``run.py lockstep`` for :data:`RTREF_LOCKSTEP`: steps/s per case."""
+    out = subprocess.run([sys.executable, str(RTREF), "lockstep", *RTREF_LOCKSTEP],
+                         capture_output=True, text=True, timeout=300, cwd=ROOT,
+                         check=False)  # fmt: skip
+    rows = []
+    for line in out.stdout.splitlines():
+        sps = re.search(r"steps/s=([0-9.]+)", line)
+        if sps:
+            rows.append({"case": line.split()[0], "steps_per_s": float(sps.group(1)),
+                         "load": load1()})  # fmt: skip
+    return rows
+
+
 # ----------------------------------------------------------------------------- table
 def verdict(ok: bool) -> str:
     return "ok" if ok else "MISSED"
@@ -471,6 +490,10 @@ def print_table(out: dict[str, Any]) -> None:
             label = {"floor": "floor (no-op controller)", "pair": "rig + controller",
                      "adaptive": "with estimator + adaptation"}[mode]  # fmt: skip
             print(f"| {label} | {r['steps_per_s']:.0f} | {vs} | {tgt} | {r['load']} |")
+        for r in out.get("reference_lockstep", []):
+            vs = "-" if fl is None else ratio(r["steps_per_s"], fl["steps_per_s"])
+            print(f"| rtref {r['case']} | {r['steps_per_s']:.0f} | {vs} | (reference loop) | "
+                  f"{r['load']} |")  # fmt: skip
     idle = out.get("idle")
     if idle:
         print()
@@ -524,6 +547,10 @@ def main() -> int:
             r = lockstep_run(args.steps, env, mode=mode)
             out["lockstep"].append(r)
             print(f"lock-step {mode}: {r['steps_per_s']:.0f} steps/s", flush=True)
+        if not args.no_reference and RTREF.exists():
+            out["reference_lockstep"] = reference_lockstep()
+            for r in out["reference_lockstep"]:
+                print(f"rtref {r['case']}: {r['steps_per_s']:.0f} steps/s", flush=True)
     out["conditions_after"] = conditions()
     print_table(out)
     if args.json:
