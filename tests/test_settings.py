@@ -64,3 +64,14 @@ def test_zenoh_runtime_accepts_zenohs_form_and_empty() -> None:
     for value in ("", "(rx: (worker_threads: 2), tx: (max_blocking_threads: 4),)"):
         s = load_settings(environ={"VCMRIG_RUNTIME__ZENOH_RUNTIME": value})
         assert s.runtime.zenoh_runtime == value.strip()
+
+
+def test_a_checkout_uses_its_own_config_directory() -> None:
+    """Editable install: the package's ``config`` is the checkout's top-level ``config/``."""
+    from vcmrig import settings
+
+    root = Path(__file__).resolve().parents[1]
+    assert root == settings.CHECKOUT_ROOT
+    assert root / "config" == settings.DEFAULT_CONFIG_DIR
+    assert (settings.PACKAGE_DIR / "config").is_symlink()
+    assert settings.DEFAULT_CONFIG_FILE.read_bytes() == (root / "config/vcmrig.toml").read_bytes()

@@ -4,6 +4,13 @@ Precedence (highest first): explicit keyword overrides, environment variables
 ``VCMRIG_<SECTION>__<KEY>`` (e.g. ``VCMRIG_PLANT__M=0.8``), the TOML file given by ``--config`` or
 ``VCMRIG_CONFIG``, then the shipped ``config/vcmrig.toml``.
 
+The shipped file is package data (``vcmrig/config``, a symlink to the checkout's ``config/``; see
+:data:`DEFAULT_CONFIG_DIR`) and the one source of defaults: the field defaults below and the pure
+core's documented constants are pinned to it by ``tests/test_defaults.py``. The environment layer
+is the small parser below (``pydantic-settings`` is not used: it would need custom sources for
+the two TOML layers and would change how values parse and the messages ``tests/test_settings.py``
+pins).
+
 Bad values fail with :class:`ConfigError` whose message names the offending key, e.g.
 ``plant.m: Input should be greater than or equal to 0.001`` (physical bounds from
 :mod:`vcmrig.core.bounds`).
@@ -22,9 +29,17 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from vcmrig.core.bounds import time_constant_reason
 from vcmrig.validation import bounded
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_CONFIG_DIR = REPO_ROOT / "config"
+PACKAGE_DIR = Path(__file__).resolve().parent
+#: The shipped configuration (``vcmrig.toml``, ``zenoh/*.json5``, ``scenarios/*.toml``): package
+#: data at ``vcmrig/config``. In a checkout (editable install) ``services/vcmrig/config`` is a
+#: symlink to the top-level, user-editable ``config/``, so the checkout's files are used; a wheel
+#: (``pip install .``, the Docker image) carries a copy of them inside the package.
+DEFAULT_CONFIG_DIR = (PACKAGE_DIR / "config").resolve()
 DEFAULT_CONFIG_FILE = DEFAULT_CONFIG_DIR / "vcmrig.toml"
+#: The checkout root when running from a source tree (``None`` when installed from a wheel).
+CHECKOUT_ROOT: Path | None = (
+    DEFAULT_CONFIG_DIR.parent if DEFAULT_CONFIG_DIR.parent != PACKAGE_DIR else None
+)
 ENV_PREFIX = "VCMRIG_"
 
 
@@ -362,7 +377,7 @@ def load_settings(
         With a message naming the offending key.
     """
     env = dict(os.environ if environ is None else environ)
-    data = _read_toml(DEFAULT_CONFIG_FILE) if DEFAULT_CONFIG_FILE.exists() else {}
+    data = _read_toml(DEFAULT_CONFIG_FILE)
     sources = [str(DEFAULT_CONFIG_FILE)]
     user = path if path is not None else env.get("VCMRIG_CONFIG") or None
     if user is not None:

@@ -81,14 +81,14 @@ def wait_for(pred: Callable[[], Any], timeout: float, what: str, interval: float
 class Proc:
     """One child process with captured output."""
 
-    def __init__(self, name: str, argv: list[str], env: dict[str, str]) -> None:
+    def __init__(self, name: str, argv: list[str], env: dict[str, str], cwd: Path = ROOT) -> None:
         self.name = name
         self.argv = argv
         self.lines: list[str] = []
         self._cv = threading.Condition()
         self.popen = subprocess.Popen(
             argv,
-            cwd=ROOT,
+            cwd=cwd,
             env=env,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,

@@ -34,7 +34,7 @@ from vcmrig.api.routes import (
     sequences,
     telemetry,
 )
-from vcmrig.settings import REPO_ROOT, Settings, load_settings
+from vcmrig.settings import CHECKOUT_ROOT, Settings, load_settings
 
 log = logging.getLogger("vcmrig.api")
 
@@ -54,7 +54,9 @@ def static_dir(settings: Settings) -> Path | None:
     if settings.api.static_dir:
         p = Path(settings.api.static_dir).expanduser()
         return p if p.is_dir() else None
-    for candidate in (REPO_ROOT / "web" / "dist", REPO_ROOT / "web"):
+    if CHECKOUT_ROOT is None:  # installed from a wheel: the image sets api.static_dir
+        return None
+    for candidate in (CHECKOUT_ROOT / "web" / "dist", CHECKOUT_ROOT / "web"):
         if (candidate / "index.html").is_file():
             return candidate
     return None

@@ -121,6 +121,17 @@ class PIDGains:
             )
 
 
+#: Default PID gains for the default plant (m=0.5 kg, b=5 N·s/m, Ka=1 A/V, Kf=10 N/A,
+#: Kbemf=10 V·s/m → K=0.095238 m/s/V, Tm=4.762 ms) at T=1 ms:
+#: ``propose_pid_gains(K, Tm, 30.0, 1e-3, d_filter_tau=2.5e-4)`` — discrete triple closed-loop pole
+#: at 30 Hz (z=0.828) including ZOH and the one-sample delay, rounded as in ``[controller]`` of the
+#: shipped ``config/vcmrig.toml`` (the source of truth; tests/test_defaults.py pins them to it).
+#: Loop: crossover 31 Hz, phase margin 46°, Ms 1.56; reference→position −3 dB bandwidth 64 Hz.
+DEFAULT_GAINS = PIDGains(
+    kp=2577.3, ki=131213.0, kd=7.5918, d_filter_tau=2.5e-4, anti_windup="backcalc", kaw=131.47
+)
+
+
 class PIDOutput(NamedTuple):
     """Result of one PID update.
 

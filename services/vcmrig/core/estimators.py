@@ -154,7 +154,7 @@ from vcmrig.core._checks import integer as _integer
 from vcmrig.core._checks import nonnegative as _nonneg
 from vcmrig.core._checks import positive as _positive
 from vcmrig.core.bounds import BOUNDS
-from vcmrig.core.control import PID, PIDGains
+from vcmrig.core.control import DEFAULT_GAINS, PID, PIDGains
 from vcmrig.core.estimators_fast import STATE_FIELDS, KernelParams, initial_state, run_kernel4
 from vcmrig.core.model import ModelEstimate, theta_to_model, zoh_theta
 
@@ -229,7 +229,7 @@ class EstimatorConfig:
         Covariance blow-up limit on ``trace(P)``; ``None`` = ``100 * n * p0``.
     ref_kp, ref_ki, ref_kd : float
         Gains of the built-in controller copy [V/m, V/(m s), V s/m] (``instrument="reference"``);
-        defaults = ``vcmrig.core.servo.DEFAULT_GAINS``; set them to the servo's gains.
+        defaults = ``vcmrig.core.control.DEFAULT_GAINS``; set them to the servo's gains.
     ref_d_tau : float
         Derivative filter time constant of the controller copy [s].
     ref_kaw : float
@@ -278,11 +278,11 @@ class EstimatorConfig:
     theta0: tuple[float, float, float, float] | None = None
     warmup: int = 50
     trace_limit: float | None = None
-    ref_kp: float = 2577.28
-    ref_ki: float = 131213.0
-    ref_kd: float = 7.59208
-    ref_d_tau: float = 2.5e-4
-    ref_kaw: float = 131.464
+    ref_kp: float = DEFAULT_GAINS.kp
+    ref_ki: float = DEFAULT_GAINS.ki
+    ref_kd: float = DEFAULT_GAINS.kd
+    ref_d_tau: float = DEFAULT_GAINS.d_filter_tau
+    ref_kaw: float = DEFAULT_GAINS.kaw
     ref_feedforward: bool = True
     ref_u_max: float = 10.0
     ref_model_gain: float = 0.05

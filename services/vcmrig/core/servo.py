@@ -50,6 +50,7 @@ import numpy as np
 
 from vcmrig.core.bounds import BOUNDS
 from vcmrig.core.control import (
+    DEFAULT_GAINS,
     PID,
     Feedforward,
     FeedforwardParams,
@@ -72,16 +73,8 @@ STATES = (IDLE, MOVING, SETTLING, FAULT, ESTOP, OPENLOOP)
 
 Event = dict[str, Any]
 
-#: Default PID gains for the default plant (m=0.5 kg, b=5 N·s/m, Ka=1 A/V, Kf=10 N/A,
-#: Kbemf=10 V·s/m → K=0.095238 m/s/V, Tm=4.762 ms) at T=1 ms:
-#: ``propose_pid_gains(K, Tm, 30.0, 1e-3, d_filter_tau=2.5e-4)`` — discrete triple closed-loop pole
-#: at 30 Hz (z=0.828) including ZOH and the one-sample delay. Loop: crossover 31 Hz, phase margin
-#: 46°, Ms 1.56; reference→position −3 dB bandwidth 64 Hz (D on error, as in the servo).
-DEFAULT_GAINS = PIDGains(
-    kp=2577.28, ki=131213.0, kd=7.59208, d_filter_tau=2.5e-4, anti_windup="backcalc", kaw=131.464
-)
-
-#: Nominal feedforward parameters of the default plant (Fc = 0.3 N → 0.03 V).
+#: Nominal feedforward parameters of the default plant (Fc = 0.3 N → 0.03 V); ``DEFAULT_GAINS``
+#: (from :mod:`vcmrig.core.control`) and these are pinned to the shipped TOML by a test.
 DEFAULT_FF_PARAMS = FeedforwardParams.from_physical(0.5, 5.0, 1.0, 10.0, 10.0, Fc=0.3)
 
 

@@ -283,6 +283,15 @@ def _op_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the reply as JSON")
 
 
+def _cmd_alive(args: argparse.Namespace) -> int:
+    """Exit 0 when every named role's liveliness token is visible (compose health checks)."""
+    with _client(args) as client:
+        seen = client.alive()
+    missing = sorted(set(args.role) - seen)
+    print(json.dumps({"alive": sorted(seen), "missing": missing}))
+    return 1 if missing else 0
+
+
 # ----------------------------------------------------------------------------- registration
 def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
     """Register the runtime sub-commands on ``vcmrig``'s sub-parser action."""
@@ -374,6 +383,12 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
         p = sub.add_parser(op, help=text)
         _op_common(p)
         p.set_defaults(func=_guard(_simple(op)))
+
+    p = sub.add_parser("alive", help="exit 0 if the roles' liveliness tokens are visible")
+    _op_common(p)
+    p.add_argument("--role", action="append", required=True,
+                   choices=("rig", "controller", "estimator", "api", "recorder", "rerun-logger"))  # fmt: skip
+    p.set_defaults(func=_guard(_cmd_alive))
 
     p = sub.add_parser("status", help="status of a runtime process (JSON)")
     _op_common(p)
