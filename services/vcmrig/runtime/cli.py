@@ -386,8 +386,8 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
 
     p = sub.add_parser("alive", help="exit 0 if the roles' liveliness tokens are visible")
     _op_common(p)
-    p.add_argument("--role", action="append", required=True,
-                   choices=("rig", "controller", "estimator", "api", "recorder", "rerun-logger"))  # fmt: skip
+    roles = ("rig", "controller", "estimator", "api", "recorder", "rerun-logger")
+    p.add_argument("--role", action="append", required=True, choices=roles)
     p.set_defaults(func=_guard(_cmd_alive))
 
     p = sub.add_parser("status", help="status of a runtime process (JSON)")
