@@ -247,26 +247,91 @@ def test_estimator_killed_loop_continues_degraded(stack: Stack, client_of: Any) 
 
 
 # ----------------------------------------------------------------------------- topology
-def test_router_client_mode_with_the_docker_compose_commands(stack: Stack, client_of: Any) -> None:
-    """Docker cannot run here: run docker-compose.yml's very commands against `vcmrig router`."""
+COMPOSE_ROUTER = "tcp/router:7447"
+COMPOSE_API = "127.0.0.1:8000"
+
+
+def compose_services() -> dict[str, Any]:
     yaml = pytest.importorskip("yaml")
-    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())["services"]
+    return dict(yaml.safe_load((ROOT / "docker-compose.yml").read_text())["services"])
+
+
+def test_router_client_mode_with_the_docker_compose_commands(
+    stack: Stack, client_of: Any, tmp_path: Path
+) -> None:
+    """Docker cannot run here: run docker-compose.yml's very commands, environments and health
+    checks against `vcmrig router`, with only what the containers provide substituted: the router
+    endpoint, the API's published port, the mounted paths (the checkout's config file, a directory
+    per named volume, the checkout's built dashboard for the image's copy) and the rig id."""
+    import httpx
+
+    compose = compose_services()
     ep = f"tcp/127.0.0.1:{free_port_block(1)}"
+    api_port = free_port_block(1)
+    volume = tmp_path / "recordings"
+    volume.mkdir()
+    subst = {
+        COMPOSE_ROUTER: ep,
+        COMPOSE_API: f"127.0.0.1:{api_port}",
+        "/etc/vcmrig/vcmrig.toml": str(ROOT / "config" / "vcmrig.toml"),
+        "/var/lib/vcmrig": str(volume),
+        "/opt/vcmrig/web/dist": str(ROOT / "web" / "dist"),
+    }
+
+    def sub(text: str) -> str:
+        for old, new in subst.items():
+            text = text.replace(old, new)
+        return text
+
+    token = "compose-test-token"
+    local = {  # container-only values: bind address, published port, a token instead of ${...}
+        "VCMRIG_RIG__ID": stack.rig_id,
+        "VCMRIG_API__HOST": "127.0.0.1",
+        "VCMRIG_API__PORT": str(api_port),
+        "VCMRIG_API_TOKEN": token,
+        # compose sets spin for the loop pair (checked in tests/test_compose.py); on this shared
+        # development machine auto spins only when no other rig spins on the loop CPU
+        "VCMRIG_RUNTIME__WAIT": "auto",
+    }
+
+    def env_of(role: str) -> dict[str, str]:
+        env = {k: sub(str(v)) for k, v in (compose[role].get("environment") or {}).items()}
+        return {**env, **{k: v for k, v in local.items() if k in env or k == "VCMRIG_RIG__ID"}}
+
     stack.start("router", "--listen", ep, net=False)
-    env = {"VCMRIG_RIG__ID": stack.rig_id}
-    for role in ("rig", "controller", "estimator"):
+    roles = ("rig", "controller", "estimator", "recorder", "api", "rerun-logger")
+    for role in roles:
         cmd = compose[role]["command"]
-        assert cmd[:2] == ["vcmrig", role] and "client" in cmd
-        stack.start(role, *[a.replace("tcp/router:7447", ep) for a in cmd[2:]], net=False, env=env)
+        assert cmd[:2] == ["vcmrig", role], (role, cmd)
+        stack.start(role, *[sub(a) for a in cmd[2:]], net=False, env=env_of(role))
     c = client_of(zenoh_mode="client", connect=[ep])
     wait_running(c, what="rig armed through the router")
-    for role in ("rig", "controller", "estimator"):  # the compose health checks pass
-        check = [a.replace("tcp/router:7447", ep) for a in compose[role]["healthcheck"]["test"][1:]]
-        res = subprocess.run(
-            [sys.executable, "-m", *check], cwd=ROOT, env={**stack.env, **env},
-            capture_output=True, text=True, timeout=60, check=False,
+    for role in roles:  # the compose health checks pass
+        check = [sub(a) for a in compose[role]["healthcheck"]["test"]]
+        assert check[0] == "CMD", check
+        exe = [sys.executable, "-m", "vcmrig"] if check[1] == "vcmrig" else [sys.executable]
+        env = {**stack.env, **env_of(role)}
+        ok = wait_for(
+            lambda check=check, exe=exe, env=env: subprocess.run(
+                [*exe, *check[2:]], cwd=ROOT, env=env, capture_output=True, timeout=60,
+                check=False,
+            ).returncode == 0,
+            20, f"the {role} health check {check}",
         )  # fmt: skip
-        assert res.returncode == 0, (role, res.stderr)
+        assert ok
+    absent = subprocess.run(  # the liveliness check fails for a process that is not there
+        [sys.executable, "-m", "vcmrig", "alive", "--role", "recorder", "--rig-id", "nosuchrig",
+         "--mode", "client", "--connect", ep, "--timeout", "1"],
+        cwd=ROOT, env=stack.env, capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert absent.returncode == 1 and '"missing": ["recorder"]' in absent.stdout, absent
+    cli = compose["cli"]  # the operator container's command reaches the stack too
+    res = subprocess.run(
+        [sys.executable, "-m", *cli["command"]], cwd=ROOT, env={**stack.env, **env_of("cli")},
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert res.returncode == 0 and '"state"' in res.stdout, (res.stdout, res.stderr)
+
     states = Collector(c.session, Keys(stack.rig_id).state, m.RigState)
     params = Collector(c.session, Keys(stack.rig_id).params_all, m.EstimatorParams)
     c.watch_events()
@@ -279,6 +344,21 @@ def test_router_client_mode_with_the_docker_compose_commands(stack: Stack, clien
     assert contiguous([s.k for s in states.items])
     states.close()
     params.close()
+
+    # the API serves the dashboard and finds the move the recorder stored on the shared volume
+    api = f"http://127.0.0.1:{api_port}"
+    auth = {"Authorization": f"Bearer {token}"}
+    page = httpx.get(f"{api}/", timeout=10)
+    assert page.status_code == 200 and "<html" in page.text.lower()
+
+    def recorded() -> bool:
+        r = httpx.get(f"{api}/api/moves", headers=auth, timeout=10)
+        items = r.json()["items"] if r.status_code == 200 else []
+        return any(str(i["id"]) == str(reply.data["move_id"]) and i["state"] == "done"
+                   for i in items)  # fmt: skip
+
+    wait_for(recorded, 20, "the move recorded and listed by the API")
+    assert list(volume.glob("*.sqlite")), "the recorder's database is not on the volume"
 
 
 def test_malformed_payloads_on_every_key_are_dropped(stack: Stack, client_of: Any) -> None:

@@ -139,6 +139,19 @@ def _cmd_tap(args: argparse.Namespace) -> int:
     )
 
 
+def up_roles(*, estimator: bool = True, api: bool = True, rerun: bool = True) -> list[str]:
+    """The processes ``vcmrig up`` starts, in start order (docker-compose.yml runs each of them)."""
+    roles = ["rig", "controller"]
+    if estimator:
+        roles.append("estimator")
+    if api:
+        roles.append("recorder")  # separate from the API: records every move losslessly
+        roles.append("api")
+    if rerun:
+        roles.append("rerun-logger")  # optional live Rerun logging (vcmrig.rerun_logger)
+    return roles
+
+
 def _cmd_up(args: argparse.Namespace) -> int:
     from vcmrig.runtime import supervisor
 
@@ -147,14 +160,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
     for section, values in overrides(args).items():
         for key, value in values.items():
             env[f"VCMRIG_{section.upper()}__{key.upper()}"] = str(value)
-    roles = ["rig", "controller"]
-    if not args.no_estimator:
-        roles.append("estimator")
-    if args.api or (args.api is None and supervisor.api_available()):
-        roles.append("recorder")  # separate from the API: records every move losslessly
-        roles.append("api")
-    if getattr(args, "rerun", False) or settings.rerun.enabled:
-        roles.append("rerun-logger")  # optional live Rerun logging (vcmrig.rerun_logger)
+    roles = up_roles(
+        estimator=not args.no_estimator,
+        api=bool(args.api or (args.api is None and supervisor.api_available())),
+        rerun=bool(getattr(args, "rerun", False) or settings.rerun.enabled),
+    )
     return supervisor.main(
         settings.model_copy(update={"zenoh": settings.zenoh.model_copy(update={"mode": "peer"})}),
         config=args.config,
