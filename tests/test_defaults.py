@@ -1,18 +1,19 @@
 """One source of defaults: the shipped ``config/vcmrig.toml``.
 
-The settings models and the pure core keep documented defaults of their own (the core reads no
-files), and these tests pin every one of them to the shipped TOML: change a default in one place
-only and a test here names it.
+The settings models declare types and bounds only (no defaults); the pure core reads no files and
+keeps documented defaults of its own, and these tests pin every one of them to the shipped TOML:
+change a default in one place only and a test here names it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import tomllib
+import typing
 from typing import Any
 
 import pytest
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 from vcmrig import build
 from vcmrig.core.control import DEFAULT_GAINS
 from vcmrig.core.estimators import EstimatorConfig, preset_config
@@ -45,19 +46,41 @@ def _model_keys(model: type[BaseModel], prefix: str = "") -> list[str]:
     return keys
 
 
-def test_settings_field_defaults_are_the_shipped_toml() -> None:
-    code = _leaves(Settings().model_dump())
-    toml = _leaves(shipped().model_dump())
-    differ = {k: (code[k], toml[k]) for k in code if code[k] != toml[k]}
-    assert not differ, f"settings.py default != config/vcmrig.toml: {differ}"
+def _models(model: type[BaseModel]) -> list[type[BaseModel]]:
+    out = [model]
+    for field in model.model_fields.values():
+        for arg in (field.annotation, *typing.get_args(field.annotation)):
+            if isinstance(arg, type) and issubclass(arg, BaseModel):
+                out += _models(arg)
+    return out
+
+
+# per-entry defaults of a list item, not values the shipped file could hold once for all
+_ENTRY_DEFAULTS = {("EstimatorSettings", "preset")}
+
+
+def test_settings_declare_no_defaults_of_their_own() -> None:
+    """settings.py holds types and bounds; every default lives in config/vcmrig.toml."""
+    with_default = [
+        f"{m.__name__}.{name}"
+        for m in _models(Settings)
+        for name, field in m.model_fields.items()
+        if not field.is_required() and (m.__name__, name) not in _ENTRY_DEFAULTS
+    ]
+    assert not with_default, (
+        f"defaults in settings.py instead of config/vcmrig.toml: {with_default}"
+    )
 
 
 def test_the_shipped_toml_names_every_setting() -> None:
-    """A field added to settings.py only would have its default in one place: the code."""
     with DEFAULT_CONFIG_FILE.open("rb") as fh:
-        raw = _leaves({k: v for k, v in tomllib.load(fh).items() if k != "estimators"})
+        data = tomllib.load(fh)
+    raw = _leaves({k: v for k, v in data.items() if k != "estimators"})
     missing = [k for k in _model_keys(Settings) if k != "estimators" and k not in raw]
     assert not missing, f"settings missing from config/vcmrig.toml: {missing}"
+    del data["plant"]["m"]  # and a key missing from it is named, not defaulted
+    with pytest.raises(ValidationError, match=r"plant\.m\n  Field required"):
+        Settings.model_validate(data)
 
 
 def test_core_gains_are_the_shipped_controller_section() -> None:

@@ -5,8 +5,9 @@ Precedence (highest first): explicit keyword overrides, environment variables
 ``VCMRIG_CONFIG``, then the shipped ``config/vcmrig.toml``.
 
 The shipped file is package data (``vcmrig/config``, a symlink to the checkout's ``config/``; see
-:data:`DEFAULT_CONFIG_DIR`) and the one source of defaults: the field defaults below and the pure
-core's documented constants are pinned to it by ``tests/test_defaults.py``. The environment layer
+:data:`DEFAULT_CONFIG_DIR`) and the one source of defaults: the models below declare types and
+bounds only, and the pure core's documented constants are pinned to it by
+``tests/test_defaults.py``. The environment layer
 is the small parser below (``pydantic-settings`` is not used: it would need custom sources for
 the two TOML layers and would change how values parse and the messages ``tests/test_settings.py``
 pins).
@@ -52,11 +53,11 @@ class _Section(BaseModel):
 
 
 class RigSettings(_Section):
-    id: str = Field("rig1", pattern=r"^[A-Za-z0-9_\-]{1,64}$")
-    rate_hz: float = bounded("rate_hz", 1000.0)
-    mode: Literal["realtime", "lockstep"] = "realtime"
-    seed: int = 1
-    hardware: bool = False
+    id: str = Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")
+    rate_hz: float = bounded("rate_hz")
+    mode: Literal["realtime", "lockstep"]
+    seed: int
+    hardware: bool
 
     @property
     def T(self) -> float:
@@ -65,18 +66,18 @@ class RigSettings(_Section):
 
 
 class PlantSettings(_Section):
-    m: float = bounded("mass", 0.5)
-    b: float = bounded("viscous", 5.0)
-    ka: float = bounded("amp_gain", 1.0)
-    kf: float = bounded("force_constant", 10.0)
-    kbemf: float = bounded("bemf", 10.0)
-    coulomb_pos: float = bounded("coulomb", 0.3)
-    coulomb_neg: float = bounded("coulomb", 0.3)
-    breakaway: float = bounded("breakaway", 0.36)
-    u_max: float = bounded("u_max", 10.0)
-    travel: float = bounded("travel", 0.025)
-    encoder_resolution: float = bounded("encoder_resolution", 1e-6)
-    substeps: int = Field(10, ge=1, le=1000)
+    m: float = bounded("mass")
+    b: float = bounded("viscous")
+    ka: float = bounded("amp_gain")
+    kf: float = bounded("force_constant")
+    kbemf: float = bounded("bemf")
+    coulomb_pos: float = bounded("coulomb")
+    coulomb_neg: float = bounded("coulomb")
+    breakaway: float = bounded("breakaway")
+    u_max: float = bounded("u_max")
+    travel: float = bounded("travel")
+    encoder_resolution: float = bounded("encoder_resolution")
+    substeps: int = Field(ge=1, le=1000)
 
     @model_validator(mode="after")
     def _breakaway_ge_coulomb(self) -> PlantSettings:
@@ -95,46 +96,46 @@ class ModelSettings(_Section):
     the datasheet values.
     """
 
-    m: float = bounded("mass", 0.5)
-    b: float = bounded("viscous", 5.0)
-    coulomb: float = bounded("coulomb", 0.3)
+    m: float = bounded("mass")
+    b: float = bounded("viscous")
+    coulomb: float = bounded("coulomb")
 
 
 class NoiseSettings(_Section):
-    kind: Literal["none", "white", "ar1"] = "white"
-    sigma: float = bounded("noise_sigma", 1e-6)
-    ar1_pole: float = bounded("ar1_pole", 0.9)
+    kind: Literal["none", "white", "ar1"]
+    sigma: float = bounded("noise_sigma")
+    ar1_pole: float = bounded("ar1_pole")
 
 
 class ControllerSettings(_Section):
-    kp: float = bounded("kp", 2577.3)
-    ki: float = bounded("ki", 131213.0)
-    kd: float = bounded("kd", 7.5918)
-    d_filter_tau: float = bounded("d_filter_tau", 0.00025)
-    anti_windup: Literal["clamp", "backcalc", "none"] = "backcalc"
-    kaw: float = bounded("kaw", 131.47)
-    soft_limit: float = bounded("soft_limit", 0.024)
-    following_error_limit: float = bounded("following_error_limit", 0.001)
-    settle_band: float = bounded("settle_band", 1e-5)
-    settle_time: float = bounded("settle_time", 0.005)
-    settle_timeout: float = bounded("settle_timeout", 0.25)
-    max_queue: int = Field(16, ge=0, le=10000)
+    kp: float = bounded("kp")
+    ki: float = bounded("ki")
+    kd: float = bounded("kd")
+    d_filter_tau: float = bounded("d_filter_tau")
+    anti_windup: Literal["clamp", "backcalc", "none"]
+    kaw: float = bounded("kaw")
+    soft_limit: float = bounded("soft_limit")
+    following_error_limit: float = bounded("following_error_limit")
+    settle_band: float = bounded("settle_band")
+    settle_time: float = bounded("settle_time")
+    settle_timeout: float = bounded("settle_timeout")
+    max_queue: int = Field(ge=0, le=10000)
 
 
 class CompensationSettings(_Section):
-    inertia: bool = True
-    viscous: bool = True
-    coulomb: bool = True
-    adaptive: bool = True
-    source: str = "default"  # which estimator feeds the compensation
-    min_updates: int = Field(200, ge=0)  # estimator steps before its estimates are offered
-    discrete: bool = False  # inertia+viscous from the exact inverse of the ZOH model G(z)
-    integrator_release: bool = False  # zero a stiction-band integrator when a move starts
+    inertia: bool
+    viscous: bool
+    coulomb: bool
+    adaptive: bool
+    source: str  # which estimator feeds the compensation
+    min_updates: int = Field(ge=0)  # estimator steps before its estimates are offered
+    discrete: bool  # inertia+viscous from the exact inverse of the ZOH model G(z)
+    integrator_release: bool  # zero a stiction-band integrator when a move starts
 
 
 class ProfileSettings(_Section):
-    kind: Literal["cubic", "quintic", "trapezoid", "scurve"] = "cubic"
-    duration: float = bounded("duration", 0.05)
+    kind: Literal["cubic", "quintic", "trapezoid", "scurve"]
+    duration: float = bounded("duration")
 
 
 class EstimatorSettings(BaseModel):
@@ -157,29 +158,29 @@ _ZENOH_RUNTIME_RX = re.compile(rf"\(\s*{_POOL_ENTRY}(?:\s*,\s*{_POOL_ENTRY})*\s*
 
 
 class RuntimeSettings(_Section):
-    watchdog_ms: float = bounded("watchdog_ms", 20.0)
-    params_rate_hz: float = bounded("publish_rate_hz", 50.0)
-    status_decimation: int = Field(20, ge=1)  # controller/status every N samples
-    trace_block: int = Field(20, ge=1, le=1000)  # samples per rig/trace and controller/trace
-    pin_cores: bool = True
+    watchdog_ms: float = bounded("watchdog_ms")
+    params_rate_hz: float = bounded("publish_rate_hz")
+    status_decimation: int = Field(ge=1)  # controller/status every N samples
+    trace_block: int = Field(ge=1, le=1000)  # samples per rig/trace and controller/trace
+    pin_cores: bool
     # --- added by the runtime (services/vcmrig/runtime) ---
-    loop_cpus: list[int] = Field(default_factory=list)  # rig+controller CPUs; [] = auto (last CPU)
-    aux_cpus: list[int] = Field(default_factory=list)  # estimator/tap/API CPUs; [] = the others
-    timer_slack_ns: int = Field(1, ge=1)
+    loop_cpus: list[int]  # rig+controller CPUs; [] = auto (last CPU)
+    aux_cpus: list[int]  # estimator/tap/API CPUs; [] = the others
+    timer_slack_ns: int = Field(ge=1)
     # rig clock: spin the whole period, sleep + spin tail, or auto (spin when pinned to a loop CPU)
-    wait: Literal["auto", "spin", "sleep"] = "auto"
-    spin_us: float = Field(80.0, ge=0, le=100000)  # with wait = "sleep": the spin tail [us]
-    realtime_priority: int = Field(0, ge=0, le=99)
-    gil_switch_us: float = Field(100.0, ge=10, le=10000)  # loop processes' GIL switch interval
+    wait: Literal["auto", "spin", "sleep"]
+    spin_us: float = Field(ge=0, le=100000)  # with wait = "sleep": the spin tail [us]
+    realtime_priority: int = Field(ge=0, le=99)
+    gil_switch_us: float = Field(ge=10, le=10000)  # loop processes' GIL switch interval
     # ZENOH_RUNTIME for the loop processes (unless set in the environment): one rx worker, so a
     # received sample does not also wake a second, work-stealing thread on the loop CPU
-    zenoh_runtime: str = Field("(rx: (worker_threads: 1))", max_length=500)
-    truth_rate_hz: float = bounded("publish_rate_hz", 50.0)
-    rig_status_rate_hz: float = bounded("publish_rate_hz", 10.0)
-    lockstep_params_delay: int = Field(20, ge=0, le=100_000)
-    lockstep_max_rate_hz: float = Field(0.0, ge=0)
-    request_timeout_s: float = Field(2.0, gt=0)
-    malformed_log_interval_s: float = Field(5.0, gt=0)
+    zenoh_runtime: str = Field(max_length=500)
+    truth_rate_hz: float = bounded("publish_rate_hz")
+    rig_status_rate_hz: float = bounded("publish_rate_hz")
+    lockstep_params_delay: int = Field(ge=0, le=100_000)
+    lockstep_max_rate_hz: float = Field(ge=0)
+    request_timeout_s: float = Field(gt=0)
+    malformed_log_interval_s: float = Field(gt=0)
 
     @field_validator("zenoh_runtime")
     @classmethod
@@ -194,79 +195,76 @@ class RuntimeSettings(_Section):
 
 
 class ZenohSettings(_Section):
-    mode: Literal["peer", "client"] = "peer"
-    host: str = "127.0.0.1"
-    port: int = Field(7447, ge=1, le=65535)
-    router: str = "tcp/127.0.0.1:7446"
+    mode: Literal["peer", "client"]
+    host: str
+    port: int = Field(ge=1, le=65535)
+    router: str
     # --- added by the runtime (services/vcmrig/runtime) ---
-    config_dir: str = ""  # directory of peer/client/router .json5 files; "" = config/zenoh
-    connect: list[str] = Field(default_factory=list)  # extra endpoints every process connects to
-    connect_timeout_ms: int = Field(10000, ge=-1)
-    lowlatency: bool = False
+    config_dir: str  # directory of peer/client/router .json5 files; "" = config/zenoh
+    connect: list[str]  # extra endpoints every process connects to
+    connect_timeout_ms: int = Field(ge=-1)
+    lowlatency: bool
 
 
 class ApiSettings(_Section):
-    host: str = "127.0.0.1"
-    port: int = Field(8000, ge=0, le=65535)
-    token: str = ""
-    allow_remote: bool = False
-    busy_policy: Literal["queue", "refuse"] = "queue"
-    max_body_bytes: int = Field(65536, ge=1024, le=16 * 1024 * 1024)
-    query_timeout: float = Field(2.0, gt=0, le=60)
-    ws_rate_hz: float = Field(30.0, ge=1, le=50)
-    ws_max_rate_hz: float = Field(50.0, ge=1, le=200)
-    ws_queue_frames: int = Field(4, ge=1, le=1000)
-    live_buffer_s: float = Field(10.0, gt=0, le=600)
-    static_dir: str = ""
-    experiments_max: int = Field(32, ge=1, le=10000)
+    host: str
+    port: int = Field(ge=0, le=65535)
+    token: str
+    allow_remote: bool
+    busy_policy: Literal["queue", "refuse"]
+    max_body_bytes: int = Field(ge=1024, le=16 * 1024 * 1024)
+    query_timeout: float = Field(gt=0, le=60)
+    ws_rate_hz: float = Field(ge=1, le=50)
+    ws_max_rate_hz: float = Field(ge=1, le=200)
+    ws_queue_frames: int = Field(ge=1, le=1000)
+    live_buffer_s: float = Field(gt=0, le=600)
+    static_dir: str
+    experiments_max: int = Field(ge=1, le=10000)
     # Host header names accepted besides loopback and api.host ("*" = any; DNS-rebinding guard)
-    allowed_hosts: list[str] = Field(default_factory=list)
+    allowed_hosts: list[str]
     # browser origins (scheme://host[:port]) accepted without the token besides loopback ones
-    allowed_origins: list[str] = Field(default_factory=list)
+    allowed_origins: list[str]
 
 
 class RecorderSettings(_Section):
-    data_dir: str = "data"
-    pre_trigger: float = Field(0.02, ge=0, le=10)
-    post_settle: float = Field(0.05, ge=0, le=10)
-    db_file: str = "vcmrig.sqlite"
-    flush_interval: float = Field(0.1, gt=0, le=10)
-    max_move_duration: float = Field(120.0, ge=1, le=3600)
-    params_history_rate_hz: float = Field(5.0, ge=0, le=1000)
+    data_dir: str
+    pre_trigger: float = Field(ge=0, le=10)
+    post_settle: float = Field(ge=0, le=10)
+    db_file: str
+    flush_interval: float = Field(gt=0, le=10)
+    max_move_duration: float = Field(ge=1, le=3600)
+    params_history_rate_hz: float = Field(ge=0, le=1000)
 
 
 class RerunSettings(_Section):
-    enabled: bool = False
-    address: str = "127.0.0.1:9876"
-    rate_hz: float = Field(25.0, ge=1, le=100)
-    save_path: str = ""
-    spawn_server: bool = False
-
-
-def _default_estimators() -> list[EstimatorSettings]:
-    return [
-        EstimatorSettings(name="default", preset="default"),
-        EstimatorSettings(name="rls", preset="rls"),
-        EstimatorSettings(name="rive_paper", preset="rive_paper"),
-    ]
+    enabled: bool
+    address: str
+    rate_hz: float = Field(ge=1, le=100)
+    save_path: str
+    spawn_server: bool
 
 
 class Settings(_Section):
-    """All of vcmrig's settings."""
+    """All of vcmrig's settings.
 
-    rig: RigSettings = RigSettings()
-    plant: PlantSettings = PlantSettings()
-    model: ModelSettings = ModelSettings()
-    noise: NoiseSettings = NoiseSettings()
-    controller: ControllerSettings = ControllerSettings()
-    compensation: CompensationSettings = CompensationSettings()
-    profile: ProfileSettings = ProfileSettings()
-    estimators: list[EstimatorSettings] = Field(default_factory=_default_estimators)
-    runtime: RuntimeSettings = RuntimeSettings()
-    zenoh: ZenohSettings = ZenohSettings()
-    api: ApiSettings = ApiSettings()
-    recorder: RecorderSettings = RecorderSettings()
-    rerun: RerunSettings = RerunSettings()
+    Types and physical bounds only: every default is in the shipped ``config/vcmrig.toml`` (the
+    one source of defaults, :func:`load_settings` always reads it first), so a field has no
+    default here and a key missing from the shipped file is an error naming it.
+    """
+
+    rig: RigSettings
+    plant: PlantSettings
+    model: ModelSettings
+    noise: NoiseSettings
+    controller: ControllerSettings
+    compensation: CompensationSettings
+    profile: ProfileSettings
+    estimators: list[EstimatorSettings]
+    runtime: RuntimeSettings
+    zenoh: ZenohSettings
+    api: ApiSettings
+    recorder: RecorderSettings
+    rerun: RerunSettings
 
     @model_validator(mode="after")
     def _unique_estimators(self) -> Settings:
