@@ -139,6 +139,19 @@ def _cmd_tap(args: argparse.Namespace) -> int:
     )
 
 
+def up_roles(*, estimator: bool = True, api: bool = True, rerun: bool = True) -> list[str]:
+    """The processes ``vcmrig up`` starts, in start order (docker-compose.yml runs each of them)."""
+    roles = ["rig", "controller"]
+    if estimator:
+        roles.append("estimator")
+    if api:
+        roles.append("recorder")  # separate from the API: records every move losslessly
+        roles.append("api")
+    if rerun:
+        roles.append("rerun-logger")  # optional live Rerun logging (vcmrig.rerun_logger)
+    return roles
+
+
 def _cmd_up(args: argparse.Namespace) -> int:
     from vcmrig.runtime import supervisor
 
@@ -147,14 +160,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
     for section, values in overrides(args).items():
         for key, value in values.items():
             env[f"VCMRIG_{section.upper()}__{key.upper()}"] = str(value)
-    roles = ["rig", "controller"]
-    if not args.no_estimator:
-        roles.append("estimator")
-    if args.api or (args.api is None and supervisor.api_available()):
-        roles.append("recorder")  # separate from the API: records every move losslessly
-        roles.append("api")
-    if getattr(args, "rerun", False) or settings.rerun.enabled:
-        roles.append("rerun-logger")  # optional live Rerun logging (vcmrig.rerun_logger)
+    roles = up_roles(
+        estimator=not args.no_estimator,
+        api=bool(args.api or (args.api is None and supervisor.api_available())),
+        rerun=bool(getattr(args, "rerun", False) or settings.rerun.enabled),
+    )
     return supervisor.main(
         settings.model_copy(update={"zenoh": settings.zenoh.model_copy(update={"mode": "peer"})}),
         config=args.config,
@@ -283,6 +293,15 @@ def _op_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the reply as JSON")
 
 
+def _cmd_alive(args: argparse.Namespace) -> int:
+    """Exit 0 when every named role's liveliness token is visible (compose health checks)."""
+    with _client(args) as client:
+        seen = client.alive()
+    missing = sorted(set(args.role) - seen)
+    print(json.dumps({"alive": sorted(seen), "missing": missing}))
+    return 1 if missing else 0
+
+
 # ----------------------------------------------------------------------------- registration
 def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
     """Register the runtime sub-commands on ``vcmrig``'s sub-parser action."""
@@ -374,6 +393,12 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
         p = sub.add_parser(op, help=text)
         _op_common(p)
         p.set_defaults(func=_guard(_simple(op)))
+
+    p = sub.add_parser("alive", help="exit 0 if the roles' liveliness tokens are visible")
+    _op_common(p)
+    roles = ("rig", "controller", "estimator", "api", "recorder", "rerun-logger")
+    p.add_argument("--role", action="append", required=True, choices=roles)
+    p.set_defaults(func=_guard(_cmd_alive))
 
     p = sub.add_parser("status", help="status of a runtime process (JSON)")
     _op_common(p)
