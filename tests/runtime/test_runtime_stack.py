@@ -608,3 +608,33 @@ def test_watchdog_counts_the_age_of_the_applied_command(stack: Stack, client_of:
     assert all(s.k - 1 - s.ck <= 20 for s in st[:i] if s.ck >= 0), "applied a too-old command"
     states.close()
     assert c.status("rig").data["state"] == "fault"
+
+
+def test_estop_over_zenoh_forces_zero_output_at_the_next_tick(stack: Stack, client_of: Any) -> None:
+    """``rig/request/estop`` mid-move: the rig latches in the request handler, so the very next
+    ``rig/state`` (k + 1 of the reply's k) already carries u = 0 and the e-stop flag, and every
+    later one until the reset; the reply comes back with the sample it took effect after."""
+    procs = stack.services(estimator=False)
+    keys = Keys(stack.rig_id)
+    c = client_of()
+    wait_running(c, what="rig armed")
+    states = Collector(c.session, keys.state, m.RigState)
+    reply = c.move(0.01, duration=0.5)
+    assert reply.ok, reply.reason
+    wait_for(lambda: states.last() is not None and abs(states.last().u) > 0.05, 5, "u != 0")
+    t0 = time.monotonic()
+    er = c.request("rig", "estop")
+    t_reply = time.monotonic() - t0
+    assert er.ok, er.reason
+    k_latch = int(er.data["k"])
+    wait_for(lambda: states.last().k > k_latch + 5, 5, "states after the e-stop")
+    by_k = {s.k: s for s in states.items}
+    after = [s for k, s in sorted(by_k.items()) if k > k_latch]
+    assert after[0].k == k_latch + 1, "the sample after the e-stop is missing"
+    assert all(s.u == 0.0 and s.flags & m.FLAG_ESTOP for s in after), after[:3]
+    assert abs(by_k[k_latch].u) > 0.0 or by_k[k_latch].flags & m.FLAG_SAFE  # output before it
+    assert t_reply < 2.0, t_reply  # a request round trip, generous for a loaded host
+    states.close()
+    assert c.status("rig").data["state"] == "fault"
+    assert c.reset().ok
+    assert procs["rig"].alive()

@@ -109,6 +109,7 @@ class Rig:
         self._published_k = -1
         self._pub_ns = [0] * RING
         self._ops: deque[Callable[[], None]] = deque()
+        self._latch_lock = threading.RLock()  # fault latch vs the tick's choice of u
         self.fault = ""  # latched fault reason ("" = none)
         self.fault_flag = 0
         self.armed = False
@@ -143,13 +144,17 @@ class Rig:
         node.serve(keys.request("rig", "stats"), m.Empty, self._req_stats)
 
     # ------------------------------------------------------------------ safety
-    def _latch(self, flag: int, reason: str, kind: str) -> None:
-        if self.fault:
-            return
-        self.fault = reason
-        self.fault_flag = flag
-        k = self._published_k
+    def _latch(self, flag: int, reason: str, kind: str) -> int:
+        """Latch the safe state (u = 0 until reset); return the last sample published without
+        it: every later one has u = 0 (the tick decides u and publishes under the same lock)."""
+        with self._latch_lock:
+            if self.fault:
+                return self._published_k
+            self.fault = reason
+            self.fault_flag = flag
+            k = self._published_k
         self.node.event(kind, f"rig safe state: {reason}", severity="fault", k=k, reason=reason)
+        return k
 
     def _on_controller_alive(self, alive: bool) -> None:
         self.controller_alive = alive
@@ -215,23 +220,27 @@ class Rig:
                 flags |= m.FLAG_HOLD
                 if self.armed and not self.lockstep and not self.fault:
                     self._check_watchdog(k, ck)
-        if self.fault:
-            u = 0.0
-            flags |= self.fault_flag
-        if u > self.u_max:
-            u = self.u_max
-            flags |= m.FLAG_SATURATED
-        elif u < -self.u_max:
-            u = -self.u_max
-            flags |= m.FLAG_SATURATED
-        if plant.at_end_stop:
-            flags |= m.FLAG_END_STOP
-        t = k * self.T
-        state = m.RigState(k=k, t=t, y=y, u=u, flags=flags, ck=ck, epoch=self.epoch, tw=time.time())
-        data = CODEC.encode(state)
-        # the answer may come back before put() returns (the controller shares this CPU): the
-        # sample must count as published before it is
-        self._published_k = k
+        # a latch lands wholly before this sample or after it (see _latch)
+        with self._latch_lock:
+            if self.fault:
+                u = 0.0
+                flags |= self.fault_flag
+            if u > self.u_max:
+                u = self.u_max
+                flags |= m.FLAG_SATURATED
+            elif u < -self.u_max:
+                u = -self.u_max
+                flags |= m.FLAG_SATURATED
+            if plant.at_end_stop:
+                flags |= m.FLAG_END_STOP
+            t = k * self.T
+            state = m.RigState(
+                k=k, t=t, y=y, u=u, flags=flags, ck=ck, epoch=self.epoch, tw=time.time()
+            )
+            data = CODEC.encode(state)
+            # the answer may come back before put() returns (the controller shares this CPU): the
+            # sample must count as published before it is
+            self._published_k = k
         self._pub_ns[k & (RING - 1)] = time.monotonic_ns()
         self._state_pub.put(data)
         self._last_state = data
@@ -444,8 +453,8 @@ class Rig:
         return m.ok("scenario", "applied", k=self._published_k, **changed)
 
     def _req_estop(self, _req: m.Empty) -> m.Reply:
-        self._latch(m.FLAG_ESTOP, "e-stop request", "estop")
-        return m.ok("estop", "rig output forced to zero until reset", k=self._published_k)
+        k = self._latch(m.FLAG_ESTOP, "e-stop request", "estop")
+        return m.ok("estop", f"rig output forced to zero from sample {k + 1} until reset", k=k)
 
     def _req_reset(self, _req: m.Empty) -> m.Reply:
         prev = self.fault
