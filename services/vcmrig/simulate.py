@@ -12,20 +12,11 @@ import numpy as np
 
 from vcmrig import build
 from vcmrig.core.metrics import compute_move_metrics
-from vcmrig.core.profiles import make_profile
 from vcmrig.core.sim import PlannedMove, SimResult, run_closed_loop
 from vcmrig.csvio import write_columns
 from vcmrig.scenario import Scenario
+from vcmrig.schedule import MovePlanEntry, plan_moves, run_length, scheduled_moves
 from vcmrig.settings import Settings
-
-
-@dataclass(frozen=True, slots=True)
-class MovePlanEntry:
-    k_request: int
-    k_end: int  # sample index at which the profile ends
-    target: float
-    profile: str
-    duration: float
 
 
 @dataclass(slots=True)
@@ -86,52 +77,15 @@ def _f(x: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def plan_moves(s: Settings, scenario: Scenario) -> list[MovePlanEntry]:
-    """Sample indices of every move request (deterministic)."""
-    T = s.rig.T
-    k = int(round(scenario.scenario.start_delay / T))
-    pos = 0.0
-    out: list[MovePlanEntry] = []
-    for _ in range(scenario.repeat):
-        for mv in scenario.moves:
-            duration = mv.duration
-            if duration is None and mv.v_max is None:
-                duration = s.profile.duration
-            prof = make_profile(
-                mv.profile,
-                pos,
-                mv.target,
-                duration=duration,
-                v_max=mv.v_max,
-                a_max=mv.a_max,
-                j_max=mv.j_max,
-            )
-            n_move = int(math.ceil(prof.duration / T - 1e-9))
-            out.append(MovePlanEntry(k, k + n_move, mv.target, mv.profile, prof.duration))
-            k += n_move + int(round(mv.dwell / T))
-            pos = mv.target
-    return out
-
-
 def run_scenario(s: Settings, scenario: Scenario) -> SimulationRun:
     """Build the core objects from settings + scenario and run the closed loop."""
     s = build.scenario_settings(s, scenario)
     plan = plan_moves(s, scenario)
-    T = s.rig.T
-    end_k = plan[-1].k_end + int(round(0.1 / T)) if plan else int(round(0.5 / T))
-    n = int(round(scenario.scenario.duration / T)) if scenario.scenario.duration else end_k
+    n = run_length(s, scenario)
     plant = build.build_plant(s, scenario=scenario)
     servo = build.build_servo(s)
     ests = build.build_estimators(s)
-    moves = []
-    for i, e in enumerate(plan):
-        mv = scenario.moves[i % len(scenario.moves)]
-        moves.append(
-            PlannedMove(
-                e.k_request,
-                build.move_request(mv.target, mv.profile, e.duration, move_id=f"m{i + 1:04d}"),
-            )
-        )
+    moves = [PlannedMove(m.k, m.request) for m in scheduled_moves(s, scenario)]
     source = s.compensation_source() if s.compensation.adaptive else None
     result = run_closed_loop(
         plant,

@@ -129,6 +129,22 @@ class SimResult:
         }
 
 
+def offerable(
+    valid: bool, K: float, Tm: float, updates: int, min_updates: int, coulomb_volts: float
+) -> tuple[float, float, float | None] | None:
+    """The adaptation's offer rule, shared by :func:`run_closed_loop` and the controller process:
+    an estimate reaches the servo's guard only if valid, finite, and taken after at least
+    ``min_updates`` regression steps; a non-finite Coulomb estimate keeps the servo's own.
+
+    Returns
+    -------
+    (K, Tm, coulomb_volts or None), or None when the estimate is not offered.
+    """
+    if not (valid and math.isfinite(K) and math.isfinite(Tm)) or updates < min_updates:
+        return None
+    return K, Tm, (coulomb_volts if math.isfinite(coulomb_volts) else None)
+
+
 def run_closed_loop(
     plant: VoiceCoilPlant,
     servo: ServoController,
@@ -252,10 +268,12 @@ def run_closed_loop(
                 tr["b"].append(e.b)
                 tr["valid"].append(bool(e.valid))
                 tr["theta"].append(np.asarray(est.theta, dtype=float).copy())
-                if est.name == compensation_source and e.valid and est.n_updates >= min_updates:
-                    cv = est.coulomb_volts
-                    offers.append((k + 1 + params_delay, e.K, e.Tm,
-                                   cv if math.isfinite(cv) else None, k))  # fmt: skip
+                if est.name == compensation_source:
+                    args = offerable(
+                        bool(e.valid), e.K, e.Tm, est.n_updates, min_updates, est.coulomb_volts
+                    )
+                    if args is not None:
+                        offers.append((k + 1 + params_delay, *args, k))
         if record_truth:
             ap["x_true"](plant.position)
             ap["v_true"](plant.velocity)

@@ -42,6 +42,7 @@ from vcmrig.core.servo import (
     ServoController,
     ServoOutput,
 )
+from vcmrig.core.sim import offerable
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC
@@ -49,6 +50,7 @@ from vcmrig.runtime.node import HANDLER_ERRORS, Node, ready_line, setup_logging
 from vcmrig.runtime.session import open_session, plan_session
 from vcmrig.runtime.timing import setup_process
 from vcmrig.scenario import Scenario
+from vcmrig.schedule import scheduled_moves
 from vcmrig.settings import Settings
 
 log = logging.getLogger("vcmrig.runtime.controller")
@@ -333,13 +335,11 @@ class Controller:
             self._params_cv.notify_all()
 
     def _offer(self, servo: ServoController, msg: m.EstimatorParams, k: int) -> None:
-        # the same rule as vcmrig simulate (core/sim.py): valid, enough updates, Coulomb if finite
-        if not (msg.valid and math.isfinite(msg.K) and math.isfinite(msg.Tm)):
+        # the same rule as vcmrig simulate: valid, finite, enough updates, Coulomb if finite
+        args = offerable(msg.valid, msg.K, msg.Tm, msg.updates, self.min_updates, msg.coulomb_volts)
+        if args is None:
             return
-        if msg.updates < self.min_updates:
-            return
-        cv = msg.coulomb_volts
-        if servo.offer_params(msg.K, msg.Tm, cv if math.isfinite(cv) else None, k):
+        if servo.offer_params(*args, k):
             self.params_accepted += 1
             self.params_in_use_from = msg.name
             self.params_k = msg.k
@@ -600,15 +600,7 @@ class Controller:
 
 def planned_moves(settings: Settings, scenario: Scenario) -> list[PlannedRequest]:
     """The scenario's moves at the sample indices ``vcmrig simulate`` issues them."""
-    from vcmrig.simulate import plan_moves
-
-    plan = plan_moves(settings, scenario)
-    out = []
-    for i, e in enumerate(plan):
-        mv = scenario.moves[i % len(scenario.moves)]
-        req = build.move_request(mv.target, mv.profile, e.duration, move_id=f"m{i + 1:04d}")
-        out.append(PlannedRequest(e.k_request, req))
-    return out
+    return [PlannedRequest(e.k, e.request) for e in scheduled_moves(settings, scenario)]
 
 
 def main(

@@ -44,6 +44,7 @@ from vcmrig.runtime.session import open_session, plan_session
 from vcmrig.runtime.stats import LatencyHistogram
 from vcmrig.runtime.timing import DeadlineClock, setup_process
 from vcmrig.scenario import Scenario
+from vcmrig.schedule import run_length
 from vcmrig.settings import Settings
 
 log = logging.getLogger("vcmrig.runtime.rig")
@@ -621,15 +622,8 @@ def msgspec_fields(msg: m.Msg) -> dict[str, object]:
 
 
 def scenario_steps(settings: Settings, scenario: Scenario) -> int:
-    """Number of samples ``vcmrig simulate`` runs for ``scenario`` (same rule)."""
-    from vcmrig.simulate import plan_moves
-
-    s = build.scenario_settings(settings, scenario)
-    T = s.rig.T
-    if scenario.scenario.duration:
-        return round(scenario.scenario.duration / T)
-    plan = plan_moves(s, scenario)
-    return plan[-1].k_end + round(0.1 / T) if plan else round(0.5 / T)
+    """Number of samples a run of ``scenario`` lasts (the rule ``vcmrig simulate`` uses)."""
+    return run_length(build.scenario_settings(settings, scenario), scenario)
 
 
 def main(
