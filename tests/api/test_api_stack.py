@@ -643,15 +643,19 @@ def test_sequence_from_a_scenario_and_bad_requests(stack: Stack) -> None:
 def test_sequence_abort_stops_the_running_move(stack: Stack) -> None:
     body = {"steps": [{"target": 0.01, "duration": 2.0}, {"target": 0.0}], "repeats": 3}
     with stack.client() as c:
-        sid = c.post("/api/sequences", json=body, headers=stack.auth).json()["id"]
         wait_until(
-            lambda: (
-                c.get(f"/api/sequences/{sid}").json()["state"] == "running"
-                and c.get("/api/controller").json()["state"] == "moving"
-            ),
-            30,
-            "the sequence's first move",
+            lambda: c.get("/api/controller").json()["state"] == "idle", 10, "no earlier move"
         )
+        before = {m["id"] for m in c.get("/api/moves", params={"limit": 5}).json()["items"]}
+        sid = c.post("/api/sequences", json=body, headers=stack.auth).json()["id"]
+
+        def first_move_running() -> bool:
+            items = c.get("/api/moves", params={"limit": 5}).json()["items"]
+            new = [m for m in items if m["id"] not in before]
+            return bool(new) and c.get("/api/controller").json()["state"] == "moving"
+
+        # the sequence's own move (a newer id than any before it), not an earlier test's
+        wait_until(first_move_running, 30, "the sequence's first move")
         r = c.post(f"/api/sequences/{sid}/abort", headers=stack.auth)
         assert r.status_code == 200, r.text
         job = _wait_job(c, f"/api/sequences/{sid}")
