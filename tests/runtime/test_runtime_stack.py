@@ -207,14 +207,9 @@ def test_controller_killed_mid_move_rig_goes_safe_then_rejoins(
     stack.start("controller", name="controller-2")
     refused = c.move(0.002)
     assert not refused.ok and "reset" in refused.reason
-    for attempt in range(3):  # on a loaded machine the 20 ms watchdog may trip again at once
-        assert c.reset().ok
-        try:
-            wait_running(c, 10, what="rig running again after reset")
-            break
-        except AssertionError:
-            if attempt == 2:
-                raise
+    reset = c.reset()
+    assert reset.ok, reset.reason
+    wait_running(c, 10, what="rig running again after reset")
     again = c.move(0.002, duration=0.05)
     assert again.ok, again.reason
     done = c.wait_move(again.data["move_id"], 10, again.data["k"])

@@ -503,9 +503,11 @@ class Controller:
         return m.ok("estop", "controller output zero until reset")
 
     def _req_reset(self, _req: m.Empty) -> m.Reply:
-        deadline = time.monotonic() + 0.25
+        # a rig reset sent just before reaches us with the next rig/state: wait for it (bounded
+        # by half the request timeout, so that the caller still gets this reply)
+        deadline = time.monotonic() + min(1.0, 0.5 * self.s.runtime.request_timeout_s)
         while self.rig_flags & m.FLAG_SAFE and time.monotonic() < deadline:
-            time.sleep(0.001)  # a rig reset sent just before reaches us with the next rig/state
+            time.sleep(0.001)
         with self._lock:
             if self.servo is None:
                 return m.refuse("reset", "no rig/state received yet")
