@@ -143,18 +143,38 @@ def _cmd_up(args: argparse.Namespace) -> int:
     from vcmrig.runtime import supervisor
 
     settings = settings_of(args)
+    rigs = getattr(args, "rigs", None)
+    if rigs is not None and rigs < 1:
+        raise ConfigError(f"--rigs must be at least 1 (got {rigs})")
+    if getattr(args, "router", None):
+        settings = settings.model_copy(
+            update={"zenoh": settings.zenoh.model_copy(update={"router": args.router})}
+        )
     env = {"VCMRIG_ZENOH__MODE": "peer"}
     for section, values in overrides(args).items():
         for key, value in values.items():
             env[f"VCMRIG_{section.upper()}__{key.upper()}"] = str(value)
+    extras = []
+    if args.api or (args.api is None and supervisor.api_available()):
+        extras.append("recorder")  # separate from the API: records every move losslessly
+        extras.append("api")
+    if getattr(args, "rerun", False) or settings.rerun.enabled:
+        extras.append("rerun-logger")  # optional live Rerun logging (vcmrig.rerun_logger)
+    if rigs is not None:  # a fleet: router + N rig sets + one recorder and API, client mode
+        env.pop("VCMRIG_RIG__ID", None)  # each rig set gets its own id (fleet_ids)
+        return supervisor.main(
+            settings,
+            config=args.config,
+            env_overrides=env,
+            specs=supervisor.fleet_plan(
+                settings, rigs, estimator=not args.no_estimator, extras=extras
+            ),
+            restart=args.restart,
+        )
     roles = ["rig", "controller"]
     if not args.no_estimator:
         roles.append("estimator")
-    if args.api or (args.api is None and supervisor.api_available()):
-        roles.append("recorder")  # separate from the API: records every move losslessly
-        roles.append("api")
-    if getattr(args, "rerun", False) or settings.rerun.enabled:
-        roles.append("rerun-logger")  # optional live Rerun logging (vcmrig.rerun_logger)
+    roles.extend(extras)
     return supervisor.main(
         settings.model_copy(update={"zenoh": settings.zenoh.model_copy(update={"mode": "peer"})}),
         config=args.config,
@@ -325,6 +345,11 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--restart", action="store_true", help="restart children that die")
     p.add_argument("--rerun", action="store_true",
                    help="also start the Rerun live logger (rerun.address)")  # fmt: skip
+    p.add_argument("--rigs", type=int, metavar="N",
+                   help="a fleet: a router and N rig sets (ids from --rig-id: rig1..rigN) in "
+                   "client mode, one recorder and API for all")  # fmt: skip
+    p.add_argument("--router", metavar="ENDPOINT",
+                   help="with --rigs: the router's endpoint (default: zenoh.router)")  # fmt: skip
     p.set_defaults(func=_guard(_cmd_up))
 
     p = sub.add_parser("router", help="Zenoh router (zenoh-python, router mode)")

@@ -1,5 +1,9 @@
 """``vcmrig up``: start and supervise the local stack (rig, controller, estimator[, API]).
 
+``vcmrig up --rigs N`` (a fleet): one router (``vcmrig router``) on ``zenoh.router``, N
+rig/controller/estimator sets with the rig ids of :func:`fleet_ids`, one recorder and one API for
+all of them, every process in client mode through the router.
+
 Peer mode on loopback, multicast scouting off, explicit endpoints (``zenoh.port`` + offset per
 role). Children are ``python -m vcmrig <role>`` with the same ``--config`` and the overrides passed
 as ``VCMRIG_<SECTION>__<KEY>`` environment variables; each must print ``READY <role>`` on stdout.
@@ -24,6 +28,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from types import FrameType
 
+from vcmrig.runtime.keys import check_id
 from vcmrig.runtime.session import ROLE_PORT_OFFSET, role_endpoint
 from vcmrig.runtime.timing import set_parent_death_signal, setup_process
 from vcmrig.settings import Settings
@@ -46,6 +51,11 @@ class Child:
     restarts: int = 0
     next_start: float = 0.0
     reported: bool = False
+    label: str = ""  # shown in the output and the table (fleet: "<rig>/<role>"); "" = the role
+
+    @property
+    def name(self) -> str:
+        return self.label or self.role
 
     def start(self) -> None:
         self.ready.clear()
@@ -67,7 +77,7 @@ class Child:
             self.tail.append(line)
             if line.startswith(f"READY {self.role}"):
                 self.ready.set()
-            sys.stdout.write(f"[{self.role:<10}] {line}")
+            sys.stdout.write(f"[{self.name:<10}] {line}")
             sys.stdout.flush()
 
     @property
@@ -99,21 +109,69 @@ def _cpus(pid: int) -> str:
         return "?"
 
 
+def fleet_ids(base: str, n: int) -> list[str]:
+    """N rig ids from ``base`` without its trailing digits: ``rig1`` -> rig1..rigN,
+    ``axis`` -> axis1..axisN (so the default rig ``rig.id`` is the fleet's first rig)."""
+    if n < 1:
+        raise ValueError(f"--rigs must be at least 1 (got {n})")
+    prefix = base.rstrip("0123456789") or "rig"
+    ids = [f"{prefix}{i}" for i in range(1, n + 1)]
+    for rid in ids:
+        check_id(rid)
+    return ids
+
+
+@dataclass(frozen=True)
+class ChildSpec:
+    """One child of a fleet: its role, label and extra environment (rig id, zenoh mode)."""
+
+    role: str
+    label: str = ""
+    env: dict[str, str] = field(default_factory=dict)
+
+
+def fleet_plan(
+    settings: Settings, n: int, *, estimator: bool = True, extras: Sequence[str] = ()
+) -> list[ChildSpec]:
+    """The children of ``vcmrig up --rigs n``: router, then rig/controller[/estimator] per rig
+    id (rig first: it owns the clock), then ``extras`` (recorder, api, ...) once for all rigs.
+    Every process but the router runs in client mode through ``zenoh.router``."""
+    client = {"VCMRIG_ZENOH__MODE": "client", "VCMRIG_ZENOH__ROUTER": settings.zenoh.router}
+    specs = [ChildSpec("router")]
+    roles = ["rig", "controller"] + (["estimator"] if estimator else [])
+    ids = fleet_ids(settings.rig.id, n)
+    for rid in ids:
+        for role in roles:
+            specs.append(ChildSpec(role, f"{rid}/{role}", {**client, "VCMRIG_RIG__ID": rid}))
+    # the recorder and the API serve every rig; their default rig (today's paths) is the first
+    specs.extend(ChildSpec(role, "", {**client, "VCMRIG_RIG__ID": ids[0]}) for role in extras)
+    return specs
+
+
 def describe(settings: Settings, children: Sequence[Child]) -> str:
     z = settings.zenoh
-    head = (
-        f"vcmrig up: rig {settings.rig.id!r}, {settings.rig.mode} at {settings.rig.rate_hz:g} Hz, "
-        f"zenoh {z.mode} on {z.host} (multicast scouting off)"
+    fleet = any(ch.role == "router" for ch in children)
+    what = (
+        f"{sum(ch.role == 'rig' for ch in children)} rigs through router {z.router}"
+        if fleet
+        else f"rig {settings.rig.id!r}"
     )
-    rows = [head, f"  {'role':<11}{'pid':>8}  {'listen':<24}{'cpus':<8}"]
+    head = (
+        f"vcmrig up: {what}, {settings.rig.mode} at {settings.rig.rate_hz:g} Hz, "
+        f"zenoh {'client' if fleet else z.mode} on {z.host} (multicast scouting off)"
+    )
+    width = max([11, *(len(ch.name) + 1 for ch in children)])
+    rows = [head, f"  {'role':<{width}}{'pid':>8}  {'listen':<24}{'cpus':<8}"]
     for ch in children:
-        if z.mode != "peer":
+        if ch.role == "router":
+            listen = z.router
+        elif fleet or z.mode != "peer":
             listen = f"-> {z.router}"
         elif ch.role in ROLE_PORT_OFFSET:
             listen = role_endpoint(settings, ch.role)
         else:  # recorder, rerun-logger: ephemeral loopback port, connect to every service
             listen = "tcp/127.0.0.1:(any)"
-        rows.append(f"  {ch.role:<11}{ch.pid:>8}  {listen:<24}{_cpus(ch.pid):<8}")
+        rows.append(f"  {ch.name:<{width}}{ch.pid:>8}  {listen:<24}{_cpus(ch.pid):<8}")
     rows.append("  stop with Ctrl-C; `vcmrig move --target 0.005` starts a move")
     return "\n".join(rows)
 
@@ -126,8 +184,10 @@ def main(
     roles: Sequence[str] = ("rig", "controller", "estimator"),
     restart: bool = False,
     ready_timeout: float = 90.0,
+    specs: Sequence[ChildSpec] | None = None,
 ) -> int:
-    """Start ``roles`` in order, wait for each to be ready, supervise until stopped."""
+    """Start ``roles`` (or the fleet ``specs``) in order, wait for each to be ready, supervise
+    until stopped."""
     setup_process("supervisor", settings.runtime, realtime=False)
     stop = threading.Event()
 
@@ -139,9 +199,11 @@ def main(
     env = child_env(env_overrides)
     base = [sys.executable, "-m", "vcmrig"]
     children = []
-    for role in roles:
-        argv = [*base, role] + (["--config", config] if config else [])
-        children.append(Child(role, argv, env))
+    for spec in specs if specs is not None else [ChildSpec(r) for r in roles]:
+        argv = [*base, spec.role] + (["--config", config] if config else [])
+        if spec.role == "router":
+            argv += ["--listen", settings.zenoh.router]
+        children.append(Child(spec.role, argv, {**env, **spec.env}, label=spec.label))
     code = 0
     try:
         for ch in children:  # the rig first: it owns the clock
@@ -149,7 +211,7 @@ def main(
             if not _wait_ready(ch, stop, ready_timeout):
                 if stop.is_set():
                     return 130
-                print(f"[up] {ch.role} did not become ready within {ready_timeout:g} s", flush=True)
+                print(f"[up] {ch.name} did not become ready within {ready_timeout:g} s", flush=True)
                 return 1
         print(describe(settings, children), flush=True)
         code = _supervise(children, stop, restart)
@@ -164,7 +226,7 @@ def _wait_ready(ch: Child, stop: threading.Event, timeout: float) -> bool:
         if ch.ready.wait(0.05):
             return True
         if not ch.alive():
-            print(f"[up] {ch.role} exited during start-up (code {ch.proc and ch.proc.poll()})")
+            print(f"[up] {ch.name} exited during start-up (code {ch.proc and ch.proc.poll()})")
             return False
     return False
 
@@ -180,13 +242,14 @@ def _supervise(children: list[Child], stop: threading.Event, restart: bool) -> i
                     "controller": "the rig's watchdog has put the axis in its safe state",
                     "rig": "nothing drives the axis; the controller idles",
                     "estimator": "the controller continues on the last valid parameters (degraded)",
+                    "router": "the rigs keep their safe state; clients re-connect when it is back",
                 }.get(ch.role, "")
-                print(f"[up] {ch.role} (pid {ch.pid}) exited with code {rc}; {note}", flush=True)
+                print(f"[up] {ch.name} (pid {ch.pid}) exited with code {rc}; {note}", flush=True)
                 ch.reported = True
                 ch.next_start = time.monotonic() + min(10.0, 1.0 + ch.restarts)
             if restart and time.monotonic() >= ch.next_start:
                 ch.restarts += 1
-                print(f"[up] restarting {ch.role} (restart {ch.restarts})", flush=True)
+                print(f"[up] restarting {ch.name} (restart {ch.restarts})", flush=True)
                 ch.start()
         if not restart and all(not ch.alive() for ch in children):
             print("[up] every process has exited", flush=True)
@@ -205,7 +268,7 @@ def _shutdown(children: list[Child]) -> None:
         try:
             ch.proc.wait(max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
-            print(f"[up] {ch.role} did not stop in {GRACE_S:g} s: killing it", flush=True)
+            print(f"[up] {ch.name} did not stop in {GRACE_S:g} s: killing it", flush=True)
             ch.proc.kill()
             ch.proc.wait()
     print("[up] stopped", flush=True)
