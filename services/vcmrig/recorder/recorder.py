@@ -57,6 +57,7 @@ from vcmrig.recorder.store import (
     find_gaps,
     sanitize_json,
 )
+from vcmrig.runtime.keys import ANY_RIG, rig_of
 
 log = logging.getLogger("vcmrig.recorder")
 
@@ -162,7 +163,8 @@ class MoveRecorder:
         }
         self._params_seen: dict[str, int] = {}
         self.interrupted = writer.mark_interrupted(
-            "the recorder stopped while this move was being recorded (recorder restarted)"
+            "the recorder stopped while this move was being recorded (recorder restarted)",
+            cfg.rig_id,
         )
         for move_id in self.interrupted:
             self._summarize_interrupted(move_id)
@@ -284,7 +286,10 @@ class MoveRecorder:
         )
         if starts and raw_id is not None and self.aliases.get(raw_id) not in self.active:
             self.aliases.pop(raw_id, None)
-        move_id = None if raw_id is None else self.aliases.get(raw_id, raw_id)
+        if starts and raw_id is not None:
+            move_id: str | None = self._own_id(raw_id)
+        else:
+            move_id = None if raw_id is None else self.aliases.get(raw_id, raw_id)
         if state == "settling" and move_id is not None:
             cur = self.active.get(move_id)
             if cur is not None and cur.k_ref_end is None:
@@ -296,6 +301,23 @@ class MoveRecorder:
         if starts and move_id is not None and move_id not in self.active:
             self._start(move_id, k, data)
         self.status_move, self.status_state = raw_id, state
+
+    def _own_id(self, move_id: str) -> str:
+        """The stored id of this rig's ``move_id``: its alias, or a new alias ``<id>.<n>`` when
+        another rig's move already has that id (one database for a fleet: never mixed)."""
+        stored = self.aliases.get(move_id, move_id)
+        row = self.writer.get_move(stored)
+        if row is None or row.rig_id == self.cfg.rig_id:
+            return stored
+        n = 2
+        while (alias := self.writer.get_move(f"{move_id}.{n}")) is not None:
+            if alias.rig_id == self.cfg.rig_id and alias.state in ("queued", "running"):
+                if alias.recording == "pending":
+                    break  # this rig's move, queued or started but not recorded yet
+            n += 1
+        self.aliases[move_id] = f"{move_id}.{n}"
+        log.info("rig %s: move %s is stored as %s", self.cfg.rig_id, move_id, f"{move_id}.{n}")
+        return self.aliases[move_id]
 
     def _start(self, move_id: str, k: int, status: Mapping[str, Any]) -> None:
         k_first = max(0, k - self.cfg.pre_n)
@@ -348,7 +370,9 @@ class MoveRecorder:
                 "post_settle_samples": self.cfg.post_n,
             },
         )
-        w.add_event("recording_started", {"k_first": k_first}, move_id=move_id, k=k)
+        w.add_event(
+            "recording_started", {"k_first": k_first}, move_id=move_id, k=k, rig_id=self.cfg.rig_id
+        )
         self._flush(force=True)
         log.info("recording move %s from k=%d (move starts at k=%d)", move_id, k_first, k)
 
@@ -379,7 +403,7 @@ class MoveRecorder:
         if kind in {"move_queued", "move_accepted"} and move_id is not None:
             self.aliases.pop(move_id, None)  # a fresh move with that id
         if move_id is not None:
-            move_id = self.aliases.get(move_id, move_id)
+            move_id = self._own_id(move_id)
         w = self.writer
         if kind in {"move_queued", "move_accepted"} and move_id is not None:
             w.create_move(
@@ -455,6 +479,7 @@ class MoveRecorder:
             {**sanitize_json(dict(data)), **({"message": message} if message else {})},
             move_id=move_id,
             k=k if k >= 0 else None,
+            rig_id=self.cfg.rig_id,
         )
 
     # ------------------------------------------------------------------ time
@@ -503,7 +528,7 @@ class MoveRecorder:
             if rows:
                 self.counters["stored"] += self.writer.insert_samples(rows)
             if params:
-                self.writer.add_params(params)
+                self.writer.add_params(params, self.cfg.rig_id)
         self.last_flush = self.clock()
 
     def _close(self, rec: Recording) -> None:
@@ -556,6 +581,7 @@ class MoveRecorder:
                 {"counts": counts, "gaps": len(gaps), "incomplete": rec.incomplete},
                 move_id=rec.move_id,
                 k=k_last,
+                rig_id=self.cfg.rig_id,
             )
         self.counters["moves_recorded"] += 1
         if rec.incomplete:
@@ -706,20 +732,20 @@ class _Inbox:
     """Zenoh callback threads put, the recorder thread gets (unbounded: lossless)."""
 
     def __init__(self) -> None:
-        self.q: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self.q: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()
 
-    def put(self, stream: str, payload: bytes) -> None:
-        self.q.put((stream, payload))
+    def put(self, rig: str, stream: str, payload: bytes) -> None:
+        self.q.put((rig, stream, payload))
 
 
-def recorder_config_from_settings(settings: Any) -> RecorderConfig:
+def recorder_config_from_settings(settings: Any, rig_id: str | None = None) -> RecorderConfig:
     T = settings.rig.T
     rs = settings.recorder
     params_every = 0
     if rs.params_history_rate_hz > 0:
         params_every = max(1, round(settings.runtime.params_rate_hz / rs.params_history_rate_hz))
     return RecorderConfig(
-        rig_id=settings.rig.id,
+        rig_id=rig_id or settings.rig.id,
         T=T,
         pre_n=round(rs.pre_trigger / T),
         post_n=round(rs.post_settle / T),
@@ -733,10 +759,47 @@ def recorder_config_from_settings(settings: Any) -> RecorderConfig:
     )
 
 
+class FleetRecorder:
+    """One :class:`MoveRecorder` per rig id, created when the rig is first seen; all write
+    through one :class:`StoreWriter` from the recorder thread (so moves of different rigs are
+    recorded side by side and never mixed: every row names its rig)."""
+
+    def __init__(
+        self,
+        writer: StoreWriter,
+        settings: Any,
+        *,
+        on_new: Callable[[MoveRecorder], None] | None = None,
+    ) -> None:
+        self.writer = writer
+        self.settings = settings
+        self.on_new = on_new
+        self.rigs: dict[str, MoveRecorder] = {}
+
+    def get(self, rig: str) -> MoveRecorder:
+        rec = self.rigs.get(rig)
+        if rec is None:
+            cfg = recorder_config_from_settings(self.settings, rig)
+            rec = self.rigs[rig] = MoveRecorder(self.writer, cfg, metrics_fn=default_metrics)
+            log.info("recording rig %s", rig)
+            if self.on_new is not None:
+                self.on_new(rec)
+        return rec
+
+    def tick(self) -> None:
+        for rec in self.rigs.values():
+            rec.tick()
+
+    def shutdown(self) -> None:
+        for rec in self.rigs.values():
+            rec.shutdown()
+
+
 def run_recorder(
     settings: Any, *, db_path: Any = None, ready: Callable[[], None] | None = None
 ) -> int:
-    """Run the recorder until SIGINT/SIGTERM. Returns the exit code."""
+    """Run the recorder until SIGINT/SIGTERM: every rig it sees (``vcmrig/*/...``), each move
+    under its own rig. Returns the exit code."""
     import zenoh
 
     from vcmrig.recorder.store import default_db_path
@@ -748,11 +811,19 @@ def run_recorder(
     report = setup_process("recorder", settings.runtime, realtime=False)  # aux CPUs
     log.info("timing: %s", report.describe())
     keys = Keys(settings.rig.id)
+    every = Keys(ANY_RIG)  # every rig's keys
     path = db_path or default_db_path(settings.data_dir(), settings.recorder.db_file)
     writer = StoreWriter(path)
-    rec = MoveRecorder(writer, recorder_config_from_settings(settings), metrics_fn=default_metrics)
     plan = plan_session(settings, "tap")
     session = open_session(settings, plan)
+    timeout = settings.runtime.request_timeout_s
+
+    def _reconcile(rec: MoveRecorder) -> None:
+        if rec.reconciled:
+            _reconcile_from_controller(rec, session, Keys(rec.cfg.rig_id), timeout)
+
+    fleet = FleetRecorder(writer, settings, on_new=_reconcile)
+    fleet.get(settings.rig.id)  # the default rig: its open moves are settled before READY
     node = Node(session, keys, "recorder", settings.runtime.malformed_log_interval_s)
     node.install_signal_handlers()
     inbox = _Inbox()
@@ -760,10 +831,14 @@ def run_recorder(
 
     def sub(key: str, stream: str | None) -> None:
         def _cb(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            rig = rig_of(key)
+            if rig is None:
+                return
             name = stream
             if name is None:  # params/<estimator>: the last key chunk
-                name = PARAMS_PREFIX + str(sample.key_expr).rsplit("/", 1)[-1]
-            inbox.put(name, sample.payload.to_bytes())
+                name = PARAMS_PREFIX + key.rsplit("/", 1)[-1]
+            inbox.put(rig, name, sample.payload.to_bytes())
 
         subs.append(session.declare_subscriber(key, _cb))
 
@@ -775,44 +850,55 @@ def run_recorder(
         encode = m.CODEC.encode
 
         def _rig(sample: zenoh.Sample) -> None:
+            rig = rig_of(str(sample.key_expr))
             try:
                 tr = m.CODEC.decode(sample.payload.to_bytes(), m.RigTrace)
             except m.MalformedPayloadError as exc:
                 node.malformed.count(str(sample.key_expr), exc)
                 return
+            if rig is None:
+                return
             for row in tr.rows:
-                inbox.put(STREAM_STATE, encode(row))
+                inbox.put(rig, STREAM_STATE, encode(row))
 
         def _ctl(sample: zenoh.Sample) -> None:
+            rig = rig_of(str(sample.key_expr))
             try:
                 tr = m.CODEC.decode(sample.payload.to_bytes(), m.ControllerTrace)
             except m.MalformedPayloadError as exc:
                 node.malformed.count(str(sample.key_expr), exc)
                 return
+            if rig is None:
+                return
             for row in tr.rows:
-                inbox.put(STREAM_COMMAND, encode(m.Command(k=row.k, u=row.u, epoch=tr.epoch)))
-                inbox.put(STREAM_STATUS, encode(row))
+                inbox.put(rig, STREAM_COMMAND, encode(m.Command(k=row.k, u=row.u, epoch=tr.epoch)))
+                inbox.put(rig, STREAM_STATUS, encode(row))
 
-        subs.append(session.declare_subscriber(keys.rig_trace, _rig))
-        subs.append(session.declare_subscriber(keys.controller_trace, _ctl))
+        subs.append(session.declare_subscriber(every.rig_trace, _rig))
+        subs.append(session.declare_subscriber(every.controller_trace, _ctl))
 
     sub_traces()
-    sub(keys.truth, STREAM_TRUTH)
-    sub(keys.params_all, None)
-    sub(keys.events, "events")
-    node.watch_alive(
-        "controller", lambda alive: inbox.put(STREAM_CONTROLLER_ALIVE, b"1" if alive else b"0")
+    sub(every.truth, STREAM_TRUTH)
+    sub(every.params_all, None)
+    sub(every.events, "events")
+
+    def _alive(sample: zenoh.Sample) -> None:
+        rig = rig_of(str(sample.key_expr))
+        if rig is not None:
+            put = sample.kind == zenoh.SampleKind.PUT
+            inbox.put(rig, STREAM_CONTROLLER_ALIVE, b"1" if put else b"0")
+
+    subs.append(
+        session.liveliness().declare_subscriber(every.alive("controller"), _alive, history=True)
     )
-    if rec.reconciled:
-        _reconcile_from_controller(rec, session, keys, settings.runtime.request_timeout_s)
     node.announce()
     ready_line("recorder", db=str(path), zenoh=plan.describe())
     if ready is not None:
         ready()
     try:
-        _loop(rec, inbox, node.stop)
+        _loop(fleet, inbox, node.stop)
     finally:
-        rec.shutdown()
+        fleet.shutdown()
         for s in subs:
             s.undeclare()
         node.close()
@@ -847,35 +933,36 @@ def _reconcile_from_controller(rec: MoveRecorder, session: Any, keys: Any, timeo
         return
 
 
-def _loop(rec: MoveRecorder, inbox: _Inbox, stop: threading.Event) -> None:
+def _loop(fleet: FleetRecorder, inbox: _Inbox, stop: threading.Event) -> None:
     q = inbox.q
-    tick_every = min(0.05, rec.cfg.flush_interval)
+    tick_every = min(0.05, fleet.settings.recorder.flush_interval)
     next_tick = time.monotonic() + tick_every
+    get = fleet.get
     while not stop.is_set():
         timeout = max(0.0, next_tick - time.monotonic())
         try:
-            stream, payload = q.get(timeout=timeout)
+            rig, stream, payload = q.get(timeout=timeout)
         except queue.Empty:
             pass
         else:
-            _handle(rec, stream, payload)
+            _handle(get(rig), stream, payload)
             # drain what is there without re-checking the clock each time
             for _ in range(10_000):
                 try:
-                    stream, payload = q.get_nowait()
+                    rig, stream, payload = q.get_nowait()
                 except queue.Empty:
                     break
-                _handle(rec, stream, payload)
+                _handle(get(rig), stream, payload)
         if time.monotonic() >= next_tick:
-            rec.tick()
+            fleet.tick()
             next_tick = time.monotonic() + tick_every
     # drain the rest before shutting down
     while True:
         try:
-            stream, payload = q.get_nowait()
+            rig, stream, payload = q.get_nowait()
         except queue.Empty:
             break
-        _handle(rec, stream, payload)
+        _handle(get(rig), stream, payload)
 
 
 class _Head(msgspec.Struct):

@@ -17,6 +17,11 @@ One database file (``<data_dir>/vcmrig.sqlite`` by default) holds
 ``params_history``
     Decimated estimator parameter history outside moves (for ``GET /api/params/history``).
 
+Every row names its rig (``rig_id``: moves, events, parameter history), so one recorder records a
+fleet. Schema version 2 added ``rig_id`` to ``events`` and ``params_history``; a version-1 file
+is migrated when the recorder opens it (old rows get the rig of their move, or the one rig the
+file has moves of) and stays readable by readers before that.
+
 Exactly one process (the recorder) writes; the API and exporters open the file read-only
 (``mode=ro`` URI), which WAL mode allows while the writer is active.
 """
@@ -36,7 +41,7 @@ from typing import Any
 
 import msgspec
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 MOVE_STATES = ("queued", "running", "done", "aborted", "failed")
 FINAL_STATES = frozenset({"done", "aborted", "failed"})
@@ -85,17 +90,53 @@ CREATE TABLE IF NOT EXISTS events (
     k        INTEGER,
     wall     REAL NOT NULL,
     kind     TEXT NOT NULL,
-    data     TEXT NOT NULL DEFAULT '{}'
+    data     TEXT NOT NULL DEFAULT '{}',
+    rig_id   TEXT
 );
 CREATE INDEX IF NOT EXISTS events_move ON events(move_id);
 CREATE TABLE IF NOT EXISTS params_history (
+    rig_id    TEXT NOT NULL DEFAULT '',
     estimator TEXT NOT NULL,
     k         INTEGER NOT NULL,
     wall      REAL NOT NULL,
     data      BLOB NOT NULL,
-    PRIMARY KEY (estimator, k)
+    PRIMARY KEY (rig_id, estimator, k)
 ) WITHOUT ROWID;
 """
+_INDEXES = """
+CREATE INDEX IF NOT EXISTS moves_rig ON moves(rig_id, seq);
+CREATE INDEX IF NOT EXISTS events_rig ON events(rig_id, id);
+"""
+
+
+def _columns(conn: sqlite3.Connection, table: str) -> set[str]:
+    return {str(r[1]) for r in conn.execute(f"PRAGMA table_info({table})").fetchall()}
+
+
+def _migrate_v1(conn: sqlite3.Connection) -> None:
+    """Schema 1 -> 2: ``rig_id`` in ``events`` (the rig of the event's move) and in
+    ``params_history`` (primary key ``(rig_id, estimator, k)``; old rows get the one rig the file
+    has moves of, else '')."""
+    rigs = [r[0] for r in conn.execute("SELECT DISTINCT rig_id FROM moves").fetchall()]
+    only = rigs[0] if len(rigs) == 1 else ""
+    if "rig_id" not in _columns(conn, "events"):
+        conn.execute("ALTER TABLE events ADD COLUMN rig_id TEXT")
+        conn.execute(
+            "UPDATE events SET rig_id = COALESCE("
+            "(SELECT rig_id FROM moves WHERE moves.id = events.move_id), NULLIF(?, ''))",
+            (only,),
+        )
+    if "rig_id" not in _columns(conn, "params_history"):
+        conn.execute("ALTER TABLE params_history RENAME TO params_history_v1")
+        conn.executescript(_SCHEMA)  # the new params_history
+        conn.execute(
+            "INSERT INTO params_history(rig_id, estimator, k, wall, data)"
+            " SELECT ?, estimator, k, wall, data FROM params_history_v1",
+            (only,),
+        )
+        conn.execute("DROP TABLE params_history_v1")
+    conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
+
 
 _MOVE_COLUMNS = (
     "seq",
@@ -260,6 +301,7 @@ def _connect(path: Path, *, readonly: bool, timeout: float) -> sqlite3.Connectio
 class _Base:
     _conn: sqlite3.Connection
     path: Path
+    _rig_cols: dict[str, bool] | None = None
 
     def close(self) -> None:
         self._conn.close()
@@ -281,10 +323,14 @@ class _Base:
         limit: int = 50,
         before_seq: int | None = None,
         state: str | None = None,
+        rig_id: str | None = None,
     ) -> list[MoveRow]:
-        """Newest first; ``before_seq`` pages backwards (keyset pagination)."""
+        """Newest first (of ``rig_id``; None: every rig); ``before_seq`` pages backwards."""
         clauses: list[str] = []
         args: list[Any] = []
+        if rig_id is not None:
+            clauses.append("rig_id = ?")
+            args.append(rig_id)
         if before_seq is not None:
             clauses.append("seq < ?")
             args.append(before_seq)
@@ -303,14 +349,27 @@ class _Base:
         rows = self._conn.execute("SELECT id FROM moves WHERE id GLOB 'm[0-9]*'")
         return max((move_number(mid) or 0 for (mid,) in rows), default=0)
 
-    def count_moves(self, state: str | None = None) -> int:
-        if state is None:
-            row = self._conn.execute("SELECT COUNT(*) FROM moves").fetchone()
-        else:
-            row = self._conn.execute(
-                "SELECT COUNT(*) FROM moves WHERE state = ?", (state,)
-            ).fetchone()
+    def count_moves(self, state: str | None = None, rig_id: str | None = None) -> int:
+        row = self._conn.execute(
+            "SELECT COUNT(*) FROM moves WHERE (? IS NULL OR state = ?)"
+            " AND (? IS NULL OR rig_id = ?)",
+            (state, state, rig_id, rig_id),
+        ).fetchone()
         return int(row[0])
+
+    def rig_ids(self) -> list[str]:
+        """The rigs this file has moves of."""
+        rows = self._conn.execute("SELECT DISTINCT rig_id FROM moves ORDER BY rig_id")
+        return [str(r[0]) for r in rows]
+
+    def _has_rig_column(self, table: str) -> bool:
+        """False on a schema-1 file not migrated yet (read-only readers cannot migrate it)."""
+        if self._rig_cols is None:
+            self._rig_cols = {}
+        cache = self._rig_cols
+        if table not in cache:
+            cache[table] = "rig_id" in _columns(self._conn, table)
+        return cache[table]
 
     def existing_ids(self, ids: Sequence[str]) -> set[str]:
         """Which of ``ids`` have a row."""
@@ -349,8 +408,14 @@ class _Base:
         ).fetchall()
         return {r[0]: int(r[1]) for r in rows}
 
-    def events(self, move_id: str | None = None, limit: int = 1000) -> list[dict[str, Any]]:
-        if move_id is None:
+    def events(
+        self, move_id: str | None = None, limit: int = 1000, rig_id: str | None = None
+    ) -> list[dict[str, Any]]:
+        if move_id is None and rig_id is not None and self._has_rig_column("events"):
+            rows = self._conn.execute(
+                "SELECT * FROM events WHERE rig_id = ? ORDER BY id DESC LIMIT ?", (rig_id, limit)
+            ).fetchall()
+        elif move_id is None:
             rows = self._conn.execute(
                 "SELECT * FROM events ORDER BY id DESC LIMIT ?", (limit,)
             ).fetchall()
@@ -375,10 +440,15 @@ class _Base:
         *,
         k_from: int | None = None,
         limit: int = 1000,
+        rig_id: str | None = None,
     ) -> list[tuple[str, int, float, dict[str, Any]]]:
-        """Newest ``limit`` rows (returned oldest first) of the parameter history."""
+        """Newest ``limit`` rows (returned oldest first) of the parameter history (of
+        ``rig_id``; None: every rig)."""
         clauses: list[str] = []
         args: list[Any] = []
+        if rig_id is not None and self._has_rig_column("params_history"):
+            clauses.append("rig_id = ?")
+            args.append(rig_id)
         if estimator is not None:
             clauses.append("estimator = ?")
             args.append(estimator)
@@ -418,10 +488,13 @@ class StoreWriter(_Base):
                     "INSERT INTO meta(key, value) VALUES ('schema_version', ?)",
                     (str(SCHEMA_VERSION),),
                 )
+            elif int(row[0]) == 1:
+                _migrate_v1(self._conn)
             elif int(row[0]) != SCHEMA_VERSION:
                 raise StoreError(
                     f"{self.path}: schema version {row[0]}, this vcmrig expects {SCHEMA_VERSION}"
                 )
+            self._conn.executescript(_INDEXES)
             self._conn.commit()
         except sqlite3.Error as exc:
             raise StoreError(f"{self.path}: {exc}") from exc
@@ -507,39 +580,46 @@ class StoreWriter(_Base):
         move_id: str | None = None,
         k: int | None = None,
         wall: float | None = None,
+        rig_id: str | None = None,
     ) -> None:
         self._conn.execute(
-            "INSERT INTO events(move_id, k, wall, kind, data) VALUES (?, ?, ?, ?, ?)",
+            "INSERT INTO events(move_id, k, wall, kind, data, rig_id) VALUES (?, ?, ?, ?, ?, ?)",
             (
                 move_id,
                 k,
                 time.time() if wall is None else wall,
                 kind,
                 _json_dump(sanitize_json(dict(data or {}))),
+                rig_id,
             ),
         )
 
-    def add_params(self, rows: Iterable[tuple[str, int, float, bytes]]) -> None:
-        """Insert ``(estimator, k, wall, data)`` parameter-history rows."""
+    def add_params(self, rows: Iterable[tuple[str, int, float, bytes]], rig_id: str = "") -> None:
+        """Insert ``(estimator, k, wall, data)`` parameter-history rows of ``rig_id``."""
         self._conn.executemany(
-            "INSERT OR REPLACE INTO params_history(estimator, k, wall, data) VALUES (?, ?, ?, ?)",
-            rows,
+            "INSERT OR REPLACE INTO params_history(rig_id, estimator, k, wall, data)"
+            " VALUES (?, ?, ?, ?, ?)",
+            [(rig_id, *row) for row in rows],
         )
 
-    def mark_interrupted(self, reason: str) -> list[str]:
-        """Mark every move whose recording was still open as incomplete (recorder restart).
+    def mark_interrupted(self, reason: str, rig_id: str | None = None) -> list[str]:
+        """Mark every move (of ``rig_id``; None: any rig) whose recording was still open as
+        incomplete (recorder restart).
 
         Returns the ids concerned. Their samples stay; the gaps up to the last stored sample are
         computed as for a normal close.
         """
         rows = self._conn.execute(
-            "SELECT id FROM moves WHERE recording = 'recording'"
-            " OR (recording = 'pending' AND state = 'running')"
+            "SELECT id FROM moves WHERE (recording = 'recording'"
+            " OR (recording = 'pending' AND state = 'running')) AND (? IS NULL OR rig_id = ?)",
+            (rig_id, rig_id),
         ).fetchall()
         ids = [r[0] for r in rows]
         for move_id in ids:
             self.update_move(move_id, recording="incomplete", incomplete_reason=reason)
-            self.add_event("recording_interrupted", {"reason": reason}, move_id=move_id)
+            self.add_event(
+                "recording_interrupted", {"reason": reason}, move_id=move_id, rig_id=rig_id
+            )
         self._conn.commit()
         return ids
 

@@ -38,6 +38,7 @@ RIG_OPS: Final = ("scenario", "estop", "reset", "status", "stats")
 ESTIMATOR_OPS: Final = ("config", "status")
 
 _ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+ANY_RIG: Final = "*"  # Keys(ANY_RIG): subscriptions to every rig of a fleet (never for requests)
 
 
 def check_id(value: str, what: str = "rig id") -> str:
@@ -54,7 +55,8 @@ class Keys:
     rig_id: str
 
     def __post_init__(self) -> None:
-        check_id(self.rig_id)
+        if self.rig_id != ANY_RIG:
+            check_id(self.rig_id)
 
     @property
     def base(self) -> str:
@@ -109,6 +111,8 @@ class Keys:
 
     # -- requests (queryables) -------------------------------------------------------------
     def request(self, role: Role, op: str) -> str:
+        if self.rig_id == ANY_RIG:
+            raise ValueError("a request goes to one rig: Keys(ANY_RIG) is for subscriptions")
         ops = {"controller": CONTROLLER_OPS, "rig": RIG_OPS, "estimator": ESTIMATOR_OPS}.get(role)
         if ops is not None and op not in ops:
             raise ValueError(f"unknown {role} request {op!r}; known: {', '.join(ops)}")
@@ -126,3 +130,11 @@ class Keys:
     def role_of_alive(key: str) -> str:
         """The role named by a liveliness key (its last chunk)."""
         return key.rsplit("/", 1)[-1]
+
+
+def rig_of(key: str) -> str | None:
+    """The rig id of a key ``vcmrig/<rig>/...`` (None for any other key)."""
+    parts = key.split("/", 2)
+    if len(parts) < 3 or parts[0] != ROOT or not _ID.match(parts[1]):
+        return None
+    return parts[1]
