@@ -182,3 +182,35 @@ def test_profile_preview_degenerate_query_is_422_not_500(
     assert field in r.text
     ok = client.get("/api/profiles/cubic/preview", params={"duration": 0.001, "target": 0})
     assert ok.status_code == 200, ok.text
+
+
+def test_fleet_paths_without_rigs(client: TestClient) -> None:
+    """The default rig is listed before any process runs; an unknown rig is a 404 naming the
+    known ones, on every per-rig path, and changes nothing."""
+    r = client.get("/api/rigs")
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["default_rig"] == "rig1"
+    assert [x["rig_id"] for x in body["rigs"]] == ["rig1"]
+    assert body["rigs"][0]["alive"]["controller"] is False
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    for method, path in (
+        ("GET", "/api/rigs/nope"),
+        ("GET", "/api/rigs/nope/moves"),
+        ("POST", "/api/rigs/nope/estop"),
+        ("POST", "/api/rigs/nope/moves"),
+        ("GET", "/api/rigs/bad%20id/controller"),
+    ):
+        body_json = {"target": 0.001} if path.endswith("/moves") and method == "POST" else None
+        r = client.request(method, path, headers=auth, json=body_json)
+        assert r.status_code == 404, (path, r.text)
+        assert "known rigs are rig1" in r.json()["detail"], r.text
+    # the default rig's per-rig paths are today's (same handlers, same answers)
+    a = client.get("/api/rigs/rig1/moves").json()
+    b = client.get("/api/moves").json()
+    assert a == b
+    assert client.get("/api/rigs/rig1").json()["rig_id"] == "rig1"
+    # writes need the token there too
+    assert client.post("/api/rigs/rig1/estop").status_code == 401
+    spec = client.get("/openapi.json").json()["paths"]
+    assert "/api/rigs/{rig}/moves" in spec and "/api/rigs" in spec and "/api/rigs/estop" in spec

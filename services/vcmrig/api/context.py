@@ -1,18 +1,27 @@
-"""The API's service context: settings, token, Zenoh session, live state, hub, experiments."""
+"""The API's service context: settings, token, Zenoh session, live state, hub, experiments.
+
+One context serves every rig (:mod:`vcmrig.api.fleet`); it is *bound* to one of them -- the
+default rig (``rig.id``) for today's paths, rig ``r`` for ``/api/rigs/{r}/...``
+(:meth:`ApiContext.bound`) -- and ``settings``, ``keys``, ``live``, ``client`` and ``call`` are
+that rig's."""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import copy
 import logging
 import sqlite3
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from vcmrig.api.errors import ApiError
+from vcmrig.api.fleet import RigHandle, RigRegistry
 from vcmrig.api.hub import TelemetryHub
-from vcmrig.api.live import LiveLink, LiveState
+from vcmrig.api.live import LiveState
 from vcmrig.recorder.store import StoreReader, default_db_path, move_number
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
@@ -29,6 +38,14 @@ class RigUnavailableError(ApiError):
         super().__init__(503, detail)
 
 
+class _MoveIds:
+    """The last move number handed out (one for every rig: ids are unique in the database)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.last = 0
+
+
 class ApiContext:
     """Everything a request handler needs; created in the app's lifespan."""
 
@@ -40,11 +57,10 @@ class ApiContext:
         session: Any | None = None,
         db_path: Path | None = None,
     ) -> None:
-        self.settings = settings
         self.token = token
-        self.keys = Keys(settings.rig.id)
         self.db_path = db_path or default_db_path(settings.data_dir(), settings.recorder.db_file)
-        self.live = LiveState(self.keys, settings.rig.rate_hz, settings.api.live_buffer_s)
+        self.rig = RigRegistry.handle(settings, settings.rig.id)
+        self.rigs = RigRegistry(settings, self.rig)
         self.hub = TelemetryHub(
             self.live,
             queue_frames=settings.api.ws_queue_frames,
@@ -52,11 +68,40 @@ class ApiContext:
         )
         self._session = session
         self._own_session = session is None
-        self.link: LiveLink | None = None
-        self._client: RigClient | None = None
         self.started_at = time.time()
         self.experiments: Any = None  # vcmrig.api.experiments.ExperimentManager
-        self._last_move_n = 0
+        self._ids = _MoveIds()  # shared by every bound copy: move ids unique across the fleet
+        self._fleet_task: asyncio.Task[None] | None = None
+
+    # ------------------------------------------------------------------ the bound rig
+    @property
+    def settings(self) -> Settings:
+        return self.rig.settings
+
+    @property
+    def keys(self) -> Keys:
+        return self.rig.keys
+
+    @property
+    def live(self) -> LiveState:
+        return self.rig.live
+
+    @property
+    def default_rig_id(self) -> str:
+        return self.rigs.default.rig_id
+
+    def bound(self, rig_id: str | None) -> ApiContext:
+        """This context bound to ``rig_id`` (None or the default: self); unknown -> 404."""
+        if rig_id is None or rig_id == self.rig.rig_id:
+            return self
+        view = copy.copy(self)
+        view.rig = self.rigs.get(rig_id)
+        return view
+
+    def for_handle(self, handle: RigHandle) -> ApiContext:
+        view = copy.copy(self)
+        view.rig = handle
+        return view
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -67,9 +112,10 @@ class ApiContext:
             plan = plan_session(self.settings, "api")
             session = self._session = await asyncio.to_thread(open_session, self.settings, plan)
             log.info("api zenoh: %s", plan.describe())
-        self.link = LiveLink(session, self.keys, self.live)
+        self.rigs.start(session)
         self._token = session.liveliness().declare_token(self.keys.alive("api"))
         self.hub.start()
+        self._fleet_task = asyncio.create_task(self._fleet_loop())
         from vcmrig.api.experiments import ExperimentManager
 
         self.experiments = ExperimentManager(self)
@@ -78,14 +124,25 @@ class ApiContext:
         if self.experiments is not None:
             await self.experiments.stop()
         await self.hub.stop()
-        if self.link is not None:
-            self.link.close()
+        if self._fleet_task is not None:
+            self._fleet_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._fleet_task
+        self.rigs.close()
         token = getattr(self, "_token", None)
         if token is not None:
             token.undeclare()
         if self._own_session and self._session is not None:
             self._session.close()
         self._session = None
+
+    async def _fleet_loop(self) -> None:
+        """Subscribe newly discovered rigs; drain the other rigs' live inboxes (the hub drains
+        the default rig's)."""
+        while True:
+            self.rigs.poll()
+            self.rigs.drain(skip=self.rigs.default)
+            await asyncio.sleep(0.1)
 
     @property
     def session(self) -> Any:
@@ -102,24 +159,22 @@ class ApiContext:
 
         The API names its moves itself (the controller's own numbering restarts with the
         process), so ids stay unique across controller, recorder and API restarts."""
-        n = max((move_number(mid) or 0 for mid in list(self.live.moves)), default=0)
-        n = max(n, self._last_move_n)
-        try:
-            with self.open_reader() as reader:
-                n = max(n, reader.max_move_number())
-        except (OSError, sqlite3.Error):
-            pass  # no database yet
-        self._last_move_n = n + 1
+        with self._ids.lock:
+            live = [mid for h in self.rigs.all() for mid in list(h.live.moves)]
+            n = max((move_number(mid) or 0 for mid in live), default=0)
+            n = max(n, self._ids.last)
+            try:
+                with self.open_reader() as reader:
+                    n = max(n, reader.max_move_number())
+            except (OSError, sqlite3.Error):
+                pass  # no database yet
+            self._ids.last = n + 1
         return f"m{n + 1}"
 
     # ------------------------------------------------------------------ requests
     @property
     def client(self) -> RigClient:
-        if self._client is None:
-            self._client = RigClient(
-                self.session, self.settings.rig.id, timeout=self.settings.api.query_timeout
-            )
-        return self._client
+        return self.rig.request_client(self.session, self.settings.api.query_timeout)
 
     def _unavailable(self, role: str, reply: m.Reply) -> bool:
         """True when a refusal means 'nobody answered' rather than 'the process said no'."""

@@ -17,8 +17,11 @@ if TYPE_CHECKING:
 
 
 def get_context(request: Request) -> ApiContext:
+    """The service context, bound to the rig of the path (``/api/rigs/{rig}/...``; unknown rig:
+    404) or to the default rig (every other path)."""
     ctx: ApiContext = request.app.state.ctx
-    return ctx
+    rig = request.path_params.get("rig")
+    return ctx if rig is None else ctx.bound(str(rig))
 
 
 ContextDep = Annotated["ApiContext", Depends(get_context)]

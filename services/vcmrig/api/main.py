@@ -31,6 +31,7 @@ from vcmrig.api.routes import (
     params,
     profiles,
     rig,
+    rigs,
     sequences,
     telemetry,
 )
@@ -114,8 +115,12 @@ def create_app(
         experiments,
         sequences,
         telemetry,
+        rigs,
     ):
         app.include_router(r.router)
+    # every per-rig resource again under /api/rigs/{rig} (the fleet; same handlers)
+    app.include_router(rigs.per_rig_router(rig.router, moves.router, controller.router,
+                                           estimator.router, params.router))  # fmt: skip
 
     @app.get("/api/health", tags=["rig"], summary="Liveness of the API itself")
     async def health() -> dict[str, Any]:

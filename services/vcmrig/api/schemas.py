@@ -148,6 +148,7 @@ class MoveOut(Out):
     metrics: MoveMetrics | None = None
     recording: Recording
     links: MoveLinks
+    rig_id: str | None = Field(None, description="The rig the move ran on.")
 
 
 class MoveList(Out):
@@ -543,3 +544,31 @@ class ExperimentOut(Out):
 
 class ExperimentList(Out):
     items: list[ExperimentOut]
+
+
+# ---------------------------------------------------------------- fleet (issue 9)
+class RigSummary(Out):
+    """One rig of the fleet, from live telemetry (``GET /api/rigs``)."""
+
+    rig_id: str
+    default: bool = Field(description="The rig of the paths without /rigs/{rig} (rig.id).")
+    alive: dict[str, bool] = Field(description="Liveliness per role (rig, controller, ...).")
+    state: str | None = Field(description="Rig state: waiting | running | fault.")
+    controller_state: str | None = Field(description="idle | moving | settling | fault | estop")
+    estop: bool
+    faults: list[str]
+    late_command_rate_10s: float | None = Field(
+        description="Ticks without a fresh command over the last 10 s (0..1; x100 for %)."
+    )
+    current_move: str | None = Field(description="Id of the move running now.")
+    position: float | None = Field(description="Last measured position y [m].")
+    links: dict[str, str]
+
+
+class FleetOut(Out):
+    rigs: list[RigSummary]
+    default_rig: str
+
+
+class FleetEstopOut(Out):
+    results: dict[str, ActionOut] = Field(description="Per rig: the e-stop reply.")

@@ -311,9 +311,9 @@ class MoveRecorder:
             return stored
         n = 2
         while (alias := self.writer.get_move(f"{move_id}.{n}")) is not None:
-            if alias.rig_id == self.cfg.rig_id and alias.state in ("queued", "running"):
-                if alias.recording == "pending":
-                    break  # this rig's move, queued or started but not recorded yet
+            mine = alias.rig_id == self.cfg.rig_id
+            if mine and alias.state in ("queued", "running") and alias.recording == "pending":
+                break  # this rig's move, queued or started but not recorded yet
             n += 1
         self.aliases[move_id] = f"{move_id}.{n}"
         log.info("rig %s: move %s is stored as %s", self.cfg.rig_id, move_id, f"{move_id}.{n}")

@@ -18,7 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Literal
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import FileResponse, StreamingResponse
 
 from vcmrig.api.deps import ContextDep, ReadAuth, ReaderDep, WriteAuth
@@ -75,7 +75,10 @@ def _metrics(raw: dict[str, Any] | None, live: LiveMove | None) -> MoveMetrics |
 
 
 def move_out(
-    row: MoveRow | None, live: LiveMove | None, verdict: tuple[str, str] | None = None
+    row: MoveRow | None,
+    live: LiveMove | None,
+    verdict: tuple[str, str] | None = None,
+    rig_id: str | None = None,
 ) -> MoveOut:
     """Merge the recorder's row (authoritative once final) with the API's live knowledge.
 
@@ -136,6 +139,7 @@ def move_out(
             metrics=_metrics(row.metrics, live),
             recording=recording,
             links=links(row.id),
+            rig_id=row.rig_id,
         )
     assert live is not None
     status = "pending" if live.state in ("queued", "running") else "not_recorded"
@@ -151,6 +155,7 @@ def move_out(
         metrics=_metrics(None, live),
         recording=Recording(status=status, complete=False),
         links=links(live.id),
+        rig_id=rig_id,
     )
 
 
@@ -261,7 +266,8 @@ def list_moves(
     cursor: int | None = Query(None, ge=0, description="next_cursor of the previous page."),
     state: Literal["queued", "running", "done", "aborted", "failed"] | None = Query(None),
 ) -> MoveList:
-    rows = reader.list_moves(limit=limit, before_seq=cursor, state=state)
+    rig = ctx.rig.rig_id  # the path's rig (/api/rigs/{rig}/moves) or the default rig
+    rows = reader.list_moves(limit=limit, before_seq=cursor, state=state, rig_id=rig)
     recorded = {r.id for r in rows}
     items: list[MoveOut] = []
     if cursor is None:
@@ -272,18 +278,26 @@ def list_moves(
             mv = ctx.live.moves.get(mid)
             if mv is None or mid in stored or (state is not None and mv.state != state):
                 continue
-            items.append(move_out(None, mv))
+            items.append(move_out(None, mv, rig_id=rig))
     items.extend(
         move_out(r, ctx.live.moves.get(r.id), ctx.live.open_move_verdict(r.id, r.state))
         for r in rows
     )
     next_cursor = rows[-1].seq if len(rows) == limit else None
-    return MoveList(items=items, next_cursor=next_cursor, total=reader.count_moves(state))
+    return MoveList(
+        items=items, next_cursor=next_cursor, total=reader.count_moves(state, rig_id=rig)
+    )
 
 
-def _find(ctx: Any, reader: StoreReader, move_id: str) -> MoveOut:
+def _find(ctx: Any, reader: StoreReader, move_id: str, *, any_rig: bool = True) -> MoveOut:
+    """A move by id: ids are unique across rigs, so ``/api/moves/{id}`` finds any rig's move;
+    under ``/api/rigs/{rig}/moves/{id}`` (``any_rig`` False) only that rig's."""
     row = reader.get_move(move_id)
     live = ctx.live.moves.get(move_id)
+    if row is not None and not any_rig and row.rig_id != ctx.rig.rig_id:
+        raise ApiError(
+            404, f"no move {move_id!r} on rig {ctx.rig.rig_id!r} (it ran on {row.rig_id})"
+        )
     if row is None and live is None:
         raise ApiError(404, f"no move with id {move_id!r}")
     verdict = ctx.live.open_move_verdict(row.id, row.state) if row is not None else None
@@ -291,8 +305,8 @@ def _find(ctx: Any, reader: StoreReader, move_id: str) -> MoveOut:
 
 
 @router.get("/{move_id}", response_model=MoveOut, dependencies=[ReadAuth], summary="One move")
-def get_move(move_id: str, ctx: ContextDep, reader: ReaderDep) -> MoveOut:
-    return _find(ctx, reader, move_id)
+def get_move(move_id: str, ctx: ContextDep, reader: ReaderDep, request: Request) -> MoveOut:
+    return _find(ctx, reader, move_id, any_rig="rig" not in request.path_params)
 
 
 @router.post(
@@ -302,10 +316,14 @@ def get_move(move_id: str, ctx: ContextDep, reader: ReaderDep) -> MoveOut:
     responses={**WRITE_ERRORS, 404: {"description": "Unknown move."}},
     summary="Abort a running (or queued) move: decelerate to rest, clear the queue",
 )
-async def abort_move(move_id: str, ctx: ContextDep, reader: ReaderDep) -> AbortOut:
-    move = _find(ctx, reader, move_id)
+async def abort_move(
+    move_id: str, ctx: ContextDep, reader: ReaderDep, request: Request
+) -> AbortOut:
+    move = _find(ctx, reader, move_id, any_rig="rig" not in request.path_params)
     if move.state not in ("queued", "running"):
         raise ApiError(409, f"move {move_id} is already {move.state}")
+    if move.rig_id is not None and move.rig_id != ctx.rig.rig_id:
+        ctx = ctx.bound(move.rig_id)  # /api/moves/{id}/abort: the controller of the move's rig
     reply = await ctx.call("controller", lambda c: c.abort(), what="abort")
     return AbortOut(aborted=bool(reply.data.get("aborted", True)), reason=reply.reason)
 

@@ -88,7 +88,7 @@ def history(
             coulomb=[_f(x) for x in col["coulomb"].tolist()],
             valid=[bool(x) for x in col["valid"].tolist()],
         )
-    rows = reader.params_history(estimator, limit=limit)
+    rows = reader.params_history(estimator, limit=limit, rig_id=ctx.rig.rig_id)
     if not rows:
         raise ApiError(404, f"no recorded parameter history for estimator {estimator!r}")
 
