@@ -818,9 +818,14 @@ def run_recorder(
     session = open_session(settings, plan)
     timeout = settings.runtime.request_timeout_s
 
+    tokens: list[Any] = []
+
     def _reconcile(rec: MoveRecorder) -> None:
+        rig = rec.cfg.rig_id
+        if rig != settings.rig.id:  # the default rig's token is the node's (announce)
+            tokens.append(session.liveliness().declare_token(Keys(rig).alive("recorder")))
         if rec.reconciled:
-            _reconcile_from_controller(rec, session, Keys(rec.cfg.rig_id), timeout)
+            _reconcile_from_controller(rec, session, Keys(rig), timeout)
 
     fleet = FleetRecorder(writer, settings, on_new=_reconcile)
     fleet.get(settings.rig.id)  # the default rig: its open moves are settled before READY
@@ -899,7 +904,7 @@ def run_recorder(
         _loop(fleet, inbox, node.stop)
     finally:
         fleet.shutdown()
-        for s in subs:
+        for s in [*subs, *tokens]:
             s.undeclare()
         node.close()
         session.close()

@@ -1,0 +1,134 @@
+"""A fleet on loopback: ``vcmrig up --rigs 3 --api`` (a router, three rig/controller sets in
+client mode, one recorder and one API). Moves on the three rigs run concurrently through
+``POST /api/rigs/{rig}/moves`` and each is recorded under its own rig; an e-stop of one rig
+leaves the others running."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import httpx
+import pytest
+from apistack import Proc, Stack, free_port, wait_until
+
+pytestmark = pytest.mark.integration
+
+RIGS = ("rig1", "rig2", "rig3")
+FINAL = ("done", "aborted", "failed")
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    s = Stack(tmp_path_factory.mktemp("fleet"), mode="realtime")
+    router = f"tcp/127.0.0.1:{free_port()}"
+    s.env["VCMRIG_API__PORT"] = str(s.api_port)
+    argv = [*s.py, "up", "--rigs", "3", "--api", "--no-estimator", "--router", router]
+    s.procs["up"] = Proc("up", argv, s.env, "vcmrig up: 3 rigs")
+    try:
+        s.procs["up"].wait_ready()
+        wait_until(lambda: _operational(s), 90.0, "three operational, idle rigs", interval=0.2)
+        yield s
+    finally:
+        s.stop()
+
+
+def _operational(s: Stack) -> bool:
+    """Every rig listed with rig, controller and recorder alive, faults reset, idle."""
+    with s.client() as c:
+        try:
+            rigs = {r["rig_id"]: r for r in c.get("/api/rigs").json()["rigs"]}
+        except (httpx.HTTPError, ValueError):
+            return False
+        ok = True
+        for rid in RIGS:
+            r = rigs.get(rid)
+            if r is None or not all(r["alive"].get(p) for p in ("rig", "controller", "recorder")):
+                return False
+            if r["faults"] or r["estop"] or r["controller_state"] in (None, "fault", "estop"):
+                c.post(f"/api/rigs/{rid}/reset", headers=s.auth)
+                ok = False
+            elif r["controller_state"] != "idle":
+                ok = False
+        return ok
+
+
+def _move(c: httpx.Client, s: Stack, rid: str, target: float) -> dict[str, Any]:
+    r = c.post(f"/api/rigs/{rid}/moves", json={"target": target, "duration": 0.1}, headers=s.auth)
+    assert r.status_code == 202, (rid, r.text)
+    return dict(r.json())
+
+
+def test_concurrent_moves_are_recorded_under_their_rig(fleet: Stack) -> None:
+    targets = {"rig1": 0.002, "rig2": -0.003, "rig3": 0.004}
+    with fleet.client() as c:
+        ids = {rid: _move(c, fleet, rid, targets[rid])["id"] for rid in RIGS}
+        assert len(set(ids.values())) == 3  # ids are unique across the fleet
+
+        def finished(rid: str) -> dict[str, Any] | None:
+            r = c.get(f"/api/rigs/{rid}/moves/{ids[rid]}")
+            if r.status_code != 200:
+                return None
+            mv = r.json()
+            done = mv["state"] in FINAL and mv["recording"]["status"] in ("complete", "incomplete")
+            return mv if done else None
+
+        moves = {rid: wait_until(lambda r=rid: finished(r), 60.0, f"{rid}'s move") for rid in RIGS}
+        for rid, mv in moves.items():
+            assert mv["state"] == "done", (rid, mv)
+            assert mv["rig_id"] == rid
+            assert mv["request"]["target"] == pytest.approx(targets[rid])
+            assert mv["recording"]["samples"]["state"] > 100  # 0.1 s at 1 kHz, and more
+            # recorded under its own rig, listed there only
+            listed = c.get(f"/api/rigs/{rid}/moves").json()["items"]
+            assert [m["id"] for m in listed] == [ids[rid]], (rid, listed)
+            # the rig reached its own target, not another rig's
+            status = c.get("/api/rigs").json()["rigs"]
+            y = next(r["position"] for r in status if r["rig_id"] == rid)
+            assert y == pytest.approx(targets[rid], abs=5e-5), (rid, y)
+        # another rig's move is not found under this rig
+        r = c.get(f"/api/rigs/rig2/moves/{ids['rig1']}")
+        assert r.status_code == 404 and "rig1" in r.json()["detail"]
+        # today's paths are the default rig's (rig1)
+        assert [m["id"] for m in c.get("/api/moves").json()["items"]] == [ids["rig1"]]
+        assert c.get(f"/api/moves/{ids['rig3']}").json()["rig_id"] == "rig3"
+
+
+def test_estop_of_one_rig_leaves_the_others_running(fleet: Stack) -> None:
+    with fleet.client() as c:
+        r = c.post("/api/rigs/rig2/estop", headers=fleet.auth)
+        assert r.status_code == 200, r.text
+
+        def states() -> dict[str, dict[str, Any]]:
+            return {x["rig_id"]: x for x in c.get("/api/rigs").json()["rigs"]}
+
+        wait_until(lambda: states()["rig2"]["estop"], 20.0, "rig2 e-stopped")
+        # the others still move (and their controllers are not in e-stop)
+        ids = {rid: _move(c, fleet, rid, 0.001)["id"] for rid in ("rig1", "rig3")}
+        for rid, mid in ids.items():
+            mv = fleet.wait_move(c, mid, timeout=60.0, recorded=False)
+            assert mv["state"] == "done", (rid, mv)
+        st = states()
+        assert not st["rig1"]["estop"] and not st["rig3"]["estop"]
+        assert st["rig1"]["controller_state"] == st["rig3"]["controller_state"] == "idle"
+        assert st["rig2"]["estop"]
+        # rig2 refuses a move until it is reset: nothing is queued there
+        r = c.post("/api/rigs/rig2/moves", json={"target": 0.001}, headers=fleet.auth)
+        assert r.status_code == 409, r.text
+        assert c.post("/api/rigs/rig2/reset", headers=fleet.auth).status_code == 200
+        wait_until(lambda: not states()["rig2"]["estop"], 20.0, "rig2 reset")
+
+
+def test_unknown_rig_is_404(fleet: Stack) -> None:
+    with fleet.client() as c:
+        r = c.post("/api/rigs/rig9/moves", json={"target": 0.001}, headers=fleet.auth)
+        assert r.status_code == 404
+        assert "rig1, rig2, rig3" in r.json()["detail"]
+
+
+def test_fleet_table_and_spin_placement(fleet: Stack) -> None:
+    """The supervisor's table names each rig's processes; with runtime.wait=sleep no rig spins."""
+    out = fleet.procs["up"].output()
+    for rid in RIGS:
+        assert f"{rid}/rig" in out and f"{rid}/controller" in out
+    assert "router" in out and "wait=spin" not in out
