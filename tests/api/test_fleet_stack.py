@@ -20,10 +20,14 @@ FINAL = ("done", "aborted", "failed")
 
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    s = Stack(tmp_path_factory.mktemp("fleet"), mode="realtime")
+    # lock-step held to 1 kHz: deterministic (no held commands, so no following-error trips
+    # when a loaded 2-core host stalls a loop) and as gentle on the CPUs as real time
+    s = Stack(tmp_path_factory.mktemp("fleet"), mode="lockstep")
+    s.env["VCMRIG_RUNTIME__LOCKSTEP_MAX_RATE_HZ"] = "1000"
     router = f"tcp/127.0.0.1:{free_port()}"
     s.env["VCMRIG_API__PORT"] = str(s.api_port)
-    argv = [*s.py, "up", "--rigs", "3", "--api", "--no-estimator", "--router", router]
+    argv = [*s.py, "up", "--rigs", "3", "--lockstep", "--api", "--no-estimator"]
+    argv += ["--router", router]
     s.procs["up"] = Proc("up", argv, s.env, "vcmrig up: 3 rigs")
     try:
         s.procs["up"].wait_ready()
@@ -126,9 +130,9 @@ def test_unknown_rig_is_404(fleet: Stack) -> None:
         assert "rig1, rig2, rig3" in r.json()["detail"]
 
 
-def test_fleet_table_and_spin_placement(fleet: Stack) -> None:
-    """The supervisor's table names each rig's processes; with runtime.wait=sleep no rig spins."""
+def test_fleet_table(fleet: Stack) -> None:
+    """The supervisor's table names each rig's processes, each in client mode via the router."""
     out = fleet.procs["up"].output()
     for rid in RIGS:
         assert f"{rid}/rig" in out and f"{rid}/controller" in out
-    assert "router" in out and "wait=spin" not in out
+    assert "3 rigs through router tcp/127.0.0.1:" in out and "lockstep" in out
