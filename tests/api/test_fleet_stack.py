@@ -5,11 +5,14 @@ leaves the others running."""
 
 from __future__ import annotations
 
+import asyncio
+import json
 from collections.abc import Iterator
 from typing import Any
 
 import httpx
 import pytest
+import websockets
 from apistack import Proc, Stack, free_port, wait_until
 
 pytestmark = pytest.mark.integration
@@ -136,3 +139,41 @@ def test_fleet_table(fleet: Stack) -> None:
     for rid in RIGS:
         assert f"{rid}/rig" in out and f"{rid}/controller" in out
     assert "3 rigs through router tcp/127.0.0.1:" in out and "lockstep" in out
+
+
+async def _ws_positions(url: str, n: int = 3, timeout: float = 20.0) -> list[float]:
+    ys: list[float] = []
+    async with websockets.connect(url) as ws:
+        hello = json.loads(await asyncio.wait_for(ws.recv(), timeout))
+        assert hello["type"] == "hello"
+        frames = 0
+        while frames < n:
+            msg = json.loads(await asyncio.wait_for(ws.recv(), timeout))
+            if msg.get("type") == "telemetry" and msg["position"]["y"]:
+                ys.extend(msg["position"]["y"])
+                frames += 1
+    return ys
+
+
+def test_websocket_telemetry_per_rig(fleet: Stack) -> None:
+    """``/ws/telemetry?rig=<id>`` streams that rig's samples (its position, not another's);
+    an unknown rig closes the socket with the reason."""
+    base = fleet.url.replace("http", "ws") + "/ws/telemetry?channels=position&rate_hz=20"
+    with fleet.client() as c:
+        moved = {"rig1": 0.003, "rig2": -0.002}
+        for rid, target in moved.items():
+            fleet.wait_move(c, _move(c, fleet, rid, target)["id"], timeout=60.0, recorded=False)
+    for rid, target in moved.items():
+        ys = asyncio.run(_ws_positions(f"{base}&rig={rid}"))
+        assert min(ys) == pytest.approx(target, abs=5e-5), rid
+        assert max(ys) == pytest.approx(target, abs=5e-5), rid
+
+    async def unknown() -> str:
+        async with websockets.connect(f"{base}&rig=rig9") as conn:
+            try:
+                await asyncio.wait_for(conn.recv(), 10)
+            except websockets.ConnectionClosed as exc:
+                return str(exc.rcvd.reason if exc.rcvd else "")
+        return ""
+
+    assert "no rig 'rig9'" in asyncio.run(unknown())

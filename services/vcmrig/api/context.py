@@ -61,11 +61,7 @@ class ApiContext:
         self.db_path = db_path or default_db_path(settings.data_dir(), settings.recorder.db_file)
         self.rig = RigRegistry.handle(settings, settings.rig.id)
         self.rigs = RigRegistry(settings, self.rig)
-        self.hub = TelemetryHub(
-            self.live,
-            queue_frames=settings.api.ws_queue_frames,
-            max_rate=settings.api.ws_max_rate_hz,
-        )
+        self.hub = self.rig.hub = self._new_hub(self.rig)
         self._session = session
         self._own_session = session is None
         self.started_at = time.time()
@@ -98,6 +94,21 @@ class ApiContext:
         view.rig = self.rigs.get(rig_id)
         return view
 
+    def _new_hub(self, handle: RigHandle) -> TelemetryHub:
+        api = handle.settings.api
+        return TelemetryHub(
+            handle.live, queue_frames=api.ws_queue_frames, max_rate=api.ws_max_rate_hz
+        )
+
+    def telemetry_hub(self) -> TelemetryHub:
+        """The bound rig's WebSocket hub (another rig's is created and started on first use)."""
+        h = self.rig
+        if h.hub is None:
+            h.hub = self._new_hub(h)
+            h.hub.start()
+        hub: TelemetryHub = h.hub
+        return hub
+
     def for_handle(self, handle: RigHandle) -> ApiContext:
         view = copy.copy(self)
         view.rig = handle
@@ -123,7 +134,9 @@ class ApiContext:
     async def stop(self) -> None:
         if self.experiments is not None:
             await self.experiments.stop()
-        await self.hub.stop()
+        for h in self.rigs.all():
+            if h.hub is not None:
+                await h.hub.stop()
         if self._fleet_task is not None:
             self._fleet_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):

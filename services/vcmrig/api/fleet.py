@@ -36,6 +36,7 @@ class RigHandle:
     link: LiveLink | None = None
     client: RigClient | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
+    hub: Any = None  # its TelemetryHub (/ws/telemetry?rig=...), created on first use
 
     def request_client(self, session: Any, timeout: float) -> RigClient:
         with self.lock:

@@ -289,10 +289,22 @@ def list_moves(
     )
 
 
+def _live_owner(ctx: Any, move_id: str) -> str | None:
+    """The rig whose live state knows ``move_id`` (not recorded yet), if any."""
+    for h in ctx.rigs.all():
+        if move_id in h.live.moves:
+            return str(h.rig_id)
+    return None
+
+
 def _find(ctx: Any, reader: StoreReader, move_id: str, *, any_rig: bool = True) -> MoveOut:
     """A move by id: ids are unique across rigs, so ``/api/moves/{id}`` finds any rig's move;
     under ``/api/rigs/{rig}/moves/{id}`` (``any_rig`` False) only that rig's."""
     row = reader.get_move(move_id)
+    if any_rig:  # merge with the live knowledge of the rig the move runs on
+        owner = row.rig_id if row is not None else _live_owner(ctx, move_id)
+        if owner is not None and owner != ctx.rig.rig_id and owner in ctx.rigs.ids():
+            ctx = ctx.bound(owner)
     live = ctx.live.moves.get(move_id)
     if row is not None and not any_rig and row.rig_id != ctx.rig.rig_id:
         raise ApiError(
@@ -301,7 +313,7 @@ def _find(ctx: Any, reader: StoreReader, move_id: str, *, any_rig: bool = True) 
     if row is None and live is None:
         raise ApiError(404, f"no move with id {move_id!r}")
     verdict = ctx.live.open_move_verdict(row.id, row.state) if row is not None else None
-    return move_out(row, live, verdict)
+    return move_out(row, live, verdict, rig_id=ctx.rig.rig_id)
 
 
 @router.get("/{move_id}", response_model=MoveOut, dependencies=[ReadAuth], summary="One move")

@@ -18,6 +18,7 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from vcmrig.api.deps import websocket_allowed
+from vcmrig.api.errors import ApiError
 from vcmrig.api.hub import Client, Subscription, SubscriptionError
 
 router = APIRouter(tags=["telemetry"])
@@ -68,8 +69,16 @@ async def telemetry(ws: WebSocket) -> None:
         await ws.accept()
         await ws.close(code=1008, reason=str(exc)[:120])
         return
+    rig = ws.query_params.get("rig")
+    if rig:  # another rig of the fleet (?rig=<id>); default: rig.id
+        try:
+            ctx = ctx.bound(rig)
+        except ApiError as exc:
+            await ws.accept()
+            await ws.close(code=1008, reason=exc.detail[:120])
+            return
     await ws.accept()
-    hub = ctx.hub
+    hub = ctx.telemetry_hub()
     client = hub.add(sub)
     await ws.send_text(
         json.dumps(
