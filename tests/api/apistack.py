@@ -195,6 +195,41 @@ class Stack:
         self.start_api().wait_ready()
         self.wait_operational()
 
+    def start_fleet(self, n: int) -> None:
+        """``vcmrig up --rigs n --api`` (router, rig1..rign, recorder, API; no estimators) in
+        lock-step held to 1 kHz: deterministic (a stalled loop on a loaded host holds no
+        command, so no following-error trips) and as gentle on the CPUs as real time."""
+        self.env["VCMRIG_RIG__MODE"] = "lockstep"
+        self.env["VCMRIG_RUNTIME__LOCKSTEP_MAX_RATE_HZ"] = "1000"
+        self.env["VCMRIG_API__PORT"] = str(self.api_port)
+        router = f"tcp/127.0.0.1:{free_port()}"
+        argv = [*self.py, "up", "--rigs", str(n), "--lockstep", "--api", "--no-estimator"]
+        self.procs["up"] = Proc("up", [*argv, "--router", router], self.env, f"vcmrig up: {n} rigs")
+        self.procs["up"].wait_ready()
+        ids = [f"rig{i}" for i in range(1, n + 1)]
+        wait_until(lambda: self.fleet_operational(ids), 90.0, "operational, idle rigs", 0.2)
+
+    def fleet_operational(self, ids: list[str]) -> bool:
+        """Every rig listed with rig, controller and recorder alive, faults reset, idle."""
+        with self.client() as c:
+            try:
+                rigs = {r["rig_id"]: r for r in c.get("/api/rigs").json()["rigs"]}
+            except (httpx.HTTPError, ValueError):
+                return False
+            ok = True
+            for rid in ids:
+                r = rigs.get(rid)
+                if r is None or not all(
+                    r["alive"].get(p) for p in ("rig", "controller", "recorder")
+                ):
+                    return False
+                if r["faults"] or r["estop"] or r["controller_state"] in (None, "fault", "estop"):
+                    c.post(f"/api/rigs/{rid}/reset", headers=self.auth)
+                    ok = False
+                elif r["controller_state"] != "idle":
+                    ok = False
+            return ok
+
     def stop(self) -> None:
         for name in ("api", "recorder", "up"):
             p = self.procs.get(name)

@@ -13,7 +13,7 @@ from typing import Any
 import httpx
 import pytest
 import websockets
-from apistack import Proc, Stack, free_port, wait_until
+from apistack import Stack, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -23,41 +23,12 @@ FINAL = ("done", "aborted", "failed")
 
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    # lock-step held to 1 kHz: deterministic (no held commands, so no following-error trips
-    # when a loaded 2-core host stalls a loop) and as gentle on the CPUs as real time
     s = Stack(tmp_path_factory.mktemp("fleet"), mode="lockstep")
-    s.env["VCMRIG_RUNTIME__LOCKSTEP_MAX_RATE_HZ"] = "1000"
-    router = f"tcp/127.0.0.1:{free_port()}"
-    s.env["VCMRIG_API__PORT"] = str(s.api_port)
-    argv = [*s.py, "up", "--rigs", "3", "--lockstep", "--api", "--no-estimator"]
-    argv += ["--router", router]
-    s.procs["up"] = Proc("up", argv, s.env, "vcmrig up: 3 rigs")
     try:
-        s.procs["up"].wait_ready()
-        wait_until(lambda: _operational(s), 90.0, "three operational, idle rigs", interval=0.2)
+        s.start_fleet(3)
         yield s
     finally:
         s.stop()
-
-
-def _operational(s: Stack) -> bool:
-    """Every rig listed with rig, controller and recorder alive, faults reset, idle."""
-    with s.client() as c:
-        try:
-            rigs = {r["rig_id"]: r for r in c.get("/api/rigs").json()["rigs"]}
-        except (httpx.HTTPError, ValueError):
-            return False
-        ok = True
-        for rid in RIGS:
-            r = rigs.get(rid)
-            if r is None or not all(r["alive"].get(p) for p in ("rig", "controller", "recorder")):
-                return False
-            if r["faults"] or r["estop"] or r["controller_state"] in (None, "fault", "estop"):
-                c.post(f"/api/rigs/{rid}/reset", headers=s.auth)
-                ok = False
-            elif r["controller_state"] != "idle":
-                ok = False
-        return ok
 
 
 def _move(c: httpx.Client, s: Stack, rid: str, target: float) -> dict[str, Any]:

@@ -23,7 +23,33 @@ export function reasonOf(status, body, fallback) {
   return fallback || `HTTP ${status}`;
 }
 
+// The rig this page shows: ?rig=<id> in the URL (a fleet); none = the API's default rig.
+export function currentRig() {
+  return new URLSearchParams(window.location.search).get("rig") || "";
+}
+
+// Per-rig resources of the shown rig go to /api/rigs/{rig}/... (docs/API.md, "Fleet"):
+// /api/rig[/x] -> /api/rigs/{rig}[/x]; /api/{moves,controller,estimators,params}... likewise.
+const PER_RIG = /^\/api\/(moves|controller|estimators|params)(\/|\?|$)/;
+const DEFAULT_RIG_ONLY = /^\/api\/(experiments|sequences)(\/|\?|$)/;
+
+export function rigPath(path, rig = currentRig()) {
+  if (!rig) return path;
+  const id = encodeURIComponent(rig);
+  if (path === "/api/rig" || path.startsWith("/api/rig/") || path.startsWith("/api/rig?")) {
+    return `/api/rigs/${id}${path.slice("/api/rig".length)}`;
+  }
+  if (PER_RIG.test(path)) return `/api/rigs/${id}/${path.slice("/api/".length)}`;
+  return path;
+}
+
 export async function request(method, path, body, { timeoutMs = 15000 } = {}) {
+  if (currentRig() && method !== "GET" && DEFAULT_RIG_ONLY.test(path)) {
+    // experiments and sequences drive the API's default rig only: never start one from a page
+    // that shows another rig
+    throw new ApiError(409, `${path.split("?")[0]} runs on the default rig only: open the dashboard without ?rig= to use it`);
+  }
+  path = rigPath(path);
   const headers = { Accept: "application/json" };
   const token = getToken();
   if (token) headers.Authorization = `Bearer ${token}`;

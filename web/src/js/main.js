@@ -3,6 +3,7 @@ import { get } from "./api.js";
 import { hasToken, initToken } from "./auth.js";
 import { $ } from "./dom.js";
 import { ExperimentsPanel } from "./experiments.js";
+import { FleetPanel } from "./fleet.js";
 import { FrfPanel } from "./frf.js";
 import { logActivity, toast } from "./feedback.js";
 import { HistoryPanel } from "./history.js";
@@ -31,6 +32,7 @@ class App {
     this.history = new HistoryPanel(this);
     this.experiments = new ExperimentsPanel(this);
     this.frf = new FrfPanel(this);
+    this.fleet = new FleetPanel(this);
     this._tabs();
     this._toolbar();
     this.applyWritable();
@@ -42,6 +44,7 @@ class App {
     });
     this._statsLoop();
     this.status.start(1000);
+    this.fleet.start(1000);
     this.pollMoves();
     this.move.updatePreview();
     this.telemetry.start();

@@ -1,4 +1,5 @@
 // WebSocket client for /ws/telemetry with automatic reconnect (backoff up to 5 s).
+import { currentRig } from "./api.js";
 import { getToken } from "./auth.js";
 
 export class Telemetry {
@@ -22,6 +23,8 @@ export class Telemetry {
     const q = new URLSearchParams({ channels: this.channels.join(","), rate_hz: String(this.rateHz) });
     const token = getToken();
     if (token) q.set("token", token);
+    const rig = currentRig();
+    if (rig) q.set("rig", rig); // the rig this page shows (a fleet)
     return `${proto}//${window.location.host}/ws/telemetry?${q}`;
   }
 
