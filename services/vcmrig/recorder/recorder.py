@@ -828,7 +828,6 @@ def run_recorder(
             _reconcile_from_controller(rec, session, Keys(rig), timeout)
 
     fleet = FleetRecorder(writer, settings, on_new=_reconcile)
-    fleet.get(settings.rig.id)  # the default rig: its open moves are settled before READY
     node = Node(session, keys, "recorder", settings.runtime.malformed_log_interval_s)
     node.install_signal_handlers()
     inbox = _Inbox()
@@ -896,6 +895,9 @@ def run_recorder(
     subs.append(
         session.liveliness().declare_subscriber(every.alive("controller"), _alive, history=True)
     )
+    # the default rig: its open moves are settled before READY (samples arriving meanwhile wait
+    # in the inbox: the subscriptions are declared)
+    fleet.get(settings.rig.id)
     node.announce()
     ready_line("recorder", db=str(path), zenoh=plan.describe())
     if ready is not None:
