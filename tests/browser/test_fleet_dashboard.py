@@ -13,7 +13,7 @@ from typing import Any
 import httpx
 import pytest
 from apistack import TOKEN, Stack, wait_until
-from browserkit import screenshot
+from browserkit import CHROMIUM, in_ci, screenshot
 from playwright.sync_api import expect
 
 pytestmark = pytest.mark.browser
@@ -24,9 +24,11 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory: pytest.TempPathFactory, dashboard_dir: Path) -> Iterator[Stack]:
     """Overrides the conftest's single-rig stack for this module: a fleet of two."""
-    from conftest import _require_chromium
-
-    _require_chromium()
+    if not CHROMIUM.exists():
+        reason = f"{CHROMIUM} is missing: `make browser` (apt-get install -y chromium) installs it"
+        if in_ci():
+            pytest.fail(reason, pytrace=False)
+        pytest.skip(reason)
     s = Stack(
         tmp_path_factory.mktemp("fleet-browser"),
         mode="lockstep",
