@@ -515,8 +515,24 @@ class MoveRecorder:
         for rec in list(self.active.values()):
             if rec.close_at is None:
                 continue
-            if all(self.last_k.get(s, -1) >= rec.close_at for s in DENSE_STREAMS):
+            if self._streams_reached(rec.close_at):
                 self._close(rec)
+
+    def _streams_reached(self, k: int) -> bool:
+        """Every dense stream has sample ``k``, and every sparse one seen (truth, params: they
+        lag the dense streams, e.g. the estimator answers a trace block after it) its last sample
+        due at or before ``k``. A stream that stopped is waited for until the close deadline
+        (:meth:`tick`), then reported as a gap."""
+        last = self.last_k
+        if any(last.get(s, -1) < k for s in DENSE_STREAMS):
+            return False
+        for stream in self._checked_streams():
+            if stream in DENSE_STREAMS:
+                continue
+            step = _extra_streams_step(self.cfg, stream)
+            if last.get(stream, -1) < k - step + 1:
+                return False
+        return True
 
     def _flush(self, force: bool = False) -> None:
         if not (self.pending or self.pending_params) and not force:
