@@ -64,6 +64,9 @@ def test_concurrent_moves_are_recorded_under_their_rig(fleet: Stack) -> None:
             status = c.get("/api/rigs").json()["rigs"]
             y = next(r["position"] for r in status if r["rig_id"] == rid)
             assert y == pytest.approx(targets[rid], abs=5e-5), (rid, y)
+        rig1 = next(r for r in c.get("/api/rigs").json()["rigs"] if r["rig_id"] == "rig1")
+        assert rig1["m_true"] == pytest.approx(0.5) and rig1["b_true"] == pytest.approx(5.0)
+        assert rig1["m"] is None and rig1["params_source"] is None  # no estimator in this fleet
         # another rig's move is not found under this rig
         r = c.get(f"/api/rigs/rig2/moves/{ids['rig1']}")
         assert r.status_code == 404 and "rig1" in r.json()["detail"]

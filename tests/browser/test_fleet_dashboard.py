@@ -62,6 +62,7 @@ def test_fleet_cards_estop_one_and_show_a_rig(page: Any, stack: Stack, operator_
     expect(card1.locator(".rc-servo")).to_have_text("idle")
     expect(card2.locator('.proc[data-role="controller"]')).to_have_attribute("data-alive", "true")
     expect(card1.locator("h3")).to_contain_text("default")
+    expect(card1.locator(".rc-m")).to_have_text("– kg (true 0.500)")  # emulator truth, no estimator
     try:
         card2.get_by_role("button", name="E-stop rig2").click()
         expect(card2).to_have_attribute("data-estop", "true")

@@ -563,6 +563,11 @@ class RigSummary(Out):
     current_move: str | None = Field(description="Id of the move running now.")
     position: float | None = Field(description="Last measured position y [m].")
     links: dict[str, str]
+    params_source: str | None = Field(None, description="Estimator feeding the compensation.")
+    m: float | None = Field(None, description="Its last valid moving-mass estimate [kg].")
+    b: float | None = Field(None, description="Its last valid viscous-friction estimate [N s/m].")
+    m_true: float | None = Field(None, description="Emulator truth of m [kg] (null on hardware).")
+    b_true: float | None = Field(None, description="Emulator truth of b [N s/m].")
 
 
 class FleetOut(Out):

@@ -13,6 +13,12 @@ function pct(rate) {
   return `${p < 0.01 && p > 0 ? p.toExponential(1) : p.toFixed(2)} %`;
 }
 
+// An estimate with the emulator's truth beside it (none on hardware).
+function est(value, truth, unit) {
+  const v = value === null || value === undefined ? "–" : value.toPrecision(3);
+  return truth === null || truth === undefined ? `${v} ${unit}` : `${v} ${unit} (true ${truth.toPrecision(3)})`;
+}
+
 export function rigUrl(id, isDefault) {
   const url = new URL(window.location.href);
   if (isDefault) url.searchParams.delete("rig");
@@ -103,6 +109,8 @@ export class FleetPanel {
             h("dt", { text: "Late 10 s" }), h("dd", { class: `rc-late v ${lateCls}`, text: pct(late) }),
             h("dt", { text: "Move" }), h("dd", { class: "rc-move", text: r.current_move ?? "none" }),
             h("dt", { text: "Position" }), h("dd", { class: "rc-pos", text: r.position === null ? "–" : `${(r.position * 1e3).toFixed(3)} mm` }),
+            h("dt", { text: "m" }), h("dd", { class: "rc-m", text: est(r.m, r.m_true, "kg") }),
+            h("dt", { text: "b" }), h("dd", { class: "rc-b", text: est(r.b, r.b_true, "N s/m") }),
             h("dt", { text: "Faults" }), h("dd", { class: `rc-faults v ${faults.length ? "bad" : "ok"}`, text: faults.join("; ") || "none" }),
           ),
           h(

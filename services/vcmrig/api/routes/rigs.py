@@ -7,6 +7,7 @@ context bound to that rig (:func:`vcmrig.api.deps.get_context`; unknown rig -> 4
 from __future__ import annotations
 
 import asyncio
+import math
 from typing import Any
 
 from fastapi import APIRouter, Depends
@@ -25,6 +26,10 @@ router = APIRouter(prefix="/api/rigs", tags=["rigs"])
 RIG_ROLES = ("rig", "controller", "estimator", "recorder")
 
 
+def _num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
 def summary(h: RigHandle, default: str) -> RigSummary:
     live = h.live
     rs, st, state = live.latest_rig_status, live.latest_status, live.latest_state
@@ -39,7 +44,19 @@ def summary(h: RigHandle, default: str) -> RigSummary:
     late = rs.held_10s / rs.ticks_10s if rs is not None and rs.ticks_10s > 0 else None
     running = st is not None and st.state in ("moving", "settling") and st.move_id not in (0, "")
     base = f"/api/rigs/{h.rig_id}"
+    names = [st.params_source] if st is not None and st.params_source else []
+    names += [h.settings.compensation_source() or "", *sorted(live.latest_params)]
+    source = next(
+        (n for n in names if (p := live.latest_params.get(n)) is not None and p.valid), None
+    )
+    est = live.latest_params.get(source) if source else None
+    tr = live.latest_truth
     return RigSummary(
+        params_source=source,
+        m=_num(est.m) if est is not None else None,
+        b=_num(est.b) if est is not None else None,
+        m_true=_num(tr.m) if tr is not None else None,
+        b_true=_num(tr.b) if tr is not None else None,
         rig_id=h.rig_id,
         default=h.rig_id == default,
         alive={
