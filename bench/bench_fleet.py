@@ -8,7 +8,11 @@ Lock-step runs as fast as the processes allow, so the rigs share the CPUs: the t
 per-rig rate falls as N grows (issue 9 goal: >= 8 rigs at >= 1k steps/s each with one API and
 recorder on a 2-core host).
 
-    .venv/bin/python bench/bench_fleet.py [--rigs 1 2 4 8] [--duration 10] [--json out.json]
+    .venv/bin/python bench/bench_fleet.py [--rigs 1 2 4 8] [--realtime 4 8] [--duration 10]
+                                          [--json out.json]
+
+Then the same fleets at 1 kHz real time (``runtime.wait = "sleep"``: they share the loop CPU):
+the share of late (held) ticks per rig over the window.
 """
 
 from __future__ import annotations
@@ -51,8 +55,8 @@ class Watch:
         settings = load_settings(environ={}, zenoh={"mode": "client", "router": router})
         self.session = open_session(settings, plan_session(settings, "tool"))
         self.lock = threading.Lock()
-        self.first: dict[str, tuple[int, float]] = {}
-        self.last: dict[str, tuple[int, float]] = {}
+        self.first: dict[str, tuple[int, float, int, int]] = {}  # k, wall, ticks, held
+        self.last: dict[str, tuple[int, float, int, int]] = {}
         self.seen: set[str] = set()
         self.armed = False
         self.sub = self.session.declare_subscriber(Keys(ANY_RIG).rig_status, self._cb)
@@ -70,8 +74,8 @@ class Watch:
             self.seen.add(rig)
             if not self.armed:
                 return
-            self.first.setdefault(rig, (st.k, now))
-            self.last[rig] = (st.k, now)
+            self.first.setdefault(rig, (st.k, now, st.ticks, st.held))
+            self.last[rig] = (st.k, now, st.ticks, st.held)
 
     def start(self) -> None:
         with self.lock:
@@ -79,13 +83,14 @@ class Watch:
             self.last.clear()
             self.armed = True
 
-    def rates(self) -> dict[str, float]:
+    def rates(self) -> dict[str, tuple[float, float]]:
+        """Per rig: steps/s and the late share (held ticks / ticks) over the window."""
         with self.lock:
             out = {}
-            for rig, (k0, t0) in self.first.items():
-                k1, t1 = self.last[rig]
+            for rig, (k0, t0, n0, h0) in self.first.items():
+                k1, t1, n1, h1 = self.last[rig]
                 if t1 > t0:
-                    out[rig] = (k1 - k0) / (t1 - t0)
+                    out[rig] = ((k1 - k0) / (t1 - t0), (h1 - h0) / max(1, n1 - n0))
             return out
 
     def close(self) -> None:
@@ -93,7 +98,7 @@ class Watch:
         self.session.close()
 
 
-def run_one(n: int, duration: float, warmup: float) -> dict[str, Any]:
+def run_one(n: int, duration: float, warmup: float, mode: str = "lockstep") -> dict[str, Any]:
     router = f"tcp/127.0.0.1:{free_port()}"
     tmp = Path(tempfile.mkdtemp(prefix="vcmrig-fleet-bench-"))
     env = dict(os.environ)
@@ -106,7 +111,10 @@ def run_one(n: int, duration: float, warmup: float) -> dict[str, Any]:
             "VCMRIG_COMPENSATION__ADAPTIVE": "false",
         }
     )
-    argv = [sys.executable, "-m", "vcmrig", "up", "--rigs", str(n), "--lockstep"]
+    if mode == "realtime":  # the loop CPU is shared by every rig: none spins
+        env["VCMRIG_RUNTIME__WAIT"] = "sleep"
+    argv = [sys.executable, "-m", "vcmrig", "up", "--rigs", str(n)]
+    argv += ["--lockstep"] if mode == "lockstep" else []
     argv += ["--no-estimator", "--api", "--router", router]
     proc = subprocess.Popen(
         argv,
@@ -153,8 +161,12 @@ def run_one(n: int, duration: float, warmup: float) -> dict[str, Any]:
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait(10)
-    per = sorted(rates.values())
+    per = sorted(r for r, _ in rates.values())
+    late = sorted(x for _, x in rates.values())
     return {
+        "mode": mode,
+        "late_max": late[-1] if late else 0.0,
+        "late_median": statistics.median(late) if late else 0.0,
         "rigs": n,
         "measured": len(per),
         "min": per[0] if per else 0.0,
@@ -172,8 +184,17 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=10.0, help="measuring window per N [s]")
     ap.add_argument("--warmup", type=float, default=2.0, help="before the window [s]")
     ap.add_argument("--json", help="also write the rows to this JSON file")
+    ap.add_argument(
+        "--realtime",
+        type=int,
+        nargs="*",
+        default=[4, 8],
+        metavar="N",
+        help="also run N rigs at 1 kHz real time (runtime.wait=sleep): late share",
+    )
     args = ap.parse_args()
     rows = [run_one(n, args.duration, args.warmup) for n in args.rigs]
+    rt_rows = [run_one(n, args.duration, args.warmup, "realtime") for n in args.realtime]
     cpus = os.cpu_count()
     print(
         f"\nfleet: N lock-step rigs (rig + controller each, no estimator) through one router, "
@@ -186,12 +207,21 @@ def main() -> int:
             f"{r['rigs']:>5} {r['measured']:>5} {r['min']:>9.0f} {r['median']:>11.0f} "
             f"{r['max']:>9.0f} {r['total']:>9.0f} {r['load1']:>6.2f}"
         )
+    if rt_rows:
+        print("\n1 kHz real time (runtime.wait=sleep), same fleet; late = held ticks / ticks")
+        head = f"{'rigs':>5} {'seen':>5} {'steps/s med':>12} {'late med':>9} {'late max':>9}"
+        print(f"{head} {'load1':>6}")
+        for r in rt_rows:
+            print(
+                f"{r['rigs']:>5} {r['measured']:>5} {r['median']:>12.0f} "
+                f"{r['late_median'] * 100:>8.2f}% {r['late_max'] * 100:>8.2f}% {r['load1']:>6.2f}"
+            )
     goal = [r for r in rows if r["rigs"] >= 8]
     if goal:
         ok = goal[0]["min"] >= 1000 and goal[0]["measured"] >= 8
         print(f"goal >= 8 rigs at >= 1k steps/s each: {'met' if ok else 'NOT met'}")
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2))
+        Path(args.json).write_text(json.dumps(rows + rt_rows, indent=2))
     return 0
 
 
