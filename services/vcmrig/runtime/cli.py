@@ -156,6 +156,13 @@ def _cmd_up(args: argparse.Namespace) -> int:
     from vcmrig.runtime import supervisor
 
     settings = settings_of(args)
+    rigs = getattr(args, "rigs", None)
+    if rigs is not None and rigs < 1:
+        raise ConfigError(f"--rigs must be at least 1 (got {rigs})")
+    if getattr(args, "router", None):
+        settings = settings.model_copy(
+            update={"zenoh": settings.zenoh.model_copy(update={"router": args.router})}
+        )
     env = {"VCMRIG_ZENOH__MODE": "peer"}
     for section, values in overrides(args).items():
         for key, value in values.items():
@@ -165,6 +172,18 @@ def _cmd_up(args: argparse.Namespace) -> int:
         api=bool(args.api or (args.api is None and supervisor.api_available())),
         rerun=bool(getattr(args, "rerun", False) or settings.rerun.enabled),
     )
+    if rigs is not None:  # a fleet: router + N rig sets + one recorder and API, client mode
+        extras = [r for r in roles if r not in ("rig", "controller", "estimator")]
+        env.pop("VCMRIG_RIG__ID", None)  # each rig set gets its own id (fleet_ids)
+        return supervisor.main(
+            settings,
+            config=args.config,
+            env_overrides=env,
+            specs=supervisor.fleet_plan(
+                settings, rigs, estimator=not args.no_estimator, extras=extras
+            ),
+            restart=args.restart,
+        )
     return supervisor.main(
         settings.model_copy(update={"zenoh": settings.zenoh.model_copy(update={"mode": "peer"})}),
         config=args.config,
@@ -344,6 +363,11 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--restart", action="store_true", help="restart children that die")
     p.add_argument("--rerun", action="store_true",
                    help="also start the Rerun live logger (rerun.address)")  # fmt: skip
+    p.add_argument("--rigs", type=int, metavar="N",
+                   help="a fleet: a router and N rig sets (ids from --rig-id: rig1..rigN) in "
+                   "client mode, one recorder and API for all")  # fmt: skip
+    p.add_argument("--router", metavar="ENDPOINT",
+                   help="with --rigs: the router's endpoint (default: zenoh.router)")  # fmt: skip
     p.set_defaults(func=_guard(_cmd_up))
 
     p = sub.add_parser("router", help="Zenoh router (zenoh-python, router mode)")
