@@ -503,9 +503,9 @@ class Controller:
         return m.ok("estop", "controller output zero until reset")
 
     def _req_reset(self, _req: m.Empty) -> m.Reply:
-        # a rig reset sent just before reaches us with the next rig/state: wait for it (bounded
-        # by half the request timeout, so that the caller still gets this reply)
-        deadline = time.monotonic() + min(0.5, 0.25 * self.s.runtime.request_timeout_s)
+        # a rig reset sent just before reaches us with the next rig/state: wait for it (bounded;
+        # with one Zenoh rx worker this wait holds the receive thread, so it stays short)
+        deadline = time.monotonic() + 0.25
         while self.rig_flags & m.FLAG_SAFE and time.monotonic() < deadline:
             time.sleep(0.001)
         with self._lock:
