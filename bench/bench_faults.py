@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 import time
@@ -30,6 +29,7 @@ sys.path.insert(0, str(ROOT / "tests" / "api"))
 
 import zenoh  # noqa: E402
 from apistack import wait_until  # noqa: E402
+from benchout import print_rows  # noqa: E402
 from faultstack import FaultStack  # noqa: E402
 from vcmrig.runtime import messages as m  # noqa: E402
 from vcmrig.runtime.keys import Keys  # noqa: E402
@@ -140,17 +140,11 @@ def main() -> int:
                 print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
         finally:
             stack.stop()
-    if args.json:
-        print(json.dumps(rows))
-        return 0
-    print(
-        f"Auxiliary-process faults mid-move (0.6 s move, real-time 1 kHz, {os.cpu_count()} CPUs, "
-        f"load average {os.getloadavg()[0]:.1f})"
+    print_rows(
+        rows,
+        "Auxiliary-process faults mid-move (0.6 s move, real-time 1 kHz)",
+        as_json=bool(args.json),
     )
-    cols = list(rows[0])
-    print(" | ".join(cols))
-    for r in rows:
-        print(" | ".join(str(r[c]) for c in cols))
     return 0
 
 

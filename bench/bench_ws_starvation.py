@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
-import os
 import sys
 import tempfile
 import threading
@@ -28,6 +26,7 @@ sys.path.insert(0, str(ROOT / "tests" / "api"))
 import httpx  # noqa: E402
 import websockets  # noqa: E402
 from apistack import Stack  # noqa: E402
+from benchout import print_rows  # noqa: E402
 
 HEAVY = (
     "/api/moves?limit=500",
@@ -109,17 +108,9 @@ def main() -> int:
             rows = [_phase(stack, args.seconds, 0), _phase(stack, args.seconds, args.threads)]
         finally:
             stack.stop()
-    if args.json:
-        print(json.dumps(rows))
-        return 0
-    print(
-        f"WebSocket frames/s under REST load (30 Hz requested; {os.cpu_count()} CPUs, "
-        f"load average {os.getloadavg()[0]:.1f})"
+    print_rows(
+        rows, "WebSocket frames/s under REST load (30 Hz requested)", as_json=bool(args.json)
     )
-    cols = list(rows[0])
-    print(" | ".join(cols))
-    for r in rows:
-        print(" | ".join(str(r[c]) for c in cols))
     return 0
 
 
