@@ -224,3 +224,6 @@ def test_breakaway_from_servo_ramp_checks_its_record() -> None:
         breakaway_from_servo_ramp([0, 1, 2], [0.0, 0.0, 0.0], [0.0, 0.1], T, 3e-6)
     with pytest.raises(ValueError, match=">= 2"):
         breakaway_from_servo_ramp([0], [0.0], [0.0], T, 3e-6)
+    # a record with rows lost in transit: refused, not fitted on the wrong time base
+    with pytest.raises(ValueError, match=r"not consecutive \(1 gap\(s\), 20 samples missing\)"):
+        breakaway_from_servo_ramp([0, 1, 22, 23], [0.0] * 4, [0.0, 0.1, 0.2, 0.3], T, 3e-6)

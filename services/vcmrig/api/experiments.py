@@ -141,6 +141,16 @@ class Capture:
         self.state.append(st.state)
         self.move.append(str(st.move_id))
 
+    async def wait_through(self, k: int, timeout: float) -> bool:
+        """Wait (≤ ``timeout`` s) until a row of sample ``k`` or later has been captured: rows
+        come in trace blocks, so a move's end event arrives before its last rows do."""
+        deadline = time.monotonic() + timeout
+        while not (self.k and self.k[-1] >= k):
+            if time.monotonic() > deadline:
+                return False
+            await asyncio.sleep(0.01)
+        return True
+
     def select(self, move_id: str) -> dict[str, np.ndarray]:
         """The samples of one move, from its first running sample to the end of the capture."""
         n = min(len(self.k), len(self.move), len(self.state))
@@ -376,10 +386,7 @@ class ExperimentManager:
                 await asyncio.sleep(0.01)
             if mv.state != "done":
                 raise ExperimentError(f"move {mid} {mv.state}: {mv.reason or 'no reason'}")
-            k_stop = (mv.k_end or 0) + int(post_s / T)
-            deadline = time.monotonic() + 5.0 + post_s * 20
-            while cap.k and cap.k[-1] < k_stop and time.monotonic() < deadline:
-                await asyncio.sleep(0.01)
+            await cap.wait_through((mv.k_end or 0) + int(post_s / T), 5.0 + post_s * 20)
         finally:
             with contextlib.suppress(ValueError):
                 live.status_listeners.remove(cap)
@@ -614,6 +621,8 @@ class ExperimentManager:
             )
             rid = str(reply.data.get("move_id"))
             done = await self._wait_event("openloop_done", rid, job, reply.data)
+            # the event overtakes the trace block holding the ramp's last rows: wait for them
+            await cap.wait_through(int(done.get("k") or 0), 5.0)
         finally:
             with contextlib.suppress(ValueError):
                 live.status_listeners.remove(cap)
@@ -623,6 +632,19 @@ class ExperimentManager:
         if not data or not np.any(data["state"] == "openloop"):
             raise ExperimentError("no samples captured during the breakaway ramp")
         ramp = data["state"] == "openloop"
+        n_ramp = int(np.count_nonzero(ramp))
+        if done.get("samples") is not None and n_ramp != int(done["samples"]):
+            # a truncated record biases the onset fit (measured: -11 % with 19 rows missing)
+            raise ExperimentError(
+                f"breakaway ramp {rid}: {n_ramp} of its {int(done['samples'])} samples arrived"
+            )
+        age = int(data["command_age"][ramp].max())
+        if age >= STALL_AGE:
+            # the rig applied a command that many samples old: the record's u is not what acted
+            raise ExperimentError(
+                f"breakaway ramp {rid}: the rig applied a command {age} samples old (a host "
+                "stall); run it again on a quieter host"
+            )
         try:
             onset = fr.breakaway_from_servo_ramp(
                 data["k"][ramp], data["y"][ramp], data["u"][ramp], s.rig.T, threshold,
@@ -636,20 +658,21 @@ class ExperimentManager:
             "t_onset": onset.t_onset,
             "u_end": done.get("u_end"),
             "move_id": rid,
-            "samples": int(np.count_nonzero(ramp)),
+            "samples": n_ramp,
+            "max_command_age": age,
         }
 
     async def _wait_event(
         self, kind: str, move_id: str, job: Job, reply: dict[str, Any]
     ) -> dict[str, Any]:
-        """Wait for the controller event ``kind`` of ``move_id`` and return its data."""
+        """Wait for the controller event ``kind`` of ``move_id``; its data and sample ``k``."""
         live = self.ctx.live
         deadline = time.monotonic() + 30.0 + 5.0 * float(reply.get("duration") or 1.0)
         while True:
             self._check(job)
             for ev in reversed(live.events):
                 if ev["kind"] == kind and ev["data"].get("move_id") == move_id:
-                    return dict(ev["data"])
+                    return {**ev["data"], "k": ev["k"]}
             if time.monotonic() > deadline:
                 raise ExperimentError(f"{move_id}: no {kind} event in time")
             await asyncio.sleep(0.01)
@@ -718,6 +741,7 @@ class ExperimentManager:
                 await asyncio.sleep(0.05)
             if mv.state != "done":
                 raise ExperimentError(f"excitation {mid} {mv.state}: {mv.reason or 'no reason'}")
+            await cap.wait_through(mv.k_end or 0, 5.0)
         finally:
             with contextlib.suppress(ValueError):
                 live.status_listeners.remove(cap)

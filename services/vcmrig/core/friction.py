@@ -442,7 +442,8 @@ def breakaway_from_servo_ramp(
     Parameters
     ----------
     k : array_like
-        Sample indices (consecutive).
+        Sample indices; consecutive (a record with a gap is refused: the onset fit and the
+        command at onset index the samples by time).
     y : array_like
         Measured positions [m].
     u_cmd : array_like
@@ -456,6 +457,13 @@ def breakaway_from_servo_ramp(
     ua = np.asarray(u_cmd, dtype=np.float64)
     if ua.ndim != 1 or ua.size < 2 or ka.shape != ua.shape:
         raise ValueError("k and u_cmd must be 1-D arrays of equal length >= 2")
+    steps = np.diff(ka)
+    if np.any(steps != 1):
+        bad = int(np.count_nonzero(steps != 1))
+        raise ValueError(
+            f"sample indices are not consecutive ({bad} gap(s), {int(np.sum(steps) - steps.size)}"
+            " samples missing): the onset and its command need every sample"
+        )
     u_applied = np.concatenate([[2.0 * ua[0] - ua[1]], ua[:-1]])
     return detect_breakaway((ka - ka[0]) * T, u_applied, y, threshold, Tm=Tm, K=K)
 
