@@ -255,12 +255,14 @@ def test_abort_decelerates_smoothly_and_clears_queue() -> None:
     servo = ServoController(c, T)
     servo.request_move(MoveRequest(0.01, duration=0.05, move_id="a"), 0)
     servo.request_move(MoveRequest(0.0, duration=0.05, move_id="b"), 0)
+    assert servo.holds("a") and servo.holds("b") and not servo.holds("c")
     plant = ZohPlant()
     loop: dict[str, float] = {"pending": 0.0}
     outs = run(servo, plant, 26, state=loop)
     p0, v0 = outs[-1].r, outs[-1].v_ref
     assert v0 > 0.25
     assert servo.abort(26)
+    assert not servo.holds("a") and not servo.holds("b")
     outs = run(servo, plant, 60, k0=26, state=loop)
     ab = events(outs, "move_aborted")
     assert ab == [

@@ -187,9 +187,9 @@ def test_writes_need_the_token(stack: Stack) -> None:
 
 def test_busy_rig_queues_and_abort(stack: Stack) -> None:
     with stack.client() as c:
-        # long enough that the abort lands while it runs on a loaded host: aborting a move that
-        # already ended would abort the next one (the controller's abort has no move id yet)
-        a = stack.move(c, target=0.01, profile="cubic", duration=3.0)
+        # long enough that the abort lands while it runs (an abort naming a move that has ended
+        # is refused: tests/runtime test_abort_with_a_move_id_leaves_the_next_move_alone)
+        a = stack.move(c, target=0.01, profile="cubic", duration=1.0)
         b = stack.move(c, target=0.0, profile="cubic", duration=0.05)
         assert b["queued_position"] >= 1 and b["state"] == "queued"
         wait_until(

@@ -633,3 +633,26 @@ def test_estop_over_zenoh_forces_zero_output_at_the_next_tick(stack: Stack, clie
     assert c.status("rig").data["state"] == "fault"
     assert c.reset().ok
     assert procs["rig"].alive()
+
+
+def test_abort_with_a_move_id_leaves_the_next_move_alone(stack: Stack, client_of: Any) -> None:
+    """An abort naming a move that has ended is refused and the move running after it goes on;
+    naming the running move aborts it (and only then)."""
+    stack.services(estimator=False)
+    c = client_of()
+    wait_running(c, what="rig armed")
+    c.watch_events()
+    first = c.move(0.002, duration=0.05)
+    assert first.ok, first.reason
+    ev = c.wait_move(first.data["move_id"], 10, first.data["k"])
+    assert ev is not None and ev.kind == "move_done", ev
+    second = c.move(0.0, duration=2.0)
+    assert second.ok, second.reason
+    late = c.abort(first.data["move_id"])
+    assert not late.ok and "not running or queued" in late.reason, late
+    assert c.status().data.get("state") in ("moving", "idle"), "the late abort stopped it"
+    now = c.abort(second.data["move_id"])
+    assert now.ok and now.data["aborted"], now
+    ev = c.wait_move(second.data["move_id"], 10, second.data["k"])
+    assert ev is not None and ev.kind == "move_aborted", ev
+    assert not c.abort("no-such-move").ok

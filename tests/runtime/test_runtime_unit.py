@@ -121,6 +121,7 @@ SAMPLES += [
     m.MoveRequest(target=0.01, profile="quintic", duration=0.05),
     m.GainsRequest(kp=1.0),
     m.OpenLoopRequest(direction=-1, rate=0.5, u_max=0.2, travel=2e-5),
+    m.AbortRequest(move_id="m7"),
     m.CompensationRequest(adaptive=False, source="rls"),
     m.ProfileRequest(kind="scurve", duration=0.1),
     m.EstimatorConfigRequest(name="rls", fields={"lam": 0.99}),

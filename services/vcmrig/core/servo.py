@@ -786,6 +786,14 @@ class ServoController:
                 rows[i] = (rows[i][0], rows[i][1], rows[i][2], vfo, afo)
         return _Trajectory(rows, target)
 
+    def holds(self, move_id: str) -> bool:
+        """True while ``move_id`` is the active move or ramp, or waits in the queue."""
+        if self._ol is not None and self._ol.ramp_id == move_id:
+            return True
+        if self._move is not None and self._move.move_id == move_id:
+            return True
+        return any(mv.move_id == move_id for mv in self._queue)
+
     def abort(self, k: int | None = None) -> bool:
         """Stop the active move and clear the queue.
 

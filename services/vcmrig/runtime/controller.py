@@ -129,7 +129,7 @@ class Controller:
         req = keys.request
         node.serve(req("controller", "move"), m.MoveRequest, self._req_move)
         node.serve(req("controller", "openloop"), m.OpenLoopRequest, self._req_openloop)
-        node.serve(req("controller", "abort"), m.Empty, self._req_abort)
+        node.serve(req("controller", "abort"), m.AbortRequest, self._req_abort)
         node.serve(req("controller", "estop"), m.Empty, self._req_estop)
         node.serve(req("controller", "reset"), m.Empty, self._req_reset)
         node.serve(req("controller", "gains"), m.GainsRequest, self._req_gains)
@@ -487,11 +487,15 @@ class Controller:
             return m.refuse("openloop", dec.reason)
         return m.ok("openloop", dec.reason, move_id=dec.move_id, k=k, duration=ramp.duration)
 
-    def _req_abort(self, _req: m.Empty) -> m.Reply:
+    def _req_abort(self, req: m.AbortRequest) -> m.Reply:
         with self._lock:
             servo, refusal = self._servo_or_refuse("abort")
             if servo is None:
                 return refusal or m.refuse("abort", "no servo")
+            if req.move_id is not None and not servo.holds(req.move_id):
+                return m.refuse(
+                    "abort", f"move {req.move_id} is not running or queued", aborted=False
+                )
             done = servo.abort(self.last_k + 1)
         return m.ok("abort", "aborted" if done else "nothing to abort", aborted=done)
 

@@ -368,6 +368,15 @@ class OpenLoopRequest(Request):
         super().__post_init__()
 
 
+class AbortRequest(Request):
+    """Abort the active move or ramp (decelerate and hold) and clear the queue. With
+    ``move_id``: only while that move is still active or queued, else refused and nothing
+    changes (an abort meant for a move that has just ended must not stop the next one)."""
+
+    TYPE: ClassVar[str] = "abort-request"
+    move_id: str | None = None
+
+
 class CompensationRequest(Request):
     """Feedforward parts on/off, adaptation on/off, and ``source``: the estimator whose
     parameters feed the feedforward (through the guard); None leaves a field unchanged."""
@@ -526,6 +535,7 @@ ALL_MESSAGES: Final[tuple[type[Msg], ...]] = (
     Empty,
     MoveRequest,
     OpenLoopRequest,
+    AbortRequest,
     GainsRequest,
     CompensationRequest,
     ProfileRequest,

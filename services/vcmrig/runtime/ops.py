@@ -200,8 +200,12 @@ class RigClient:
             return m.refuse(op, str(exc))
         return self.request("controller", op, req)
 
-    def abort(self) -> m.Reply:
-        return self.request("controller", "abort")
+    def abort(self, move_id: str | None = None) -> m.Reply:
+        """Abort the active move and clear the queue; with ``move_id`` only while that move is
+        still active or queued (refused otherwise)."""
+        if move_id is None:
+            return self.request("controller", "abort")
+        return self._send("abort", m.AbortRequest, move_id=move_id)
 
     def estop(self) -> m.Reply:
         """E-stop both the rig (output forced to zero, latched) and the controller."""

@@ -336,7 +336,7 @@ async def abort_move(
         raise ApiError(409, f"move {move_id} is already {move.state}")
     if move.rig_id is not None and move.rig_id != ctx.rig.rig_id:
         ctx = ctx.bound(move.rig_id)  # /api/moves/{id}/abort: the controller of the move's rig
-    reply = await ctx.call("controller", lambda c: c.abort(), what="abort")
+    reply = await ctx.call("controller", lambda c: c.abort(move_id), what="abort")
     return AbortOut(aborted=bool(reply.data.get("aborted", True)), reason=reply.reason)
 
 
