@@ -508,8 +508,8 @@ class Controller:
 
     def _req_reset(self, _req: m.Empty) -> m.Reply:
         # a rig reset sent just before reaches us with the next rig/state: wait for it (bounded;
-        # with one Zenoh rx worker this wait holds the receive thread, so it stays short)
-        deadline = time.monotonic() + 0.25
+        # zenoh-python runs this callback on its own thread: samples keep arriving meanwhile)
+        deadline = time.monotonic() + 0.5
         while self.rig_flags & m.FLAG_SAFE and time.monotonic() < deadline:
             time.sleep(0.001)
         with self._lock:
