@@ -389,12 +389,50 @@ def lockstep_run(steps: int, env: dict[str, str], *, mode: str) -> dict[str, Any
         load = load1()
         rig = Proc(vcmrig("rig", base, rig_id, "--lockstep", "--steps", str(steps)), env)
         procs.append(rig)
+        rig.wait_line(r"^READY rig")
+        named = {"controller": ctl, "rig": rig}
+        before = {name: thread_cpu(p.p.pid) for name, p in named.items()}
         line = rig.wait_line(r"^STATS ", timeout=600)
+        after = {name: thread_cpu(p.p.pid) for name, p in named.items()}
         stats = json.loads(line[len("STATS ") :])
     finally:
         for p in reversed(procs):
             p.stop()
-    return {"mode": mode, "steps": steps, "steps_per_s": stats["steps_per_s"], "load": load}
+    n = int(stats.get("steps") or steps)
+    cpu = {name: cpu_per_step(before[name], after[name], n) for name in named}
+    return {"mode": mode, "steps": steps, "steps_per_s": stats["steps_per_s"], "load": load,
+            "cpu_us_per_step": cpu}  # fmt: skip
+
+
+def thread_cpu(pid: int) -> dict[str, float]:
+    """CPU seconds so far of a process (``total``, exited threads included) and of each live
+    thread by kind (``python`` = interpreter threads, ``rx``/``tx``/... = Zenoh's pools)."""
+    tck = os.sysconf("SC_CLK_TCK")
+
+    def ticks(path: str) -> int:
+        fields = Path(path).read_text().rsplit(")", 1)[1].split()
+        return int(fields[11]) + int(fields[12])
+
+    out: dict[str, float] = {}
+    try:
+        out["total"] = ticks(f"/proc/{pid}/stat") / tck
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            kind = re.sub(r"-\d+$", "", (task / "comm").read_text().strip())
+            out[kind] = out.get(kind, 0.0) + ticks(str(task / "stat")) / tck
+    except OSError:  # exited meanwhile
+        pass
+    return out
+
+
+def cpu_per_step(before: dict[str, float], after: dict[str, float], steps: int) -> dict[str, float]:
+    """CPU microseconds per lock-step step, by thread kind (10 ms clock ticks: +-0.3 us at 30k)."""
+    kinds = set(before) | set(after)
+    out = {k: round(1e6 * (after.get(k, 0.0) - before.get(k, 0.0)) / steps, 1) for k in kinds}
+    # threads that ended before the second reading (the rig's loop thread): total minus the rest
+    rest = out.get("total", 0.0) - sum(v for k, v in out.items() if k != "total")
+    if rest >= 0.5:
+        out["exited threads"] = round(rest, 1)
+    return out
 
 
 # ----------------------------------------------------------------------------- reference
@@ -490,6 +528,16 @@ def print_table(out: dict[str, Any]) -> None:
             label = {"floor": "floor (no-op controller)", "pair": "rig + controller",
                      "adaptive": "with estimator + adaptation"}[mode]  # fmt: skip
             print(f"| {label} | {r['steps_per_s']:.0f} | {vs} | {tgt} | {r['load']} |")
+        print()
+        print("CPU per lock-step step [us] (both processes on the loop CPU; 'python' = the")
+        print(
+            "interpreter's threads, rx/tx/acc/app/net = Zenoh's; 'total' includes exited threads):"
+        )
+        for mode, r in ls.items():
+            for proc, kinds in r.get("cpu_us_per_step", {}).items():
+                top = sorted(kinds.items(), key=lambda kv: -kv[1])
+                parts = ", ".join(f"{k} {v:g}" for k, v in top if v >= 0.5 and k != "total")
+                print(f"  {mode:9s} {proc:10s} total {kinds.get('total', 0.0):6.1f}: {parts}")
         for r in out.get("reference_lockstep", []):
             vs = "-" if fl is None else ratio(r["steps_per_s"], fl["steps_per_s"])
             print(f"| rtref {r['case']} | {r['steps_per_s']:.0f} | {vs} | (reference loop) | "
