@@ -68,3 +68,69 @@ def test_all_estimators_valid_after_moves_and_held_at_rest(stack: Stack, client_
         assert abs(held["default"].m - 0.5) < 0.1
     finally:
         params.close()
+
+
+IDLE_SCENARIO = """
+[scenario]
+description = "moves, then a minute at rest"
+duration = 62.0
+start_delay = 0.02
+
+[[moves]]
+target = 0.010
+profile = "cubic"
+duration = 0.05
+dwell = 0.1
+
+[[moves]]
+target = -0.010
+profile = "cubic"
+duration = 0.05
+dwell = 0.1
+
+[[moves]]
+target = 0.0
+profile = "cubic"
+duration = 0.05
+dwell = 0.1
+"""
+
+
+def test_lockstep_estimates_stay_put_through_a_minute_at_rest(
+    stack: Stack, client_of: Any, tmp_path: Any
+) -> None:
+    """Issue 12's idle check on the live processes, in lock-step so that a minute of rig time
+    takes seconds: after the moves every estimator is marked at rest and its m, b stay exactly at
+    their last excited values for 60 s, within physical ranges (0.1 drifted to m = 41.5 kg)."""
+    scen = tmp_path / "idle.toml"
+    scen.write_text(IDLE_SCENARIO)
+    stack.start("controller", "--scenario", str(scen))
+    stack.start("estimator")
+    c = client_of()
+    params = Collector(c.session, Keys(stack.rig_id).params_all, m.EstimatorParams)
+    try:
+        rig = stack.start("rig", "--lockstep", "--scenario", str(scen))
+        wait_for(lambda: not rig.alive(), 240, "62 s of lock-step samples")
+        assert rig.popen.returncode == 0
+        n = 62_000
+        wait_for(
+            lambda: all((p := _last(params, nm)) is not None and p.k > n - 200 for nm in NAMES),
+            30,
+            "the estimators' last parameters",
+        )
+        for name in NAMES:
+            mine = [p for p in params.items if p.name == name]
+            excited = [p for p in mine if p.excited]
+            assert excited, f"{name} never saw an exciting sample"
+            k_ex = excited[-1].k
+            assert k_ex < 2_000, (name, k_ex)  # the moves end within the first 0.5 s
+            rest = [p for p in mine if p.k > k_ex]
+            assert rest[-1].k - k_ex >= 60_000, (name, rest[-1].k, k_ex)
+            first = rest[0]
+            assert first.valid and 0.05 < first.m < 5.0 and 0.0 < first.b < 100.0, (name, first)
+            assert all(not p.excited and p.excitation.startswith("at rest") for p in rest), name
+            drift = {(p.m, p.b, p.updates) for p in rest}
+            assert drift == {(first.m, first.b, first.updates)}, (name, sorted(drift)[:3])
+        assert abs(_last(params, "default").m - 0.5) < 0.1
+    finally:
+        params.close()
