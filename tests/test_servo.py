@@ -497,3 +497,30 @@ def test_plan_then_commit_equals_request_move_and_replans_when_the_queue_end_mov
     # a refusal found when planning is the same refusal request_move gives
     bad = c.plan_move(build.move_request(1.0, "cubic", 0.05), 400)
     assert isinstance(bad, MoveDecision) and not bad.accepted and "soft limit" in bad.reason
+
+
+def test_every_refusal_says_whether_the_request_or_the_state_is_at_fault() -> None:
+    from typing import get_args
+
+    from vcmrig.core.servo import RefusalKind
+    from vcmrig.runtime.messages import REFUSAL_CODES
+
+    assert set(get_args(RefusalKind)) <= set(REFUSAL_CODES)
+    servo = ServoController(cfg(max_queue=1), T)
+    ok = servo.request_move(MoveRequest(0.001, duration=0.05, move_id="a"), 0)
+    assert ok.accepted and ok.code is None
+    invalid = [
+        MoveRequest(10.0, duration=0.05),  # beyond the soft limit
+        MoveRequest(float("nan"), duration=0.05),
+        MoveRequest(0.001, kind="no-such-profile", duration=0.05),
+        MoveRequest(0.001, duration=0.05, move_id="a"),  # id already used
+    ]
+    for req in invalid:
+        dec = servo.request_move(req, 0)
+        assert not dec.accepted and dec.code == "invalid", (req, dec)
+    assert servo.request_move(MoveRequest(0.0, duration=0.05), 0).accepted
+    full = servo.request_move(MoveRequest(0.002, duration=0.05), 0)
+    assert not full.accepted and full.code == "state" and "queue full" in full.reason
+    servo.estop(1)
+    stopped = servo.request_move(MoveRequest(0.0, duration=0.05), 2)
+    assert not stopped.accepted and stopped.code == "state"

@@ -58,3 +58,17 @@ def test_up_refuses_zero_rigs() -> None:
     )
     assert r.returncode == 2, r.stdout + r.stderr
     assert "--rigs must be at least 1" in r.stderr
+
+
+def test_shutdown_stops_the_axis_side_first_then_recorders_then_the_router() -> None:
+    from vcmrig.runtime.supervisor import Child, shutdown_phases
+
+    roles = ["router", "rig", "controller", "estimator", "rig", "controller", "recorder", "api"]
+    children = [Child(role, [], {}, label=f"{role}{i}") for i, role in enumerate(roles)]
+    phases = [[ch.name for ch in phase] for phase in shutdown_phases(children)]
+    assert phases == [
+        ["api7", "controller5", "rig4", "estimator3", "controller2", "rig1"],
+        ["recorder6"],
+        ["router0"],
+    ]
+    assert shutdown_phases(children[1:4]) == [list(reversed(children[1:4]))]

@@ -526,6 +526,8 @@ def test_two_up_stacks_side_by_side_and_clean_shutdown(stack: Stack, client_of: 
         wait_for(lambda: not ups[0].alive(), 15, "up to stop")
         assert ups[0].popen.returncode == 0
         wait_for(lambda: not any(_alive(pid) for pid in children), 5, "children gone")
+        out = ups[0].output()
+        assert "[up] stopped in" in out and "did not stop" not in out, out[-2000:]
     except BaseException:
         print("\n===== the other stack =====\n" + other.dump())
         raise

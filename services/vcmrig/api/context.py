@@ -14,9 +14,9 @@ import logging
 import sqlite3
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from vcmrig.api.errors import ApiError
 from vcmrig.api.fleet import RigHandle, RigRegistry
@@ -29,6 +29,10 @@ from vcmrig.runtime.ops import RigClient
 from vcmrig.settings import Settings
 
 log = logging.getLogger("vcmrig.api")
+
+
+#: HTTP status of a refused request by its Reply.code (``unavailable`` is a 503, see call)
+HTTP_OF_CODE: Final[Mapping[str, int]] = {"invalid": 422, "state": 409, "unknown": 404}
 
 
 class RigUnavailableError(ApiError):
@@ -189,15 +193,6 @@ class ApiContext:
     def client(self) -> RigClient:
         return self.rig.request_client(self.session, self.settings.api.query_timeout)
 
-    def _unavailable(self, role: str, reply: m.Reply) -> bool:
-        """True when a refusal means 'nobody answered' rather than 'the process said no'."""
-        reason = reply.reason
-        if reason.startswith("no reply from") or reason.endswith("error: Timeout"):
-            return True  # nobody answered in time
-        if reason.startswith("no ") and "is running" in reason:
-            return True  # no liveliness token: the process is not running
-        return " error: " in reason and not self.live.alive.get(role, False)
-
     async def call(
         self,
         role: str,
@@ -205,15 +200,19 @@ class ApiContext:
         *,
         status: int = 409,
         what: str = "",
+        codes: Mapping[str, int] | None = None,
     ) -> m.Reply:
-        """Run a :class:`RigClient` call in a thread: refusal -> ``status``, no answer -> 503."""
+        """Run a :class:`RigClient` call in a thread; a refusal becomes the HTTP status of its
+        ``code`` (:data:`HTTP_OF_CODE`, ``codes`` overriding; ``status`` for a reply without
+        one), ``unavailable`` a 503."""
         reply = await asyncio.to_thread(fn, self.client)
         if reply.ok:
             return reply
-        if self._unavailable(role, reply):
+        if reply.code == "unavailable":
             alive = self.live.alive.get(role, False)
             hint = "running but not answering in time" if alive else "not running"
             raise RigUnavailableError(
                 f"the {role} is {hint}: {reply.reason} (is the stack up? `vcmrig up`)"
             )
-        raise ApiError(status, f"{what or reply.op or role} refused: {reply.reason}")
+        code = {**HTTP_OF_CODE, **(codes or {})}.get(reply.code, status)
+        raise ApiError(code, f"{what or reply.op or role} refused: {reply.reason}")

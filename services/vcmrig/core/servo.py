@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field, replace
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -69,6 +69,9 @@ SETTLING = "settling"
 FAULT = "fault"
 ESTOP = "estop"
 OPENLOOP = "openloop"
+
+#: Why a motion request was refused (see MoveDecision); the protocol maps it to Reply.code.
+RefusalKind = Literal["invalid", "state"]
 STATES = (IDLE, MOVING, SETTLING, FAULT, ESTOP, OPENLOOP)
 
 Event = dict[str, Any]
@@ -255,12 +258,16 @@ class MoveDecision(NamedTuple):
         Id of the move (generated if the request had none).
     queued_position : int
         Number of moves that run before this one (0 = starts next); -1 when refused.
+    code : {"invalid", "state"} or None
+        Why refused: the request itself (``invalid``) or the servo's state (``state``: e-stop,
+        fault, busy, queue full); None when accepted.
     """
 
     accepted: bool
     reason: str
     move_id: str | None
     queued_position: int
+    code: RefusalKind | None = None
 
 
 class ServoOutput(NamedTuple):
@@ -494,19 +501,19 @@ class ServoController:
             if mid not in self._used_ids:
                 return mid
 
-    def _refuse(self, reason: str, move_id: str | None) -> MoveDecision:
+    def _refuse(self, reason: str, move_id: str | None, code: RefusalKind) -> MoveDecision:
         self._counters["moves_refused"] += 1
-        return MoveDecision(False, reason, move_id, -1)
+        return MoveDecision(False, reason, move_id, -1, code)
 
     def _refuse_unavailable(self, move_id: str | None) -> MoveDecision | None:
         """The refusal every new motion gets for a reused id or when faulted/e-stopped."""
         if move_id is not None and move_id in self._used_ids:
-            return self._refuse(f"move id {move_id!r} already used", move_id)
+            return self._refuse(f"move id {move_id!r} already used", move_id, "invalid")
         if self._state == ESTOP:
-            return self._refuse("e-stop active: call reset_fault() first", move_id)
+            return self._refuse("e-stop active: call reset_fault() first", move_id, "state")
         if self._state == FAULT:
             return self._refuse(
-                f"faulted ({self._fault_reason}): call reset_fault() first", move_id
+                f"faulted ({self._fault_reason}): call reset_fault() first", move_id, "state"
             )
         return None
 
@@ -561,16 +568,16 @@ class ServoController:
         try:
             target = float(req.target)
         except (TypeError, ValueError):
-            return self._refuse(f"target is not a number: {req.target!r}", mid)
+            return self._refuse(f"target is not a number: {req.target!r}", mid, "invalid")
         if not math.isfinite(target):
-            return self._refuse(f"target must be finite, got {target!r}", mid)
+            return self._refuse(f"target must be finite, got {target!r}", mid, "invalid")
         if target > self._hi:
             return self._refuse(
-                f"target {target:.6g} m above the upper soft limit {self._hi:.6g} m", mid
+                f"target {target:.6g} m above the upper soft limit {self._hi:.6g} m", mid, "invalid"
             )
         if target < self._lo:
             return self._refuse(
-                f"target {target:.6g} m below the lower soft limit {self._lo:.6g} m", mid
+                f"target {target:.6g} m below the lower soft limit {self._lo:.6g} m", mid, "invalid"
             )
         start = self._tail_position()
         if req.kind == "excitation" or req.excitation is not None:
@@ -580,12 +587,13 @@ class ServoController:
                 req.kind, start, target, req.duration, req.v_max, req.a_max, req.j_max
             )
         except ValueError as exc:
-            return self._refuse(f"invalid profile: {exc}", mid)
+            return self._refuse(f"invalid profile: {exc}", mid, "invalid")
         if prof.duration > self.cfg.max_move_duration:
             return self._refuse(
                 f"move takes {prof.duration:.6g} s > max_move_duration "
                 f"{self.cfg.max_move_duration:.6g} s",
                 mid,
+                "invalid",
             )
         T = self.T
         hold = 1
@@ -605,7 +613,7 @@ class ServoController:
             return refused
         ahead = len(self._queue) + (1 if self._traj is not None or self._state != IDLE else 0)
         if ahead > self.cfg.max_queue:
-            return self._refuse(f"queue full ({self.cfg.max_queue} moves waiting)", mid)
+            return self._refuse(f"queue full ({self.cfg.max_queue} moves waiting)", mid, "state")
         start = self._tail_position()
         if planned.plan is None:  # an excitation: planned here, it is cheap to check
             return self._request_excitation(req, start, float(req.target), mid, ahead, k)
@@ -642,10 +650,12 @@ class ServoController:
         if refused is not None:
             return refused
         if self._state != IDLE or self._queue or self._traj is not None:
-            return self._refuse(f"busy ({self._state}): open-loop ramps start from rest", rid)
+            return self._refuse(
+                f"busy ({self._state}): open-loop ramps start from rest", rid, "state"
+            )
         why = validate_ramp(ramp, self.cfg.u_max)
         if why:
-            return self._refuse(f"invalid ramp: {why}", rid)
+            return self._refuse(f"invalid ramp: {why}", rid, "invalid")
         y = self._y_last
         reach = y + ramp.direction * 1.5 * ramp.travel
         if not (self._lo <= reach <= self._hi):
@@ -653,6 +663,7 @@ class ServoController:
                 f"ramp travel to {reach:.6g} m would leave the soft limits "
                 f"[{self._lo:.6g}, {self._hi:.6g}] m",
                 rid,
+                "invalid",
             )
         if rid is None:
             rid = self._new_id("ol")
@@ -1011,23 +1022,28 @@ class ServoController:
         """Queue an ``excitation`` move (see :class:`MoveRequest`)."""
         spec = req.excitation
         if req.kind != "excitation" or spec is None:
-            return self._refuse("an excitation needs kind 'excitation' and its specification", mid)
+            return self._refuse(
+                "an excitation needs kind 'excitation' and its specification", mid, "invalid"
+            )
         if any(x is not None for x in (req.duration, req.v_max, req.a_max, req.j_max)):
-            return self._refuse("an excitation takes no duration or limits", mid)
+            return self._refuse("an excitation takes no duration or limits", mid, "invalid")
         if abs(target - start) > 1e-9:
             return self._refuse(
-                f"an excitation holds where it starts ({start:.9g} m), not at {target:.9g} m", mid
+                f"an excitation holds where it starts ({start:.9g} m), not at {target:.9g} m",
+                mid,
+                "invalid",
             )
         try:
             sig = excitation_signal(spec, self.T)
         except ValueError as exc:
-            return self._refuse(f"invalid excitation: {exc}", mid)
+            return self._refuse(f"invalid excitation: {exc}", mid, "invalid")
         duration = sig.size * self.T
         if duration > self.cfg.max_move_duration:
             return self._refuse(
                 f"excitation takes {duration:.6g} s > max_move_duration "
                 f"{self.cfg.max_move_duration:.6g} s",
                 mid,
+                "invalid",
             )
         if spec.injection == "reference":
             if start + float(sig.max()) > self._hi or start + float(sig.min()) < self._lo:
@@ -1035,12 +1051,14 @@ class ServoController:
                     f"excitation of ±{float(np.abs(sig).max()):.6g} m about {start:.6g} m leaves "
                     f"the soft limits [{self._lo:.6g}, {self._hi:.6g}] m",
                     mid,
+                    "invalid",
                 )
         elif float(np.abs(sig).max()) > self.cfg.u_max:
             return self._refuse(
                 f"command excitation peak {float(np.abs(sig).max()):.6g} V exceeds u_max "
                 f"{self.cfg.u_max:.6g} V",
                 mid,
+                "invalid",
             )
         if mid is None:
             mid = self._new_id("x")

@@ -410,7 +410,9 @@ class Controller:
     def _servo_or_refuse(self, op: str) -> tuple[ServoController | None, m.Reply | None]:
         servo = self.servo
         if servo is None or time.monotonic() - self._last_state_t > RIG_SILENT_S:
-            return None, m.refuse(op, "no rig/state received recently: is the rig running?")
+            return None, m.refuse(
+                op, "no rig/state received recently: is the rig running?", code="unavailable"
+            )
         return servo, None
 
     def _motion_servo(self, op: str) -> tuple[ServoController | None, m.Reply | None]:
@@ -418,13 +420,13 @@ class Controller:
         no rig, rig in its safe state, or controller faulted / e-stopped."""
         servo, refusal = self._servo_or_refuse(op)
         if servo is None:
-            return None, refusal or m.refuse(op, "no servo")
+            return None, refusal or m.refuse(op, "no servo", code="unavailable")
         if self.rig_flags & m.FLAG_SAFE or self.rig_safe_reason:
             why = self.rig_safe_reason or "rig in safe state"
-            return None, m.refuse(op, f"{why}: run `vcmrig reset` first")
+            return None, m.refuse(op, f"{why}: run `vcmrig reset` first", code="state")
         if servo.state in (FAULT, ESTOP):
             return None, m.refuse(
-                op, f"controller {servo.state} ({self.fault}): run `vcmrig reset`"
+                op, f"controller {servo.state} ({self.fault}): run `vcmrig reset`", code="state"
             )
         return servo, None
 
@@ -434,7 +436,9 @@ class Controller:
         kind = req.profile or self.profile_kind
         if kind not in MOVE_PROFILES:
             return m.refuse(
-                "move", f"unknown profile {kind!r}; use one of {', '.join(MOVE_PROFILES)}"
+                "move",
+                f"unknown profile {kind!r}; use one of {', '.join(MOVE_PROFILES)}",
+                code="invalid",
             )
         duration = req.duration
         if duration is None and req.vmax is None:
@@ -451,24 +455,24 @@ class Controller:
         )
         servo, refusal = self._motion_servo("move")
         if servo is None:
-            return refusal or m.refuse("move", "no servo")
+            return refusal or m.refuse("move", "no servo", code="unavailable")
         try:
             planned: PlannedMove | MoveDecision | None = servo.plan_move(core_req, self.last_k + 1)
         except IndexError:  # the queue changed under the unlocked look: plan under the lock
             planned = None
         if isinstance(planned, MoveDecision):
-            return m.refuse("move", planned.reason)
+            return m.refuse("move", planned.reason, code=planned.code or "invalid")
         with self._lock:
             servo, refusal = self._motion_servo("move")  # again: the state may have changed
             if servo is None:
-                return refusal or m.refuse("move", "no servo")
+                return refusal or m.refuse("move", "no servo", code="unavailable")
             k = self.last_k + 1
             if planned is None:
                 dec = servo.request_move(core_req, k)
             else:
                 dec = servo.commit_move(planned, k)  # re-plans if the queue end has moved
         if not dec.accepted:
-            return m.refuse("move", dec.reason)
+            return m.refuse("move", dec.reason, code=dec.code or "invalid")
         return m.ok(
             "move", dec.reason, move_id=dec.move_id, queued_position=dec.queued_position, k=k
         )
@@ -477,24 +481,27 @@ class Controller:
         with self._lock:
             servo, refusal = self._motion_servo("openloop")
             if servo is None:
-                return refusal or m.refuse("openloop", "no servo")
+                return refusal or m.refuse("openloop", "no servo", code="unavailable")
             ramp = OpenLoopRamp(
                 req.direction, req.rate, req.u_max, req.travel, req.u_start, req.timeout
             )
             k = self.last_k + 1
             dec = servo.request_open_loop(ramp, k)
         if not dec.accepted:
-            return m.refuse("openloop", dec.reason)
+            return m.refuse("openloop", dec.reason, code=dec.code or "invalid")
         return m.ok("openloop", dec.reason, move_id=dec.move_id, k=k, duration=ramp.duration)
 
     def _req_abort(self, req: m.AbortRequest) -> m.Reply:
         with self._lock:
             servo, refusal = self._servo_or_refuse("abort")
             if servo is None:
-                return refusal or m.refuse("abort", "no servo")
+                return refusal or m.refuse("abort", "no servo", code="unavailable")
             if req.move_id is not None and not servo.holds(req.move_id):
                 return m.refuse(
-                    "abort", f"move {req.move_id} is not running or queued", aborted=False
+                    "abort",
+                    f"move {req.move_id} is not running or queued",
+                    code="unknown",
+                    aborted=False,
                 )
             done = servo.abort(self.last_k + 1)
         return m.ok("abort", "aborted" if done else "nothing to abort", aborted=done)
@@ -502,7 +509,7 @@ class Controller:
     def _req_estop(self, _req: m.Empty) -> m.Reply:
         with self._lock:
             if self.servo is None:
-                return m.refuse("estop", "no rig/state received yet")
+                return m.refuse("estop", "no rig/state received yet", code="unavailable")
             self.servo.estop(self.last_k + 1)
         return m.ok("estop", "controller output zero until reset")
 
@@ -514,9 +521,11 @@ class Controller:
             time.sleep(0.001)
         with self._lock:
             if self.servo is None:
-                return m.refuse("reset", "no rig/state received yet")
+                return m.refuse("reset", "no rig/state received yet", code="unavailable")
             if self.rig_flags & m.FLAG_SAFE:
-                return m.refuse("reset", "the rig is still in safe state: reset the rig first")
+                return m.refuse(
+                    "reset", "the rig is still in safe state: reset the rig first", code="state"
+                )
             was = self.servo.reset_fault(self.last_k + 1)
             self.rig_safe_reason = ""
             if was:
@@ -538,7 +547,9 @@ class Controller:
         source = req.source
         if source is not None and source not in self.sources_seen:
             known = ", ".join(sorted(self.sources_seen)) or "none"
-            return m.refuse("compensation", f"unknown estimator {source!r} (known: {known})")
+            return m.refuse(
+                "compensation", f"unknown estimator {source!r} (known: {known})", code="unknown"
+            )
         changes = {
             k: bool(v)
             for k, v in CODEC.to_builtins(req).items()
@@ -572,9 +583,11 @@ class Controller:
 
     def _req_profile(self, req: m.ProfileRequest) -> m.Reply:
         if req.kind is not None and req.kind not in PROFILES:
-            return m.refuse("profile", f"unknown profile {req.kind!r}; use one of {PROFILES}")
+            return m.refuse(
+                "profile", f"unknown profile {req.kind!r}; use one of {PROFILES}", code="invalid"
+            )
         if req.duration is not None and not (math.isfinite(req.duration) and req.duration > 0):
-            return m.refuse("profile", "duration must be > 0")
+            return m.refuse("profile", "duration must be > 0", code="invalid")
         with self._lock:
             self.profile_kind = req.kind or self.profile_kind
             self.profile_duration = req.duration or self.profile_duration

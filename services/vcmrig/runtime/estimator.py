@@ -249,13 +249,15 @@ class EstimatorProcess:
             try:
                 out.append(fn())
             except (ValueError, TypeError) as exc:
-                out.append(m.refuse("config", str(exc)))
+                out.append(m.refuse("config", str(exc), code="invalid"))
             done.set()
 
         self._ops.append(job)
         self._wake.set()
         if not done.wait(2.0):
-            return m.refuse("config", "estimator loop did not pick the request up")
+            return m.refuse(
+                "config", "estimator loop did not pick the request up", code="unavailable"
+            )
         return out[0]
 
     def _req_config(self, req: m.EstimatorConfigRequest) -> m.Reply:
@@ -263,7 +265,11 @@ class EstimatorProcess:
             names = [e.name for e in self.ests]
             if req.name and req.name not in names:
                 if req.preset is None:
-                    return m.refuse("config", f"unknown estimator {req.name!r}; running: {names}")
+                    return m.refuse(
+                        "config",
+                        f"unknown estimator {req.name!r}; running: {names}",
+                        code="unknown",
+                    )
                 cfg = preset_config(req.preset, name=req.name, **req.fields)
                 self.ests.append(make_estimator(cfg, self.T))
                 return m.ok("config", f"estimator {req.name} added", name=req.name)

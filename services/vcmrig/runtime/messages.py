@@ -512,14 +512,25 @@ def validate_request(req: Msg) -> str:
     return ""
 
 
+#: Why a request was refused, for programs (``reason`` is for people): ``invalid`` -- the
+#: request itself (a bound, a soft limit, an unknown profile; sending it again will not help);
+#: ``state`` -- the rig's state (fault, e-stop, busy, queue full; may work later); ``unknown`` --
+#: it names something that does not exist (an estimator, a move no longer running);
+#: ``unavailable`` -- nobody answered (process not running, no reply in time).
+RefusalCode = Literal["invalid", "state", "unknown", "unavailable"]
+REFUSAL_CODES: Final[tuple[str, ...]] = ("invalid", "state", "unknown", "unavailable")
+
+
 class Reply(Msg):
-    """Every queryable answers with a Reply (``ok`` false: ``reason`` says why)."""
+    """Every queryable answers with a Reply (``ok`` false: ``reason`` says why, ``code`` one of
+    :data:`REFUSAL_CODES`; ``""`` when ok)."""
 
     TYPE: ClassVar[str] = "reply"
     ok: bool
     op: str = ""
     reason: str = ""
     data: dict[str, Any] = msgspec.field(default_factory=dict)
+    code: str = ""
 
 
 ALL_MESSAGES: Final[tuple[type[Msg], ...]] = (
@@ -615,5 +626,5 @@ def ok(op: str, reason: str = "", **data: Any) -> Reply:
     return Reply(ok=True, op=op, reason=reason, data=data)
 
 
-def refuse(op: str, reason: str, **data: Any) -> Reply:
-    return Reply(ok=False, op=op, reason=reason, data=data)
+def refuse(op: str, reason: str, *, code: RefusalCode, **data: Any) -> Reply:
+    return Reply(ok=False, op=op, reason=reason, data=data, code=code)

@@ -235,13 +235,15 @@ class Node:
                 req = decode_request(payload.to_bytes() if payload is not None else None, cls)
             except MalformedPayloadError as exc:
                 counter.count(key, exc)
-                reply = Reply(ok=False, op=op, reason=f"malformed request: {exc}")
+                reply = Reply(ok=False, op=op, reason=f"malformed request: {exc}", code="invalid")
             else:
                 try:
                     reply = handler(req)
                 except HANDLER_ERRORS as exc:
                     log.warning("request %s failed: %s", op, exc)
-                    reply = Reply(ok=False, op=op, reason=f"{type(exc).__name__}: {exc}")
+                    reply = Reply(
+                        ok=False, op=op, reason=f"{type(exc).__name__}: {exc}", code="invalid"
+                    )
             try:
                 query.reply(key, CODEC.encode(reply), encoding=enc)
             except zenoh.ZError as exc:

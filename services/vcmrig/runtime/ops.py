@@ -125,7 +125,9 @@ class RigClient:
         key = self.keys.request(role, op)
         who = ROLE_NAMES.get(role, role)
         if self.wait_alive([role]):
-            return m.refuse(op, f"no {who} is running for rig {self.keys.rig_id!r}")
+            return m.refuse(
+                op, f"no {who} is running for rig {self.keys.rig_id!r}", code="unavailable"
+            )
         kwargs: dict[str, Any] = {"timeout": self.timeout}
         if msg is not None:
             kwargs["payload"] = CODEC.encode(msg)
@@ -136,10 +138,16 @@ class RigClient:
                 try:
                     return CODEC.decode(reply.ok.payload.to_bytes(), m.Reply)
                 except MalformedPayloadError as exc:
-                    return m.refuse(op, f"malformed reply from the {who}: {exc}")
+                    return m.refuse(
+                        op, f"malformed reply from the {who}: {exc}", code="unavailable"
+                    )
             if reply.err is not None:
-                return m.refuse(op, f"{who} error: {reply.err.payload.to_string()}")
-        return m.refuse(op, f"no reply from the {who} within {self.timeout:g} s")
+                return m.refuse(
+                    op, f"{who} error: {reply.err.payload.to_string()}", code="unavailable"
+                )
+        return m.refuse(
+            op, f"no reply from the {who} within {self.timeout:g} s", code="unavailable"
+        )
 
     def move(
         self,
@@ -197,7 +205,7 @@ class RigClient:
         try:
             req = cls(**fields)
         except ValueError as exc:
-            return m.refuse(op, str(exc))
+            return m.refuse(op, str(exc), code="invalid")
         return self.request("controller", op, req)
 
     def abort(self, move_id: str | None = None) -> m.Reply:
@@ -213,40 +221,43 @@ class RigClient:
         ctl = self.request("controller", "estop")
         ok = rig.ok or ctl.ok
         reason = f"rig: {rig.reason}; controller: {ctl.reason}"
-        return m.Reply(ok=ok, op="estop", reason=reason, data={"rig": rig.ok, "controller": ctl.ok})
+        code = "" if ok else (rig.code or ctl.code)
+        data = {"rig": rig.ok, "controller": ctl.ok}
+        return m.Reply(ok=ok, op="estop", reason=reason, data=data, code=code)
 
     def reset(self) -> m.Reply:
         """Clear latched faults: the rig first (watchdog/e-stop), then the controller."""
         rig = self.request("rig", "reset")
         if not rig.ok:
-            return m.Reply(ok=False, op="reset", reason=f"rig: {rig.reason}")
+            return m.Reply(ok=False, op="reset", reason=f"rig: {rig.reason}", code=rig.code)
         ctl = self.request("controller", "reset")
         return m.Reply(
             ok=ctl.ok,
             op="reset",
             reason=f"rig: {rig.reason}; controller: {ctl.reason}",
             data={"rig": rig.data, "controller": ctl.data},
+            code=ctl.code,
         )
 
     def set_gains(self, **gains: float) -> m.Reply:
         try:
             req = msgspec.convert(gains, m.GainsRequest)
         except msgspec.ValidationError as exc:
-            return m.refuse("gains", str(exc))
+            return m.refuse("gains", str(exc), code="invalid")
         return self.request("controller", "gains", req)
 
     def set_compensation(self, **flags: bool | str) -> m.Reply:
         try:
             req = msgspec.convert(flags, m.CompensationRequest)
         except msgspec.ValidationError as exc:
-            return m.refuse("compensation", str(exc))
+            return m.refuse("compensation", str(exc), code="invalid")
         return self.request("controller", "compensation", req)
 
     def set_profile(self, kind: str | None = None, duration: float | None = None) -> m.Reply:
         try:
             req = m.ProfileRequest(kind=kind, duration=duration)
         except ValueError as exc:
-            return m.refuse("profile", str(exc))
+            return m.refuse("profile", str(exc), code="invalid")
         return self.request("controller", "profile", req)
 
     def configure_estimator(
@@ -263,7 +274,7 @@ class RigClient:
                 name=name, reset=reset, preset=preset, fields=dict(fields), remove=remove
             )
         except ValueError as exc:
-            return m.refuse("config", str(exc))
+            return m.refuse("config", str(exc), code="invalid")
         return self.request("estimator", "config", req)
 
     def scenario(self, **changes: float | str) -> m.Reply:
@@ -271,7 +282,7 @@ class RigClient:
         try:
             req = msgspec.convert(changes, m.ScenarioRequest)
         except msgspec.ValidationError as exc:
-            return m.refuse("scenario", str(exc))
+            return m.refuse("scenario", str(exc), code="invalid")
         return self.request("rig", "scenario", req)
 
     def status(self, role: Role = "controller") -> m.Reply:

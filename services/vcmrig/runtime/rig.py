@@ -418,15 +418,19 @@ class Rig:
     def _req_scenario(self, req: m.ScenarioRequest) -> m.Reply:
         if self.hardware:
             return m.refuse(
-                "scenario", "refused: rig.hardware is true (scenario controls are emulator-only)"
+                "scenario",
+                "refused: rig.hardware is true (scenario controls are emulator-only)",
+                code="state",
             )
         for name in ("m", "b", "coulomb", "coulomb_neg", "noise_sigma", "disturbance"):
             value = getattr(req, name)
             if value is not None and not math.isfinite(value):
-                return m.refuse("scenario", f"{name} must be finite")
+                return m.refuse("scenario", f"{name} must be finite", code="invalid")
         if req.noise_kind not in (None, "none", "white", "ar1"):
             return m.refuse(
-                "scenario", f"noise_kind must be none, white or ar1, got {req.noise_kind!r}"
+                "scenario",
+                f"noise_kind must be none, white or ar1, got {req.noise_kind!r}",
+                code="invalid",
             )
         plant = self.plant
 
@@ -448,7 +452,7 @@ class Rig:
 
         err = self._run_in_loop(apply)
         if err:
-            return m.refuse("scenario", err)
+            return m.refuse("scenario", err, code="invalid")
         changed = {k: v for k, v in msgspec_fields(req).items() if v is not None}
         self.node.event("config", "scenario changed", k=self._published_k, data=changed)
         return m.ok("scenario", "applied", k=self._published_k, **changed)

@@ -27,6 +27,7 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from types import FrameType
+from typing import Final
 
 from vcmrig.runtime.keys import check_id
 from vcmrig.runtime.session import ROLE_PORT_OFFSET, role_endpoint
@@ -257,18 +258,37 @@ def _supervise(children: list[Child], stop: threading.Event, restart: bool) -> i
     return 0
 
 
+#: Shutdown phases, in order: whatever drives or reads the axis first, then the recorders (they
+#: record the others' last events and flush), then the router they all talk through.
+SHUTDOWN_LAST: Final = ("recorder", "router")
+
+
+def shutdown_phases(children: list[Child]) -> list[list[Child]]:
+    """``children`` grouped into the order they are stopped (each phase in reverse start order)."""
+    rest = [ch for ch in reversed(children) if ch.role not in SHUTDOWN_LAST]
+    late = [[ch for ch in reversed(children) if ch.role == role] for role in SHUTDOWN_LAST]
+    return [phase for phase in (rest, *late) if phase]
+
+
 def _shutdown(children: list[Child]) -> None:
-    for ch in reversed(children):
-        if ch.alive() and ch.proc is not None:
+    """SIGTERM phase by phase (:func:`shutdown_phases`); a process still running ``GRACE_S``
+    after its phase began is killed. Prints how long each took."""
+    t0 = time.monotonic()
+    took: list[str] = []
+    for phase in shutdown_phases(children):
+        live = [ch for ch in phase if ch.alive() and ch.proc is not None]
+        start = time.monotonic()
+        for ch in live:
+            assert ch.proc is not None
             ch.proc.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + GRACE_S
-    for ch in children:
-        if ch.proc is None:
-            continue
-        try:
-            ch.proc.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            print(f"[up] {ch.name} did not stop in {GRACE_S:g} s: killing it", flush=True)
-            ch.proc.kill()
-            ch.proc.wait()
-    print("[up] stopped", flush=True)
+        deadline = start + GRACE_S
+        for ch in live:
+            assert ch.proc is not None
+            try:
+                ch.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                print(f"[up] {ch.name} did not stop in {GRACE_S:g} s: killing it", flush=True)
+                ch.proc.kill()
+                ch.proc.wait()
+            took.append(f"{ch.name} {time.monotonic() - start:.2f} s")
+    print(f"[up] stopped in {time.monotonic() - t0:.2f} s ({', '.join(took)})", flush=True)

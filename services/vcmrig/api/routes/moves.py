@@ -41,7 +41,6 @@ router = APIRouter(prefix="/api/moves", tags=["moves"])
 
 FAULT_STATES = ("fault", "estop")
 BUSY_STATES = ("moving", "settling")
-_VALIDATION_HINTS = ("soft limit", "invalid profile", "max_move_duration", "target", "profile")
 WRITE_ERRORS: dict[int | str, dict[str, Any]] = {
     401: {"description": "Missing or wrong bearer token; nothing changed."},
     409: {"description": "Refused because of the rig state (fault, e-stop, busy)."},
@@ -159,12 +158,6 @@ def move_out(
     )
 
 
-def _is_validation(reason: str) -> bool:
-    """Controller refusals that are about the request itself (422), not the rig state (409)."""
-    text = reason.lower()
-    return any(h in text for h in _VALIDATION_HINTS) and "queue full" not in text
-
-
 def _planned_start(ctx: Any) -> float:
     st = ctx.live.latest_status
     return float(st.r) if st is not None and math.isfinite(st.r) else 0.0
@@ -210,25 +203,19 @@ async def create_move(body: MoveCreate, ctx: ContextDep) -> MoveAccepted:
         raise ApiError(409, f"a move ({st.move_id}) is running and api.busy_policy is 'refuse'")
     t_posted = time.monotonic()
     new_id = ctx.next_move_id()
-    try:
-        reply = await ctx.call(
-            "controller",
-            lambda c: c.move(
-                body.target,
-                profile=kind,
-                duration=duration,
-                vmax=body.v_max,
-                amax=body.a_max,
-                jmax=body.j_max,
-                move_id=new_id,
-            ),
-            status=409,
-            what="move",
-        )
-    except ApiError as exc:
-        if exc.status == 409 and _is_validation(exc.detail):
-            raise ApiError(422, exc.detail) from exc
-        raise
+    reply = await ctx.call(
+        "controller",
+        lambda c: c.move(
+            body.target,
+            profile=kind,
+            duration=duration,
+            vmax=body.v_max,
+            amax=body.a_max,
+            jmax=body.j_max,
+            move_id=new_id,
+        ),
+        what="move",
+    )
     data = reply.data
     move_id = str(data.get("move_id"))
     request = {
@@ -336,7 +323,10 @@ async def abort_move(
         raise ApiError(409, f"move {move_id} is already {move.state}")
     if move.rig_id is not None and move.rig_id != ctx.rig.rig_id:
         ctx = ctx.bound(move.rig_id)  # /api/moves/{id}/abort: the controller of the move's rig
-    reply = await ctx.call("controller", lambda c: c.abort(move_id), what="abort")
+    # the move ended meanwhile: a conflict with its state, like the check above
+    reply = await ctx.call(
+        "controller", lambda c: c.abort(move_id), what="abort", codes={"unknown": 409}
+    )
     return AbortOut(aborted=bool(reply.data.get("aborted", True)), reason=reply.reason)
 
 
