@@ -360,7 +360,7 @@ def test_estimator_reconfigure_and_reset(stack: Stack) -> None:
         r = c.post("/api/estimators/rls/reset", headers=stack.auth)
         assert r.status_code == 200, r.text
         r = c.put("/api/estimators/nosuch", json={"lam": 0.99}, headers=stack.auth)
-        assert r.status_code == 409 and "nosuch" in r.json()["detail"]
+        assert r.status_code == 404 and "nosuch" in r.json()["detail"]  # code "unknown"
         r = c.put("/api/estimators/rls", json={"lam": 1.5}, headers=stack.auth)
         assert r.status_code == 422
 

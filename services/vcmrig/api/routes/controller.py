@@ -106,7 +106,10 @@ async def put_compensation(body: CompensationUpdate, ctx: ContextDep) -> ActionO
     if not changes:
         raise ApiError(422, "give at least one of inertia, viscous, coulomb, adaptive, source")
     reply = await ctx.call(
-        "controller", lambda c: c.set_compensation(**changes), what="compensation"
+        "controller",
+        lambda c: c.set_compensation(**changes),
+        what="compensation",
+        codes={"unknown": 409},  # documented: an estimator that is not running is a conflict
     )
     return ActionOut(ok=True, reason=reply.reason, data=reply.data)
 
