@@ -9,6 +9,7 @@ process is restarted. (Watchdog and e-stop latency are measured elsewhere.)
 
 from __future__ import annotations
 
+import subprocess
 import time
 from typing import Any
 
@@ -190,6 +191,51 @@ def test_garbage_on_every_key_is_counted_and_dropped(stack: FaultStack) -> None:
         roles = ("rig", "controller", "estimator", "recorder", "api")
         assert all(rig["processes"][r]["alive"] for r in roles), rig["processes"]
         _next_move_works(stack, c)
+
+
+def test_link_cut_between_rig_and_controller_goes_safe_and_recovers(stack: FaultStack) -> None:
+    """The TCP link between rig and controller dropped mid-move (``ss -K``): the rig's output
+    is 0 within the watchdog of the last command it got, and stays 0; the move ends with a
+    reason; Zenoh re-links by itself and after a reset the next move runs."""
+    stack.wait_operational()
+    settings = load_settings(environ={"VCMRIG_ZENOH__PORT": str(stack.base)})
+    watchdog = int(stack.env["VCMRIG_RUNTIME__WATCHDOG_MS"])  # samples at 1 kHz
+    client = RigClient.connect(settings)
+    states: list[m.RigState] = []
+    sub = client.session.declare_subscriber(
+        Keys(settings.rig.id).state,
+        lambda s: states.append(m.CODEC.decode(s.payload.to_bytes(), m.RigState)),
+    )
+    try:
+        with stack.client() as c:
+            mid = stack.move(c, target=0.006, duration=2.0)["id"]
+            _wait_recording(stack, c, mid)
+            k_cut = states[-1].k
+            try:
+                killed = stack.cut_link("rig", "controller")
+            except (OSError, subprocess.CalledProcessError) as exc:
+                pytest.skip(f"cannot drop TCP connections here: {exc}")
+            if killed == 0:
+                pytest.skip("ss -K destroyed no socket (kernel without INET_DIAG_DESTROY?)")
+            wait_until(lambda: any(s.flags & m.FLAG_SAFE for s in states[-50:]), 10, "safe")
+            after = [s for s in list(states) if s.k > k_cut]
+            i = next(i for i, s in enumerate(after) if s.flags & m.FLAG_SAFE)
+            safe = after[i]
+            # every sample from the safe one on has u = 0 (until the reset below)
+            assert all(s.u == 0.0 for s in after[i:]), [s for s in after[i:] if s.u][:3]
+            # and the rig went safe within the watchdog of the last command that reached it
+            last_ck = max(s.ck for s in after[: i + 1])
+            assert safe.k - 1 - last_ck <= watchdog + 1, (safe, last_ck)
+            move = stack.wait_move(c, mid, timeout=30, recorded=False)
+            assert move["state"] in ("aborted", "failed") and move["reason"], move
+            wait_until(lambda: _state(stack, mid) not in (None, "running"), 20, "recorded end")
+            assert _row(stack, mid).reason, _row(stack, mid)
+            # the link is back (Zenoh re-dials its connect endpoints): reset, then move again
+            _next_move_works(stack, c)
+            _rig_ok(c)
+    finally:
+        sub.undeclare()
+        client.close()
 
 
 def test_controller_lost_mid_move_closes_it_with_the_reason(stack: FaultStack) -> None:
