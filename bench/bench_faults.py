@@ -1,4 +1,5 @@
-"""Fault table for the auxiliary processes (real stack, separate processes, loopback).
+"""Fault table for the auxiliary processes and the loop's link (real stack, separate processes,
+loopback).
 
 Each row injects one fault (SIGKILL, then restart; SIGSTOP for 1.5 s; garbage) in the middle of
 a 0.6 s move and reports what the promise is about:
@@ -64,6 +65,11 @@ def _garbage(stack: FaultStack) -> None:
             )
     finally:
         client.close()
+
+
+def _cut(stack: FaultStack) -> None:
+    if stack.cut_link("rig", "controller") == 0:
+        raise RuntimeError("ss -K destroyed no socket")
 
 
 def _row(stack: FaultStack, fault: str, inject: Callable[[], None], restart: str | None) -> Any:
@@ -134,6 +140,8 @@ def main() -> int:
                 ("SIGSTOP recorder 1.5 s mid-move", lambda: _stall(stack, "recorder"), None),
                 ("SIGSTOP API 1.5 s mid-move", lambda: _stall(stack, "api"), None),
                 ("garbage on every key + bad requests", lambda: _garbage(stack), None),
+                # the loop's own link: the rig must go safe (loop_fault), then recover by reset
+                ("TCP link rig-controller cut (ss -K)", lambda: _cut(stack), None),
             ]
             for fault, inject, restart in plan:
                 rows.append(_row(stack, fault, inject, restart))
