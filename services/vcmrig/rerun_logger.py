@@ -30,7 +30,6 @@ from typing import Any
 
 import numpy as np
 
-from vcmrig.api.auth import is_loopback_host
 from vcmrig.rerun_support import (
     disable_rerun_analytics,
     make_blueprint,
@@ -41,6 +40,7 @@ from vcmrig.rerun_support import (
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC, MalformedPayloadError
+from vcmrig.runtime.session import is_loopback_host
 from vcmrig.settings import Settings
 
 log = logging.getLogger("vcmrig.rerun_logger")

@@ -14,10 +14,11 @@
 
 from __future__ import annotations
 
-import ipaddress
 import secrets
 from collections.abc import Mapping, Sequence
 from urllib.parse import urlsplit
+
+from vcmrig.runtime.session import is_loopback_host
 
 TOKEN_ENV = "VCMRIG_API_TOKEN"
 MIN_TOKEN_LENGTH = 8
@@ -49,18 +50,6 @@ def token_matches(expected: str, header_value: str | None) -> bool:
     if scheme.lower() != "bearer" or not credentials:
         return False
     return secrets.compare_digest(credentials.strip().encode(), expected.encode())
-
-
-def is_loopback_host(host: str | None) -> bool:
-    """True for 127.0.0.0/8, ::1 and ``localhost`` (``None``/unknown is not loopback)."""
-    if not host:
-        return False
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
 
 
 def host_of(host_header: str | None) -> str | None:

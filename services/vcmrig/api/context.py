@@ -16,7 +16,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 from vcmrig.api.errors import ApiError
 from vcmrig.api.fleet import RigHandle, RigRegistry
@@ -27,6 +27,9 @@ from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.ops import RigClient
 from vcmrig.settings import Settings
+
+if TYPE_CHECKING:
+    from vcmrig.api.experiments import ExperimentManager
 
 log = logging.getLogger("vcmrig.api")
 
@@ -69,7 +72,9 @@ class ApiContext:
         self._session = session
         self._own_session = session is None
         self.started_at = time.time()
-        self.experiments: Any = None  # vcmrig.api.experiments.ExperimentManager
+        # attached by the app's lifespan (api/main.py): experiments use the context, not the
+        # reverse, so the context never imports them
+        self._experiments: ExperimentManager | None = None
         self._ids = _MoveIds()  # shared by every bound copy: move ids unique across the fleet
         self._fleet_task: asyncio.Task[None] | None = None
 
@@ -131,13 +136,19 @@ class ApiContext:
         self._token = session.liveliness().declare_token(self.keys.alive("api"))
         self.hub.start()
         self._fleet_task = asyncio.create_task(self._fleet_loop())
-        from vcmrig.api.experiments import ExperimentManager
 
-        self.experiments = ExperimentManager(self)
+    def attach_experiments(self, manager: ExperimentManager) -> None:
+        self._experiments = manager
+
+    @property
+    def experiments(self) -> ExperimentManager:
+        if self._experiments is None:
+            raise RigUnavailableError("the API is starting: experiments are not available yet")
+        return self._experiments
 
     async def stop(self) -> None:
-        if self.experiments is not None:
-            await self.experiments.stop()
+        if self._experiments is not None:
+            await self._experiments.stop()
         for h in self.rigs.all():
             if h.hub is not None:
                 await h.hub.stop()

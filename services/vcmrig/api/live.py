@@ -17,10 +17,9 @@ from typing import Any, Final
 
 import numpy as np
 
-from vcmrig.recorder.recorder import unwrap_event_data
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
-from vcmrig.runtime.messages import CODEC, MalformedPayloadError
+from vcmrig.runtime.messages import CODEC, MalformedPayloadError, unwrap_event_data
 
 log = logging.getLogger("vcmrig.api.live")
 

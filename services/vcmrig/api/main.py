@@ -22,6 +22,7 @@ from vcmrig import __version__
 from vcmrig.api.auth import check_bind, dashboard_url, resolve_token
 from vcmrig.api.context import ApiContext
 from vcmrig.api.errors import BodySizeLimit, install_error_handlers
+from vcmrig.api.experiments import ExperimentManager
 from vcmrig.api.guard import GuardStats, HostOriginGuard
 from vcmrig.api.routes import (
     controller,
@@ -81,6 +82,7 @@ def create_app(
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         ctx = ApiContext(s, token, session=session, db_path=db_path)
         await ctx.start()
+        ctx.attach_experiments(ExperimentManager(ctx))
         app.state.ctx = ctx
         try:
             yield

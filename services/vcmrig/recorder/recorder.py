@@ -58,6 +58,7 @@ from vcmrig.recorder.store import (
     sanitize_json,
 )
 from vcmrig.runtime.keys import ANY_RIG, rig_of
+from vcmrig.runtime.messages import unwrap_event_data
 
 log = logging.getLogger("vcmrig.recorder")
 
@@ -644,17 +645,6 @@ class MoveRecorder:
                 rec.close_at = min(rec.close_at, self.last_k.get(STREAM_STATE, rec.close_at))
             self._close(rec)
         self._flush(force=True)
-
-
-def unwrap_event_data(data: Mapping[str, Any]) -> dict[str, Any]:
-    """Event data, with a nested ``{"data": {...}}`` (as some publishers send) flattened."""
-    out = dict(data)
-    inner = out.pop("data", None)
-    if isinstance(inner, Mapping):
-        return {**dict(inner), **out}
-    if inner is not None:
-        out["data"] = inner
-    return out
 
 
 def _float_or_none(value: Any) -> float | None:

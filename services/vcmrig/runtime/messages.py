@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, Final, Literal, TypeVar, get_args
 
 import msgspec
@@ -620,6 +620,17 @@ def decode_request(data: bytes | None, cls: type[M]) -> M:
         except msgspec.ValidationError as exc:
             raise MalformedPayloadError(f"{cls.TYPE}: {exc}") from exc
     return CODEC.decode(data, cls)
+
+
+def unwrap_event_data(data: Mapping[str, Any]) -> dict[str, Any]:
+    """Event data, with a nested ``{"data": {...}}`` (as some publishers send) flattened."""
+    out = dict(data)
+    inner = out.pop("data", None)
+    if isinstance(inner, Mapping):
+        return {**dict(inner), **out}
+    if inner is not None:
+        out["data"] = inner
+    return out
 
 
 def ok(op: str, reason: str = "", **data: Any) -> Reply:

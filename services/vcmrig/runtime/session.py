@@ -11,6 +11,7 @@ Client mode (multi-host, docker-compose): every process connects to ``zenoh.rout
 
 from __future__ import annotations
 
+import ipaddress
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -32,6 +33,18 @@ def zenoh_config_dir(settings: Settings) -> Path:
         if settings.zenoh.config_dir
         else DEFAULT_CONFIG_DIR / "zenoh"
     )
+
+
+def is_loopback_host(host: str | None) -> bool:
+    """True for 127.0.0.0/8, ::1 and ``localhost`` (``None``/unknown is not loopback)."""
+    if not host:
+        return False
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 def endpoint(host: str, port: int) -> str:
