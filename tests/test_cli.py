@@ -143,6 +143,14 @@ def test_paper_regenerates_figures_and_table(tmp_path: Path) -> None:
     white = data["estimators"]["white 1 um"]
     assert abs(white["default"]["b_err_pct_mean"]) < abs(white["rls"]["b_err_pct_mean"])
     assert np.isfinite(white["default"]["m_err_pct_maxabs"])
+    # Fig. 5 shows every estimator's m error (RLS's bias beside the consistent default)
+    fig5 = data["fig5"]
+    assert {"default", "rls", "rive_paper"} <= set(fig5)
+    final = {name: e["m_abs_err_pct"][-1] for name, e in fig5.items()}
+    assert final["default"] < final["rls"], final
+    # Fig. 6 overlays the same moves PID only, which track visibly worse
+    rms = data["fig6"]["rms_error_um"]
+    assert rms["pid_only"] > 5 * rms["adaptive"], rms
 
 
 def test_frf_command_writes_json_and_bode_plots(tmp_path: Path) -> None:

@@ -55,17 +55,11 @@ def _rms(run: SimulationRun) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
-def regenerate(settings: Settings, out: Path, quick: bool = False) -> PaperReport:
-    """Run every experiment and write figures, ``paper.json`` and ``paper.md`` into ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    seeds = [1, 2] if quick else [1, 2, 3, 4, 5]
-    report = PaperReport(table="")
-    default = load_scenario("default")
-
-    # 1 + 2: convergence and tracking on the default scenario.
-    base = run_scenario(settings, default)
-    res = base.result
-    fig, axes = plt.subplots(2, 1, figsize=(9, 7))
+def _fig5(settings: Settings, res: Any, path: Path, report: PaperReport) -> str:
+    """Fig. 5: theta of the compensation source; m of every estimator against the truth; and
+    |m error| of every estimator on a log scale (RLS's bias and RIVE's convergence side by
+    side). The plotted error series go into ``report.data["fig5"]``."""
+    fig, axes = plt.subplots(3, 1, figsize=(9, 9.5), sharex=False)
     tr = res.params.get(settings.compensation_source() or "default")
     if tr is not None and tr.k.size:
         names = ("a1", "a2", "b1 x1e5", "b2 x1e5")
@@ -74,33 +68,75 @@ def regenerate(settings: Settings, out: Path, quick: bool = False) -> PaperRepor
             axes[0].plot(tr.k, tr.theta[:, i] * scale[i], label=names[i])
         axes[0].set_xlabel("sample k")
         axes[0].set_ylabel("theta")
-        axes[0].set_title("Fig. 5: convergence of the estimated model parameters")
         axes[0].legend(loc="right")
-        axes[1].plot(tr.k * res.T, tr.m, label="m estimate")
-        axes[1].plot(res.t, res.m_true, "k--", label="m truth")
-        axes[1].set_ylabel("m [kg]")
-        axes[1].set_xlabel("time [s]")
-        axes[1].legend()
+    axes[0].set_title("Fig. 5: convergence of the estimated model parameters")
+    errors: dict[str, dict[str, list[float]]] = {}
+    for name, est in res.params.items():
+        if est.k.size == 0:
+            continue
+        t = est.k * res.T
+        m_true = np.interp(t, res.t, res.m_true)
+        err = 100.0 * np.abs(est.m - m_true) / m_true
+        axes[1].plot(t, est.m, label=name)
+        axes[2].semilogy(t, np.maximum(err, 1e-3), label=name)
+        errors[name] = {"t": t.tolist(), "m_abs_err_pct": err.tolist()}
+    axes[1].plot(res.t, res.m_true, "k--", label="truth")
+    axes[1].set_ylim(0.0, 2.0 * float(np.max(res.m_true)))
+    axes[1].set_ylabel("m [kg]")
+    axes[1].legend(loc="right")
+    axes[2].set_ylabel("|m error| [%]")
+    axes[2].set_xlabel("time [s]")
+    axes[2].legend(loc="right")
+    axes[2].grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    p = out / "fig5_convergence.png"
-    fig.savefig(p, dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-    report.files.append(str(p))
+    report.data["fig5"] = errors
+    return str(path)
 
+
+def _fig6(res: Any, pid: Any, path: Path, report: PaperReport) -> str:
+    """Fig. 6: the adaptive run's tracking, and its error beside the same moves PID only."""
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     axes[0].plot(res.t, res.r * 1e3, label="reference")
-    axes[0].plot(res.t, res.y * 1e3, label="measured", alpha=0.8)
+    axes[0].plot(res.t, res.y * 1e3, label="measured (adaptive)", alpha=0.8)
     axes[0].set_ylabel("position [mm]")
     axes[0].legend()
-    axes[0].set_title("Fig. 6: tracking with adaptive compensation")
-    axes[1].plot(res.t, res.error * 1e6)
+    axes[0].set_title("Fig. 6: tracking with adaptive compensation vs PID only")
+    axes[1].plot(pid.t, pid.error * 1e6, label="PID only", color="tab:red", alpha=0.7)
+    axes[1].plot(res.t, res.error * 1e6, label="PID + adaptive compensation", color="tab:blue")
     axes[1].set_ylabel("error [µm]")
     axes[1].set_xlabel("time [s]")
+    axes[1].legend()
     fig.tight_layout()
-    p = out / "fig6_tracking.png"
-    fig.savefig(p, dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-    report.files.append(str(p))
+    report.data["fig6"] = {
+        "rms_error_um": {
+            "adaptive": float(np.sqrt(np.mean(res.error**2)) * 1e6),
+            "pid_only": float(np.sqrt(np.mean(pid.error**2)) * 1e6),
+        }
+    }
+    return str(path)
+
+
+def regenerate(settings: Settings, out: Path, quick: bool = False) -> PaperReport:
+    """Run every experiment and write figures, ``paper.json`` and ``paper.md`` into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = [1, 2] if quick else [1, 2, 3, 4, 5]
+    report = PaperReport(table="")
+    default = load_scenario("default")
+
+    # 1 + 2: convergence and tracking on the default scenario (and the same moves PID only).
+    base = run_scenario(settings, default)
+    res = base.result
+    pid_only = with_overrides(
+        settings,
+        compensation={"inertia": False, "viscous": False, "coulomb": False, "adaptive": False},
+    )
+    pid_res = run_scenario(pid_only, default).result
+    report.files.append(_fig5(settings, res, out / "fig5_convergence.png", report))
+    report.files.append(_fig6(res, pid_res, out / "fig6_tracking.png", report))
 
     # 3: estimator comparison under white and coloured noise.
     noise_cases = {
@@ -135,10 +171,7 @@ def regenerate(settings: Settings, out: Path, quick: bool = False) -> PaperRepor
         "coulomb": settings.plant.coulomb_pos,
     }
     cases = {
-        "PID only": with_overrides(
-            settings,
-            compensation={"inertia": False, "viscous": False, "coulomb": False, "adaptive": False},
-        ),
+        "PID only": pid_only,
         "fixed feedforward, 40 % wrong model": with_overrides(
             settings, model=wrong, compensation={"adaptive": False}
         ),
