@@ -58,6 +58,8 @@ class RigSettings(_Section):
     mode: Literal["realtime", "lockstep"]
     seed: int
     hardware: bool
+    # "emulator" or "package.module:Class" (vcmrig.runtime.backend.load_backend)
+    backend: str = Field(pattern=r"^(emulator|[A-Za-z_][\w.]*:[A-Za-z_]\w*)$", max_length=200)
 
     @property
     def T(self) -> float:

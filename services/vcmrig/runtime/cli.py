@@ -321,6 +321,20 @@ def _cmd_alive(args: argparse.Namespace) -> int:
     return 1 if missing else 0
 
 
+def _cmd_conformance(args: argparse.Namespace) -> int:
+    """Check the running rig against the protocol (taking the controller's place)."""
+    from vcmrig.runtime.conformance import Conformance, report
+
+    settings = settings_of(args)
+    with _client(args) as client:
+        checks = Conformance(client, settings, args.amplitude).run()
+    if args.json:
+        print(json.dumps([{"check": c.name, "ok": c.ok, "detail": c.detail} for c in checks]))
+    else:
+        print(report(checks))
+    return 0 if checks and all(c.ok for c in checks) else 1
+
+
 # ----------------------------------------------------------------------------- registration
 def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
     """Register the runtime sub-commands on ``vcmrig``'s sub-parser action."""
@@ -423,6 +437,14 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
     roles = ("rig", "controller", "estimator", "api", "recorder", "rerun-logger")
     p.add_argument("--role", action="append", required=True, choices=roles)
     p.set_defaults(func=_guard(_cmd_alive))
+
+    p = sub.add_parser(
+        "conformance",
+        help="check a running rig (any backend) against the protocol; no controller may run",
+    )
+    _op_common(p)
+    p.add_argument("--amplitude", type=float, default=0.02, help="test command amplitude [V]")
+    p.set_defaults(func=_guard(_cmd_conformance))
 
     p = sub.add_parser("status", help="status of a runtime process (JSON)")
     _op_common(p)

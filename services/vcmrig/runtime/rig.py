@@ -37,6 +37,7 @@ import zenoh
 from vcmrig import build
 from vcmrig.core.plant import VoiceCoilPlant
 from vcmrig.runtime import messages as m
+from vcmrig.runtime.backend import EMULATOR, RigBackend, load_backend
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC
 from vcmrig.runtime.node import Node, ready_line, setup_logging
@@ -67,17 +68,17 @@ class RigOptions:
 class Rig:
     """The rig loop and its request handlers (one instance per process)."""
 
-    def __init__(
-        self, node: Node, settings: Settings, plant: VoiceCoilPlant, opts: RigOptions
-    ) -> None:
+    def __init__(self, node: Node, settings: Settings, plant: RigBackend, opts: RigOptions) -> None:
         self.node = node
         self.s = settings
         self.plant = plant
+        # the emulator's own controls (truth, scenario requests) exist only on the emulator
+        self.emulator: VoiceCoilPlant | None = plant if isinstance(plant, VoiceCoilPlant) else None
         self.opts = opts
         self.lockstep = opts.mode == "lockstep"
         self.T = settings.rig.T
         self.u_max = settings.plant.u_max
-        self.hardware = settings.rig.hardware
+        self.hardware = settings.rig.hardware or self.emulator is None
         self.epoch = int.from_bytes(os.urandom(4), "little") & 0x7FFFFFFF
         self.base_flags = (m.FLAG_LOCKSTEP if self.lockstep else 0) | (
             m.FLAG_HARDWARE if self.hardware else 0
@@ -314,7 +315,9 @@ class Rig:
 
     # ------------------------------------------------------------------ telemetry
     def _publish_truth(self, k: int) -> None:
-        tr = self.plant.truth()
+        if self.emulator is None:
+            return
+        tr = self.emulator.truth()
         msg = m.RigTruth(
             k=k,
             t=k * self.T,
@@ -416,7 +419,8 @@ class Rig:
         return result[0]
 
     def _req_scenario(self, req: m.ScenarioRequest) -> m.Reply:
-        if self.hardware:
+        plant = self.emulator
+        if self.hardware or plant is None:
             return m.refuse(
                 "scenario",
                 "refused: rig.hardware is true (scenario controls are emulator-only)",
@@ -432,7 +436,6 @@ class Rig:
                 f"noise_kind must be none, white or ar1, got {req.noise_kind!r}",
                 code="invalid",
             )
-        plant = self.plant
 
         def apply() -> str:
             if req.m is not None:
@@ -648,7 +651,10 @@ def main(
     mode = settings.rig.mode
     report = setup_process("rig", settings.runtime, realtime=mode == "realtime")
     plan = plan_session(settings, "rig", mode=zenoh_mode, connect=connect)
-    plant = build.build_plant(settings, scenario=scenario)
+    if settings.rig.backend == EMULATOR:
+        plant: RigBackend = build.build_plant(settings, scenario=scenario)
+    else:
+        plant = load_backend(settings.rig.backend, settings)
     keys = Keys(settings.rig.id)
     with open_session(settings, plan) as session:
         node = Node(session, keys, "rig", settings.runtime.malformed_log_interval_s)

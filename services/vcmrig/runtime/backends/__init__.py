@@ -1,0 +1,1 @@
+"""Rig backends other than the emulator (see :mod:`vcmrig.runtime.backend`)."""
