@@ -297,3 +297,29 @@ def test_single_sample_record_is_valid() -> None:
     assert m.n_samples == 1
     assert m.rms_u == pytest.approx(0.5)
     assert m.settled and m.settling_time == 0.0
+
+
+def test_repeat_statistics_counts_passes_and_treats_nan_as_a_failure() -> None:
+    from vcmrig.core.metrics import repeat_statistics
+
+    r = repeat_statistics([1.0, -2.0, 3.0, float("nan")], limit=2.5, bins=2)
+    assert (r["n"], r["n_nan"], r["n_pass"], r["passed"]) == (4, 1, 2, False)
+    assert (r["worst"], r["best"], r["mean"]) == (3.0, 1.0, 2.0)
+    assert r["hist"] == {"edges": [1.0, 2.0, 3.0], "counts": [1, 2]}
+    assert repeat_statistics([0.1, 0.2], limit=0.2)["passed"] is True
+    assert repeat_statistics([0.1])["passed"] is None and repeat_statistics([0.1])["std"] == 0.0
+    empty = repeat_statistics([float("nan")], limit=1.0)
+    assert empty["worst"] is None and empty["passed"] is False
+    with pytest.raises(ValueError, match="limit"):
+        repeat_statistics([1.0], limit=float("inf"))
+
+
+@given(st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=50), st.floats(0.0, 1.0))
+def test_repeat_statistics_invariants(xs: list[float], limit: float) -> None:
+    from vcmrig.core.metrics import repeat_statistics
+
+    out = repeat_statistics(xs, limit=limit)
+    assert out["best"] <= out["p50"] <= out["p95"] <= out["worst"]
+    assert out["n_pass"] == sum(1 for x in xs if abs(x) <= limit)
+    assert out["passed"] == (out["n_pass"] == len(xs))
+    assert sum(out["hist"]["counts"]) == len(xs)

@@ -621,6 +621,36 @@ def test_sequence_runs_steps_with_dwells_and_repeats_one_recording_per_move(stac
         assert all(m["max_error"] < 1e-3 for m in res["moves"])
         listed = c.get("/api/sequences").json()["items"]
         assert sid in [j["id"] for j in listed]
+        # cycle statistics over the repeats, no limits given: no verdict
+        stats = res["statistics"]
+        assert res["passed"] is None and stats["units"]["settling_time"] == "s"
+        rms = stats["overall"]["rms_error"]
+        assert rms["n"] == 4 and rms["n_nan"] == 0 and rms["worst"] >= rms["p95"] >= rms["best"]
+        assert rms["worst"] == pytest.approx(max(m["rms_error"] for m in res["moves"]))
+        assert [st["max_error"]["n"] for st in stats["per_step"]] == [2, 2]
+        assert sum(rms["hist"]["counts"]) == 4
+
+
+def test_cycle_test_limits_give_a_verdict_and_bad_limits_are_refused(stack: Stack) -> None:
+    steps = [{"target": 0.002, "duration": 0.05}, {"target": 0.0, "duration": 0.05}]
+    with stack.client() as c:
+        for bad in ({"max_error": -1.0}, {"nope": 1.0}, {"settling_time": "fast"}):
+            r = c.post("/api/sequences", json={"steps": steps, "limits": bad}, headers=stack.auth)
+            assert r.status_code == 422, (bad, r.text)
+        limits = {"max_error": 0.005, "rms_error": 1e-12}  # generous, and impossible
+        r = c.post(
+            "/api/sequences", json={"steps": steps, "repeats": 2, "limits": limits},
+            headers=stack.auth,
+        )  # fmt: skip
+        assert r.status_code == 202, r.text
+        job = _wait_job(c, f"/api/sequences/{r.json()['id']}")
+    assert job["state"] == "done", job["error"]
+    res = job["result"]
+    overall = res["statistics"]["overall"]
+    assert overall["max_error"]["passed"] is True and overall["max_error"]["n_pass"] == 4
+    assert overall["rms_error"]["passed"] is False and overall["rms_error"]["n_pass"] == 0
+    assert overall["settling_time"]["passed"] is None  # no limit given
+    assert res["passed"] is False and res["statistics"]["limits"] == limits
 
 
 def test_sequence_from_a_scenario_and_bad_requests(stack: Stack) -> None:

@@ -513,6 +513,18 @@ class SequenceStep(Strict):
     dwell: float = Field(0.0, ge=0, le=60, description="Rest after the move is done [s].")
 
 
+class CycleLimits(Strict):
+    """Pass/fail limits of a cycle test: the largest acceptable |metric| of every move."""
+
+    rms_error: float | None = Field(None, ge=0, le=1.0, allow_inf_nan=False, description="[m]")
+    max_error: float | None = Field(None, ge=0, le=1.0, allow_inf_nan=False, description="[m]")
+    settling_time: float | None = Field(
+        None, ge=0, le=60.0, allow_inf_nan=False, description="[s]; a move that never settles fails"
+    )
+    overshoot: float | None = Field(None, ge=0, le=1.0, allow_inf_nan=False, description="[m]")
+    final_error: float | None = Field(None, ge=0, le=1.0, allow_inf_nan=False, description="[m]")
+
+
 class SequenceCreate(Strict):
     """A live move sequence: ``steps`` (or a shipped ``scenario``'s moves), ``repeats`` times."""
 
@@ -526,6 +538,11 @@ class SequenceCreate(Strict):
     )
     repeats: int | None = Field(
         None, ge=1, le=1000, description="Default: 1 (steps) or the scenario's repeat."
+    )
+    limits: CycleLimits | None = Field(
+        None,
+        description="Pass/fail limits: the result's statistics say, per metric, how many moves "
+        "were within them, and `passed`.",
     )
 
 

@@ -19,6 +19,7 @@ import math
 import time
 from typing import TYPE_CHECKING, Any
 
+from vcmrig.core.metrics import REPEAT_METRICS, repeat_statistics
 from vcmrig.settings import ConfigError
 
 if TYPE_CHECKING:
@@ -126,4 +127,38 @@ async def run_sequence(mgr: ExperimentManager, job: Job) -> dict[str, Any]:
         out["summary"]["rms_error_mean"]
     ):
         out["summary"]["rms_error_mean"] = None
+    out["statistics"] = cycle_statistics(rows, len(steps), job.request.get("limits") or {})
+    out["passed"] = out["statistics"]["passed"]
     return out
+
+
+def cycle_statistics(
+    rows: list[dict[str, Any]], n_steps: int, limits: dict[str, float | None]
+) -> dict[str, Any]:
+    """Per metric of :data:`~vcmrig.core.metrics.REPEAT_METRICS`: its distribution over every
+    move (``overall``) and per step over the repeats (``per_step``), pass/fail against
+    ``limits``; ``passed`` is None without limits, else True when every limited metric of every
+    move is within its limit (a move without metrics fails)."""
+
+    def values(sel: list[dict[str, Any]], name: str) -> list[float]:
+        out = []
+        for r in sel:
+            v = r.get(name)
+            out.append(float(v) if isinstance(v, int | float) else math.nan)
+        return out
+
+    stats: dict[str, Any] = {"units": dict(REPEAT_METRICS), "overall": {}, "per_step": []}
+    for name in REPEAT_METRICS:
+        stats["overall"][name] = repeat_statistics(values(rows, name), limits.get(name))
+    for i in range(n_steps):
+        sel = [r for r in rows if r.get("step") == i]
+        stats["per_step"].append(
+            {
+                name: repeat_statistics(values(sel, name), limits.get(name))
+                for name in REPEAT_METRICS
+            }
+        )
+    verdicts = [v["passed"] for v in stats["overall"].values() if v["passed"] is not None]
+    stats["passed"] = all(verdicts) if verdicts else None
+    stats["limits"] = {k: v for k, v in limits.items() if v is not None}
+    return stats

@@ -284,10 +284,75 @@ def compute_move_metrics(
     )
 
 
+#: Metrics a repeat test summarises (all "smaller is better"; magnitudes) and their units.
+REPEAT_METRICS: Final[dict[str, str]] = {
+    "rms_error": "m",
+    "max_error": "m",
+    "settling_time": "s",
+    "overshoot": "m",
+    "final_error": "m",
+}
+
+
+def repeat_statistics(
+    values: ArrayLike, limit: float | None = None, bins: int = 10
+) -> dict[str, object]:
+    r"""Distribution of one metric over the repeats of a cycle test, and pass/fail.
+
+    A repeat passes when its value is finite and :math:`|x| \le` ``limit``; a NaN (e.g. a move
+    that never settled: ``settling_time = NaN``) fails and is counted in ``n_nan``. Statistics
+    are over the finite values of :math:`|x|`.
+
+    Parameters
+    ----------
+    values : array_like
+        The metric of each repeat (its unit: :data:`REPEAT_METRICS`).
+    limit : float, optional
+        Largest acceptable :math:`|x|`; None: no pass/fail (``passed`` is None).
+    bins : int
+        Histogram bins between the smallest and the largest finite value.
+
+    Returns
+    -------
+    dict
+        ``n``, ``n_nan``, ``mean``, ``std`` (sample, ddof = 1), ``p50``, ``p95``, ``worst``
+        (largest), ``best``, ``hist`` (``edges``, ``counts``), ``limit``, ``n_pass``, ``passed``.
+    """
+    x = np.abs(np.asarray(values, dtype=np.float64).ravel())
+    if limit is not None and not (math.isfinite(limit) and limit >= 0.0):
+        raise ValueError(f"limit must be finite and >= 0, got {limit!r}")
+    if bins < 1:
+        raise ValueError("bins must be >= 1")
+    ok = np.isfinite(x)
+    f = x[ok]
+    out: dict[str, object] = {"n": int(x.size), "n_nan": int(x.size - f.size)}
+    if f.size:
+        counts, edges = np.histogram(f, bins=bins)
+        out.update(
+            mean=float(np.mean(f)),
+            std=float(np.std(f, ddof=1)) if f.size > 1 else 0.0,
+            p50=float(np.percentile(f, 50)),
+            p95=float(np.percentile(f, 95)),
+            worst=float(np.max(f)),
+            best=float(np.min(f)),
+            hist={"edges": edges.tolist(), "counts": counts.tolist()},
+        )
+    else:
+        out.update(mean=None, std=None, p50=None, p95=None, worst=None, best=None, hist=None)
+    if limit is None:
+        out.update(limit=None, n_pass=None, passed=None)
+    else:
+        n_pass = int(np.count_nonzero(ok & (x <= limit)))
+        out.update(limit=float(limit), n_pass=n_pass, passed=bool(x.size and n_pass == x.size))
+    return out
+
+
 __all__ = [
     "DEFAULT_BAND_ABS",
     "DEFAULT_BAND_REL",
+    "REPEAT_METRICS",
     "MoveMetrics",
     "compute_move_metrics",
     "default_band",
+    "repeat_statistics",
 ]
