@@ -10,6 +10,7 @@ import os
 import signal
 import socket
 import sqlite3
+import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -629,6 +630,28 @@ def test_sequence_runs_steps_with_dwells_and_repeats_one_recording_per_move(stac
         assert rms["worst"] == pytest.approx(max(m["rms_error"] for m in res["moves"]))
         assert [st["max_error"]["n"] for st in stats["per_step"]] == [2, 2]
         assert sum(rms["hist"]["counts"]) == 4
+
+
+def test_sequence_cli_runs_a_cycle_test_through_the_api(stack: Stack) -> None:
+    """``vcmrig sequence``: exit 0 when the limits hold, 1 when not, 2 when refused."""
+    base = [*stack.py, "sequence", "--api", stack.url, "--token", TOKEN]
+    steps = ["--step", "0.002:0.05:0.02", "--step", "0.0:0.05"]
+
+    def run(*extra: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [*base, *extra], env=stack.env, capture_output=True, text=True, timeout=180,
+            check=False,
+        )  # fmt: skip
+
+    ok = run(*steps, "--repeats", "2", "--limit", "max_error=0.005")
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert "4 moves" in ok.stdout and "PASSED" in ok.stdout and "4/4" in ok.stdout, ok.stdout
+    bad = run(*steps, "--limit", "rms_error=1e-12", "--json")
+    assert bad.returncode == 1, bad.stdout + bad.stderr
+    out = json.loads(bad.stdout.strip().splitlines()[-1])
+    assert out["result"]["passed"] is False and out["state"] == "done"
+    refused = run("--step", "0.5")  # outside the soft limit: 422, nothing runs
+    assert refused.returncode == 2 and "422" in refused.stderr, refused.stderr
 
 
 def test_cycle_test_limits_give_a_verdict_and_bad_limits_are_refused(stack: Stack) -> None:

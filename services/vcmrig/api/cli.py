@@ -67,3 +67,7 @@ def add_api_commands(sub: Any) -> None:
     p.add_argument("--address", default=None, help="viewer gRPC address (default rerun.address)")
     p.add_argument("--save", default=None, help="also write the live stream to this .rrd")
     p.set_defaults(func=_cmd_rerun_logger)
+
+    from vcmrig.api.seqcli import add_sequence_command
+
+    add_sequence_command(sub)
