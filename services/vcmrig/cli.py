@@ -253,6 +253,9 @@ def _extension_hooks() -> list[Callable[[Any], None]]:
             raise
     else:
         hooks.append(add_api_commands)
+    from vcmrig.configuration.cli import add_config_commands
+
+    hooks.append(add_config_commands)
     return hooks
 
 

@@ -222,6 +222,8 @@ class ApiSettings(_Section):
     live_buffer_s: float = Field(gt=0, le=600)
     static_dir: str
     experiments_max: int = Field(ge=1, le=10000)
+    # named configurations (SQLite), relative to recorder.data_dir unless absolute
+    configurations_db: str = Field(min_length=1)
     # Host header names accepted besides loopback and api.host ("*" = any; DNS-rebinding guard)
     allowed_hosts: list[str]
     # browser origins (scheme://host[:port]) accepted without the token besides loopback ones

@@ -25,6 +25,7 @@ from vcmrig.api.errors import BodySizeLimit, install_error_handlers
 from vcmrig.api.experiments import ExperimentManager
 from vcmrig.api.guard import GuardStats, HostOriginGuard
 from vcmrig.api.routes import (
+    configurations,
     controller,
     estimator,
     experiments,
@@ -118,13 +119,15 @@ def create_app(
         rig,
         experiments,
         sequences,
+        configurations,
         telemetry,
         rigs,
     ):
         app.include_router(r.router)
     # every per-rig resource again under /api/rigs/{rig} (the fleet; same handlers)
     app.include_router(rigs.per_rig_router(rig.router, moves.router, controller.router,
-                                           estimator.router, params.router))  # fmt: skip
+                                           estimator.router, params.router,
+                                           configurations.router))  # fmt: skip
 
     @app.get("/api/health", tags=["rig"], summary="Liveness of the API itself")
     async def health() -> dict[str, Any]:

@@ -149,6 +149,17 @@ class MoveOut(Out):
     recording: Recording
     links: MoveLinks
     rig_id: str | None = Field(None, description="The rig the move ran on.")
+    config_hash: str | None = Field(
+        None,
+        description="sha256 of the configuration the move ran with, as read back from the "
+        "controller and the estimator (null: not known, e.g. recorded before schema 3).",
+    )
+    config_labels: list[str] = Field(
+        default_factory=list, description="Saved versions (name@version) with that hash."
+    )
+    config: dict[str, Any] | None = Field(
+        None, description="The configuration's contents (GET /api/moves/{id} only)."
+    )
 
 
 class MoveList(Out):

@@ -47,6 +47,12 @@ from typing import Any, Final
 
 import msgspec
 
+from vcmrig.recorder.configwatch import (
+    SNAPSHOT_DECODER,
+    STREAM_CONFIG,
+    STREAM_CONFIG_DIRTY,
+    ConfigWatcher,
+)
 from vcmrig.recorder.store import (
     FINAL_STATES,
     OUTCOME_UNKNOWN,
@@ -91,6 +97,7 @@ class Recording:
     target: float | None = None
     start: float | None = None
     controller_metrics: dict[str, Any] = field(default_factory=dict)
+    config_changed: bool = False  # the configuration may have changed while the move ran
 
 
 @dataclass
@@ -163,6 +170,12 @@ class MoveRecorder:
             "malformed": 0,
         }
         self._params_seen: dict[str, int] = {}
+        # the configuration the controller runs with (configwatch): the newest read-back's hash
+        # and generation, the newest generation announced, the moves waiting for a read-back
+        self.config_hash: str | None = None
+        self.config_gen = 0
+        self.config_dirty = 0
+        self.awaiting_config: list[str] = []
         self.interrupted = writer.mark_interrupted(
             "the recorder stopped while this move was being recorded (recorder restarted)",
             cfg.rig_id,
@@ -371,6 +384,11 @@ class MoveRecorder:
                 "post_settle_samples": self.cfg.post_n,
             },
         )
+        if resumed is None or row is None or row.config_hash is None:  # a resumed move keeps it
+            if self.config_gen >= self.config_dirty and self.config_hash is not None:
+                w.update_move(move_id, config_hash=self.config_hash)
+            elif self.config_gen < self.config_dirty:
+                self.awaiting_config.append(move_id)  # a read-back is on its way
         w.add_event(
             "recording_started", {"k_first": k_first}, move_id=move_id, k=k, rig_id=self.cfg.rig_id
         )
@@ -395,6 +413,30 @@ class MoveRecorder:
         for ring in self.ring.values():
             ring.clear()
         self.last_k.clear()
+
+    # ------------------------------------------------------------------ configuration
+    def on_config_dirty(self, gen: int) -> None:
+        """The configuration may have changed (generation ``gen``; :mod:`.configwatch`)."""
+        self.config_dirty = max(self.config_dirty, gen)
+        for rec in self.active.values():
+            if rec.k_end is None:
+                rec.config_changed = True
+
+    def on_config(self, gen: int, config_hash: str, contents_json: str) -> None:
+        """A read-back of generation ``gen``: ``contents_json`` its canonical JSON with sha256
+        ``config_hash`` ('' and '': the configuration could not be read)."""
+        if gen < self.config_gen:
+            return  # an older read-back arriving late
+        self.config_gen = gen
+        self.config_hash = config_hash or None
+        with self.writer.transaction():
+            if config_hash:
+                self.writer.put_config(config_hash, contents_json, self.cfg.rig_id)
+            if gen >= self.config_dirty:
+                for move_id in self.awaiting_config:
+                    if config_hash:
+                        self.writer.update_move(move_id, config_hash=config_hash)
+                self.awaiting_config.clear()
 
     # ------------------------------------------------------------------ events
     def on_event(self, kind: str, k: int, data: Mapping[str, Any], message: str = "") -> None:
@@ -587,6 +629,9 @@ class MoveRecorder:
         }
         if metrics is not None:
             fields["metrics"] = metrics
+        if rec.config_changed:
+            row = w.get_move(rec.move_id)
+            fields["tags"] = {**(row.tags if row else {}), "config_changed_during_move": True}
         if rec.reason:
             fields["reason"] = rec.reason
         elif fields["state"] != "done":  # every aborted/failed move names why
@@ -825,9 +870,12 @@ def run_recorder(
     timeout = settings.runtime.request_timeout_s
 
     tokens: list[Any] = []
+    inbox = _Inbox()
+    watcher = ConfigWatcher(session, inbox.put, timeout)
 
     def _reconcile(rec: MoveRecorder) -> None:
         rig = rec.cfg.rig_id
+        watcher.dirty(rig)  # a rig first seen: read its configuration
         if rig != settings.rig.id:  # the default rig's token is the node's (announce)
             tokens.append(session.liveliness().declare_token(Keys(rig).alive("recorder")))
         if rec.reconciled:
@@ -836,7 +884,6 @@ def run_recorder(
     fleet = FleetRecorder(writer, settings, on_new=_reconcile)
     node = Node(session, keys, "recorder", settings.runtime.malformed_log_interval_s)
     node.install_signal_handlers()
-    inbox = _Inbox()
     subs: list[Any] = []
 
     def sub(key: str, stream: str | None) -> None:
@@ -890,17 +937,43 @@ def run_recorder(
     sub_traces()
     sub(every.truth, STREAM_TRUTH)
     sub(every.params_all, None)
-    sub(every.events, "events")
+
+    def _event(sample: zenoh.Sample) -> None:
+        rig = rig_of(str(sample.key_expr))
+        if rig is None:
+            return
+        payload = sample.payload.to_bytes()
+        inbox.put(rig, "events", payload)
+        try:
+            kind = _event_head.decode(payload).kind
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            return  # counted as malformed by the recorder thread
+        if kind == "config":  # gains, compensation, profile or an estimator changed
+            watcher.dirty(rig)
+
+    subs.append(session.declare_subscriber(every.events, _event))
 
     def _alive(sample: zenoh.Sample) -> None:
         rig = rig_of(str(sample.key_expr))
         if rig is not None:
             put = sample.kind == zenoh.SampleKind.PUT
             inbox.put(rig, STREAM_CONTROLLER_ALIVE, b"1" if put else b"0")
+            watcher.dirty(rig)  # a (re)started controller runs its configured defaults
+
+    def _estimator_alive(sample: zenoh.Sample) -> None:
+        rig = rig_of(str(sample.key_expr))
+        if rig is not None:
+            watcher.dirty(rig)
 
     subs.append(
         session.liveliness().declare_subscriber(every.alive("controller"), _alive, history=True)
     )
+    subs.append(
+        session.liveliness().declare_subscriber(
+            every.alive("estimator"), _estimator_alive, history=True
+        )
+    )
+    watcher.start()
     # the default rig: its open moves are settled before READY (samples arriving meanwhile wait
     # in the inbox: the subscriptions are declared)
     fleet.get(settings.rig.id)
@@ -911,6 +984,7 @@ def run_recorder(
     try:
         _loop(fleet, inbox, node.stop)
     finally:
+        watcher.stop()
         fleet.shutdown()
         for s in [*subs, *tokens]:
             s.undeclare()
@@ -990,9 +1064,23 @@ class _Head(msgspec.Struct):
 _head_decoder = msgspec.msgpack.Decoder(_Head)
 
 
+class _EventHead(msgspec.Struct):
+    kind: str
+
+
+_event_head = msgspec.msgpack.Decoder(_EventHead)
+
+
 def _handle(rec: MoveRecorder, stream: str, payload: bytes) -> None:
     if stream == STREAM_CONTROLLER_ALIVE:
         rec.on_controller_alive(payload == b"1")
+        return
+    if stream == STREAM_CONFIG_DIRTY:
+        rec.on_config_dirty(int(payload))
+        return
+    if stream == STREAM_CONFIG:
+        snap = SNAPSHOT_DECODER.decode(payload)
+        rec.on_config(snap.gen, snap.hash, snap.contents)
         return
     if stream == "events":
         try:

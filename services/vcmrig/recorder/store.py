@@ -16,11 +16,16 @@ One database file (``<data_dir>/vcmrig.sqlite`` by default) holds
     Move life-cycle and rig events (``move_id`` may be NULL for rig-wide events).
 ``params_history``
     Decimated estimator parameter history outside moves (for ``GET /api/params/history``).
+``configs``
+    The configurations moves ran with (gains, compensation, default profile, estimator settings
+    as read back from the controller and the estimator, :mod:`vcmrig.configuration.contents`),
+    once per content hash; ``moves.config_hash`` names the one of each move (NULL: unknown).
 
 Every row names its rig (``rig_id``: moves, events, parameter history), so one recorder records a
 fleet. Schema version 2 added ``rig_id`` to ``events`` and ``params_history``; a version-1 file
 is migrated when the recorder opens it (old rows get the rig of their move, or the one rig the
-file has moves of) and stays readable by readers before that.
+file has moves of) and stays readable by readers before that. Schema version 3 added
+``moves.config_hash`` and ``configs`` (moves recorded before have no configuration: NULL).
 
 Exactly one process (the recorder) writes; the API and exporters open the file read-only
 (``mode=ro`` URI), which WAL mode allows while the writer is active.
@@ -41,7 +46,7 @@ from typing import Any
 
 import msgspec
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 MOVE_STATES = ("queued", "running", "done", "aborted", "failed")
 FINAL_STATES = frozenset({"done", "aborted", "failed"})
@@ -74,7 +79,8 @@ CREATE TABLE IF NOT EXISTS moves (
     counts            TEXT NOT NULL DEFAULT '{}',
     metrics           TEXT,
     reason            TEXT,
-    tags              TEXT NOT NULL DEFAULT '{}'
+    tags              TEXT NOT NULL DEFAULT '{}',
+    config_hash       TEXT
 );
 CREATE INDEX IF NOT EXISTS moves_state ON moves(state);
 CREATE TABLE IF NOT EXISTS samples (
@@ -102,10 +108,17 @@ CREATE TABLE IF NOT EXISTS params_history (
     data      BLOB NOT NULL,
     PRIMARY KEY (rig_id, estimator, k)
 ) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS configs (
+    hash       TEXT PRIMARY KEY,
+    contents   TEXT NOT NULL,
+    first_seen REAL NOT NULL,
+    rig_id     TEXT
+);
 """
 _INDEXES = """
 CREATE INDEX IF NOT EXISTS moves_rig ON moves(rig_id, seq);
 CREATE INDEX IF NOT EXISTS events_rig ON events(rig_id, id);
+CREATE INDEX IF NOT EXISTS moves_config ON moves(config_hash, seq);
 """
 
 
@@ -135,7 +148,19 @@ def _migrate_v1(conn: sqlite3.Connection) -> None:
             (only,),
         )
         conn.execute("DROP TABLE params_history_v1")
-    conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
+    conn.execute("UPDATE meta SET value = '2' WHERE key = 'schema_version'")
+
+
+def _migrate_v2(conn: sqlite3.Connection) -> None:
+    """Schema 2 -> 3: ``moves.config_hash`` (NULL for the moves recorded before: their
+    configuration is unknown) and the ``configs`` table (created by the schema script)."""
+    if "config_hash" not in _columns(conn, "moves"):
+        conn.execute("ALTER TABLE moves ADD COLUMN config_hash TEXT")
+    conn.execute("UPDATE meta SET value = '3' WHERE key = 'schema_version'")
+
+
+#: schema version -> the step to the next one (applied in order up to SCHEMA_VERSION)
+_MIGRATIONS = {1: _migrate_v1, 2: _migrate_v2}
 
 
 _MOVE_COLUMNS = (
@@ -159,6 +184,7 @@ _MOVE_COLUMNS = (
     "metrics",
     "reason",
     "tags",
+    "config_hash",
 )
 _JSON_COLUMNS = frozenset({"request", "gaps", "counts", "metrics", "tags"})
 _UPDATABLE = frozenset(_MOVE_COLUMNS) - {"seq", "id", "created_at"}
@@ -273,11 +299,15 @@ class MoveRow:
     metrics: dict[str, Any] | None
     reason: str | None
     tags: dict[str, Any] = field(default_factory=dict)
+    config_hash: str | None = None  # the configuration it ran with (``configs``); None: unknown
 
     @classmethod
     def from_sql(cls, row: sqlite3.Row) -> MoveRow:
         values: dict[str, Any] = {}
+        present = set(row.keys())  # a file not migrated yet has fewer columns
         for name in _MOVE_COLUMNS:
+            if name not in present:
+                continue
             value = row[name]
             if name in _JSON_COLUMNS and value is not None:
                 value = json.loads(value)
@@ -302,6 +332,7 @@ class _Base:
     _conn: sqlite3.Connection
     path: Path
     _rig_cols: dict[str, bool] | None = None
+    _col_cache: dict[tuple[str, str], bool] | None = None
 
     def close(self) -> None:
         self._conn.close()
@@ -324,10 +355,17 @@ class _Base:
         before_seq: int | None = None,
         state: str | None = None,
         rig_id: str | None = None,
+        config_hash: str | None = None,
     ) -> list[MoveRow]:
-        """Newest first (of ``rig_id``; None: every rig); ``before_seq`` pages backwards."""
+        """Newest first (of ``rig_id``; None: every rig); ``before_seq`` pages backwards;
+        ``config_hash``: only moves whose configuration hash starts with it."""
         clauses: list[str] = []
         args: list[Any] = []
+        if config_hash is not None:
+            if not self._has_column("moves", "config_hash"):
+                return []  # a schema-2 file not migrated yet: no move has a configuration
+            clauses.append("config_hash GLOB ?")
+            args.append(config_hash.lower() + "*")
         if rig_id is not None:
             clauses.append("rig_id = ?")
             args.append(rig_id)
@@ -349,18 +387,70 @@ class _Base:
         rows = self._conn.execute("SELECT id FROM moves WHERE id GLOB 'm[0-9]*'")
         return max((move_number(mid) or 0 for (mid,) in rows), default=0)
 
-    def count_moves(self, state: str | None = None, rig_id: str | None = None) -> int:
-        row = self._conn.execute(
+    def count_moves(
+        self, state: str | None = None, rig_id: str | None = None, config_hash: str | None = None
+    ) -> int:
+        sql = (
             "SELECT COUNT(*) FROM moves WHERE (? IS NULL OR state = ?)"
-            " AND (? IS NULL OR rig_id = ?)",
-            (state, state, rig_id, rig_id),
+            " AND (? IS NULL OR rig_id = ?)"
+        )
+        args: list[Any] = [state, state, rig_id, rig_id]
+        if config_hash is not None:
+            if not self._has_column("moves", "config_hash"):
+                return 0
+            sql += " AND config_hash GLOB ?"
+            args.append(config_hash.lower() + "*")
+        return int(self._conn.execute(sql, args).fetchone()[0])
+
+    # ---- configurations the moves ran with (schema 3) ----
+    def get_config(self, config_hash: str) -> dict[str, Any] | None:
+        """The contents stored for a full hash (None: unknown hash or a schema-2 file)."""
+        if not self._has_column("configs", "hash"):
+            return None
+        row = self._conn.execute(
+            "SELECT contents FROM configs WHERE hash = ?", (config_hash,)
         ).fetchone()
-        return int(row[0])
+        return None if row is None else dict(json.loads(row[0]))
+
+    def find_configs(self, prefix: str) -> list[tuple[str, dict[str, Any]]]:
+        """``(hash, contents)`` of the stored configurations whose hash starts with ``prefix``."""
+        if not self._has_column("configs", "hash"):
+            return []
+        rows = self._conn.execute(
+            "SELECT hash, contents FROM configs WHERE hash GLOB ? ORDER BY first_seen",
+            (prefix.lower() + "*",),
+        ).fetchall()
+        return [(str(r[0]), dict(json.loads(r[1]))) for r in rows]
+
+    def config_usage(self, rig_id: str | None = None) -> list[dict[str, Any]]:
+        """Every configuration recorded moves (of ``rig_id``; None: every rig) ran with: hash,
+        number of moves, first and last move time; newest use first."""
+        if not self._has_column("moves", "config_hash"):
+            return []
+        rows = self._conn.execute(
+            "SELECT config_hash, COUNT(*), MIN(created_at), MAX(created_at) FROM moves"
+            " WHERE config_hash IS NOT NULL AND (? IS NULL OR rig_id = ?)"
+            " GROUP BY config_hash ORDER BY MAX(seq) DESC",
+            (rig_id, rig_id),
+        ).fetchall()
+        return [
+            {"hash": str(r[0]), "moves": int(r[1]), "first": float(r[2]), "last": float(r[3])}
+            for r in rows
+        ]
 
     def rig_ids(self) -> list[str]:
         """The rigs this file has moves of."""
         rows = self._conn.execute("SELECT DISTINCT rig_id FROM moves ORDER BY rig_id")
         return [str(r[0]) for r in rows]
+
+    def _has_column(self, table: str, column: str) -> bool:
+        """False on a file of an older schema not migrated yet (readers cannot migrate it)."""
+        if self._col_cache is None:
+            self._col_cache = {}
+        cache = self._col_cache
+        if (table, column) not in cache:
+            cache[(table, column)] = column in _columns(self._conn, table)
+        return cache[(table, column)]
 
     def _has_rig_column(self, table: str) -> bool:
         """False on a schema-1 file not migrated yet (read-only readers cannot migrate it)."""
@@ -488,8 +578,9 @@ class StoreWriter(_Base):
                     "INSERT INTO meta(key, value) VALUES ('schema_version', ?)",
                     (str(SCHEMA_VERSION),),
                 )
-            elif int(row[0]) == 1:
-                _migrate_v1(self._conn)
+            elif int(row[0]) in _MIGRATIONS:
+                for version in range(int(row[0]), SCHEMA_VERSION):
+                    _MIGRATIONS[version](self._conn)
             elif int(row[0]) != SCHEMA_VERSION:
                 raise StoreError(
                     f"{self.path}: schema version {row[0]}, this vcmrig expects {SCHEMA_VERSION}"
@@ -593,6 +684,14 @@ class StoreWriter(_Base):
                 rig_id,
             ),
         )
+
+    def put_config(self, config_hash: str, contents_json: str, rig_id: str | None = None) -> bool:
+        """Store a configuration's canonical JSON under its hash once; True if it was new."""
+        cur = self._conn.execute(
+            "INSERT OR IGNORE INTO configs(hash, contents, first_seen, rig_id) VALUES (?, ?, ?, ?)",
+            (config_hash, contents_json, time.time(), rig_id),
+        )
+        return cur.rowcount == 1
 
     def add_params(self, rows: Iterable[tuple[str, int, float, bytes]], rig_id: str = "") -> None:
         """Insert ``(estimator, k, wall, data)`` parameter-history rows of ``rig_id``."""

@@ -33,6 +33,8 @@ from vcmrig.api.schemas import (
     MoveOut,
     Recording,
 )
+from vcmrig.configuration.contents import ConfigError
+from vcmrig.configuration.store import ConfigStore, Ref, store_path
 from vcmrig.core.profiles import make_profile
 from vcmrig.recorder.export import MoveData, iter_csv_text, load_move_data, move_rrd
 from vcmrig.recorder.store import OUTCOME_UNKNOWN, MoveRow, StoreReader
@@ -139,6 +141,7 @@ def move_out(
             recording=recording,
             links=links(row.id),
             rig_id=row.rig_id,
+            config_hash=row.config_hash,
         )
     assert live is not None
     status = "pending" if live.state in ("queued", "running") else "not_recorded"
@@ -252,12 +255,26 @@ def list_moves(
     limit: int = Query(50, ge=1, le=500, description="Page size."),
     cursor: int | None = Query(None, ge=0, description="next_cursor of the previous page."),
     state: Literal["queued", "running", "done", "aborted", "failed"] | None = Query(None),
+    config: str | None = Query(
+        None, max_length=200, description="Only moves that ran with this saved NAME[@VERSION]."
+    ),
+    config_hash: str | None = Query(
+        None,
+        pattern=r"^[0-9a-fA-F]{6,64}$",
+        description="Only moves whose configuration hash starts with this (6-64 hex digits).",
+    ),
 ) -> MoveList:
     rig = ctx.rig.rig_id  # the path's rig (/api/rigs/{rig}/moves) or the default rig
-    rows = reader.list_moves(limit=limit, before_seq=cursor, state=state, rig_id=rig)
+    if config is not None and config_hash is not None:
+        raise ApiError(422, "give config or config_hash, not both")
+    if config is not None:
+        config_hash = _saved_hash(ctx, config)
+    rows = reader.list_moves(
+        limit=limit, before_seq=cursor, state=state, rig_id=rig, config_hash=config_hash
+    )
     recorded = {r.id for r in rows}
     items: list[MoveOut] = []
-    if cursor is None:
+    if cursor is None and config_hash is None:
         # moves the recorder has not written (yet): queued, or no recorder running
         live_ids = [mid for mid in reversed(ctx.live.move_ids()) if mid not in recorded]
         stored = reader.existing_ids(live_ids)
@@ -270,10 +287,37 @@ def list_moves(
         move_out(r, ctx.live.moves.get(r.id), ctx.live.open_move_verdict(r.id, r.state))
         for r in rows
     )
+    _label(ctx, items)
     next_cursor = rows[-1].seq if len(rows) == limit else None
-    return MoveList(
-        items=items, next_cursor=next_cursor, total=reader.count_moves(state, rig_id=rig)
-    )
+    total = reader.count_moves(state, rig_id=rig, config_hash=config_hash)
+    return MoveList(items=items, next_cursor=next_cursor, total=total)
+
+
+def _saved_hash(ctx: Any, ref: str) -> str:
+    """The hash of a saved NAME[@VERSION] (404 / 422 otherwise)."""
+    try:
+        r = Ref.parse(ref)
+        if r.kind != "saved":
+            raise ConfigError(f"config={ref!r}: give a saved NAME[@VERSION] (or use config_hash)")
+        with ConfigStore(store_path(ctx.settings), create=False) as st:
+            return st.get(r.name, r.version).hash
+    except ConfigError as exc:
+        raise ApiError(exc.status, str(exc)) from exc
+
+
+def _label(ctx: Any, items: list[MoveOut]) -> None:
+    """Name each move's configuration after the saved versions with its hash."""
+    hashes = {m.config_hash for m in items if m.config_hash}
+    if not hashes:
+        return
+    try:
+        with ConfigStore(store_path(ctx.settings), create=False) as st:
+            labels = st.labels(hashes)
+    except ConfigError:
+        return  # an unreadable store: the hashes are still there
+    for m in items:
+        if m.config_hash:
+            m.config_labels = labels.get(m.config_hash, [])
 
 
 def _live_owner(ctx: Any, move_id: str) -> str | None:
@@ -305,7 +349,12 @@ def _find(ctx: Any, reader: StoreReader, move_id: str, *, any_rig: bool = True) 
 
 @router.get("/{move_id}", response_model=MoveOut, dependencies=[ReadAuth], summary="One move")
 def get_move(move_id: str, ctx: ContextDep, reader: ReaderDep, request: Request) -> MoveOut:
-    return _find(ctx, reader, move_id, any_rig="rig" not in request.path_params)
+    """The move with its recording, metrics and the configuration it ran with (``config``)."""
+    move = _find(ctx, reader, move_id, any_rig="rig" not in request.path_params)
+    if move.config_hash:
+        move.config = reader.get_config(move.config_hash)
+        _label(ctx, [move])
+    return move
 
 
 @router.post(
