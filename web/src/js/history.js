@@ -1,8 +1,10 @@
-// History: every recorded move with its metrics (sortable); open one for its full-rate traces
-// (from the CSV export); tick two to compare (overlaid traces, metric deltas); CSV / .rrd downloads.
+// History: every recorded move with its metrics and the configuration it ran with (sortable,
+// filterable by configuration); open one for its full-rate traces (from the CSV export); tick two
+// to compare (overlaid traces, metric deltas, configuration differences); CSV / .rrd downloads.
 import { get } from "./api.js";
 import { getToken } from "./auth.js";
 import { COLORS, destroyChart, staticChart } from "./charts.js";
+import { configLabel, diffTable, shortHash } from "./configs.js";
 import { $, h, si } from "./dom.js";
 import { toast } from "./feedback.js";
 
@@ -20,6 +22,7 @@ const COLUMNS = [
   ["overshoot_pct", "overshoot|%", (m) => m.metrics?.overshoot_pct, 1, 2, "Overshoot in % of the distance"],
   ["final_error", "final e|µm", (m) => m.metrics?.final_error, 1e6, 2, "y − target at the end of the record"],
   ["rms_u", "RMS u|V", (m) => m.metrics?.rms_u, 1, 3, "RMS command"],
+  ["config", "Config", (m) => configLabel(m), null, 0, "Configuration the move ran with: its saved name@version, else its hash"],
   ["recording", "Rec.", (m) => m.recording?.status, null, 0, "Recording status"],
 ];
 // "label|unit" -> "label [unit]" for text, two lines in the table header
@@ -51,7 +54,13 @@ export class HistoryPanel {
     this.openId = null;
     this.charts = [];
     this.cache = new Map();
+    this.configFilter = "";
     $("btn-hist-refresh").addEventListener("click", () => this.load(true));
+    $("hist-config-filter").addEventListener("change", (ev) => {
+      this.configFilter = ev.target.value;
+      this.selected.clear();
+      this.load();
+    });
     $("btn-compare").addEventListener("click", () => this.compare());
     this._header();
   }
@@ -59,7 +68,7 @@ export class HistoryPanel {
   _header() {
     const tr = h("tr", {}, h("th", { scope: "col", class: "l" }, h("span", { class: "small", text: "Cmp" })));
     for (const [key, label, , , , title] of COLUMNS) {
-      const th = h("th", { scope: "col", "data-key": key, title, class: ["id", "state", "profile", "recording"].includes(key) ? "l" : "" });
+      const th = h("th", { scope: "col", "data-key": key, title, class: ["id", "state", "profile", "config", "recording"].includes(key) ? "l" : "" });
       const i = label.lastIndexOf("|");
       const btn = h("button", { type: "button", title: `Sort by ${title.toLowerCase()}`, onclick: () => this.sortBy(key) });
       if (i > 0) btn.append(label.slice(0, i), h("br"), h("span", { class: "unit", text: label.slice(i + 1) }));
@@ -86,7 +95,8 @@ export class HistoryPanel {
   async load(announce = false) {
     clearTimeout(this._timer);
     try {
-      const r = await get("/api/moves?limit=500");
+      const filter = this.configFilter ? `&config_hash=${this.configFilter}` : "";
+      const [r] = await Promise.all([get(`/api/moves?limit=500${filter}`), this._configs()]);
       this.moves = r.items;
       // refresh while a move or its recording is still open (metrics arrive when it closes)
       const open = r.items.some((m) => !["done", "aborted", "failed"].includes(m.state) || ["pending", "recording"].includes(m.recording?.status));
@@ -140,12 +150,60 @@ export class HistoryPanel {
         const td = h("td", { class: scale === null ? "l" : "", "data-col": key, "data-value": v ?? "" });
         if (key === "state") td.appendChild(h("span", { class: `state-${v}`, text, title: m.reason || "" }));
         else if (key === "id") td.appendChild(h("button", { type: "button", class: "linkish", text, title: "Open: full-rate traces and metrics", "aria-label": `Open move ${m.id}`, onclick: () => this.open(m.id) }));
+        else if (key === "config") {
+          td.textContent = text;
+          if (m.config_hash) td.title = m.config_hash;
+        }
         else td.textContent = text;
         tr.appendChild(td);
       }
       body.appendChild(tr);
     }
     $("btn-compare").disabled = this.selected.size !== 2;
+  }
+
+  // The filter's choices: every configuration recorded moves ran with (newest use first).
+  async _configs() {
+    try {
+      const r = await get("/api/configurations/recorded", { timeoutMs: 4000 });
+      const keep = this.configFilter;
+      const opts = r.items.map((c) => h("option", { value: c.hash, text: `${c.labels.length ? c.labels[c.labels.length - 1] : shortHash(c.hash)} (${c.moves} move${c.moves === 1 ? "" : "s"})` }));
+      if (keep && !r.items.some((c) => c.hash === keep)) opts.push(h("option", { value: keep, text: shortHash(keep) }));
+      $("hist-config-filter").replaceChildren(h("option", { value: "", text: "every configuration" }), ...opts);
+      $("hist-config-filter").value = keep;
+    } catch {
+      /* the table loads without the filter's choices */
+    }
+  }
+
+  // The configuration of the open move, or what differs between the two compared.
+  async _config(moves) {
+    const box = $("hist-config");
+    box.replaceChildren();
+    box.dataset.state = "";
+    const unknown = "not recorded (a move recorded before configurations were kept, or the controller did not answer)";
+    if (moves.length === 1) {
+      const m = moves[0];
+      box.textContent = m.config_hash ? `Configuration: ${configLabel(m)} (${m.config_hash})` : `Configuration: ${unknown}`;
+      return;
+    }
+    const [a, b] = moves;
+    if (!a.config_hash || !b.config_hash) {
+      box.textContent = `Configuration of ${!a.config_hash ? a.id : b.id}: ${unknown}`;
+      return;
+    }
+    if (a.config_hash === b.config_hash) {
+      box.dataset.state = "same";
+      box.textContent = `Same configuration: ${configLabel(a)} (${shortHash(a.config_hash)})`;
+      return;
+    }
+    try {
+      const d = await get(`/api/configurations/diff?a=hash:${a.config_hash}&b=hash:${b.config_hash}`);
+      box.dataset.state = "differ";
+      box.append(h("div", { text: `Configurations differ: A = ${configLabel(a)}, B = ${configLabel(b)}` }), diffTable(d, { changedOnly: true, title: "Configuration of A vs B" }));
+    } catch (err) {
+      box.textContent = `Configurations differ (${shortHash(a.config_hash)} vs ${shortHash(b.config_hash)}); details unavailable: ${err.message}`;
+    }
   }
 
   async traces(m) {
@@ -271,6 +329,7 @@ export class HistoryPanel {
     $("hist-detail-hint").textContent = `${req.profile ?? ""} to ${si(req.target, 1e3, 3)} mm${req.duration ? ` in ${si(req.duration, 1e3, 1)} ms` : ""}; recording ${m.recording?.status}${m.recording?.gaps?.length ? ` (${m.recording.gaps.length} gaps)` : ""}${m.reason ? `; ${m.reason}` : ""}`;
     this._downloads([m]);
     this._metricsTable([m]);
+    this._config([m]);
     this._clearCharts();
     try {
       const tr = await this.traces(m);
@@ -291,6 +350,7 @@ export class HistoryPanel {
     $("hist-detail-hint").textContent = "Solid: A, dashed: B; both aligned on their own start. Δ is B − A (red: B worse).";
     this._downloads(moves);
     this._metricsTable(moves);
+    this._config(moves);
     this._clearCharts();
     try {
       const trs = await Promise.all(moves.map((m) => this.traces(m)));

@@ -2,6 +2,7 @@
 import { get } from "./api.js";
 import { hasToken, initToken } from "./auth.js";
 import { $ } from "./dom.js";
+import { ConfigurationsPanel } from "./configs.js";
 import { ExperimentsPanel } from "./experiments.js";
 import { FleetPanel } from "./fleet.js";
 import { FrfPanel } from "./frf.js";
@@ -30,6 +31,7 @@ class App {
     this.move = new MovePanel(this);
     this.settings = new SettingsPanel(this);
     this.history = new HistoryPanel(this);
+    this.configs = new ConfigurationsPanel(this);
     this.experiments = new ExperimentsPanel(this);
     this.frf = new FrfPanel(this);
     this.fleet = new FleetPanel(this);
@@ -101,6 +103,7 @@ class App {
       const id = tab.id.replace("tabbtn-", "");
       if (id === "settings") this.settings.load();
       if (id === "history") this.history.load();
+      if (id === "configs") this.configs.load();
       if (id === "experiments") this.experiments.load();
       if (id === "frf") this.frf.load();
       if (id === "live") for (const c of this.charts.allCharts()) c._drawnKey = "";
