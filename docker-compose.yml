@@ -145,7 +145,12 @@ services:
     <<: *vcmrig
     restart: "no"
     profiles: ["tools"]
-    environment: *env
+    environment:
+      <<: *env
+      VCMRIG_RECORDER__DATA_DIR: /var/lib/vcmrig   # `vcmrig config`: the named configurations the API keeps
+    volumes:
+      - ./config/vcmrig.toml:/etc/vcmrig/vcmrig.toml:ro
+      - recordings:/var/lib/vcmrig
     cpuset: "0"
     command: ["vcmrig", "status"]
 

@@ -67,9 +67,10 @@ class ConfigWatcher:
         self._thread.start()
 
     def stop(self) -> None:
+        """Stop reading back (a read-back in progress is abandoned: the thread is a daemon)."""
         self._stop.set()
         self._wake.set()
-        self._thread.join(2 * self.timeout + 1.0)
+        self._thread.join(0.5)
 
     def dirty(self, rig: str) -> None:
         """The configuration of ``rig`` may have changed (any thread)."""
@@ -95,12 +96,16 @@ class ConfigWatcher:
                 self.put(rig, STREAM_CONFIG, _encoder.encode(self._snapshot(rig, g)))
 
     def _snapshot(self, rig: str, gen: int) -> Snapshot:
-        from vcmrig.configuration.live import capture  # Zenoh: only in the process shell
+        import zenoh  # Zenoh: only in the process shell
+
+        from vcmrig.configuration.live import capture
         from vcmrig.runtime.ops import RigClient
 
         client = RigClient(self.session, rig, timeout=self.timeout)
         try:
             doc = capture(client, require_estimator=False)
+        except zenoh.ZError as exc:  # the session is closing (recorder shutdown)
+            return Snapshot(gen=gen, error=f"zenoh: {exc}")
         except ConfigError as exc:
             attempts = self._retry.get(rig, (0.0, 0))[1] + 1
             if attempts <= RETRIES:
