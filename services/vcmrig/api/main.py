@@ -26,6 +26,7 @@ from vcmrig.api.experiments import ExperimentManager
 from vcmrig.api.guard import GuardStats, HostOriginGuard
 from vcmrig.api.routes import (
     controller,
+    display,
     estimator,
     experiments,
     moves,
@@ -120,6 +121,7 @@ def create_app(
         sequences,
         telemetry,
         rigs,
+        display,
     ):
         app.include_router(r.router)
     # every per-rig resource again under /api/rigs/{rig} (the fleet; same handlers)
