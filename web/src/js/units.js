@@ -30,6 +30,7 @@ export const FIXED = {
   index: "k",
   count: "–",
   ratio: "–",
+  percent: "%",
 };
 export const LABELS = { si: "SI (m, s)", mm: "mm, µm, ms" };
 
@@ -124,9 +125,21 @@ export function ticks(u, splits, axisIdx, space, incr) {
   if (big !== 0 && (big < 1e-3 || big >= 1e6)) {
     return splits.map((v) => (v === null ? "" : v === 0 ? "0" : Number(v.toPrecision(6)).toExponential()));
   }
+  if (big === 0) return splits.map((v) => (v === null ? "" : "0"));
   const step = Number((incr || 1).toPrecision(6)).toString();
   const decimals = step.includes("e-") ? Number(step.split("e-")[1]) : step.includes(".") ? step.split(".")[1].length : 0;
   return splits.map((v) => (v === null ? "" : v.toFixed(Math.min(20, decimals))));
+}
+
+// Log axis tick labels: the decades only (1e-7, 1e-6, ...).
+export function logTicks(u, splits) {
+  return splits.map((v) => {
+    if (!(v > 0)) return "";
+    const e = Math.log10(v);
+    if (Math.abs(e - Math.round(e)) > 1e-6) return "";
+    const n = Math.round(e);
+    return n >= -2 && n <= 3 ? String(10 ** n >= 1 ? 10 ** n : Number((10 ** n).toPrecision(1))) : `1e${n}`;
+  });
 }
 
 // Convert the value of every <input data-unit-kind> from one system to the other and relabel
