@@ -12,6 +12,23 @@ export function nextPow2(n) {
   return m;
 }
 
+const TWIDDLES = new Map(); // n -> [cos, sin] of 2πk/n, k < n/2
+
+function twiddles(n) {
+  let t = TWIDDLES.get(n);
+  if (!t) {
+    const c = new Float64Array(n / 2);
+    const sn = new Float64Array(n / 2);
+    for (let k = 0; k < n / 2; k++) {
+      c[k] = Math.cos((2 * Math.PI * k) / n);
+      sn[k] = Math.sin((2 * Math.PI * k) / n);
+    }
+    if (TWIDDLES.size > 8) TWIDDLES.clear();
+    TWIDDLES.set(n, (t = [c, sn]));
+  }
+  return t;
+}
+
 // In-place radix-2 decimation-in-time FFT of (re, im), length a power of two.
 export function fftRadix2(re, im, inverse = false) {
   const n = re.length;
@@ -21,25 +38,31 @@ export function fftRadix2(re, im, inverse = false) {
     for (; j & bit; bit >>= 1) j ^= bit;
     j ^= bit;
     if (i < j) {
-      [re[i], re[j]] = [re[j], re[i]];
-      [im[i], im[j]] = [im[j], im[i]];
+      const tr = re[i];
+      re[i] = re[j];
+      re[j] = tr;
+      const ti = im[i];
+      im[i] = im[j];
+      im[j] = ti;
     }
   }
+  const [cosT, sinT] = n > 1 ? twiddles(n) : [null, null];
   const sign = inverse ? 1 : -1;
-  for (let len = 2; len <= n; len *= 2) {
-    const half = len / 2;
-    const step = (sign * 2 * Math.PI) / len;
-    for (let k = 0; k < half; k++) {
-      const wr = Math.cos(step * k);
-      const wi = Math.sin(step * k);
-      for (let i = k; i < n; i += len) {
-        const j = i + half;
-        const tr = re[j] * wr - im[j] * wi;
-        const ti = re[j] * wi + im[j] * wr;
-        re[j] = re[i] - tr;
-        im[j] = im[i] - ti;
-        re[i] += tr;
-        im[i] += ti;
+  for (let size = 2; size <= n; size *= 2) {
+    const half = size >> 1;
+    const step = n / size;
+    for (let i = 0; i < n; i += size) {
+      for (let j = 0, k = 0; j < half; j++, k += step) {
+        const wr = cosT[k];
+        const wi = sign * sinT[k];
+        const a = i + j;
+        const b = a + half;
+        const tr = re[b] * wr - im[b] * wi;
+        const ti = re[b] * wi + im[b] * wr;
+        re[b] = re[a] - tr;
+        im[b] = im[a] - ti;
+        re[a] += tr;
+        im[a] += ti;
       }
     }
   }
@@ -49,6 +72,33 @@ export function fftRadix2(re, im, inverse = false) {
       im[i] /= n;
     }
   }
+}
+
+const CHIRPS = new Map(); // n -> [m, chirp re, im, FFT of the conjugate chirp (length m) re, im]
+
+function chirp(n) {
+  let c = CHIRPS.get(n);
+  if (c) return c;
+  const m = nextPow2(2 * n - 1);
+  const cr = new Float64Array(n);
+  const ci = new Float64Array(n);
+  for (let k = 0; k < n; k++) {
+    const a = (Math.PI * ((k * k) % (2 * n))) / n; // k² mod 2n keeps the angle exact
+    cr[k] = Math.cos(a);
+    ci[k] = -Math.sin(a);
+  }
+  const br = new Float64Array(m);
+  const bi = new Float64Array(m);
+  br[0] = cr[0];
+  bi[0] = -ci[0];
+  for (let k = 1; k < n; k++) {
+    br[k] = br[m - k] = cr[k];
+    bi[k] = bi[m - k] = -ci[k];
+  }
+  fftRadix2(br, bi);
+  if (CHIRPS.size > 4) CHIRPS.clear();
+  CHIRPS.set(n, (c = [m, cr, ci, br, bi]));
+  return c;
 }
 
 // DFT of any length: X_k = sum_j x_j exp(-2πi jk/n). Returns new Float64Arrays [re, im].
@@ -61,30 +111,14 @@ export function dft(xr, xi = null) {
     return [re, im];
   }
   // Bluestein: jk = (j² + k² − (k−j)²)/2, so the DFT is a convolution with the chirp exp(iπm²/n)
-  const m = nextPow2(2 * n - 1);
-  const cr = new Float64Array(n);
-  const ci = new Float64Array(n);
-  for (let k = 0; k < n; k++) {
-    const a = (Math.PI * ((k * k) % (2 * n))) / n; // k² mod 2n keeps the angle exact
-    cr[k] = Math.cos(a);
-    ci[k] = -Math.sin(a);
-  }
+  const [m, cr, ci, br, bi] = chirp(n);
   const ar = new Float64Array(m);
   const ai = new Float64Array(m);
   for (let k = 0; k < n; k++) {
     ar[k] = re[k] * cr[k] - im[k] * ci[k];
     ai[k] = re[k] * ci[k] + im[k] * cr[k];
   }
-  const br = new Float64Array(m);
-  const bi = new Float64Array(m);
-  br[0] = cr[0];
-  bi[0] = -ci[0];
-  for (let k = 1; k < n; k++) {
-    br[k] = br[m - k] = cr[k];
-    bi[k] = bi[m - k] = -ci[k];
-  }
   fftRadix2(ar, ai);
-  fftRadix2(br, bi);
   for (let k = 0; k < m; k++) {
     const r = ar[k] * br[k] - ai[k] * bi[k];
     ai[k] = ar[k] * bi[k] + ai[k] * br[k];
@@ -130,7 +164,7 @@ export function amplitudeSpectrum(x, dt) {
   for (let k = 0; k < nf; k++) {
     const edge = k === 0 || (n % 2 === 0 && k === n / 2);
     f[k] = k * df;
-    amp[k] = ((edge ? 1 : 2) * Math.hypot(re[k], im[k])) / sw;
+    amp[k] = ((edge ? 1 : 2) * Math.sqrt(re[k] * re[k] + im[k] * im[k])) / sw;
     if (k > 0 && amp[k] > peak.amp) peak = { f: f[k], amp: amp[k] };
   }
   return { f, amp, n, df, peak };

@@ -142,6 +142,10 @@ export class LiveSpectrum {
     const [x0, x1] = src === "view" ? this.charts.window() : [this.charts.lastT - Number(src), this.charts.lastT];
     const i0 = buf.indexOf(x0);
     const i1 = buf.indexOf(x1 + 1e-9);
+    // the same samples as last time (paused, or a zoom on old data): nothing to recompute
+    const key = `${i0}|${i1}|${buf.x[i0]}|${buf.x[i1 - 1]}`;
+    if (!announce && key === this.key && info.dataset.state === "ok") return;
+    this.key = key;
     try {
       const res = errorSpectrum(buf.x, buf.ys[0], i0, i1);
       this.last = res;
