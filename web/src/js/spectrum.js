@@ -129,6 +129,10 @@ export class LiveSpectrum {
     this.chart = new SpectrumChart($("ch-spectrum"), "spectrum");
     this.last = null;
     $("btn-spectrum").addEventListener("click", () => this.update(true));
+    onChange(() => {
+      this.key = null; // the info line speaks the page's units
+      this.update();
+    });
     $("sp-source").addEventListener("change", () => this.update(true));
     setInterval(() => {
       if ($("sp-auto").checked && !document.hidden && $("tab-live").classList.contains("active")) this.update();
