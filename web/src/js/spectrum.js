@@ -122,7 +122,7 @@ export class SpectrumChart {
 }
 
 // The Live tab's panel: the error buffer of the live charts over the visible window or the
-// last N seconds; recomputed every second while "update" is ticked.
+// last N seconds; recomputed every second while "update" is ticked and the panel is on screen.
 export class LiveSpectrum {
   constructor(charts) {
     this.charts = charts;
@@ -134,8 +134,14 @@ export class LiveSpectrum {
       this.update();
     });
     $("sp-source").addEventListener("change", () => this.update(true));
+    // recomputed every second only while the panel is on screen (it is below the fold)
+    this.onScreen = false;
+    new IntersectionObserver((entries) => {
+      this.onScreen = entries.some((e) => e.isIntersecting);
+      if (this.onScreen) this.update();
+    }).observe($("spectrum-panel"));
     setInterval(() => {
-      if ($("sp-auto").checked && !document.hidden && $("tab-live").classList.contains("active")) this.update();
+      if ($("sp-auto").checked && this.onScreen && !document.hidden) this.update();
     }, 1000);
   }
 

@@ -165,14 +165,26 @@ export class ChartTools {
     this._place();
   }
 
+  // Position the lines (called on every redraw of the chart: nothing to do while off, and no
+  // layout reads, so a live chart's frame pays nothing for the tools).
   _place() {
     const u = this.plot;
+    if (!this.enabled) {
+      if (this._visible !== false) {
+        for (const line of Object.values(this.lines)) line.classList.add("hidden");
+        this.readout.classList.add("hidden");
+        this._visible = false;
+      }
+      return;
+    }
+    this._visible = true;
+    const width = u ? u.bbox.width / (u.ctx.canvas.width / u.width || 1) : 0;
     for (const name of ["A", "B"]) {
       const line = this.lines[name];
       if (!line) continue;
       const x = this.cursors[name];
       const px = x === null || !u ? NaN : u.valToPos(x, "x");
-      const show = this.enabled && Number.isFinite(px) && px >= 0 && px <= u.over.clientWidth;
+      const show = Number.isFinite(px) && px >= 0 && px <= width;
       line.classList.toggle("hidden", !show);
       if (show) line.style.left = `${px}px`;
     }
@@ -190,8 +202,8 @@ export class ChartTools {
   _readout() {
     const el = this.readout;
     const { A, B } = this.cursors;
-    el.classList.toggle("hidden", !this.enabled);
-    if (!this.enabled || !this.plot) return;
+    el.classList.remove("hidden");
+    if (!this.plot) return;
     const u = this.plot;
     const xKind = this.handle.xKind || "clock";
     const xUnit = xKind === "time" ? unit("time") : xKind === "frequency" ? "Hz" : "s";
