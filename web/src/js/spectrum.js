@@ -79,29 +79,57 @@ export class SpectrumChart {
     }));
     const data = [f, ...cols];
     const key = `${sets.map((x) => x.label).join("|")}|${unit("error")}`;
-    if (this.plot && key === this.key) {
-      // same series: new data; a zoomed chart keeps its zoom
-      const z = this.plot.scales.x;
-      const zoomed = this.full && (z.min > this.full[0] + 1e-9 || z.max < this.full[1] - 1e-9);
-      this.plot.setData(data, !zoomed);
-      this.full = [f[0], f[f.length - 1]];
-      return;
+    if (!this.plot || key !== this.key) {
+      destroyChart(this.plot);
+      this.el.replaceChildren();
+      this.key = key;
+      this.zoomed = false;
+      this._own = true; // scale changes of our own, not the user's zoom
+      this.plot = staticChart(this.el, {
+        xLabel: "f [Hz]",
+        yLabel: unit("error"),
+        height: 190,
+        yLog: true,
+        digits: 4,
+        ariaLabel: "Amplitude spectrum of the tracking error",
+        series: sets.map((s, i) => ({ label: s.label, stroke: s.stroke ?? [COLORS[3], COLORS[1]][i % 2], width: 1.25 })),
+        data: [[], ...cols.map(() => [])],
+        hooks: { setScale: [(u, sk) => sk === "x" && !this._own && (this.zoomed = true)] },
+      });
+      this.plot.over.addEventListener("dblclick", () => {
+        this.zoomed = false; // uPlot's own reset of the zoom
+        this._fit();
+      });
+      this.tools.bind(this.plot);
     }
-    destroyChart(this.plot);
-    this.el.replaceChildren();
-    this.key = key;
-    this.full = [f[0], f[f.length - 1]];
-    this.plot = staticChart(this.el, {
-      xLabel: "f [Hz]",
-      yLabel: unit("error"),
-      height: 190,
-      yLog: true,
-      digits: 4,
-      ariaLabel: "Amplitude spectrum of the tracking error",
-      series: sets.map((s, i) => ({ label: s.label, stroke: s.stroke ?? [COLORS[3], COLORS[1]][i % 2], width: 1.25 })),
-      data,
+    this.data = data;
+    this._fit();
+  }
+
+  // New data; x: the whole band unless the user zoomed; y (log): the drawn data's range.
+  _fit() {
+    const u = this.plot;
+    const [f, ...cols] = this.data;
+    this._own = true;
+    u.batch(() => {
+      u.setData(this.data, false);
+      const x0 = this.zoomed ? u.scales.x.min : f[0];
+      const x1 = this.zoomed ? u.scales.x.max : f[f.length - 1];
+      let lo = Infinity;
+      let hi = 0;
+      for (const c of cols) {
+        for (let i = 0; i < f.length; i++) {
+          const v = c[i];
+          if (v > 0 && f[i] >= x0 && f[i] <= x1) {
+            if (v < lo) lo = v;
+            if (v > hi) hi = v;
+          }
+        }
+      }
+      u.setScale("x", { min: x0, max: x1 });
+      if (hi > 0) u.setScale("y", { min: lo / 2, max: hi * 2 });
     });
-    this.tools.bind(this.plot);
+    this._own = false;
   }
 
   csv() {
