@@ -29,10 +29,13 @@ SVG_NS = "{http://www.w3.org/2000/svg}"
 
 def _wait_idle(stack: Stack, timeout: float = 30.0) -> None:
     """Every process alive, servo idle; a fault left by a VM stall (watchdog) is reset."""
-    with httpx.Client(base_url=stack.url, timeout=10.0) as c:
+    with httpx.Client(base_url=stack.url, timeout=30.0) as c:
 
         def idle() -> bool:
-            r = c.get("/api/rig").json()
+            try:
+                r = c.get("/api/rig").json()
+            except httpx.TimeoutException:  # a loaded VM: ask again
+                return False
             if r["faults"] or r["estop"]:
                 c.post("/api/rig/reset", headers=AUTH)
                 return False
@@ -64,7 +67,7 @@ def _download(page: Any, button: str) -> tuple[str, bytes]:
 
 def _move(stack: Stack, **body: Any) -> dict[str, Any]:
     """A move through the API, recorded; posted again once if a VM stall faulted the rig."""
-    with httpx.Client(base_url=stack.url, timeout=15.0) as c:
+    with httpx.Client(base_url=stack.url, timeout=60.0) as c:
         for attempt in range(2):
             _wait_idle(stack)
             r = c.post("/api/moves", json=body, headers=AUTH)
@@ -157,7 +160,7 @@ def test_export_png_svg_and_the_visible_window_as_csv(
     )
     assert [list(r) for r in data] == page_rows
     # ... and the recorder's samples of the same k (exactly: both are the controller's rows)
-    with httpx.Client(base_url=stack.url, timeout=15.0) as c:
+    with httpx.Client(base_url=stack.url, timeout=60.0) as c:
         rec = list(csv.DictReader(io.StringIO(c.get(f"/api/moves/{mv['id']}/data.csv").text)))
     by_k = {int(r["k"]): float(r["status.error"]) for r in rec if r["status.error"]}
     inside = [(round(t / T), e) for t, e in data if mv["k_start"] <= round(t / T) <= mv["k_end"]]
@@ -233,21 +236,24 @@ def test_error_spectrum_of_a_known_sine_peaks_at_its_frequency(
                        "settle_periods": 1}
     }  # fmt: skip
     job: dict[str, Any] = {}
-    with httpx.Client(base_url=stack.url, timeout=15.0) as c:
+    # the job's analysis (python-control, scipy) runs in a thread of the API and can hold the
+    # GIL for seconds on a loaded VM: generous timeouts, and a poll that times out is retried
+    with httpx.Client(base_url=stack.url, timeout=60.0) as c:
 
         def run() -> dict[str, Any]:
             _wait_idle(stack)
             r = c.post("/api/experiments/frf", json=body, headers=AUTH)
             assert r.status_code == 202, r.text
             url = f"/api/experiments/{r.json()['id']}"
-            return dict(
-                wait_until(
-                    lambda: (j := c.get(url).json())["state"] in ("done", "failed") and j,
-                    90,
-                    "the excitation job",
-                    interval=0.2,
-                )
-            )
+
+            def finished() -> dict[str, Any] | None:
+                try:
+                    j = c.get(url, timeout=10.0).json()
+                except httpx.TimeoutException:
+                    return None
+                return dict(j) if j["state"] in ("done", "failed") else None
+
+            return dict(wait_until(finished, 120, "the excitation job", interval=0.2))
 
         job = run()
         if job["state"] != "done":  # once more if a VM stall tripped the watchdog mid-run
