@@ -190,3 +190,20 @@ def test_frf_command_writes_json_and_bode_plots(tmp_path: Path) -> None:
     for name in ("P", "S", "T"):
         assert (tmp_path / f"bode_{name}.png").stat().st_size > 10_000
     assert main(["frf", "--f-hi", "900", "--out", str(tmp_path)]) == 2
+
+
+def test_sequence_statistics_table_in_the_chosen_units() -> None:
+    """``vcmrig sequence --units mm``: errors in um, times in ms (the API's result is SI)."""
+    from vcmrig.api.seqcli import format_statistics
+
+    st = {"n": 2, "n_pass": 2, "passed": True, "mean": 1.5e-6, "p95": 2e-6, "worst": 2e-6}
+    result = {
+        "statistics": {
+            "units": {"rms_error": "m", "settling_time": "s"},
+            "overall": {"rms_error": st, "settling_time": {**st, "mean": 0.012, "limit": 0.05}},
+        },
+        "passed": True,
+    }
+    si, mm = format_statistics(result), format_statistics(result, "mm")
+    assert "1.5e-06 m" in si and "0.012 s" in si
+    assert "1.5 um" in mm and "12 ms" in mm and "50 ms" in mm and "PASSED" in mm
