@@ -27,7 +27,6 @@ from vcmrig.api.guard import GuardStats, HostOriginGuard
 from vcmrig.api.routes import (
     configurations,
     controller,
-    display,
     estimator,
     experiments,
     moves,
@@ -123,7 +122,6 @@ def create_app(
         configurations,
         telemetry,
         rigs,
-        display,
     ):
         app.include_router(r.router)
     # every per-rig resource again under /api/rigs/{rig} (the fleet; same handlers)
