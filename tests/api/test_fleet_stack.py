@@ -89,6 +89,12 @@ def test_estop_of_one_rig_leaves_the_others_running(fleet: Stack) -> None:
         for rid, mid in ids.items():
             mv = fleet.wait_move(c, mid, timeout=60.0, recorded=False)
             assert mv["state"] == "done", (rid, mv)
+        # the listing's controller state comes from a later status sample than the move's end
+        wait_until(
+            lambda: all(states()[r]["controller_state"] == "idle" for r in ("rig1", "rig3")),
+            20.0,
+            "rig1 and rig3 idle",
+        )
         st = states()
         assert not st["rig1"]["estop"] and not st["rig3"]["estop"]
         assert st["rig1"]["controller_state"] == st["rig3"]["controller_state"] == "idle"

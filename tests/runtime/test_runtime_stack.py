@@ -205,8 +205,11 @@ def test_controller_killed_mid_move_rig_goes_safe_then_rejoins(
 
     # a restarted controller rejoins; the fault stays latched until reset
     stack.start("controller", name="controller-2")
-    refused = c.move(0.002)
-    assert not refused.ok and "reset" in refused.reason
+    # until the restarted controller has heard the rig it answers "unavailable": wait for that
+    refused = wait_for(
+        lambda: (r := c.move(0.002)).code != "unavailable" and r, 10, "the controller hears the rig"
+    )
+    assert not refused.ok and refused.code == "state" and "reset" in refused.reason, refused
     reset = c.reset()
     assert reset.ok, reset.reason
     wait_running(c, 10, what="rig running again after reset")
