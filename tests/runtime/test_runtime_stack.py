@@ -88,14 +88,19 @@ def test_realtime_moves_metrics_counters_and_independent_logger(
         assert first.ok, first.reason
         second = c.move(-0.002, profile="trapezoid", vmax=0.2, amax=20.0)
         assert second.ok and second.reason == "queued", second
+        done: dict[str, dict[str, Any]] = {}
         for reply, travel in ((first, 0.005), (second, 0.007)):
             ev = c.wait_move(reply.data["move_id"], 10)
             assert ev is not None and ev.kind == "move_done", ev
             assert ev.data["settled"], ev
-            # well under 1 mm on an idle box; a VM stall on a shared 2-core box (held commands,
-            # counted by the rig) can cost millimetres on a 50 ms move: the bound is "it tracks"
-            assert ev.data["max_abs_error"] < travel, ev
             assert ev.data["rms_error_moving"] > 0
+            assert ev.data["loop_samples"] > 0
+            if ev.data["late_samples"] == 0:
+                # every command on time: it tracks (well under 1 mm on an idle box). With held
+                # commands (a host stall, counted in the event) a 50 ms move saturating the
+                # actuator can run off by millimetres: then the event must say so (below)
+                assert ev.data["max_abs_error"] < travel, ev
+            done[reply.data["move_id"]] = ev.data
         wait_for(lambda: time.monotonic() - t0 > 1.5, 5, "1.5 s of states")
         sub.undeclare()
         got = raw[n0:]
@@ -119,9 +124,16 @@ def test_realtime_moves_metrics_counters_and_independent_logger(
     traced = [r for tr in list(ctl_trace.items) for r in tr.rows]
     moving_rows = [r for r in traced if r.move_id == first.data["move_id"]]
     assert len(moving_rows) >= 50  # a 50 ms move: every sample of it
+    for mid, metrics in done.items():
+        rows = [r for r in traced if r.move_id == mid]
+        # the move's loop figures are those of its trace rows (and the rig counted the holds)
+        assert metrics["loop_samples"] == len(rows), (mid, metrics)
+        assert metrics["late_samples"] == sum(r.command_age > 0 for r in rows), (mid, metrics)
+        assert metrics["max_command_age"] == max(r.command_age for r in rows), (mid, metrics)
     assert rig_status.items, "rig/status not published"
     last = rig_status.last()
     assert last.ticks > 1000 and last.rtt_n > 1000 and last.held >= last.missing >= 0
+    assert last.held >= sum(d["late_samples"] for d in done.values())
     assert last.state == "running" and last.controller_alive
     assert {p.name for p in params.items} == {"default", "rls", "rive_paper"}
     for coll in (status, rig_status, params, rig_trace, ctl_trace):

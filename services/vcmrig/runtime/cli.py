@@ -222,6 +222,7 @@ def _fmt_metrics(data: dict[str, Any]) -> str:
         ("settle_time", "ms", 1e3),
         ("profile_duration", "ms", 1e3),
         ("saturated_samples", "", 1),
+        ("late_samples", "", 1),
     ):
         value = data.get(key)
         if isinstance(value, int | float):

@@ -120,6 +120,8 @@ class Controller:
         self.trace_block = rt.trace_block
         self._outbox: deque[tuple[str, str, str, int, dict[str, Any]]] = deque()
         self._outbox_ready = threading.Event()
+        # per move: [samples, samples with a held command, largest command age]
+        self._move_loop: dict[str, list[int]] = {}
         self._state_sub = node.channel(keys.state)
         # every estimator's stream; only the current source is used (switchable at run time)
         self.sources_seen: set[str] = {e.name for e in settings.estimators}
@@ -239,7 +241,16 @@ class Controller:
         """After the command went out: this sample's status row into the trace block (published
         every ``runtime.trace_block`` samples), and ``controller/status`` every
         ``runtime.status_decimation`` samples."""
-        msg = self._status_row(servo, k, st.y, out, max(0, k - 1 - st.ck) if st.ck >= 0 else 0)
+        age = max(0, k - 1 - st.ck) if st.ck >= 0 else 0
+        msg = self._status_row(servo, k, st.y, out, age)
+        if out.move_id:
+            q = self._move_loop.get(out.move_id)
+            if q is None:
+                q = self._move_loop[out.move_id] = [0, 0, 0]
+            q[0] += 1
+            if age:
+                q[1] += 1
+                q[2] = max(q[2], age)
         self._trace.append(msg)
         if len(self._trace) >= self.trace_block:
             self._flush_trace(st.epoch)
@@ -304,9 +315,22 @@ class Controller:
                 self.rig_safe_reason = ""
             if kind == "move_done":
                 message = "settled" if ev.get("settled") else "not settled (timeout)"
+            if kind in ("move_done", "move_aborted"):
+                data.update(self._loop_quality(str(ev.get("move_id") or "")))
             # published (and logged) by the main thread: off the loop thread's path
             self._outbox.append((kind, message, severity, k, data))
         self._outbox_ready.set()
+
+    def _loop_quality(self, move_id: str) -> dict[str, int]:
+        """How well the loop was served during a move that just ended: ``loop_samples`` (its
+        samples), ``late_samples`` (samples after which the rig applied a held command: this
+        controller's answer came late or not at all) and ``max_command_age`` (the oldest
+        command applied, in samples; 0 = every command on time). Metrics of a move with late
+        samples describe the host as much as the servo."""
+        q = self._move_loop.pop(move_id, None) or [0, 0, 0]
+        if len(self._move_loop) > 8:  # ids that never ended (a new rig run): keep it bounded
+            self._move_loop.clear()
+        return {"loop_samples": q[0], "late_samples": q[1], "max_command_age": q[2]}
 
     def flush_events(self, timeout: float) -> None:
         """Main thread: publish the servo's events queued by the loop thread, in order."""

@@ -22,6 +22,7 @@ const COLUMNS = [
   ["overshoot_pct", "overshoot|%", (m) => m.metrics?.overshoot_pct, 1, 2, "Overshoot in % of the distance"],
   ["final_error", "final e|µm", (m) => m.metrics?.final_error, 1e6, 2, "y − target at the end of the record"],
   ["rms_u", "RMS u|V", (m) => m.metrics?.rms_u, 1, 3, "RMS command"],
+  ["late", "late|cmds", (m) => m.metrics?.controller?.late_samples, 1, 0, "Samples of the move after which the rig applied a held command (the controller answered late): metrics of such a move describe the host as much as the servo"],
   ["config", "Config", (m) => configLabel(m), null, 0, "Configuration the move ran with: its saved name@version, else its hash"],
   ["recording", "Rec.", (m) => m.recording?.status, null, 0, "Recording status"],
 ];
@@ -155,6 +156,7 @@ export class HistoryPanel {
           if (m.config_hash) td.title = m.config_hash;
         }
         else td.textContent = text;
+        if (key === "late" && v > 0) td.classList.add("late");
         tr.appendChild(td);
       }
       body.appendChild(tr);
