@@ -6,6 +6,9 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from vcmrig.core import friction as fr
 from vcmrig.core.control import FeedforwardParams
 from vcmrig.core.friction import (
     OnsetDetector,
@@ -263,3 +266,37 @@ def test_closed_loop_sweep_on_the_emulator_recovers_friction() -> None:
     assert fit.coulomb_pos == pytest.approx(0.30, rel=0.02)
     assert fit.coulomb_neg == pytest.approx(0.25, rel=0.02)
     assert fit.b == pytest.approx(B, rel=0.02)
+
+
+# ----------------------------------------------------------------------------- applied commands
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(min_value=1, max_value=60),
+    seed=st.integers(min_value=0, max_value=2**31 - 1),
+)
+def test_applied_commands_are_what_a_holding_rig_applies(n: int, seed: int) -> None:
+    """A rig that applies, at each tick, the newest command it has received: the applied
+    sequence rebuilt from the reported ages is exactly that one (held commands in, catch-up
+    answers the plant never got out)."""
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=n)
+    arrival = np.arange(n) + 1 + rng.integers(0, 4, size=n) * (rng.random(n) < 0.3)
+    arrival[0] = 1  # the capture starts on a served loop (before it, no age is known)
+    applied, ages, last = [], [], 0  # command j (from y(j)) arrives before tick arrival[j]
+    for i in range(n):
+        got = [j for j in range(n) if arrival[j] <= i]
+        last = max(got) if got else 0
+        ages.append(max(0, i - 1 - last) if got else 0)
+        applied.append(u[last])
+    out = fr.applied_commands(u, ages)
+    np.testing.assert_array_equal(out[1:], np.asarray(applied)[1:])
+    if not np.any(ages):
+        np.testing.assert_array_equal(out[1:], u[:-1])
+
+
+def test_applied_commands_refuse_bad_input() -> None:
+    with pytest.raises(ValueError, match="equal length"):
+        fr.applied_commands([0.0, 1.0], [0])
+    with pytest.raises(ValueError, match=">= 0"):
+        fr.applied_commands([0.0, 1.0], [0, -1])
+    assert fr.applied_commands([], []).size == 0

@@ -470,9 +470,10 @@ def test_friction_characterisation_recovers_coulomb_and_b(stack: Stack) -> None:
     assert job["state"] == "done", job["error"]
     res = job["result"]
     fit, truth = res["fit"], res["truth"]
-    assert fit["coulomb_pos"] == pytest.approx(truth["coulomb_pos"], rel=0.10)
-    assert fit["coulomb_neg"] == pytest.approx(truth["coulomb_neg"], rel=0.10)
-    assert fit["b"] == pytest.approx(truth["b"], rel=0.10)
+    why = {"fit": fit, "points": res["points"], "disturbed": res["disturbed"]}
+    assert fit["coulomb_pos"] == pytest.approx(truth["coulomb_pos"], rel=0.10), why
+    assert fit["coulomb_neg"] == pytest.approx(truth["coulomb_neg"], rel=0.10), why
+    assert fit["b"] == pytest.approx(truth["b"], rel=0.10), why
     # the paper's breakaway test: open-loop ramps each way (controller state "openloop")
     ba = res["breakaway"]
     assert ba["method"] == "open-loop ramp", ba

@@ -508,10 +508,15 @@ class ExperimentManager:
                 if not data:
                     raise ExperimentError(f"no samples captured at v={seg.velocity:g} m/s")
                 k = data["k"]
-                # reference time: r(k) = p((k - k0 - 1) T); command applied over [t_k, t_k+1)
-                # is the one computed at k-1.
+                if np.any(np.diff(k) != 1):
+                    raise ExperimentError(
+                        f"v={seg.velocity:g} m/s: controller rows missing from the capture "
+                        f"({int(k[-1] - k[0] + 1 - k.size)} samples); repeat the experiment"
+                    )
+                # reference time: r(k) = p((k - k0 - 1) T); the command applied over
+                # [t_k, t_k+1) is the one computed at k-1, or an older one the rig held
                 t = (k - k[0] - 1) * T
-                u_applied = np.concatenate([[data["u"][0]], data["u"][:-1]])
+                u_applied = fr.applied_commands(data["u"], data["command_age"])
                 try:
                     vp = fr.steady_state_point(
                         t, data["y"], u_applied, seg.window_start, seg.window_end

@@ -594,6 +594,47 @@ def steady_state_point(
     return VelocityPoint(velocity=v, u_mean=float(us.mean()), u_std=float(us.std()), n=n)
 
 
+def applied_commands(u: ArrayLike, command_age: ArrayLike) -> FloatArray:
+    r"""The command the plant really received before each sample, from the controller's rows.
+
+    Row ``i`` (sample :math:`k_0 + i`, consecutive) carries the command computed from
+    :math:`y(k_0+i)` and the age :math:`a_i` the rig reported for the command it applied over
+    the interval ending at that sample: :math:`a_i = 0` when it was the previous row's, else the
+    rig held an older one (the controller's answer came late or not at all). So
+
+    .. math:: u^{applied}_i = u_{i - 1 - a_i}
+
+    (the first row's predecessor is taken as the first row). A steady-state mean over the
+    computed commands would count the controller's catch-up answers, which the plant never
+    got, and miss the held ones it did.
+
+    Parameters
+    ----------
+    u : array_like
+        Commands computed at consecutive samples [V].
+    command_age : array_like of int
+        Age of the applied command reported with each sample [samples], ``>= 0``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Applied command before each sample [V], same length as ``u``.
+
+    Raises
+    ------
+    ValueError
+        Mismatched lengths or a negative age.
+    """
+    ua = np.asarray(u, dtype=np.float64)
+    age = np.asarray(command_age, dtype=np.int64)
+    if ua.ndim != 1 or ua.shape != age.shape:
+        raise ValueError("u and command_age must be 1-D arrays of equal length")
+    if age.size and int(age.min()) < 0:
+        raise ValueError("command ages must be >= 0")
+    src = np.arange(ua.size) - 1 - age
+    return ua[np.clip(src, 0, None)] if ua.size else ua.copy()
+
+
 @dataclass(frozen=True, slots=True)
 class FrictionPlotData:
     """Data for a Fig.-2-style plot: measured points and fitted lines (force vs velocity).
