@@ -126,7 +126,7 @@ class Stack:
         self,
         tmp: Path,
         *,
-        mode: str = os.environ.get("VCMRIG_TEST_MODE", "realtime"),
+        mode: str = os.environ.get("VCMRIG_TEST_MODE", "lockstep"),
         extra_env: dict[str, str] | None = None,
     ):
         self.tmp = tmp
@@ -141,16 +141,16 @@ class Stack:
                 "VCMRIG_ZENOH__PORT": str(self.base),
                 "VCMRIG_RECORDER__DATA_DIR": str(self.data),
                 "VCMRIG_API_TOKEN": TOKEN,
+                # The API, dashboard and fault suites test what the operator service does, not
+                # the loop's timing (tests/runtime and bench/ do that): by default they run the
+                # rig in lock-step held to 1 kHz (Gazebo-style lock-step at real-time factor 1):
+                # moves take their real duration, but a host that stalls the loop (a shared VM
+                # measured at 8 % missed ticks for the reference loop, rtref) delays a sample
+                # instead of holding a command, so no following-error trip or biased experiment
+                # comes from the host. VCMRIG_TEST_MODE=realtime runs them on the real-time rig.
                 "VCMRIG_RIG__MODE": mode,
-                "VCMRIG_RUNTIME__WATCHDOG_MS": "200",
+                "VCMRIG_RUNTIME__LOCKSTEP_MAX_RATE_HZ": "1000",
                 "VCMRIG_API__QUERY_TIMEOUT": "15",
-                # the API and dashboard suites share the machine with chromium and every other
-                # process of the stack: the rig sleeps between ticks instead of spinning a CPU
-                # (the loop's timing is tested in tests/runtime and measured in bench/)
-                "VCMRIG_RUNTIME__WAIT": "sleep",
-                # a loaded 2-core VM stalls the real-time loop now and then (held commands); the
-                # API tests must not fail on a following-error trip caused by that
-                "VCMRIG_CONTROLLER__FOLLOWING_ERROR_LIMIT": "0.005",
                 # lock-step with adaptation on waits for each parameter update; the API tests
                 # exercise the API, not the adaptation, so they run on the nominal model
                 "VCMRIG_COMPENSATION__ADAPTIVE": "false",

@@ -24,8 +24,9 @@ PROCESSES = ("rig", "controller", "estimator", "recorder", "api")
 
 
 def stack_mode() -> str:
-    """Rig mode of the browser-test stack: ``realtime`` (default) or ``lockstep``."""
-    mode = os.environ.get("VCMRIG_BROWSER_MODE", "realtime")
+    """Rig mode of the browser-test stack: ``lockstep`` held to 1 kHz (default, see
+    tests/api/apistack.py) or ``realtime`` (what ``make run`` gives)."""
+    mode = os.environ.get("VCMRIG_BROWSER_MODE", "lockstep")
     if mode not in ("lockstep", "realtime"):
         raise ValueError(f"VCMRIG_BROWSER_MODE must be lockstep or realtime, got {mode!r}")
     return mode

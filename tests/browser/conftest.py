@@ -60,8 +60,9 @@ def dashboard_dir() -> Path:
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory: pytest.TempPathFactory, dashboard_dir: Path) -> Iterator[Stack]:
     _require_chromium()
-    # what `make run` gives: real-time mode, adaptive compensation on (VCMRIG_BROWSER_MODE=lockstep
-    # for lock-step: deterministic, but it runs ~8x faster than real time and loads both cores).
+    # adaptive compensation on, as `make run` gives; the rig in lock-step held to 1 kHz (moves
+    # take their real time, a stalled host delays samples instead of holding commands; see
+    # tests/api/apistack.py); VCMRIG_BROWSER_MODE=realtime runs the real-time rig of `make run`.
     # Module scope: the stack is gone before later test directories (runtime timing) run.
     s = Stack(
         tmp_path_factory.mktemp("browser-stack"),

@@ -10,13 +10,58 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
+
+import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "api"))
 
-from apistack import Proc, Stack
+from apistack import Proc, Stack, wait_until
+from vcmrig.recorder.store import StoreReader
 from vcmrig.runtime.session import ROLE_PORT_OFFSET
 
 CORE = ("rig", "controller", "estimator")
+
+
+# ----------------------------------------------------------------------------- checks
+CLOSED = ("complete", "incomplete", "not_recorded")
+
+
+def get_move(c: httpx.Client, mid: str) -> dict[str, Any]:
+    return dict(c.get(f"/api/moves/{mid}").json())
+
+
+def wait_recording(stack: FaultStack, c: httpx.Client, mid: str) -> None:
+    wait_until(
+        lambda: get_move(c, mid)["recording"]["status"] == "recording", 20, f"{mid} recording"
+    )
+
+
+def move_row(stack: FaultStack, mid: str) -> Any:
+    with StoreReader(stack.data / "vcmrig.sqlite") as r:
+        return r.get_move(mid)
+
+
+def move_state(stack: FaultStack, mid: str) -> str | None:
+    row = move_row(stack, mid)
+    return None if row is None else str(row.state)
+
+
+def open_rows(stack: FaultStack) -> int:
+    with StoreReader(stack.data / "vcmrig.sqlite") as r:
+        return r.count_moves("running") + r.count_moves("queued")
+
+
+def rig_ok(c: httpx.Client) -> dict[str, Any]:
+    rig = dict(c.get("/api/rig").json())
+    assert not rig["faults"] and not rig["estop"] and rig["state"] == "running", rig
+    return rig
+
+
+def next_move_works(stack: FaultStack, c: httpx.Client) -> None:
+    stack.wait_operational()
+    nxt = stack.wait_move(c, stack.move(c, target=0.0, duration=0.1)["id"], timeout=30)
+    assert nxt["state"] == "done" and nxt["recording"]["status"] in CLOSED, nxt
 
 
 class FaultStack(Stack):

@@ -1,0 +1,115 @@
+"""Faults whose promise is about real time, on the real-time rig (separate processes on
+127.0.0.1, the shipped timing settings: watchdog 20 ms, following-error limit 1 mm): a stopped
+subscriber must not stall the loop, and a cut rig-controller link trips the watchdog.
+
+The rest of the fault suite (test_process_faults.py) checks what the other processes do and runs
+the rig in lock-step held to 1 kHz.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from collections.abc import Iterator
+
+import pytest
+from apistack import wait_until
+from faultstack import (
+    CLOSED,
+    FaultStack,
+    move_row,
+    move_state,
+    next_move_works,
+    rig_ok,
+    wait_recording,
+)
+from vcmrig.runtime import messages as m
+from vcmrig.runtime.keys import Keys
+from vcmrig.runtime.ops import RigClient
+from vcmrig.settings import load_settings
+
+pytestmark = pytest.mark.integration
+
+FAULT_S = 1.5  # how long a SIGSTOPped process stays stopped [s]
+
+
+@pytest.fixture(scope="module")
+def rt_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[FaultStack]:
+    s = FaultStack(tmp_path_factory.mktemp("rtfaults"), mode="realtime")
+    try:
+        s.start()
+        yield s
+    finally:
+        s.stop()
+
+
+@pytest.mark.parametrize("role", ["estimator", "recorder", "api"])
+def test_sigstop_of_an_auxiliary_process_does_not_stall_the_loop(
+    rt_stack: FaultStack, role: str
+) -> None:
+    """A stopped subscriber (SIGSTOP: its sockets stay open, its buffers fill) must not
+    back-pressure the rig: the move running meanwhile ends done, no fault is latched, and the
+    process catches up after SIGCONT."""
+    stack = rt_stack
+    stack.wait_operational()
+    with stack.client() as c:
+        mid = stack.move(c, target=0.005, duration=1.0)["id"]
+        wait_recording(stack, c, mid)
+        stack.pause(role)
+        try:
+            time.sleep(FAULT_S)  # the fault lasts this long (not a synchronisation)
+        finally:
+            stack.resume(role)
+        move = stack.wait_move(c, mid, timeout=60)
+        assert move["state"] == "done", move
+        rec = move["recording"]
+        assert rec["status"] in CLOSED
+        print(f"SIGSTOP {role} {FAULT_S} s: recording {rec['status']}, gaps {rec['gaps']}")
+        rig_ok(c)
+        next_move_works(stack, c)
+
+
+def test_link_cut_between_rig_and_controller_goes_safe_and_recovers(rt_stack: FaultStack) -> None:
+    """The TCP link between rig and controller dropped mid-move (``ss -K``): the rig's output
+    is 0 within the watchdog of the last command it got, and stays 0; the move ends with a
+    reason; Zenoh re-links by itself and after a reset the next move runs."""
+    stack = rt_stack
+    stack.wait_operational()
+    settings = load_settings(environ={"VCMRIG_ZENOH__PORT": str(stack.base)})
+    watchdog = round(settings.runtime.watchdog_ms * 1e-3 * settings.rig.rate_hz)  # [samples]
+    client = RigClient.connect(settings)
+    states: list[m.RigState] = []
+    sub = client.session.declare_subscriber(
+        Keys(settings.rig.id).state,
+        lambda s: states.append(m.CODEC.decode(s.payload.to_bytes(), m.RigState)),
+    )
+    try:
+        with stack.client() as c:
+            mid = stack.move(c, target=0.006, duration=2.0)["id"]
+            wait_recording(stack, c, mid)
+            k_cut = states[-1].k
+            try:
+                killed = stack.cut_link("rig", "controller")
+            except (OSError, subprocess.CalledProcessError) as exc:
+                pytest.skip(f"cannot drop TCP connections here: {exc}")
+            if killed == 0:
+                pytest.skip("ss -K destroyed no socket (kernel without INET_DIAG_DESTROY?)")
+            wait_until(lambda: any(s.flags & m.FLAG_SAFE for s in states[-50:]), 10, "safe")
+            after = [s for s in list(states) if s.k > k_cut]
+            i = next(i for i, s in enumerate(after) if s.flags & m.FLAG_SAFE)
+            safe = after[i]
+            # every sample from the safe one on has u = 0 (until the reset below)
+            assert all(s.u == 0.0 for s in after[i:]), [s for s in after[i:] if s.u][:3]
+            # and the rig went safe within the watchdog of the last command that reached it
+            last_ck = max(s.ck for s in after[: i + 1])
+            assert safe.k - 1 - last_ck <= watchdog + 1, (safe, last_ck)
+            move = stack.wait_move(c, mid, timeout=30, recorded=False)
+            assert move["state"] in ("aborted", "failed") and move["reason"], move
+            wait_until(lambda: move_state(stack, mid) not in (None, "running"), 20, "recorded end")
+            assert move_row(stack, mid).reason, move_row(stack, mid)
+            # the link is back (Zenoh re-dials its connect endpoints): reset, then move again
+            next_move_works(stack, c)
+            rig_ok(c)
+    finally:
+        sub.undeclare()
+        client.close()
