@@ -48,20 +48,13 @@ def _wait_idle(stack: Stack, timeout: float = 30.0) -> None:
 
 
 def _excite(stack: Stack, targets: tuple[float, ...], duration: float) -> list[str]:
-    """Queue moves through the API. A VM stall can trip the following-error limit in real-time
-    mode (the rig logs a ``stall`` event); then the fault is reset and the move posted again, once:
-    these moves only feed the estimators."""
+    """Queue moves through the API (they feed the estimators)."""
     ids = []
     with httpx.Client(base_url=stack.url, timeout=15.0) as c:
         for target in targets:
-            for attempt in range(2):
-                body = {"target": target, "duration": duration}
-                r = c.post("/api/moves", json=body, headers=AUTH)
-                if r.status_code == 202:
-                    ids.append(r.json()["id"])
-                    break
-                assert r.status_code == 409 and attempt == 0, r.text
-                _wait_idle(stack)
+            r = c.post("/api/moves", json={"target": target, "duration": duration}, headers=AUTH)
+            assert r.status_code == 202, r.text
+            ids.append(r.json()["id"])
     return ids
 
 
