@@ -183,6 +183,9 @@ class RuntimeSettings(_Section):
     lockstep_max_rate_hz: float = Field(ge=0)
     request_timeout_s: float = Field(gt=0)
     malformed_log_interval_s: float = Field(gt=0)
+    # seconds of rig/trace, rig/truth, controller/trace and estimator/params/* each publisher
+    # keeps for its <key>/history queryable (0 = none)
+    history_s: float = Field(ge=0, le=600)
 
     @field_validator("zenoh_runtime")
     @classmethod
@@ -238,6 +241,9 @@ class RecorderSettings(_Section):
     flush_interval: float = Field(gt=0, le=10)
     max_move_duration: float = Field(ge=1, le=3600)
     params_history_rate_hz: float = Field(ge=0, le=1000)
+    recovery: bool  # ask the publishers' history for the samples a hole lost
+    recovery_deadline_s: float = Field(gt=0, le=60)  # give up on a hole this long after seeing it
+    recovery_attempts: int = Field(ge=1, le=20)  # history requests per hole at most
 
 
 class RerunSettings(_Section):

@@ -11,7 +11,7 @@ import msgspec
 import numpy as np
 import pytest
 from vcmrig.runtime import messages as m
-from vcmrig.runtime.keys import CONTROLLER_OPS, ESTIMATOR_OPS, RIG_OPS, Keys
+from vcmrig.runtime.keys import CONTROLLER_OPS, ESTIMATOR_OPS, RECORDER_OPS, RIG_OPS, Keys
 from vcmrig.runtime.messages import CODEC, MalformedPayloadError
 from vcmrig.runtime.node import MalformedCounter
 from vcmrig.runtime.session import build_config, plan_session, router_plan
@@ -127,6 +127,10 @@ SAMPLES += [
     m.EstimatorConfigRequest(name="rls", fields={"lam": 0.99}),
     m.ScenarioRequest(m=0.8),
     m.Reply(ok=True, op="move", data={"move_id": "m1"}),
+    m.HistoryRequest(epoch=7, k_from=100, k_to=139),
+    m.HistoryReply(
+        ok=True, epoch=7, k_from=100, k_to=139, oldest_k=0, newest_k=199, items=[b"\x81\xa1v\x01"]
+    ),
 ]
 
 
@@ -209,6 +213,7 @@ def test_protocol_document_covers_every_key_and_field() -> None:
         ("controller", CONTROLLER_OPS),
         ("rig", RIG_OPS),
         ("estimator", ESTIMATOR_OPS),
+        ("recorder", RECORDER_OPS),
     ):
         for op in ops:
             assert f"`…/{role}/request/{op}`" in PROTOCOL, (role, op)

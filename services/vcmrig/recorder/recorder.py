@@ -31,6 +31,15 @@ Gaps and incompleteness (never hidden)
     that is open when the recorder stops is marked ``incomplete`` on shutdown, or at the next
     start if the recorder was killed. A rig restart (new epoch) or a stalled stream closes the
     recording as ``incomplete``.
+
+Recovery (``recorder.recovery``)
+    Trace blocks, truth and parameters are published with congestion control DROP, so a stalled
+    recorder (or host) loses messages. Each stream passes a gate (:mod:`vcmrig.recorder.streams`)
+    that sees the hole in ``k``, asks the publisher's history for it on a worker thread
+    (:mod:`vcmrig.recorder.fetch`), and holds the samples after the hole until the answer is in
+    (bounded by ``recorder.recovery_deadline_s``): the recorder gets every stream in order, and
+    only what no cache still held is left to be stored as a gap. ``recorder/request/status``
+    reports the recovered and unrecoverable samples per stream.
 """
 
 from __future__ import annotations
@@ -53,6 +62,7 @@ from vcmrig.recorder.configwatch import (
     STREAM_CONFIG_DIRTY,
     ConfigWatcher,
 )
+from vcmrig.recorder.recovery import FetchJob, FetchResult, GateStats, Hole
 from vcmrig.recorder.store import (
     FINAL_STATES,
     OUTCOME_UNKNOWN,
@@ -63,18 +73,24 @@ from vcmrig.recorder.store import (
     find_gaps,
     sanitize_json,
 )
-from vcmrig.runtime.keys import ANY_RIG, rig_of
-from vcmrig.runtime.messages import unwrap_event_data
+from vcmrig.recorder.streams import (
+    PARAMS_PREFIX,
+    STREAM_COMMAND,
+    STREAM_STATE,
+    STREAM_STATUS,
+    STREAM_TRUTH,
+    TRACE_CONTROLLER,
+    TRACE_RIG,
+    RigStreams,
+    gated,
+)
+from vcmrig.runtime.keys import ANY_RIG, Keys, rig_of
+from vcmrig.runtime.messages import MalformedPayloadError, unwrap_event_data
 
 log = logging.getLogger("vcmrig.recorder")
 
 RUNNING_STATES: Final = frozenset({"moving", "settling"})
-DENSE_STREAMS: Final = ("state", "command", "status")
-STREAM_STATE: Final = "state"
-STREAM_COMMAND: Final = "command"
-STREAM_STATUS: Final = "status"
-STREAM_TRUTH: Final = "truth"
-PARAMS_PREFIX: Final = "params/"
+DENSE_STREAMS: Final = (STREAM_STATE, STREAM_COMMAND, STREAM_STATUS)
 STREAM_CONTROLLER_ALIVE: Final = "alive/controller"  # inbox item: the controller's liveliness
 
 
@@ -195,6 +211,22 @@ class MoveRecorder:
                 OUTCOME_UNKNOWN,
             )
         self.controller_alive: bool | None = None
+        # True while a stream's samples are held for a recovery: no deadline close meanwhile
+        self.held: Callable[[], bool] = lambda: False
+        # moves that ended (event) while their status samples were held: outcome for _start
+        self.early: dict[str, tuple[str, str | None, dict[str, Any]]] = {}
+
+    def touch(self) -> None:
+        """A dense stream's message arrived (its samples may be held for a recovery)."""
+        self.last_dense_wall = self.clock()
+
+    def shift(self, dt: float) -> None:
+        """The recorder itself stalled ``dt`` s (SIGSTOP, host): that is no stream stall, and no
+        reason to close a window before the samples queued meanwhile are read."""
+        self.last_dense_wall += dt
+        for rec in self.active.values():
+            if rec.close_deadline is not None:
+                rec.close_deadline += dt
 
     def reconcile(self, active_id: str | None, queued_ids: Sequence[str]) -> list[str]:
         """Reopen the start-up-closed moves the controller reports as running or queued."""
@@ -352,6 +384,9 @@ class MoveRecorder:
             move_id = self.aliases[move_id]
         rec = Recording(move_id=move_id, k_first=k_first, k_start=k, wall_open=time.time())
         rec.incomplete = resumed
+        early = self.early.pop(move_id, None)
+        if early is not None:
+            rec.outcome, rec.reason, rec.controller_metrics = early
         self.active[move_id] = rec
         info = self.move_info.get(move_id, {})
         rec.target = _float_or_none(info.get("target"))
@@ -500,6 +535,10 @@ class MoveRecorder:
                     fields["recording"] = "incomplete"
                     fields["incomplete_reason"] = "the move was not seen running by the recorder"
                 w.update_move(move_id, **fields)
+                if self.held():  # its samples may be held for a recovery: the start may follow
+                    self.early[move_id] = (outcome, fields.get("reason"), controller_metrics)
+                    while len(self.early) > 64:
+                        self.early.pop(next(iter(self.early)))
         if kind in {"fault", "estop"} and move_id is not None:
             rec = self.active.get(move_id)
             if rec is not None:
@@ -529,7 +568,10 @@ class MoveRecorder:
     def tick(self) -> None:
         """Periodic work: flush batches, close recordings whose streams stalled or timed out."""
         now = self.clock()
+        held = self.held()
         for rec in list(self.active.values()):
+            if held:  # a recovery is under way (bounded by its deadline): wait for its samples
+                break
             if rec.close_deadline is not None and now >= rec.close_deadline:
                 missing = [s for s in DENSE_STREAMS if self.last_k.get(s, -1) < (rec.close_at or 0)]
                 if missing and rec.incomplete is None:
@@ -780,13 +822,28 @@ def default_metrics(
 
 # ---------------------------------------------------------------------- process shell
 class _Inbox:
-    """Zenoh callback threads put, the recorder thread gets (unbounded: lossless)."""
+    """Zenoh callback threads put, the recorder thread gets (unbounded: lossless); the history
+    fetcher's workers put their results."""
 
     def __init__(self) -> None:
-        self.q: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()
+        self.q: queue.SimpleQueue[tuple[str, str, bytes | FetchResult]] = queue.SimpleQueue()
 
-    def put(self, rig: str, stream: str, payload: bytes) -> None:
+    def put(self, rig: str, stream: str, payload: bytes | FetchResult) -> None:
         self.q.put((rig, stream, payload))
+
+
+def history_job(rig: str, stream: str, hole: Hole) -> FetchJob:
+    """The history request of a hole in ``stream`` (a gate's name) of ``rig``."""
+    k = Keys(rig)
+    if stream == TRACE_RIG:
+        key = k.rig_trace
+    elif stream == TRACE_CONTROLLER:
+        key = k.controller_trace
+    elif stream == STREAM_TRUTH:
+        key = k.truth
+    else:
+        key = k.params(stream[len(PARAMS_PREFIX) :])
+    return FetchJob(rig, stream, k.history(key), hole.id, hole.epoch, hole.k_from, hole.k_to)
 
 
 def recorder_config_from_settings(settings: Any, rig_id: str | None = None) -> RecorderConfig:
@@ -810,10 +867,15 @@ def recorder_config_from_settings(settings: Any, rig_id: str | None = None) -> R
     )
 
 
+OWN_STALL_S: Final = 0.5  # the recorder thread did not run this long: it stalled itself
+
+
 class FleetRecorder:
     """One :class:`MoveRecorder` per rig id, created when the rig is first seen; all write
     through one :class:`StoreWriter` from the recorder thread (so moves of different rigs are
-    recorded side by side and never mixed: every row names its rig)."""
+    recorded side by side and never mixed: every row names its rig). Each rig's trace, truth
+    and parameter messages pass its :class:`RigStreams` (in-order, holes recovered through
+    ``ask``: None or ``recorder.recovery = false`` only counts them)."""
 
     def __init__(
         self,
@@ -821,28 +883,113 @@ class FleetRecorder:
         settings: Any,
         *,
         on_new: Callable[[MoveRecorder], None] | None = None,
+        ask: Callable[[str, str, Hole], None] | None = None,
     ) -> None:
         self.writer = writer
         self.settings = settings
         self.on_new = on_new
         self.rigs: dict[str, MoveRecorder] = {}
+        self.streams: dict[str, RigStreams] = {}
+        self.status: dict[str, dict[str, Any]] = {}  # per rig, refreshed every tick
+        rs = settings.recorder
+        self.ask = ask if rs.recovery else None
+        # the fetcher answers within its deadline; this is the gates' backstop
+        self.gate_deadline = rs.recovery_deadline_s + settings.runtime.request_timeout_s + 1.0
+        self._last_tick = time.monotonic()
 
     def get(self, rig: str) -> MoveRecorder:
         rec = self.rigs.get(rig)
         if rec is None:
             cfg = recorder_config_from_settings(self.settings, rig)
             rec = self.rigs[rig] = MoveRecorder(self.writer, cfg, metrics_fn=default_metrics)
+            self.streams[rig] = self._streams(rig, rec)
             log.info("recording rig %s", rig)
             if self.on_new is not None:
                 self.on_new(rec)
         return rec
 
+    def _streams(self, rig: str, rec: MoveRecorder) -> RigStreams:
+        ask = self.ask
+        streams = RigStreams(
+            lambda stream, payload: _handle(rec, stream, payload),
+            None if ask is None else (lambda stream, hole: ask(rig, stream, hole)),
+            truth_step=rec.cfg.truth_step,
+            params_step=rec.cfg.params_step,
+            deadline_s=self.gate_deadline,
+            clock=time.monotonic,
+            epoch=lambda: rec.epoch,
+            touch=rec.touch,
+        )
+        rec.held = lambda: streams.pending
+        return streams
+
+    def dispatch(self, rig: str, stream: str, payload: bytes | FetchResult) -> None:
+        """One inbox item, on the recorder thread."""
+        rec = self.get(rig)
+        if isinstance(payload, FetchResult):
+            self._recovered(rig, payload)
+        elif gated(stream):
+            try:
+                self.streams[rig].offer(stream, payload)
+            except MalformedPayloadError as exc:
+                rec.counters["malformed"] += 1
+                log.debug("malformed %s block: %s", stream, exc)
+        else:
+            _handle(rec, stream, payload)
+
+    def _recovered(self, rig: str, result: FetchResult) -> None:
+        job = result.job
+        gate = self.streams[rig].gates.get(job.stream)
+        if gate is None:
+            return
+        before = gate.stats.recovered, gate.stats.unrecoverable
+        self.streams[rig].recovered(job.stream, job.hole_id, result.items)
+        got = gate.stats.recovered - before[0]
+        lost = gate.stats.unrecoverable - before[1]
+        if got or lost:
+            log.info(
+                "rig %s %s: hole k %d..%d: %d sample(s) recovered, %d unrecoverable "
+                "(%d request(s)%s)",
+                rig, job.stream, job.k_from, job.k_to, got, lost, result.attempts,
+                f"; {result.note}" if result.note else "",
+            )  # fmt: skip
+
     def tick(self) -> None:
-        for rec in self.rigs.values():
+        now = time.monotonic()
+        stalled = now - self._last_tick
+        self._last_tick = now
+        for rig, rec in self.rigs.items():
+            if stalled > OWN_STALL_S:
+                rec.shift(stalled)
+            self.streams[rig].expire()
             rec.tick()
+            self.status[rig] = self._status(rig, rec)
+
+    def _status(self, rig: str, rec: MoveRecorder) -> dict[str, Any]:
+        """``recorder/request/status`` data (built on the recorder thread, read by the
+        queryable's thread as one reference)."""
+        per = self.streams[rig].stats()
+        total = GateStats()
+        for st in per.values():
+            total.holes += st.holes
+            total.recovered += st.recovered
+            total.unrecoverable += st.unrecoverable
+            total.pending += st.pending
+        return {
+            "rig_id": rig,
+            "recovery": self.ask is not None,
+            "recording": sorted(rec.active),
+            "counters": dict(rec.counters),
+            "holes": total.holes,
+            "samples_recovered": total.recovered,
+            "samples_unrecoverable": total.unrecoverable,
+            "samples_pending": total.pending,
+            "streams": {name: st.as_dict() for name, st in sorted(per.items())},
+        }
 
     def shutdown(self) -> None:
-        for rec in self.rigs.values():
+        for rig, rec in self.rigs.items():
+            self.streams[rig].give_up()  # what is held goes in; pending holes become gaps
             rec.shutdown()
 
 
@@ -853,8 +1000,9 @@ def run_recorder(
     under its own rig. Returns the exit code."""
     import zenoh
 
+    from vcmrig.recorder.fetch import HistoryFetcher
     from vcmrig.recorder.store import default_db_path
-    from vcmrig.runtime.keys import Keys
+    from vcmrig.runtime import messages as m
     from vcmrig.runtime.node import Node, ready_line
     from vcmrig.runtime.session import open_session, plan_session
     from vcmrig.runtime.timing import setup_process
@@ -878,10 +1026,28 @@ def run_recorder(
         watcher.dirty(rig)  # a rig first seen: read its configuration
         if rig != settings.rig.id:  # the default rig's token is the node's (announce)
             tokens.append(session.liveliness().declare_token(Keys(rig).alive("recorder")))
+
+        def _status(_req: m.Empty) -> m.Reply:
+            return m.ok("status", **fleet.status.get(rig, {"rig_id": rig}))
+
+        node.serve(Keys(rig).request("recorder", "status"), m.Empty, _status)
         if rec.reconciled:
             _reconcile_from_controller(rec, session, Keys(rig), timeout)
 
-    fleet = FleetRecorder(writer, settings, on_new=_reconcile)
+    rs = settings.recorder
+    fetcher = HistoryFetcher(
+        session,
+        lambda result: inbox.put(result.job.rig, "history", result),
+        attempts=rs.recovery_attempts,
+        deadline_s=rs.recovery_deadline_s,
+        timeout_s=timeout,
+    )
+    fleet = FleetRecorder(
+        writer,
+        settings,
+        on_new=_reconcile,
+        ask=lambda rig, stream, hole: fetcher.submit(history_job(rig, stream, hole)),
+    )
     node = Node(session, keys, "recorder", settings.runtime.malformed_log_interval_s)
     node.install_signal_handlers()
     subs: list[Any] = []
@@ -900,39 +1066,10 @@ def run_recorder(
         subs.append(session.declare_subscriber(key, _cb))
 
     def sub_traces() -> None:
-        """Every sample arrives in rig/trace and controller/trace blocks; the store keeps one
-        payload per sample, as published on rig/state and controller/command|status."""
-        from vcmrig.runtime import messages as m
-
-        encode = m.CODEC.encode
-
-        def _rig(sample: zenoh.Sample) -> None:
-            rig = rig_of(str(sample.key_expr))
-            try:
-                tr = m.CODEC.decode(sample.payload.to_bytes(), m.RigTrace)
-            except m.MalformedPayloadError as exc:
-                node.malformed.count(str(sample.key_expr), exc)
-                return
-            if rig is None:
-                return
-            for row in tr.rows:
-                inbox.put(rig, STREAM_STATE, encode(row))
-
-        def _ctl(sample: zenoh.Sample) -> None:
-            rig = rig_of(str(sample.key_expr))
-            try:
-                tr = m.CODEC.decode(sample.payload.to_bytes(), m.ControllerTrace)
-            except m.MalformedPayloadError as exc:
-                node.malformed.count(str(sample.key_expr), exc)
-                return
-            if rig is None:
-                return
-            for row in tr.rows:
-                inbox.put(rig, STREAM_COMMAND, encode(m.Command(k=row.k, u=row.u, epoch=tr.epoch)))
-                inbox.put(rig, STREAM_STATUS, encode(row))
-
-        subs.append(session.declare_subscriber(every.rig_trace, _rig))
-        subs.append(session.declare_subscriber(every.controller_trace, _ctl))
+        """Every sample arrives in rig/trace and controller/trace blocks: the blocks go to the
+        recorder thread as they are (decoded there, in k order, holes recovered)."""
+        sub(every.rig_trace, TRACE_RIG)
+        sub(every.controller_trace, TRACE_CONTROLLER)
 
     sub_traces()
     sub(every.truth, STREAM_TRUTH)
@@ -985,6 +1122,7 @@ def run_recorder(
         _loop(fleet, inbox, node.stop)
     finally:
         watcher.stop()
+        fetcher.close()
         fleet.shutdown()
         for s in [*subs, *tokens]:
             s.undeclare()
@@ -1024,7 +1162,7 @@ def _loop(fleet: FleetRecorder, inbox: _Inbox, stop: threading.Event) -> None:
     q = inbox.q
     tick_every = min(0.05, fleet.settings.recorder.flush_interval)
     next_tick = time.monotonic() + tick_every
-    get = fleet.get
+    dispatch = fleet.dispatch
     while not stop.is_set():
         timeout = max(0.0, next_tick - time.monotonic())
         try:
@@ -1032,14 +1170,14 @@ def _loop(fleet: FleetRecorder, inbox: _Inbox, stop: threading.Event) -> None:
         except queue.Empty:
             pass
         else:
-            _handle(get(rig), stream, payload)
+            dispatch(rig, stream, payload)
             # drain what is there without re-checking the clock each time
             for _ in range(10_000):
                 try:
                     rig, stream, payload = q.get_nowait()
                 except queue.Empty:
                     break
-                _handle(get(rig), stream, payload)
+                dispatch(rig, stream, payload)
         if time.monotonic() >= next_tick:
             fleet.tick()
             next_tick = time.monotonic() + tick_every
@@ -1049,7 +1187,7 @@ def _loop(fleet: FleetRecorder, inbox: _Inbox, stop: threading.Event) -> None:
             rig, stream, payload = q.get_nowait()
         except queue.Empty:
             break
-        _handle(get(rig), stream, payload)
+        dispatch(rig, stream, payload)
 
 
 class _Head(msgspec.Struct):

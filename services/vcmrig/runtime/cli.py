@@ -449,5 +449,7 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
 
     p = sub.add_parser("status", help="status of a runtime process (JSON)")
     _op_common(p)
-    p.add_argument("--role", default="controller", choices=("controller", "rig", "estimator"))
+    p.add_argument(
+        "--role", default="controller", choices=("controller", "rig", "estimator", "recorder")
+    )
     p.set_defaults(func=_guard(_simple("status")))

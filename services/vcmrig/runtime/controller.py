@@ -44,6 +44,7 @@ from vcmrig.core.servo import (
 )
 from vcmrig.core.sim import offerable
 from vcmrig.runtime import messages as m
+from vcmrig.runtime.history import History, capacity, serve_history
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC
 from vcmrig.runtime.node import HANDLER_ERRORS, Node, ready_line, setup_logging
@@ -118,6 +119,12 @@ class Controller:
         self._trace_pub = node.publisher(keys.controller_trace, m.ControllerTrace)
         self._trace: list[m.ControllerStatus] = []
         self.trace_block = rt.trace_block
+        # what the trace subscribers missed is asked again here (runtime.history_s)
+        self._trace_hist: History | None = None
+        n = capacity(rt.history_s, settings.rig.rate_hz / rt.trace_block)
+        if n:
+            self._trace_hist = History(n)
+            serve_history(node, keys.controller_trace, self._trace_hist)
         self._outbox: deque[tuple[str, str, str, int, dict[str, Any]]] = deque()
         self._outbox_ready = threading.Event()
         # per move: [samples, samples with a held command, largest command age]
@@ -258,9 +265,15 @@ class Controller:
             self._status_pub.put(CODEC.encode(msg))
 
     def _flush_trace(self, epoch: int) -> None:
-        if self._trace:
-            self._trace_pub.put(CODEC.encode(m.ControllerTrace(epoch=epoch, rows=self._trace)))
+        """Publish the trace block (after the command put) and keep it for the history
+        queryable."""
+        rows = self._trace
+        if rows:
+            data = CODEC.encode(m.ControllerTrace(epoch=epoch, rows=rows))
+            self._trace_pub.put(data)
             self._trace = []
+            if self._trace_hist is not None:
+                self._trace_hist.add(epoch, rows[0].k, rows[-1].k, data)
 
     def _status_row(
         self, servo: ServoController, k: int, y: float, out: ServoOutput, command_age: int

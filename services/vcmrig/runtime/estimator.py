@@ -22,6 +22,7 @@ from typing import Any, Literal
 from vcmrig import build
 from vcmrig.core.estimators import RecursiveEstimator, make_estimator, preset_config
 from vcmrig.runtime import messages as m
+from vcmrig.runtime.history import History, capacity, serve_history
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC
 from vcmrig.runtime.node import Node, ready_line, setup_logging
@@ -71,6 +72,8 @@ class EstimatorProcess:
         self.samples = self.gaps = self.published = 0
         self._waiting_since = 0.0
         self._pubs: dict[str, Any] = {}
+        self._hists: dict[str, History] = {}  # per estimator, for <params key>/history
+        self._hist_len = capacity(rt.history_s, rt.params_rate_hz)
         self._idle_since: dict[str, int] = {}
         keys = node.keys
         # every sample, in blocks (never on the loop's critical path)
@@ -105,9 +108,11 @@ class EstimatorProcess:
     def _pub(self, name: str) -> Any:
         pub = self._pubs.get(name)
         if pub is None:
-            pub = self._pubs[name] = self.node.publisher(
-                self.node.keys.params(name), m.EstimatorParams
-            )
+            key = self.node.keys.params(name)
+            pub = self._pubs[name] = self.node.publisher(key, m.EstimatorParams)
+            if self._hist_len:
+                self._hists[name] = History(self._hist_len)
+                serve_history(self.node, key, self._hists[name])
         return pub
 
     def run(self) -> None:
@@ -237,7 +242,11 @@ class EstimatorProcess:
                 sigma_b=sd["b"],
                 sigma_coulomb=sd["coulomb_force"],
             )
-            self._pub(est.name).put(CODEC.encode(msg))
+            data = CODEC.encode(msg)
+            self._pub(est.name).put(data)
+            hist = self._hists.get(est.name)
+            if hist is not None and self.epoch is not None:
+                hist.add(self.epoch, k, k, data)
         self.published += 1
 
     # ------------------------------------------------------------------ requests

@@ -9,6 +9,9 @@ Everything lives under ``vcmrig/<rig_id>/``::
     vcmrig/<rig>/controller/status         controller -> all   every status_decimation samples
     vcmrig/<rig>/estimator/params/<name>   estimator -> all    runtime.params_rate_hz, per estimator
     vcmrig/<rig>/events                    all -> all          on change
+    vcmrig/<rig>/<stream key>/history      queryables: the publisher's last messages of a stream
+                                           (rig/trace, rig/truth, controller/trace,
+                                           estimator/params/<name>) by k range
     vcmrig/<rig>/<role>/request/<op>       queryables (operator requests)
     vcmrig/<rig>/alive/<role>              liveliness tokens
 """
@@ -36,6 +39,8 @@ CONTROLLER_OPS: Final = (
 )
 RIG_OPS: Final = ("scenario", "estop", "reset", "status", "stats")
 ESTIMATOR_OPS: Final = ("config", "status")
+RECORDER_OPS: Final = ("status",)
+HISTORY: Final = "history"  # last chunk of a stream's history queryable
 
 _ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 ANY_RIG: Final = "*"  # Keys(ANY_RIG): subscriptions to every rig of a fleet (never for requests)
@@ -113,10 +118,33 @@ class Keys:
     def request(self, role: Role, op: str) -> str:
         if self.rig_id == ANY_RIG:
             raise ValueError("a request goes to one rig: Keys(ANY_RIG) is for subscriptions")
-        ops = {"controller": CONTROLLER_OPS, "rig": RIG_OPS, "estimator": ESTIMATOR_OPS}.get(role)
+        ops = {
+            "controller": CONTROLLER_OPS,
+            "rig": RIG_OPS,
+            "estimator": ESTIMATOR_OPS,
+            "recorder": RECORDER_OPS,
+        }.get(role)
         if ops is not None and op not in ops:
             raise ValueError(f"unknown {role} request {op!r}; known: {', '.join(ops)}")
         return f"{self.base}/{role}/request/{check_id(op, 'request')}"
+
+    # -- history queryables (docs/PROTOCOL.md, section 6) ---------------------------------
+    def history(self, stream_key: str) -> str:
+        """The queryable of ``stream_key``'s publisher-side cache: ``<stream key>/history``.
+
+        Only the streams a publisher caches have one: ``rig/trace``, ``rig/truth``,
+        ``controller/trace`` and ``estimator/params/<name>`` of this rig."""
+        if self.rig_id == ANY_RIG:
+            raise ValueError(
+                "a history request goes to one rig: Keys(ANY_RIG) is for subscriptions"
+            )
+        cached = (self.rig_trace, self.truth, self.controller_trace)
+        prefix = f"{self.base}/estimator/params/"
+        if stream_key not in cached and not (
+            stream_key.startswith(prefix) and _ID.match(stream_key[len(prefix) :])
+        ):
+            raise ValueError(f"no history is kept for {stream_key!r}")
+        return f"{stream_key}/{HISTORY}"
 
     # -- liveliness ----------------------------------------------------------------------
     def alive(self, role: Role) -> str:

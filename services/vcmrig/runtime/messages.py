@@ -533,6 +533,51 @@ class Reply(Msg):
     code: str = ""
 
 
+# ----------------------------------------------------------------------------- history
+HISTORY_MAX_SPAN: Final = 1000  # samples per history request (a longer hole takes several)
+
+
+class HistoryRequest(Msg, forbid_unknown_fields=True):
+    """A query to ``<stream key>/history``: the messages of that stream, as published, that
+    carry samples ``k_from..k_to`` of rig run ``epoch``. Strict like every request: an unknown
+    field, a negative or reversed range or one wider than :data:`HISTORY_MAX_SPAN` is refused
+    as malformed."""
+
+    TYPE: ClassVar[str] = "history-request"
+    epoch: int  # the rig run (rig/state.epoch) the samples belong to
+    k_from: int  # first sample wanted
+    k_to: int  # last sample wanted (inclusive)
+
+    def __post_init__(self) -> None:
+        if self.epoch < 0:
+            raise ValueError(f"epoch must be >= 0, got {self.epoch}")
+        if self.k_from < 0:
+            raise ValueError(f"k_from must be >= 0, got {self.k_from}")
+        if self.k_to < self.k_from:
+            raise ValueError(f"k_to ({self.k_to}) must be >= k_from ({self.k_from})")
+        span = self.k_to - self.k_from + 1
+        if span > HISTORY_MAX_SPAN:
+            raise ValueError(f"k_from..k_to spans {span} samples > {HISTORY_MAX_SPAN} per request")
+
+
+class HistoryReply(Msg):
+    """The answer of a history queryable. ``items`` are the payloads exactly as they were
+    published on the stream key (``rig-trace``, ``controller-trace``, ``rig-truth`` or
+    ``estimator-params``), oldest first, each overlapping ``k_from..k_to``; decode them as the
+    stream's own message. ``oldest_k``/``newest_k``: the samples the cache holds for ``epoch``
+    (-1: none); a wanted sample below ``oldest_k`` is gone for good."""
+
+    TYPE: ClassVar[str] = "history-reply"
+    ok: bool
+    reason: str = ""  # why refused ("malformed request: ...") or a note
+    epoch: int = -1  # the rig run asked for
+    k_from: int = -1
+    k_to: int = -1
+    oldest_k: int = -1  # first sample the cache still holds for epoch (-1: none)
+    newest_k: int = -1  # last sample it holds for epoch (-1: none)
+    items: list[bytes] = msgspec.field(default_factory=list)
+
+
 ALL_MESSAGES: Final[tuple[type[Msg], ...]] = (
     RigState,
     Command,
@@ -553,6 +598,8 @@ ALL_MESSAGES: Final[tuple[type[Msg], ...]] = (
     EstimatorConfigRequest,
     ScenarioRequest,
     Reply,
+    HistoryRequest,
+    HistoryReply,
 )
 
 M = TypeVar("M", bound=Msg)

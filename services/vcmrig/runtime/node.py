@@ -112,6 +112,10 @@ class Node:
                 ent.undeclare()
         self._keep.clear()
 
+    def keep(self, entity: Any) -> None:
+        """Keep a declared entity alive until :meth:`close` (which undeclares it)."""
+        self._keep.append(entity)
+
     # -- publish -------------------------------------------------------------------------
     def publisher(
         self, key: str, cls: type[Msg], *, realtime: bool = False, drop: bool = True

@@ -38,6 +38,7 @@ from vcmrig import build
 from vcmrig.core.plant import VoiceCoilPlant
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.backend import EMULATOR, RigBackend, load_backend
+from vcmrig.runtime.history import History, capacity, serve_history
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC
 from vcmrig.runtime.node import Node, ready_line, setup_logging
@@ -132,6 +133,17 @@ class Rig:
         self.trace_block = rt.trace_block
         self._status_pub = node.publisher(keys.rig_status, m.RigStatus)
         self._truth_pub = node.publisher(keys.truth, m.RigTruth)
+        # what the trace and truth subscribers missed is asked again here (runtime.history_s)
+        self._trace_hist: History | None = None
+        self._truth_hist: History | None = None
+        n = capacity(rt.history_s, settings.rig.rate_hz / rt.trace_block)
+        if n:
+            self._trace_hist = History(n)
+            serve_history(node, keys.rig_trace, self._trace_hist)
+        n = capacity(rt.history_s, settings.rig.rate_hz / self.truth_every)
+        if n and not self.hardware:
+            self._truth_hist = History(n)
+            serve_history(node, keys.truth, self._truth_hist)
         if self.lockstep:  # the loop thread blocks in the channel (see run_lockstep)
             self._cmd_sub = node.channel(keys.command)
         else:
@@ -282,9 +294,15 @@ class Rig:
         return slot is not None and slot[0] == self._published_k
 
     def _flush_trace(self) -> None:
-        if self._trace:
-            self._trace_pub.put(CODEC.encode(m.RigTrace(rows=self._trace)))
+        """Publish the trace block (from the housekeeping: the sample's answer is in) and keep
+        it for the history queryable."""
+        rows = self._trace
+        if rows:
+            data = CODEC.encode(m.RigTrace(rows=rows))
+            self._trace_pub.put(data)
             self._trace = []
+            if self._trace_hist is not None:
+                self._trace_hist.add(self.epoch, rows[0].k, rows[-1].k, data)
 
     def _check_watchdog(self, k: int, ck: int) -> None:
         age = k - 1 - ck
@@ -334,7 +352,10 @@ class Rig:
             breakaway_pos=tr.breakaway_pos,
             breakaway_neg=tr.breakaway_neg,
         )
-        self._truth_pub.put(CODEC.encode(msg))
+        data = CODEC.encode(msg)
+        self._truth_pub.put(data)
+        if self._truth_hist is not None:
+            self._truth_hist.add(self.epoch, k, k, data)
 
     def status(self) -> m.RigStatus:
         k = self._published_k
