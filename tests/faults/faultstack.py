@@ -3,6 +3,7 @@ each one can be killed on its own; built on the API tests' helpers (tests/api/ap
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -14,6 +15,8 @@ from typing import Any
 
 import httpx
 
+import zenoh
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "api"))
 
 from apistack import Proc, Stack, wait_until
@@ -21,6 +24,28 @@ from vcmrig.recorder.store import StoreReader
 from vcmrig.runtime.session import ROLE_PORT_OFFSET
 
 CORE = ("rig", "controller", "estimator")
+ROOT = Path(__file__).resolve().parents[2]
+SMALL_TCP_BUFFER = 32768  # bytes (the kernel doubles it)
+SMALL_DATA_QUEUE = 2  # batches per link
+
+
+def small_buffer_zenoh(tmp: Path) -> Path:
+    """``config/zenoh`` with small TCP buffers and data queues, so that a subscriber stalled for
+    1-2 s overflows them and the publishers drop its messages, as on a loaded host (on this
+    machine the default buffers hold seconds of telemetry). The loop's own queue is untouched."""
+    dst = tmp / "zenoh"
+    shutil.copytree(ROOT / "config" / "zenoh", dst)
+    peer = dst / "peer.json5"
+    text = peer.read_text()
+    queue, link = "size: { real_time: 16, data: 16 },", "    link: {\n"
+    assert queue in text and link in text, "config/zenoh/peer.json5 changed: update this helper"
+    text = text.replace(queue, f"size: {{ real_time: 16, data: {SMALL_DATA_QUEUE} }},")
+    tcp = f"      tcp: {{ so_sndbuf: {SMALL_TCP_BUFFER}, so_rcvbuf: {SMALL_TCP_BUFFER} }},\n"
+    peer.write_text(text.replace(link, link + tcp, 1))
+    conf = zenoh.Config.from_file(str(peer))
+    assert json.loads(conf.get_json("transport/link/tcp/so_rcvbuf")) == SMALL_TCP_BUFFER
+    assert json.loads(conf.get_json("transport/link/tx/queue/size/data")) == SMALL_DATA_QUEUE
+    return dst
 
 
 # ----------------------------------------------------------------------------- checks
