@@ -14,7 +14,9 @@ of 1 s; 0.3 s into each the recorder is SIGSTOPped for ``--stop`` s. The Zenoh l
 buffers (tests/faults/faultstack.small_buffer_zenoh) so that such a stall overflows them as it
 would on a loaded host (``--default-buffers``: the shipped ones, which on this machine hold a few
 seconds of telemetry). Rows: moves, recordings complete / incomplete, the recorder's recovered
-and unrecoverable samples, moves that did not end done (a loop fault on the loaded host).
+and unrecoverable samples, moves that did not end done (a loop fault on the loaded host), the
+rig's late commands over the whole run (held / ticks, %: what the history requests cost the loop
+CPU shows there).
 
     .venv/bin/python bench/bench_recording.py [--moves 20] [--stop 1.5] [--json]
 """
@@ -196,6 +198,7 @@ def run_mode(recovery: bool, moves: int, stop_s: float, small: bool) -> dict[str
                         flush=True,
                     )
             st = _status(rc)
+            rig = rc.request("rig", "status").data
             rc.close()
         finally:
             stop.set()
@@ -212,6 +215,7 @@ def run_mode(recovery: bool, moves: int, stop_s: float, small: bool) -> dict[str
         "recovered": st.get("samples_recovered", "?"),
         "unrecoverable": st.get("samples_unrecoverable", "?"),
         "not_done": not_done,
+        "loop_late_pct": round(100 * rig.get("held", 0) / max(1, rig.get("ticks", 1)), 3),
         "load_avg": f"{min(loads, default=0):.1f}-{max(loads, default=0):.1f}",
     }
 

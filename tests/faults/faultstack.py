@@ -25,7 +25,7 @@ from vcmrig.runtime.session import ROLE_PORT_OFFSET
 
 CORE = ("rig", "controller", "estimator")
 ROOT = Path(__file__).resolve().parents[2]
-SMALL_TCP_BUFFER = 32768  # bytes (the kernel doubles it)
+SMALL_TCP_BUFFER = 16384  # bytes (the kernel doubles it)
 SMALL_DATA_QUEUE = 2  # batches per link
 
 

@@ -12,7 +12,7 @@ from faultstack import FaultStack
 from vcmrig.runtime.ops import RigClient
 from vcmrig.settings import load_settings
 
-STOP_S = 2.0  # the recorder stays stopped this long (the fault's duration)
+STOP_S = 2.5  # the recorder stays stopped this long (the fault's duration)
 DENSE = ("state", "command", "status")
 
 

@@ -48,6 +48,28 @@ def _history(rc: RigClient, key: str, req: bytes) -> m.HistoryReply:
     return m.CODEC.decode(oks[0].payload.to_bytes(), m.HistoryReply)
 
 
+def _published(
+    rc: RigClient, trace: str, epoch: int, k_first: int, k_last: int
+) -> dict[int, bytes]:
+    """Every row of ``rig/trace`` or ``controller/trace`` for k_first..k_last, from its
+    publisher's history, encoded as the recorder stores it."""
+    keys = Keys("rig1")
+    key = keys.rig_trace if trace == "rig" else keys.controller_trace
+    cls: type[m.RigTrace] | type[m.ControllerTrace] = (
+        m.RigTrace if trace == "rig" else m.ControllerTrace
+    )
+    out: dict[int, bytes] = {}
+    for lo in range(k_first, k_last + 1, m.HISTORY_MAX_SPAN):
+        hi = min(k_last, lo + m.HISTORY_MAX_SPAN - 1)
+        req = m.CODEC.encode(m.HistoryRequest(epoch=epoch, k_from=lo, k_to=hi))
+        reply = _history(rc, keys.history(key), req)
+        assert reply.ok and reply.oldest_k <= lo, reply.reason
+        for item in reply.items:
+            for row in m.CODEC.decode(item, cls).rows:
+                out[row.k] = m.CODEC.encode(row)
+    return out
+
+
 def test_recorder_stopped_mid_move_records_every_sample(stack: FaultStack) -> None:
     rc = client(stack)
     try:
@@ -63,19 +85,11 @@ def test_recorder_stopped_mid_move_records_every_sample(stack: FaultStack) -> No
         window = list(range(k_first, k_last + 1))
         for stream in DENSE:
             assert [k for k, _ in stored(stack, move["id"], stream)] == window, stream
-        # byte for byte what the controller published (its history still holds the move)
-        keys = Keys("rig1")
+        # byte for byte what the rig and the controller published (their history holds it)
         epoch = m.CODEC.decode(stored(stack, move["id"], "state")[0][1], m.RigState).epoch
-        published: dict[int, bytes] = {}
-        for lo in range(k_first, k_last + 1, m.HISTORY_MAX_SPAN):
-            hi = min(k_last, lo + m.HISTORY_MAX_SPAN - 1)
-            req = m.CODEC.encode(m.HistoryRequest(epoch=epoch, k_from=lo, k_to=hi))
-            reply = _history(rc, keys.history(keys.controller_trace), req)
-            assert reply.ok and reply.oldest_k <= lo, reply.reason
-            for item in reply.items:
-                for row in m.CODEC.decode(item, m.ControllerTrace).rows:
-                    published[row.k] = m.CODEC.encode(row)
-        assert stored(stack, move["id"], "status") == [(k, published[k]) for k in window]
+        for stream, trace in (("state", "rig"), ("status", "controller")):
+            published = _published(rc, trace, epoch, k_first, k_last)
+            assert stored(stack, move["id"], stream) == [(k, published[k]) for k in window]
     finally:
         rc.close()
     stack.wait_operational()

@@ -37,7 +37,7 @@ class HistoryFetcher:
         attempts: int,
         deadline_s: float,
         timeout_s: float,
-        workers: int = 2,
+        workers: int = 4,
     ) -> None:
         self.session = session
         self.done = done
