@@ -10,7 +10,8 @@ followed by ``History.add`` (what the rig and controller do), zenoh-python's
 
 Table 2 (the real stack as separate processes, tests/faults/faultstack.py): for each mode a fresh
 stack, one CPU hog process beside it (a busy loop, niced like the stack), then ``--moves`` moves
-of 1 s; 0.3 s into each the recorder is SIGSTOPped for ``--stop`` s. The Zenoh links use small
+of ``--duration`` s; 0.2 s into each the recorder is SIGSTOPped for ``--stop`` s (what the full
+buffers drop then falls inside the move's window). The Zenoh links use small
 buffers (tests/faults/faultstack.small_buffer_zenoh) so that such a stall overflows them as it
 would on a loaded host (``--default-buffers``: the shipped ones, which on this machine hold a few
 seconds of telemetry). Rows: moves, recordings complete / incomplete, the recorder's recovered
@@ -18,7 +19,7 @@ and unrecoverable samples, moves that did not end done (a loop fault on the load
 rig's late commands over the whole run (held / ticks, %: what the history requests cost the loop
 CPU shows there).
 
-    .venv/bin/python bench/bench_recording.py [--moves 20] [--stop 1.5] [--json]
+    .venv/bin/python bench/bench_recording.py [--moves 20] [--duration 2] [--stop 2] [--json]
 """
 
 from __future__ import annotations
@@ -143,7 +144,9 @@ def _status(rc: RigClient) -> dict[str, Any]:
     return dict(reply.data) if reply.ok else {}
 
 
-def run_mode(recovery: bool, moves: int, stop_s: float, small: bool) -> dict[str, Any]:
+def run_mode(
+    recovery: bool, moves: int, duration: float, stop_s: float, small: bool
+) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         env = {"VCMRIG_RECORDER__RECOVERY": "true" if recovery else "false"}
         if small:
@@ -168,7 +171,7 @@ def run_mode(recovery: bool, moves: int, stop_s: float, small: bool) -> dict[str
                     try:
                         stack.wait_operational()
                         target = 0.003 if i % 2 == 0 else -0.003
-                        mid = stack.move(c, target=target, duration=1.0)["id"]
+                        mid = stack.move(c, target=target, duration=duration)["id"]
                         wait_until(
                             lambda mid=mid: (
                                 c.get(f"/api/moves/{mid}").json()["recording"]["status"]
@@ -177,7 +180,7 @@ def run_mode(recovery: bool, moves: int, stop_s: float, small: bool) -> dict[str
                             30,
                             "recording",
                         )
-                        time.sleep(0.3)
+                        time.sleep(0.2)
                         stack.pause("recorder")
                         try:
                             time.sleep(stop_s)  # the fault's duration
@@ -223,7 +226,8 @@ def run_mode(recovery: bool, moves: int, stop_s: float, small: bool) -> dict[str
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--moves", type=int, default=20)
-    p.add_argument("--stop", type=float, default=1.5, help="recorder SIGSTOP per move [s]")
+    p.add_argument("--duration", type=float, default=2.0, help="move duration [s]")
+    p.add_argument("--stop", type=float, default=2.0, help="recorder SIGSTOP per move [s]")
     p.add_argument("--default-buffers", action="store_true")
     p.add_argument("--skip-stack", action="store_true", help="only the publisher-cost table")
     p.add_argument("--json", action="store_true")
@@ -234,11 +238,14 @@ def main() -> int:
         return 0
     rows = []
     for recovery in (False, True):
-        rows.append(run_mode(recovery, args.moves, args.stop, not args.default_buffers))
+        rows.append(
+            run_mode(recovery, args.moves, args.duration, args.stop, not args.default_buffers)
+        )
         print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     print_rows(
         rows,
-        f"Recordings with the recorder SIGSTOPped {args.stop:g} s in each 1 s move, one CPU hog",
+        f"Recordings with the recorder SIGSTOPped {args.stop:g} s in each {args.duration:g} s "
+        "move, one CPU hog",
         as_json=bool(args.json),
     )
     return 0

@@ -16,7 +16,9 @@ class Clock:
         return self.t
 
 
-def _gate(step: int = 1, recovery: bool = True) -> tuple[StreamGate, list[int], list[Hole], Clock]:
+def _gate(
+    step: int = 1, recovery: bool = True, epoch_in_message: bool = True
+) -> tuple[StreamGate, list[int], list[Hole], Clock]:
     got: list[int] = []
     asked: list[Hole] = []
     clock = Clock()
@@ -24,7 +26,8 @@ def _gate(step: int = 1, recovery: bool = True) -> tuple[StreamGate, list[int], 
     def deliver(_epoch: int | None, units: list[Unit]) -> None:
         got.extend(k for k, _ in units)
 
-    gate = StreamGate("trace/rig", step, deliver, asked.append if recovery else None, 3.0, clock)
+    ask = asked.append if recovery else None
+    gate = StreamGate("s", step, deliver, ask, 3.0, clock, epoch_in_message=epoch_in_message)
     return gate, got, asked, clock
 
 
@@ -98,8 +101,20 @@ def test_new_rig_run_gives_up_the_hole_and_restarts() -> None:
     assert gate.stats.unrecoverable == 20
 
 
+def test_stale_trace_block_is_dropped_sparse_stream_going_back_is_a_new_run() -> None:
+    gate, got, asked, _ = _gate()
+    gate.offer(7, _units(range(0, 40)))
+    gate.offer(7, _units(range(20, 40)))  # stale (same run)
+    gate.offer(7, _units(range(40, 60)))
+    assert got == list(range(60)) and not asked
+    sparse, got2, asked2, _ = _gate(step=20, epoch_in_message=False)
+    for k in (19, 39, 59, 19, 39):  # the rig restarted before the recorder saw its new epoch
+        sparse.offer(7, [(k, b"")])
+    assert got2 == [19, 39, 59, 19, 39] and not asked2 and sparse.stats.holes == 0
+
+
 def test_sparse_stream_step_and_recovery_off() -> None:
-    gate, got, asked, _ = _gate(step=20, recovery=False)
+    gate, got, asked, _ = _gate(step=20, recovery=False, epoch_in_message=False)
     for k in (19, 39, 99, 119):  # 59 and 79 lost
         gate.offer(7, [(k, b"")])
     assert got == [19, 39, 99, 119] and not asked

@@ -9,8 +9,10 @@ does not hold (older than the cache, no cache, no answer before the deadline) is
 
 Samples are ``(k, value)`` units (a trace row, or a payload as received); ``step`` is the k
 distance of consecutive samples (1 for the traces, N for parameters published every N samples).
-A live sample with a smaller ``k`` than expected, or another epoch, starts a new run (a rig
-restart): a pending hole is given up.
+A live sample of another epoch starts a new run (a rig restart): a pending hole is given up. A
+smaller ``k`` than expected is a new run too for streams whose messages carry no epoch (truth,
+parameters: ``epoch_in_message`` false); for the traces, which do, it is a stale message and
+dropped.
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ class StreamGate:
     ask: Callable[[Hole], None] | None  # None: recovery off (holes are only counted)
     deadline_s: float
     clock: Callable[[], float]
+    epoch_in_message: bool = True  # the traces carry their epoch; truth and parameters do not
     stats: GateStats = field(default_factory=GateStats)
     epoch: int | None = None
     next_k: int | None = None
@@ -122,6 +125,8 @@ class StreamGate:
         out: list[Unit] = []
         for i, (k, value) in enumerate(units):
             nk = self.next_k
+            if nk is not None and epoch == self.epoch and k < nk and self.epoch_in_message:
+                continue  # a stale message of this run (its samples were delivered)
             if nk is None or epoch != self.epoch or k < nk:  # first sample, or a new run
                 if out:
                     self.deliver(self.epoch, out)

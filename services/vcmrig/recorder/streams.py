@@ -125,6 +125,7 @@ class RigStreams:
                 ask=None if ask is None else (lambda hole: ask(stream, hole)),
                 deadline_s=self.deadline_s,
                 clock=self.clock,
+                epoch_in_message=stream in (TRACE_RIG, TRACE_CONTROLLER),
             )
         return gate
 
