@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -162,7 +163,7 @@ def run_mode(
 
         threading.Thread(target=_sample_load, daemon=True).start()
         recs: dict[str, int] = {}
-        not_done = 0
+        not_done = failures = 0
         try:
             stack.start()
             rc = RigClient.connect(load_settings(environ={"VCMRIG_ZENOH__PORT": str(stack.base)}))
@@ -190,7 +191,11 @@ def run_mode(
                     except AssertionError as exc:
                         print(f"move {i}: {exc}", file=sys.stderr, flush=True)
                         recs["lost"] = recs.get("lost", 0) + 1
+                        failures += 1
+                        if failures >= 3:  # the host does not run the stack: report, go on
+                            break
                         continue
+                    failures = 0
                     status = move["recording"]["status"]
                     recs[status] = recs.get(status, 0) + 1
                     not_done += move["state"] != "done"
@@ -214,6 +219,7 @@ def run_mode(
         "buffers": "small" if small else "default",
         "moves": moves,
         "complete": f"{recs.get('complete', 0)}/{done}",
+        "not_run": recs.get("lost", 0),
         "incomplete": recs.get("incomplete", 0),
         "recovered": st.get("samples_recovered", "?"),
         "unrecoverable": st.get("samples_unrecoverable", "?"),
@@ -232,6 +238,7 @@ def main() -> int:
     p.add_argument("--skip-stack", action="store_true", help="only the publisher-cost table")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # clean up the stack and the hog
     cost = publisher_cost()
     print_rows(cost, "Publisher cost of one 7.3 kB trace block", as_json=bool(args.json))
     if args.skip_stack:
