@@ -213,7 +213,7 @@ def run_mode(
             hog.kill()
             hog.wait()
             stack.stop()
-    done = sum(recs.values())
+    done = recs.get("complete", 0) + recs.get("incomplete", 0)  # recorded moves
     return {
         "recovery": "on" if recovery else "off",
         "buffers": "small" if small else "default",
