@@ -41,6 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "faults"))
 sys.path.insert(0, str(ROOT / "tests" / "api"))
 
+import httpx  # noqa: E402
 import zenoh  # noqa: E402
 import zenoh.ext  # noqa: E402
 from apistack import wait_until  # noqa: E402
@@ -188,11 +189,12 @@ def run_mode(
                         finally:
                             stack.resume("recorder")
                         move = stack.wait_move(c, mid, timeout=90)
-                    except AssertionError as exc:
+                    except (AssertionError, httpx.HTTPError) as exc:
                         print(f"move {i}: {exc}", file=sys.stderr, flush=True)
                         recs["lost"] = recs.get("lost", 0) + 1
                         failures += 1
                         if failures >= 3:  # the host does not run the stack: report, go on
+                            print(stack.dump()[-3000:], file=sys.stderr, flush=True)
                             break
                         continue
                     failures = 0
