@@ -47,29 +47,27 @@ def _moves_total(c: httpx.Client) -> int:
 # ---------------------------------------------------------------------------------- moves
 def test_move_end_to_end_with_metrics_and_complete_recording(stack: Stack) -> None:
     with stack.client() as c:
-        # a host stall drops samples; the recording then says "incomplete" and names the gaps.
-        # This test needs one complete recording: it takes the first of up to three moves.
-        for target in (0.004, 0.0, 0.004):
-            acc = stack.move(c, target=target, profile="quintic", duration=0.05)
-            assert acc["state"] in ("queued", "running")
-            assert acc["links"]["data_csv"] == f"/api/moves/{acc['id']}/data.csv"
-            seen_running = False
+        # one move: the recorder recovers any samples a host stall made it miss (lossless
+        # recording), so the recording is complete
+        target = 0.004
+        acc = stack.move(c, target=target, profile="quintic", duration=0.05)
+        assert acc["state"] in ("queued", "running")
+        assert acc["links"]["data_csv"] == f"/api/moves/{acc['id']}/data.csv"
+        seen_running = False
 
-            def finished(mid: str = acc["id"]) -> dict[str, Any] | None:
-                nonlocal seen_running
-                last = c.get(f"/api/moves/{mid}").json()
-                seen_running |= last["state"] == "running"
-                if last["state"] in ("done", "aborted", "failed") and last["recording"][
-                    "status"
-                ] in ("complete", "incomplete"):
-                    return dict(last)
-                return None
+        def finished(mid: str = acc["id"]) -> dict[str, Any] | None:
+            nonlocal seen_running
+            last = c.get(f"/api/moves/{mid}").json()
+            seen_running |= last["state"] == "running"
+            if last["state"] in ("done", "aborted", "failed") and last["recording"]["status"] in (
+                "complete",
+                "incomplete",
+            ):
+                return dict(last)
+            return None
 
-            move = wait_until(finished, 20, "the move to be done and recorded", interval=0.005)
-            assert move["state"] == "done", move
-            if move["recording"]["status"] == "complete":
-                break
-            assert move["recording"]["incomplete_reason"], move["recording"]  # and says why
+        move = wait_until(finished, 20, "the move to be done and recorded", interval=0.005)
+        assert move["state"] == "done", move
         assert move["recording"]["status"] == "complete", move["recording"]
     assert move["request"]["target"] == target and move["request"]["profile"] == "quintic"
     metrics = move["metrics"]
@@ -210,13 +208,8 @@ def test_busy_rig_queues_and_abort(stack: Stack) -> None:
 # ---------------------------------------------------------------------------------- export
 def test_csv_export_round_trip_matches_the_database(stack: Stack) -> None:
     with stack.client() as c:
-        # a host stall can drop samples (reported as gaps, tested elsewhere): this test needs a
-        # complete recording, so it takes the first of up to three moves that has one
-        for target in (0.002, 0.0, 0.002):
-            mid = stack.move(c, target=target, profile="trapezoid", duration=0.04)["id"]
-            move = stack.wait_move(c, mid)
-            if move["recording"]["status"] == "complete":
-                break
+        mid = stack.move(c, target=0.002, profile="trapezoid", duration=0.04)["id"]
+        move = stack.wait_move(c, mid)
         r = c.get(f"/api/moves/{mid}/data.csv")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
     assert r.headers["x-recording-status"] == "complete"

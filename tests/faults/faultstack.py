@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "api"))

@@ -43,8 +43,8 @@ def move_with_stopped_recorder(stack: FaultStack, target: float) -> dict[str, An
         finally:
             stack.resume("recorder")
         move = stack.wait_move(c, mid, timeout=90)
-    # the recording is what is tested: a move a loaded host made fail is recorded all the same
-    assert move["state"] in ("done", "aborted", "failed"), move
+    # the rig runs in lock-step held to 1 kHz (tests/api/apistack.py): the move itself is fine
+    assert move["state"] == "done", move
     return move
 
 
