@@ -759,7 +759,9 @@ class ExperimentManager:
         if not data:
             raise ExperimentError(f"no samples of {mid} captured")
         k0 = mv.k_start if mv.k_start is not None else int(data["k"][0])
-        out = await asyncio.to_thread(
+        # the Welch estimates and the model overlay take seconds on a loaded host: in a worker
+        # process (in a thread they would hold the GIL and starve the API's Zenoh callbacks)
+        out = await self.compute(
             live_frf, data, rig.arrays(), spec, centre, s, self._model(), min_coh, k0
         )
         out["move_id"] = mid
