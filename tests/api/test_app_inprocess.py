@@ -214,3 +214,30 @@ def test_fleet_paths_without_rigs(client: TestClient) -> None:
     assert client.post("/api/rigs/rig1/estop").status_code == 401
     spec = client.get("/openapi.json").json()["paths"]
     assert "/api/rigs/{rig}/moves" in spec and "/api/rigs" in spec and "/api/rigs/estop" in spec
+
+
+def test_sequences_saved_by_an_earlier_api_are_listed(client: TestClient, tmp_path: Path) -> None:
+    """Cycle tests outlive the API: the list reads ``<data_dir>/experiments/*.json`` (newest
+    first, other kinds and unreadable files skipped); ``moves=false`` leaves the per-move rows
+    out, the sequence itself keeps them."""
+    import json
+
+    d = tmp_path / "data" / "experiments"
+    d.mkdir(parents=True, exist_ok=True)
+    base = {"progress": 1.0, "step": "done", "finished_at": None, "error": None, "request": {}}
+    for i, created in enumerate((100.0, 200.0)):
+        job = {**base, "id": f"x{i}-seq", "kind": "sequence", "state": "done"}
+        job["created_at"] = created
+        job["result"] = {"moves": [{"move_id": f"m{i}"}], "statistics": {"passed": True}}
+        (d / f"x{i}-seq.json").write_text(json.dumps(job))
+    friction = {**base, "id": "x9-fr", "kind": "friction", "state": "done", "created_at": 300.0}
+    (d / "x9-fr.json").write_text(json.dumps(friction))
+    (d / "x8-bad.json").write_text("{not json")
+    items = client.get("/api/sequences", params={"moves": "false"}).json()["items"]
+    assert [j["id"] for j in items] == ["x1-seq", "x0-seq"]
+    assert items[0]["result"] == {"statistics": {"passed": True}}
+    full = client.get("/api/sequences").json()["items"]
+    assert full[0]["result"]["moves"] == [{"move_id": "m1"}]
+    assert client.get("/api/sequences/x0-seq").json()["result"]["moves"] == [{"move_id": "m0"}]
+    assert client.get("/api/sequences", params={"limit": 1}).json()["items"][0]["id"] == "x1-seq"
+    assert client.get("/api/sequences", params={"limit": 0}).status_code == 422

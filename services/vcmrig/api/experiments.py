@@ -260,6 +260,32 @@ class ExperimentManager:
             raise ApiError(404, f"no experiment with id {job_id!r}")
         return job
 
+    def listing(self, kind: str, limit: int = 50) -> list[Job]:
+        """Jobs of ``kind``, newest first: this API's and those saved by earlier runs (its
+        ``experiments/`` directory), at most ``limit``. A saved file that cannot be read is
+        skipped (and logged)."""
+        jobs = {j.id: j for j in self.jobs.values() if j.kind == kind}
+        if self.dir.is_dir():
+            files = sorted(self.dir.glob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True)
+            for path in files:
+                if len(jobs) >= limit:
+                    break
+                if path.stem in jobs:
+                    continue
+                try:
+                    data = json.loads(path.read_text())
+                except (OSError, ValueError) as exc:
+                    log.warning("skipping saved experiment %s: %s", path.name, exc)
+                    continue
+                if not isinstance(data, dict) or data.get("kind") != kind:
+                    continue
+                fields = {k: v for k, v in data.items() if k in Job.__dataclass_fields__}
+                try:
+                    jobs[path.stem] = Job(**fields)
+                except TypeError as exc:
+                    log.warning("skipping saved experiment %s: %s", path.name, exc)
+        return sorted(jobs.values(), key=lambda j: j.created_at, reverse=True)[:limit]
+
     def cancel(self, job_id: str) -> Job:
         job = self.get(job_id)
         if job.state in ("queued", "running"):

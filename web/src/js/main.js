@@ -3,6 +3,7 @@ import { get } from "./api.js";
 import { hasToken, initToken } from "./auth.js";
 import { $ } from "./dom.js";
 import { ConfigurationsPanel } from "./configs.js";
+import { CyclesPanel } from "./cycles.js";
 import { ExperimentsPanel } from "./experiments.js";
 import { FleetPanel } from "./fleet.js";
 import { FrfPanel } from "./frf.js";
@@ -33,6 +34,7 @@ class App {
     this.history = new HistoryPanel(this);
     this.configs = new ConfigurationsPanel(this);
     this.experiments = new ExperimentsPanel(this);
+    this.cycles = new CyclesPanel(this);
     this.frf = new FrfPanel(this);
     this.fleet = new FleetPanel(this);
     this._tabs();
@@ -106,6 +108,7 @@ class App {
       if (id === "configs") this.configs.load();
       if (id === "experiments") this.experiments.load();
       if (id === "frf") this.frf.load();
+      if (id === "cycles") this.cycles.load();
       if (id === "live") for (const c of this.charts.allCharts()) c._drawnKey = "";
       window.location.hash = id === "live" ? "" : id;
     };

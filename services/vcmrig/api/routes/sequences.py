@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+from typing import Annotated
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Query
 
 from vcmrig.api.deps import ContextDep, ReadAuth, WriteAuth
 from vcmrig.api.errors import ApiError
@@ -45,13 +47,22 @@ async def create(body: SequenceCreate, ctx: ContextDep) -> ExperimentOut:
 
 
 @router.get("", response_model=ExperimentList, dependencies=[ReadAuth])
-async def list_sequences(ctx: ContextDep) -> ExperimentList:
-    jobs = sorted(
-        (j for j in ctx.experiments.jobs.values() if j.kind == "sequence"),
-        key=lambda j: j.created_at,
-        reverse=True,
-    )
-    return ExperimentList(items=[ExperimentOut.model_validate(j.as_dict()) for j in jobs])
+async def list_sequences(
+    ctx: ContextDep,
+    limit: Annotated[int, Query(ge=1, le=200, description="At most this many, newest first.")] = 50,
+    moves: Annotated[
+        bool, Query(description="Include each sequence's per-move rows (result.moves).")
+    ] = True,
+) -> ExperimentList:
+    """Sequences of this API and those saved by earlier runs, newest first."""
+    jobs = await asyncio.to_thread(ctx.experiments.listing, "sequence", limit)
+    items = []
+    for j in jobs:
+        out = j.as_dict()
+        if not moves and isinstance(out.get("result"), dict):
+            out["result"] = {k: v for k, v in out["result"].items() if k != "moves"}
+        items.append(ExperimentOut.model_validate(out))
+    return ExperimentList(items=items)
 
 
 @router.get("/{seq_id}", response_model=ExperimentOut, dependencies=[ReadAuth])
