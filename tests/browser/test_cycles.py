@@ -86,7 +86,8 @@ def test_cycle_test_statistics_histogram_worst_move_and_comparison(
     ).to_have_text("FAIL")
     assert len(_sequences(stack)) == before + 2
 
-    # compare the two (the list includes both; A = the older by default)
+    # compare the two in History (the list includes both)
+    page.get_by_role("tab", name="History").click()
     page.get_by_label("cycle test A", exact=True).select_option(sid_a)
     page.get_by_label("cycle test B", exact=True).select_option(sid_b)
     cmp = page.get_by_role("table", name="Cycle test comparison")
@@ -98,6 +99,7 @@ def test_cycle_test_statistics_histogram_worst_move_and_comparison(
     screenshot(page, "31-cycle-compare")
 
     # the worst move of the FAIL run opens in History
+    page.get_by_role("tab", name="Cycle tests").click()
     btn = page.locator('#cycle-job .cycle-worst button[data-metric="max_error"]')
     mid = btn.inner_text().split(": ")[1]
     btn.click()

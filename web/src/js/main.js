@@ -104,7 +104,10 @@ class App {
       }
       const id = tab.id.replace("tabbtn-", "");
       if (id === "settings") this.settings.load();
-      if (id === "history") this.history.load();
+      if (id === "history") {
+        this.history.load();
+        this.cycles.load();
+      }
       if (id === "configs") this.configs.load();
       if (id === "experiments") this.experiments.load();
       if (id === "frf") this.frf.load();
