@@ -72,6 +72,10 @@ def _cut(stack: FaultStack) -> None:
         raise RuntimeError("ss -K destroyed no socket")
 
 
+def _hog(stack: FaultStack) -> None:
+    stack.hog(2.0)
+
+
 def _row(stack: FaultStack, fault: str, inject: Callable[[], None], restart: str | None) -> Any:
     stack.wait_operational()
     with stack.client() as c:
@@ -129,7 +133,7 @@ def main() -> int:
     args = p.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        stack = FaultStack(Path(tmp))
+        stack = FaultStack(Path(tmp), mode="realtime")
         try:
             stack.start()
             plan: list[tuple[str, Callable[[], None], str | None]] = [
@@ -142,6 +146,7 @@ def main() -> int:
                 ("garbage on every key + bad requests", lambda: _garbage(stack), None),
                 # the loop's own link: the rig must go safe (loop_fault), then recover by reset
                 ("TCP link rig-controller cut (ss -K)", lambda: _cut(stack), None),
+                ("CPU hog on the loop CPU 2 s mid-move", lambda: _hog(stack), None),
             ]
             for fault, inject, restart in plan:
                 rows.append(_row(stack, fault, inject, restart))

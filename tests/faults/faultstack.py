@@ -48,6 +48,35 @@ def small_buffer_zenoh(tmp: Path) -> Path:
 
 
 # ----------------------------------------------------------------------------- checks
+def loop_closed_again(stack: FaultStack, samples: int = 200, timeout: float = 30.0) -> None:
+    """After a fault on the real-time rig: reset to an operational, idle stack, then the rig
+    applies on-time commands again (``ck = k - 1``) with no safe flag, over ``samples`` samples
+    seen by an outside subscriber. (A move after it is what the lock-step suite checks: on a
+    host that stalls, a real-time move may trip the following-error limit by itself.)"""
+    from vcmrig.runtime import messages as m
+    from vcmrig.runtime.keys import Keys
+    from vcmrig.runtime.ops import RigClient
+    from vcmrig.settings import load_settings
+
+    stack.wait_operational()
+    settings = load_settings(environ=stack.env)
+    client = RigClient.connect(settings)
+    got: list[m.RigState] = []
+    sub = client.session.declare_subscriber(
+        Keys(settings.rig.id).state,
+        lambda s: got.append(m.CODEC.decode(s.payload.to_bytes(), m.RigState)),
+    )
+    try:
+        wait_until(lambda: len(got) >= samples, timeout, f"{samples} rig/state samples")
+        seen = list(got)
+        on_time = [s for s in seen if s.ck == s.k - 1]
+        assert len(on_time) > samples // 2, f"{len(on_time)} of {len(seen)} commands on time"
+        assert not any(s.flags & m.FLAG_SAFE for s in on_time), "safe flag after the reset"
+    finally:
+        sub.undeclare()
+        client.close()
+
+
 CLOSED = ("complete", "incomplete", "not_recorded")
 
 
@@ -143,6 +172,27 @@ class FaultStack(Stack):
             )  # fmt: skip
             killed += out.stdout.count("ESTAB")
         return killed
+
+    def hog(self, seconds: float) -> list[int]:
+        """A CPU hog on the loop's CPUs for ``seconds``: one busy process per loop CPU, pinned
+        there, at the loop's own (normal) priority; the CPUs hogged."""
+        from vcmrig.runtime.timing import plan_cpus
+        from vcmrig.settings import load_settings
+
+        cpus = plan_cpus(load_settings(environ={}).runtime, "loop")
+        code = (
+            "import os, sys, time\n"
+            "os.sched_setaffinity(0, {int(sys.argv[1])})\n"
+            "end = time.monotonic() + float(sys.argv[2])\n"
+            "while time.monotonic() < end:\n"
+            "    pass\n"
+        )
+        hogs = [
+            subprocess.Popen([sys.executable, "-c", code, str(cpu), str(seconds)]) for cpu in cpus
+        ]
+        for h in hogs:
+            h.wait(seconds + 30)
+        return cpus
 
     def restart(self, role: str) -> None:
         if role == "recorder":

@@ -1,6 +1,7 @@
 """Faults whose promise is about real time, on the real-time rig (separate processes on
-127.0.0.1, the shipped timing settings: watchdog 20 ms, following-error limit 1 mm): a stopped
-subscriber must not stall the loop, and a cut rig-controller link trips the watchdog.
+127.0.0.1, the shipped timing settings but for a 100 ms watchdog, see WATCHDOG_MS): a stopped
+subscriber must not stall the loop, a cut rig-controller link trips the watchdog, and a CPU hog
+on the loop's CPU never makes the rig apply a command older than its watchdog.
 
 The rest of the fault suite (test_process_faults.py) checks what the other processes do and runs
 the rig in lock-step held to 1 kHz.
@@ -17,6 +18,7 @@ from apistack import wait_until
 from faultstack import (
     CLOSED,
     FaultStack,
+    loop_closed_again,
     move_row,
     move_state,
     next_move_works,
@@ -33,9 +35,21 @@ pytestmark = pytest.mark.integration
 FAULT_S = 1.5  # how long a SIGSTOPped process stays stopped [s]
 
 
+#: The watchdog of this module's rig [ms]. The shipped 20 ms is exercised by tests/runtime (the
+#: controller killed mid-move); here the stack also runs the recorder, the API and the estimator
+#: beside the loop, and this VM's scheduling stalls reach 20 ms in bad minutes (the reference
+#: loop, rtref, measured max 19.7 ms beside its 8 % misses): a 20 ms watchdog would trip before
+#: the fault under test is injected. Every assertion is relative to this value.
+WATCHDOG_MS = "100"
+
+
 @pytest.fixture(scope="module")
 def rt_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[FaultStack]:
-    s = FaultStack(tmp_path_factory.mktemp("rtfaults"), mode="realtime")
+    s = FaultStack(
+        tmp_path_factory.mktemp("rtfaults"),
+        mode="realtime",
+        extra_env={"VCMRIG_RUNTIME__WATCHDOG_MS": WATCHDOG_MS},
+    )
     try:
         s.start()
         yield s
@@ -72,10 +86,10 @@ def test_sigstop_of_an_auxiliary_process_does_not_stall_the_loop(
 def test_link_cut_between_rig_and_controller_goes_safe_and_recovers(rt_stack: FaultStack) -> None:
     """The TCP link between rig and controller dropped mid-move (``ss -K``): the rig's output
     is 0 within the watchdog of the last command it got, and stays 0; the move ends with a
-    reason; Zenoh re-links by itself and after a reset the next move runs."""
+    reason; Zenoh re-links by itself and after a reset the loop is closed again."""
     stack = rt_stack
     stack.wait_operational()
-    settings = load_settings(environ={"VCMRIG_ZENOH__PORT": str(stack.base)})
+    settings = load_settings(environ=stack.env)
     watchdog = round(settings.runtime.watchdog_ms * 1e-3 * settings.rig.rate_hz)  # [samples]
     client = RigClient.connect(settings)
     states: list[m.RigState] = []
@@ -108,7 +122,55 @@ def test_link_cut_between_rig_and_controller_goes_safe_and_recovers(rt_stack: Fa
             wait_until(lambda: move_state(stack, mid) not in (None, "running"), 20, "recorded end")
             assert move_row(stack, mid).reason, move_row(stack, mid)
             # the link is back (Zenoh re-dials its connect endpoints): reset, then move again
-            next_move_works(stack, c)
+            loop_closed_again(stack)
+            rig_ok(c)
+    finally:
+        sub.undeclare()
+        client.close()
+
+
+HOG_S = 2.0  # how long the CPU hog runs [s]
+
+
+def test_cpu_hog_on_the_loop_cpu_keeps_the_watchdog_invariant(rt_stack: FaultStack) -> None:
+    """A busy process pinned to the loop's CPU for 2 s in the middle of a move, at the loop's
+    own priority: whatever the loop then manages, the rig never applies a command older than
+    its watchdog (such a sample has u = 0 and the safe flag), the move ends in a terminal state
+    (with a reason if it did not finish), its recording is closed, and after a reset the loop
+    is closed again."""
+    stack = rt_stack
+    stack.wait_operational()
+    settings = load_settings(environ=stack.env)
+    watchdog = round(settings.runtime.watchdog_ms * 1e-3 * settings.rig.rate_hz)  # [samples]
+    client = RigClient.connect(settings)
+    states: list[m.RigState] = []
+    sub = client.session.declare_subscriber(
+        Keys(settings.rig.id).state,
+        lambda s: states.append(m.CODEC.decode(s.payload.to_bytes(), m.RigState)),
+    )
+    try:
+        with stack.client() as c:
+            mid = stack.move(c, target=0.006, duration=3.0)["id"]
+            wait_recording(stack, c, mid)
+            k0 = states[-1].k
+            cpus = stack.hog(HOG_S)
+            move = stack.wait_move(c, mid, timeout=60, recorded=False)
+            assert move["state"] in ("done", "aborted", "failed"), move
+            assert move["state"] == "done" or move["reason"], move
+            during = [s for s in list(states) if s.k > k0]
+            assert len(during) > 100, len(during)
+            stale = [s for s in during if s.ck >= 0 and s.k - 1 - s.ck > watchdog + 1]
+            unsafe = [s for s in stale if s.u != 0.0 or not s.flags & m.FLAG_SAFE]
+            assert not unsafe, unsafe[:3]
+            late = sum(1 for s in during if s.ck >= 0 and s.k - 1 - s.ck > 0)
+            print(
+                f"CPU hog on CPU {cpus} for {HOG_S} s: move {move['state']} "
+                f"({move.get('reason') or 'no fault'}), {late}/{len(during)} samples late, "
+                f"{len(stale)} older than the watchdog (all safe); rig: "
+                f"{c.get('/api/rig').json()['faults']}"
+            )
+            wait_until(lambda: move_row(stack, mid).recording in CLOSED, 30, "recording closed")
+            loop_closed_again(stack)
             rig_ok(c)
     finally:
         sub.undeclare()
