@@ -275,6 +275,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"vcmrig {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except ConnectionError as exc:  # e.g. the router refused this process's credentials
+        print(f"vcmrig {args.command}: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
 

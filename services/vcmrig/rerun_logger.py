@@ -211,7 +211,7 @@ def run_logger(
     batcher = Batcher(keys)
     status_entities = [f"/{keys.controller_status}/{f}" for f in STATUS_FIELDS]
     rec.set_sinks(*sinks, default_blueprint=make_blueprint(status_entities))
-    session = open_session(settings, plan_session(settings, "tap"))
+    session = open_session(settings, plan_session(settings, "tap", identity="rerun-logger"))
     node = Node(session, keys, "rerun-logger", settings.runtime.malformed_log_interval_s)
     node.install_signal_handlers()
     subs = []

@@ -199,6 +199,26 @@ class RuntimeSettings(_Section):
         return v.strip()
 
 
+#: The identities of a secured deployment (``[zenoh.auth]``): one per process role, plus the
+#: operator's tools (``vcmrig move``, ``status``, ``config``) and a read-only logger (``tap``).
+#: What each may do is :mod:`vcmrig.runtime.access`; usernames cannot hold ``:`` (Zenoh's
+#: dictionary file is ``user:password`` lines).
+Identity = Literal[
+    "rig", "controller", "estimator", "recorder", "api", "rerun-logger", "operator", "logger"
+]
+
+
+class ZenohAuthSettings(_Section):
+    """``[zenoh.auth]``: Zenoh user/password authentication plus the router's access control."""
+
+    enabled: bool
+    user: Identity | Literal[""]  # "" = the process's own identity
+    credentials_dir: (
+        str  # <user>.password per identity + dictionary.txt; "" = <data_dir>/credentials
+    )
+    password_file: str  # "" = <credentials_dir>/<user>.password (VCMRIG_ZENOH_PASSWORD first)
+
+
 class ZenohSettings(_Section):
     mode: Literal["peer", "client"]
     host: str
@@ -209,6 +229,7 @@ class ZenohSettings(_Section):
     connect: list[str]  # extra endpoints every process connects to
     connect_timeout_ms: int = Field(ge=-1)
     lowlatency: bool
+    auth: ZenohAuthSettings
 
 
 class ApiSettings(_Section):

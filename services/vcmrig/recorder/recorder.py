@@ -1013,7 +1013,7 @@ def run_recorder(
     every = Keys(ANY_RIG)  # every rig's keys
     path = db_path or default_db_path(settings.data_dir(), settings.recorder.db_file)
     writer = StoreWriter(path)
-    plan = plan_session(settings, "tap")
+    plan = plan_session(settings, "tap", identity="recorder")
     session = open_session(settings, plan)
     timeout = settings.runtime.request_timeout_s
 

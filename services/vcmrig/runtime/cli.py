@@ -164,6 +164,35 @@ def _cmd_up(args: argparse.Namespace) -> int:
             update={"zenoh": settings.zenoh.model_copy(update={"router": args.router})}
         )
     env = {"VCMRIG_ZENOH__MODE": "peer"}
+    unset: list[str] = []
+    if getattr(args, "secure", False) or settings.zenoh.auth.enabled:
+        if rigs is None:
+            raise ConfigError(
+                "a secured stack (--secure, zenoh.auth.enabled) runs in client mode through a "
+                "router: add --rigs N (--rigs 1 for one rig)"
+            )
+        from vcmrig.runtime import access
+
+        folder = access.credentials_dir(settings)
+        made = access.init_credentials(folder)  # keeps existing passwords
+        print(f"[up] secured: credentials in {folder} (new: {', '.join(made) or 'none'})")
+        settings = settings.model_copy(
+            update={
+                "zenoh": settings.zenoh.model_copy(
+                    update={"auth": settings.zenoh.auth.model_copy(update={"enabled": True})}
+                )
+            }
+        )
+        # every child authenticates as its own role, from the one credentials directory
+        env.update(
+            {
+                "VCMRIG_ZENOH__AUTH__ENABLED": "true",
+                "VCMRIG_ZENOH__AUTH__CREDENTIALS_DIR": str(folder),
+                "VCMRIG_ZENOH__AUTH__USER": "",
+                "VCMRIG_ZENOH__AUTH__PASSWORD_FILE": "",
+            }
+        )
+        unset.append(access.PASSWORD_ENV)
     for section, values in overrides(args).items():
         for key, value in values.items():
             env[f"VCMRIG_{section.upper()}__{key.upper()}"] = str(value)
@@ -183,6 +212,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
                 settings, rigs, estimator=not args.no_estimator, extras=extras
             ),
             restart=args.restart,
+            unset_env=unset,
         )
     return supervisor.main(
         settings.model_copy(update={"zenoh": settings.zenoh.model_copy(update={"mode": "peer"})}),
@@ -194,11 +224,15 @@ def _cmd_up(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------------- operator
-def _client(args: argparse.Namespace) -> Any:
+def _client(args: argparse.Namespace, identity: str | None = None) -> Any:
     from vcmrig.runtime.ops import RigClient
 
     return RigClient.connect(
-        settings_of(args), zenoh_mode=args.mode, connect=args.connect, timeout=args.timeout
+        settings_of(args),
+        zenoh_mode=args.mode,
+        connect=args.connect,
+        timeout=args.timeout,
+        identity=identity,
     )
 
 
@@ -327,13 +361,38 @@ def _cmd_conformance(args: argparse.Namespace) -> int:
     from vcmrig.runtime.conformance import Conformance, report
 
     settings = settings_of(args)
-    with _client(args) as client:
+    with _client(args, identity="controller") as client:  # it takes the controller's place
         checks = Conformance(client, settings, args.amplitude).run()
     if args.json:
         print(json.dumps([{"check": c.name, "ok": c.ok, "detail": c.detail} for c in checks]))
     else:
         print(report(checks))
     return 0 if checks and all(c.ok for c in checks) else 1
+
+
+def _cmd_credentials(args: argparse.Namespace) -> int:
+    """``vcmrig credentials init [DIR]`` / ``vcmrig credentials acl``: a secured deployment's
+    passwords, the router's dictionary and access-control policy (passwords are never printed)."""
+    from vcmrig.runtime import access
+    from vcmrig.settings import DEFAULT_CONFIG_DIR
+
+    if args.action == "acl":
+        print(json.dumps(access.acl_config(), indent=2))
+        return 0
+    settings = settings_of(args)
+    folder = Path(args.dir).expanduser().resolve() if args.dir else access.credentials_dir(settings)
+    made = access.init_credentials(folder, rotate=args.rotate)
+    dictionary = args.zenohd_dictionary or str(folder / access.DICTIONARY)
+    zenohd = folder / access.ZENOHD_CONFIG
+    base = DEFAULT_CONFIG_DIR / "zenoh" / "router-docker.json5"
+    zenohd.write_text(access.zenohd_config(base, dictionary) + "\n")
+    kept = [who for who in access.IDENTITIES if who not in made]
+    print(f"credentials in {folder} (mode 0700, files 0600)")
+    print(f"  new passwords: {', '.join(made) or '-'}; kept: {', '.join(kept) or '-'}")
+    print(f"  router: {access.DICTIONARY} (user:password lines), {access.ZENOHD_CONFIG} "
+          f"(eclipse/zenoh router; its dictionary at {dictionary})")  # fmt: skip
+    print(f"  use: [zenoh.auth] enabled = true, credentials_dir = {str(folder)!r}")
+    return 0
 
 
 # ----------------------------------------------------------------------------- registration
@@ -383,6 +442,9 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
                    "client mode, one recorder and API for all")  # fmt: skip
     p.add_argument("--router", metavar="ENDPOINT",
                    help="with --rigs: the router's endpoint (default: zenoh.router)")  # fmt: skip
+    p.add_argument("--secure", action="store_true",
+                   help="with --rigs: user/password per process and the router's access control "
+                   "(zenoh.auth; credentials created in zenoh.auth.credentials_dir)")  # fmt: skip
     p.set_defaults(func=_guard(_cmd_up))
 
     p = sub.add_parser("router", help="Zenoh router (zenoh-python, router mode)")
@@ -390,6 +452,18 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="listen endpoint (default: zenoh.router)")  # fmt: skip
     p.set_defaults(func=_guard(_cmd_router))
+
+    p = sub.add_parser(
+        "credentials", help="secured deployment: passwords per identity, router dictionary, ACL"
+    )
+    p.add_argument("action", choices=("init", "acl"),
+                   help="init: write the credentials; acl: print the access control")  # fmt: skip
+    p.add_argument("dir", nargs="?", help="directory (default: zenoh.auth.credentials_dir)")
+    p.add_argument("--config", help="settings TOML layered over config/vcmrig.toml")
+    p.add_argument("--rotate", action="store_true", help="new passwords for every identity")
+    p.add_argument("--zenohd-dictionary", metavar="PATH",
+                   help="the dictionary's path as zenohd sees it (zenohd.json5)")  # fmt: skip
+    p.set_defaults(func=_guard(_cmd_credentials))
 
     p = sub.add_parser("tap", help="external logger: print or record decoded samples")
     _common(p)

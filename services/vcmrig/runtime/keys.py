@@ -14,6 +14,10 @@ Everything lives under ``vcmrig/<rig_id>/``::
                                            estimator/params/<name>) by k range
     vcmrig/<rig>/<role>/request/<op>       queryables (operator requests)
     vcmrig/<rig>/alive/<role>              liveliness tokens
+
+The access-control policy of a secured deployment (:mod:`vcmrig.runtime.access`) is written in
+these keys too: ``Keys(ANY_RIG)`` gives the patterns over every rig, :data:`EVERYTHING` the whole
+tree.
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ HISTORY: Final = "history"  # last chunk of a stream's history queryable
 
 _ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 ANY_RIG: Final = "*"  # Keys(ANY_RIG): subscriptions to every rig of a fleet (never for requests)
+EVERYTHING: Final = f"{ROOT}/**"  # every vcmrig key of every rig (access-control rules)
 
 
 def check_id(value: str, what: str = "rig id") -> str:
@@ -51,6 +56,18 @@ def check_id(value: str, what: str = "rig id") -> str:
     if not _ID.match(value):
         raise ValueError(f"invalid {what} {value!r}: use 1-64 letters, digits, '_' or '-'")
     return value
+
+
+def _op(role: str, op: str) -> str:
+    ops = {
+        "controller": CONTROLLER_OPS,
+        "rig": RIG_OPS,
+        "estimator": ESTIMATOR_OPS,
+        "recorder": RECORDER_OPS,
+    }.get(role)
+    if ops is not None and op not in ops:
+        raise ValueError(f"unknown {role} request {op!r}; known: {', '.join(ops)}")
+    return check_id(op, "request")
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,15 +135,12 @@ class Keys:
     def request(self, role: Role, op: str) -> str:
         if self.rig_id == ANY_RIG:
             raise ValueError("a request goes to one rig: Keys(ANY_RIG) is for subscriptions")
-        ops = {
-            "controller": CONTROLLER_OPS,
-            "rig": RIG_OPS,
-            "estimator": ESTIMATOR_OPS,
-            "recorder": RECORDER_OPS,
-        }.get(role)
-        if ops is not None and op not in ops:
-            raise ValueError(f"unknown {role} request {op!r}; known: {', '.join(ops)}")
-        return f"{self.base}/{role}/request/{check_id(op, 'request')}"
+        return f"{self.base}/{role}/request/{_op(role, op)}"
+
+    def requests(self, role: Role, op: str = "*") -> str:
+        """The key pattern of ``role``'s requests (every op, or one), also over ``ANY_RIG``:
+        what an access-control rule names (a query itself goes to one rig: :meth:`request`)."""
+        return f"{self.base}/{role}/request/{op if op == '*' else _op(role, op)}"
 
     # -- history queryables (docs/PROTOCOL.md, section 6) ---------------------------------
     def history(self, stream_key: str) -> str:

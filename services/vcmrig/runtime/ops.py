@@ -69,9 +69,11 @@ class RigClient:
         zenoh_mode: Literal["peer", "client"] | None = None,
         connect: Sequence[str] = (),
         timeout: float | None = None,
+        identity: str | None = None,
     ) -> RigClient:
-        """Open a session (peer: connect to every service; client: to the router)."""
-        plan = plan_session(settings, "tool", mode=zenoh_mode, connect=connect)
+        """Open a session (peer: connect to every service; client: to the router). ``identity``:
+        the user of a secured session (default ``operator``)."""
+        plan = plan_session(settings, "tool", mode=zenoh_mode, connect=connect, identity=identity)
         session = open_session(settings, plan)
         return cls(
             session,

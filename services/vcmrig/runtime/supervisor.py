@@ -2,7 +2,10 @@
 
 ``vcmrig up --rigs N`` (a fleet): one router (``vcmrig router``) on ``zenoh.router``, N
 rig/controller/estimator sets with the rig ids of :func:`fleet_ids`, one recorder and one API for
-all of them, every process in client mode through the router.
+all of them, every process in client mode through the router. ``--secure`` (or ``[zenoh.auth]
+enabled``): each process authenticates as its own identity and the router enforces the access
+control of :mod:`vcmrig.runtime.access` (credentials from ``zenoh.auth.credentials_dir``, created
+there when missing).
 
 Peer mode on loopback, multicast scouting off, explicit endpoints (``zenoh.port`` + offset per
 role). Children are ``python -m vcmrig <role>`` with the same ``--config`` and the overrides passed
@@ -96,8 +99,10 @@ def api_available() -> bool:
         return False
 
 
-def child_env(env_overrides: dict[str, str]) -> dict[str, str]:
+def child_env(env_overrides: dict[str, str], unset: Sequence[str] = ()) -> dict[str, str]:
     env = dict(os.environ)
+    for name in unset:
+        env.pop(name, None)
     env.update(env_overrides)
     env["PYTHONUNBUFFERED"] = "1"
     return env
@@ -152,8 +157,9 @@ def fleet_plan(
 def describe(settings: Settings, children: Sequence[Child]) -> str:
     z = settings.zenoh
     fleet = any(ch.role == "router" for ch in children)
+    secured = " (secured: user/password + access control)" if z.auth.enabled else ""
     what = (
-        f"{sum(ch.role == 'rig' for ch in children)} rigs through router {z.router}"
+        f"{sum(ch.role == 'rig' for ch in children)} rigs through router {z.router}{secured}"
         if fleet
         else f"rig {settings.rig.id!r}"
     )
@@ -186,6 +192,7 @@ def main(
     restart: bool = False,
     ready_timeout: float = 90.0,
     specs: Sequence[ChildSpec] | None = None,
+    unset_env: Sequence[str] = (),
 ) -> int:
     """Start ``roles`` (or the fleet ``specs``) in order, wait for each to be ready, supervise
     until stopped."""
@@ -197,7 +204,7 @@ def main(
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
-    env = child_env(env_overrides)
+    env = child_env(env_overrides, unset_env)
     base = [sys.executable, "-m", "vcmrig"]
     children = []
     for spec in specs if specs is not None else [ChildSpec(r) for r in roles]:
