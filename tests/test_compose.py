@@ -88,3 +88,58 @@ def test_the_image_builds_the_dashboard_and_installs_a_wheel(compose: dict[str, 
     assert compose["services"]["api"]["environment"]["VCMRIG_API__STATIC_DIR"] == dest
     assert re.search(r"^RUN pip install /tmp/dist/\*\.whl", docker, re.M)  # not editable
     assert "issue 4" not in (ROOT / "docker-compose.yml").read_text()
+
+
+@pytest.fixture(scope="module")
+def secure() -> dict[str, Any]:
+    yaml = pytest.importorskip("yaml")
+    return dict(yaml.safe_load((ROOT / "docker-compose.secure.yml").read_text()))
+
+
+def test_the_secure_overlay_gives_every_process_its_own_identity_and_password(
+    compose: dict[str, Any], secure: dict[str, Any]
+) -> None:
+    """docker-compose.secure.yml: every service of docker-compose.yml authenticates as its own
+    identity with its own password secret (only that one), and its health check is one its
+    identity may run (liveliness, not the request queryables)."""
+    from vcmrig.runtime import access
+
+    base, over, secrets = compose["services"], secure["services"], secure["secrets"]
+    assert set(over) == set(base)
+    for name, svc in over.items():
+        if name == "router":
+            continue
+        env = svc["environment"]
+        who = access.ROLE_IDENTITY.get(name, "operator")  # cli: the operator's tools
+        assert env["VCMRIG_ZENOH__AUTH__USER"] == who, name
+        assert svc["secrets"] == [f"{who}_password"], name
+        assert env["VCMRIG_ZENOH__AUTH__PASSWORD_FILE"] == f"/run/secrets/{who}_password", name
+        assert secrets[f"{who}_password"]["file"] == f"./credentials/{who}{access.PASSWORD_SUFFIX}"
+        merged = {k: str(v) for k, v in {**base[name].get("environment", {}), **env}.items()}
+        merged.pop("VCMRIG_CONFIG", None)
+        settings = load_settings(environ=merged)
+        assert settings.zenoh.auth.enabled and settings.zenoh.mode == "client", name
+        check = (svc.get("healthcheck") or base[name].get("healthcheck") or {}).get("test")
+        if check and check[1] == "vcmrig":  # requests need the operator or API identity
+            assert check[2] == "alive" or who in ("operator", "api"), (name, check)
+
+
+def test_the_secure_router_reads_what_vcmrig_credentials_init_writes(
+    secure: dict[str, Any], tmp_path: Path
+) -> None:
+    import zenoh
+    from vcmrig.cli import main
+
+    router, secrets = secure["services"]["router"], secure["secrets"]
+    assert router["command"] == ["-c", "/run/secrets/zenohd_config"]
+    assert sorted(router["secrets"]) == ["zenoh_dictionary", "zenohd_config"]
+    dictionary = "/run/secrets/zenoh_dictionary"  # where compose mounts that secret
+    assert main(["credentials", "init", str(tmp_path), "--zenohd-dictionary", dictionary]) == 0
+    for name, spec in secrets.items():
+        assert spec["file"].startswith("./credentials/"), name
+        assert (tmp_path / spec["file"].removeprefix("./credentials/")).is_file(), name
+    conf = zenoh.Config.from_file(str(tmp_path / secrets["zenohd_config"]["file"].split("/")[-1]))
+    assert conf.get_json("transport/auth/usrpwd/dictionary_file") == f'"{dictionary}"'
+    assert '"default_permission":"deny"' in conf.get_json("access_control").replace(" ", "")
+    gitignore = (ROOT / ".gitignore").read_text().split()
+    assert "credentials/" in gitignore  # never committed
