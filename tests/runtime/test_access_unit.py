@@ -174,3 +174,10 @@ def test_the_zenohd_config_is_valid_zenoh_json5(tmp_path: Path) -> None:
         "/run/secrets/zenoh_dictionary"
     )
     assert json.loads(conf.get_json("access_control/default_permission")) == "deny"
+
+
+def test_vcmrig_up_secure_needs_a_router(capsys: pytest.CaptureFixture[str]) -> None:
+    from vcmrig.cli import main
+
+    assert main(["up", "--secure", "--no-api"]) == 2  # nothing started
+    assert "add --rigs N" in capsys.readouterr().err

@@ -141,8 +141,6 @@ def create_app(
 
 def serve(settings: Settings, *, host: str | None = None, port: int | None = None) -> int:
     """Run the API with uvicorn until SIGINT/SIGTERM (prints READY api and the dashboard URL)."""
-    import uvicorn
-
     host = host or settings.api.host
     port = settings.api.port if port is None else port
     check_bind(host, settings.api.allow_remote)
@@ -151,7 +149,23 @@ def serve(settings: Settings, *, host: str | None = None, port: int | None = Non
     report = setup_process("api", settings.runtime, realtime=False)  # never on the loop CPU
     log.info("timing: %s", report.describe())
     token, source = resolve_token(settings.api.token, os.environ)
-    app = create_app(settings, token=token, bind_host=host)
+    from vcmrig.runtime.session import open_session, plan_session
+
+    # opened before uvicorn starts: a refused login or an unreachable router is one clear error
+    # (ConnectionError, exit 1) instead of a failed lifespan with a traceback
+    plan = plan_session(settings, "api")
+    session = open_session(settings, plan)
+    log.info("api zenoh: %s", plan.describe())
+    try:
+        app = create_app(settings, token=token, bind_host=host, session=session)
+        return _run(app, host=host, port=port, token=token, source=source)
+    finally:
+        session.close()
+
+
+def _run(app: Any, *, host: str, port: int, token: str, source: str) -> int:
+    import uvicorn
+
     config = uvicorn.Config(
         app, host=host, port=port, log_level="warning", lifespan="on", ws_ping_interval=20
     )
