@@ -200,11 +200,20 @@ class RuntimeSettings(_Section):
 
 
 #: The identities of a secured deployment (``[zenoh.auth]``): one per process role, plus the
-#: operator's tools (``vcmrig move``, ``status``, ``config``) and a read-only logger (``tap``).
+#: operator's tools (``vcmrig move``, ``status``, ``config``), a read-only logger (``tap``) and
+#: ``vcmrig conformance`` (it takes the controller's place and queries the rig).
 #: What each may do is :mod:`vcmrig.runtime.access`; usernames cannot hold ``:`` (Zenoh's
 #: dictionary file is ``user:password`` lines).
 Identity = Literal[
-    "rig", "controller", "estimator", "recorder", "api", "rerun-logger", "operator", "logger"
+    "rig",
+    "controller",
+    "estimator",
+    "recorder",
+    "api",
+    "rerun-logger",
+    "operator",
+    "logger",
+    "conformance",
 ]
 
 

@@ -125,7 +125,7 @@ def test_the_policy_denies_by_default_and_gives_each_key_one_writer() -> None:
 
     k = Keys(ANY_RIG)
     writers = {w: allowed(w, "put") for w in access.IDENTITIES}
-    assert [w for w, keys in writers.items() if k.command in keys] == ["controller"]
+    assert [w for w, keys in writers.items() if k.command in keys] == ["controller", "conformance"]
     assert [w for w, keys in writers.items() if k.state in keys] == ["rig"]
     assert [w for w, keys in writers.items() if k.params_all in keys] == ["estimator"]
     assert writers["logger"] == writers["operator"] == writers["api"] == set()

@@ -17,7 +17,8 @@ as its own user (Zenoh's ``transport/auth/usrpwd``: ``user``/``password`` on the
   liveliness token only; the recorder and the Rerun logger declare theirs;
 - the operator's tools and the API may send every request; the recorder only
   ``controller/request/status`` (it reads each move's configuration); the read-only ``logger``
-  identity may only subscribe and query liveliness.
+  identity may only subscribe and query liveliness; ``conformance`` (``vcmrig conformance``, in
+  the controller's place) puts commands, declares the controller's token and queries the rig.
 
 Why an allow-list with default deny (measured on zenoh 1.10.2, README "Securing a deployment"):
 a rule applies to a message when the rule's key expression *includes* the message's, so with
@@ -112,6 +113,10 @@ def grants() -> dict[str, Grant]:
         "rerun-logger": Grant(token=(k.alive("rerun-logger"),)),
         "operator": Grant(query=requests),
         "logger": Grant(),
+        # `vcmrig conformance` drives the rig in the controller's place (no controller running)
+        "conformance": Grant(
+            put=(k.command,), query=(k.requests("rig"),), token=(k.alive("controller"),)
+        ),
     }
 
 

@@ -361,7 +361,7 @@ def _cmd_conformance(args: argparse.Namespace) -> int:
     from vcmrig.runtime.conformance import Conformance, report
 
     settings = settings_of(args)
-    with _client(args, identity="controller") as client:  # it takes the controller's place
+    with _client(args, identity="conformance") as client:  # in the controller's place
         checks = Conformance(client, settings, args.amplitude).run()
     if args.json:
         print(json.dumps([{"check": c.name, "ok": c.ok, "detail": c.detail} for c in checks]))
