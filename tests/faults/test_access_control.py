@@ -31,6 +31,7 @@ from vcmrig.runtime import access
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC, MalformedPayloadError
+from vcmrig.runtime.node import encoding_of
 from vcmrig.runtime.ops import RigClient
 from vcmrig.runtime.session import open_session, plan_session
 from vcmrig.settings import Settings, load_settings
@@ -305,6 +306,19 @@ def test_no_or_wrong_credentials_cannot_open_a_session(router: Router, logs: Non
     assert res.returncode == 2 and "zenoh.auth.enabled needs zenoh.mode" in res.stderr, res.stderr
 
 
+def _history(session: Any, epoch: int, k: int) -> list[m.HistoryReply]:
+    """Ask rig1's ``rig/trace`` history for the 50 samples up to ``k`` (decoded replies)."""
+    keys = Keys("rig1")
+    req = m.HistoryRequest(epoch=epoch, k_from=max(0, k - 50), k_to=k)
+    replies = session.get(
+        keys.history(keys.rig_trace),
+        payload=CODEC.encode(req),
+        encoding=encoding_of(m.HistoryRequest),
+        timeout=5.0,
+    )
+    return [CODEC.decode(r.ok.payload.to_bytes(), m.HistoryReply) for r in replies if r.ok]
+
+
 def test_the_secured_fleet_runs_a_move_end_to_end(router: Router, tmp_path: Path) -> None:
     """``vcmrig up --rigs 1 --secure`` (its own router, credentials generated into the data
     directory): controller armed, a move by the operator identity ends with move_done, the
@@ -356,6 +370,17 @@ def test_the_secured_fleet_runs_a_move_end_to_end(router: Router, tmp_path: Path
                 done = op.wait_move(str(reply.data["move_id"]), 30, int(reply.data["k"]))
                 assert done is not None and done.kind == "move_done", done
                 wait_until(lambda: len(params) > 5, 30, "estimator params at the logger")
+                # the publishers' history (the recorder's recovery): the recorder may ask, the
+                # logger's query is dropped (no reply at all)
+                states = States(logger, Keys("rig1"))
+                st = wait_until(states.last, 10, "rig/state at the logger")
+                recorder = open_session(s, plan_session(s, "tap", identity="recorder"))
+                try:
+                    got = _history(recorder, st.epoch, st.k)
+                    assert got and got[0].ok and got[0].items, got
+                finally:
+                    recorder.close()
+                assert _history(logger, st.epoch, st.k) == []
             finally:
                 logger.close()
         with RigClient.connect(s, timeout=1.0, identity="logger") as lg:

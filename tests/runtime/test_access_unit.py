@@ -131,13 +131,29 @@ def test_the_policy_denies_by_default_and_gives_each_key_one_writer() -> None:
     assert writers["logger"] == writers["operator"] == writers["api"] == set()
     assert allowed("logger", "query") == set() and allowed("logger", "liveliness_token") == set()
     assert allowed("logger", "declare_subscriber") == {"vcmrig/**"}
-    assert allowed("operator", "query") == {
-        k.requests("controller"),
-        k.requests("rig"),
-        k.requests("estimator"),
+    assert (
+        allowed("operator", "query")
+        == allowed("api", "query")
+        == {
+            k.requests("controller"),
+            k.requests("rig"),
+            k.requests("estimator"),
+            k.requests("recorder"),
+        }
+    )
+    assert allowed("recorder", "query") == {
+        "vcmrig/*/controller/request/status",
+        "vcmrig/*/rig/trace/history",
+        "vcmrig/*/rig/truth/history",
+        "vcmrig/*/controller/trace/history",
+        "vcmrig/*/estimator/params/*/history",
     }
-    assert allowed("recorder", "query") == {"vcmrig/*/controller/request/status"}
-    assert allowed("controller", "declare_queryable") == {"vcmrig/*/controller/request/*"}
+    assert allowed("controller", "declare_queryable") == {
+        "vcmrig/*/controller/request/*",
+        "vcmrig/*/controller/trace/history",
+    }
+    assert allowed("recorder", "declare_queryable") == {"vcmrig/*/recorder/request/*"}
+    assert allowed("api", "declare_queryable") == allowed("logger", "declare_queryable") == set()
     assert allowed("rig", "liveliness_token") == {"vcmrig/*/alive/rig"}
     for who in access.IDENTITIES:  # every identity receives what it subscribed to
         assert allowed(who, "put", "egress") == {"vcmrig/**"}

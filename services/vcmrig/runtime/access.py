@@ -13,10 +13,12 @@ as its own user (Zenoh's ``transport/auth/usrpwd``: ``user``/``password`` on the
 - only the rig puts ``rig/state``, ``rig/trace``, ``rig/status``, ``rig/truth``; only the
   controller ``controller/command``, ``controller/status``, ``controller/trace``; only the
   estimator ``estimator/params/*``; the three loop processes publish ``events``;
-- each of those serves (queryable + reply) its own ``<role>/request/*`` only and declares its own
-  liveliness token only; the recorder and the Rerun logger declare theirs;
+- each of those serves (queryable + reply) its own ``<role>/request/*`` and its streams'
+  ``…/history`` queryables only and declares its own liveliness token only; the recorder serves
+  ``recorder/request/*`` and the recorder and the Rerun logger declare their tokens;
 - the operator's tools and the API may send every request; the recorder only
-  ``controller/request/status`` (it reads each move's configuration); the read-only ``logger``
+  ``controller/request/status`` (each move's configuration) and the history queries (what it
+  missed); the read-only ``logger``
   identity may only subscribe and query liveliness; ``conformance`` (``vcmrig conformance``, in
   the controller's place) puts commands, declares the controller's token and queries the rig.
 
@@ -89,25 +91,30 @@ class Grant:
 def grants() -> dict[str, Grant]:
     """Every identity's grant (key patterns over every rig of a fleet)."""
     k = Keys(ANY_RIG)
-    requests = (k.requests("controller"), k.requests("rig"), k.requests("estimator"))
+    requests = tuple(k.requests(r) for r in ("controller", "rig", "estimator", "recorder"))
+    histories = tuple(h for r in ("rig", "controller", "estimator") for h in k.histories(r))
     return {
         "rig": Grant(
             put=(k.state, k.rig_trace, k.rig_status, k.truth, k.events),
-            serve=(k.requests("rig"),),
+            serve=(k.requests("rig"), *k.histories("rig")),
             token=(k.alive("rig"),),
         ),
         "controller": Grant(
             put=(k.command, k.controller_status, k.controller_trace, k.events),
-            serve=(k.requests("controller"),),
+            serve=(k.requests("controller"), *k.histories("controller")),
             token=(k.alive("controller"),),
         ),
         "estimator": Grant(
             put=(k.params_all, k.events),
-            serve=(k.requests("estimator"),),
+            serve=(k.requests("estimator"), *k.histories("estimator")),
             token=(k.alive("estimator"),),
         ),
+        # it reads each move's configuration and fetches what it missed from the publishers'
+        # history queryables; it serves its own status
         "recorder": Grant(
-            query=(k.requests("controller", "status"),), token=(k.alive("recorder"),)
+            serve=(k.requests("recorder"),),
+            query=(k.requests("controller", "status"), *histories),
+            token=(k.alive("recorder"),),
         ),
         "api": Grant(query=requests, token=(k.alive("api"),)),
         "rerun-logger": Grant(token=(k.alive("rerun-logger"),)),

@@ -160,6 +160,16 @@ class Keys:
             raise ValueError(f"no history is kept for {stream_key!r}")
         return f"{stream_key}/{HISTORY}"
 
+    def histories(self, role: Role) -> tuple[str, ...]:
+        """The history queryables ``role`` serves, as patterns (also over ``ANY_RIG``; every
+        estimator's): what an access-control rule names."""
+        streams = {
+            "rig": (self.rig_trace, self.truth),
+            "controller": (self.controller_trace,),
+            "estimator": (self.params_all,),
+        }.get(role, ())
+        return tuple(f"{key}/{HISTORY}" for key in streams)
+
     # -- liveliness ----------------------------------------------------------------------
     def alive(self, role: Role) -> str:
         return f"{self.base}/alive/{role}"
