@@ -336,14 +336,16 @@ def test_the_secured_fleet_runs_a_move_end_to_end(router: Router, tmp_path: Path
             "VCMRIG_API__PORT": str(api_port),
             "VCMRIG_API_TOKEN": TOKEN,
             "VCMRIG_API__QUERY_TIMEOUT": "15",
+            # the fault suite's rig (README "Which rig the suites run"): lock-step held to 1 kHz,
+            # so a stalled host delays a sample instead of tripping the watchdog mid-move
+            "VCMRIG_RIG__MODE": "lockstep",
+            "VCMRIG_RUNTIME__LOCKSTEP_MAX_RATE_HZ": "1000",
             "VCMRIG_RUNTIME__WAIT": "sleep",
-            "VCMRIG_RUNTIME__WATCHDOG_MS": "250",
-            "VCMRIG_CONTROLLER__FOLLOWING_ERROR_LIMIT": "0",
             "VCMRIG_COMPENSATION__ADAPTIVE": "false",
         }
     )
-    up = Proc("up", [*PY, "up", "--rigs", "1", "--secure", "--api", "--router", ep], env,
-              "vcmrig up: 1 rigs")  # fmt: skip
+    argv = [*PY, "up", "--rigs", "1", "--secure", "--lockstep", "--api", "--router", ep]
+    up = Proc("up", argv, env, "vcmrig up: 1 rigs")
     try:
         up.wait_ready()
         out = up.output()
