@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -41,6 +42,33 @@ def test_simulate_json_csv_png(tmp_path: Path) -> None:
     assert len((out / "samples.csv").read_text().splitlines()) == 1201
     for png in ("tracking.png", "parameters.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_simulate_units_si_by_default_mm_on_request(tmp_path: Path) -> None:
+    """One units choice: [display] units (si) unless --units says otherwise; --json stays SI."""
+    si = _vcmrig("simulate", "--out", str(tmp_path / "a"), "--no-plots")
+    assert si.returncode == 0, si.stderr
+    mm = _vcmrig("simulate", "--out", str(tmp_path / "b"), "--no-plots", "--units", "mm")
+    assert mm.returncode == 0, mm.stderr
+    head_si = si.stdout.splitlines()[1].split()
+    head_mm = mm.stdout.splitlines()[1].split()
+    assert head_si[1:3] == ["target", "m"] and "settle" in head_si and head_si[-1] == "m"
+    assert head_mm[1:3] == ["target", "mm"] and head_mm[-1] == "um"
+    row_si = si.stdout.splitlines()[2].split()
+    row_mm = mm.stdout.splitlines()[2].split()
+    assert float(row_mm[1]) == pytest.approx(float(row_si[1]) * 1e3)  # target
+    assert float(row_mm[2]) == pytest.approx(float(row_si[2]) * 1e6, rel=1e-3)  # rms error
+    env_mm = subprocess.run(
+        [sys.executable, "-m", "vcmrig", "simulate", "--out", str(tmp_path / "c"), "--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        env={**os.environ, "VCMRIG_DISPLAY__UNITS": "mm"},
+    )
+    assert env_mm.stdout.splitlines()[1].split()[1:3] == ["target", "mm"], env_mm.stderr
+    bad = _vcmrig("simulate", "--out", str(tmp_path / "d"), "--units", "inch")
+    assert bad.returncode == 2 and "--units" in bad.stderr
 
 
 def test_simulate_bad_scenario_and_config(tmp_path: Path) -> None:
@@ -162,3 +190,20 @@ def test_frf_command_writes_json_and_bode_plots(tmp_path: Path) -> None:
     for name in ("P", "S", "T"):
         assert (tmp_path / f"bode_{name}.png").stat().st_size > 10_000
     assert main(["frf", "--f-hi", "900", "--out", str(tmp_path)]) == 2
+
+
+def test_sequence_statistics_table_in_the_chosen_units() -> None:
+    """``vcmrig sequence --units mm``: errors in um, times in ms (the API's result is SI)."""
+    from vcmrig.api.seqcli import format_statistics
+
+    st = {"n": 2, "n_pass": 2, "passed": True, "mean": 1.5e-6, "p95": 2e-6, "worst": 2e-6}
+    result = {
+        "statistics": {
+            "units": {"rms_error": "m", "settling_time": "s"},
+            "overall": {"rms_error": st, "settling_time": {**st, "mean": 0.012, "limit": 0.05}},
+        },
+        "passed": True,
+    }
+    si, mm = format_statistics(result), format_statistics(result, "mm")
+    assert "1.5e-06 m" in si and "0.012 s" in si
+    assert "1.5 um" in mm and "12 ms" in mm and "50 ms" in mm and "PASSED" in mm

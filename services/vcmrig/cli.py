@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from vcmrig import __version__
+from vcmrig import __version__, units
 from vcmrig.settings import ConfigError, load_settings
 
 EXIT_BAD_INPUT = 2
@@ -26,6 +26,7 @@ EXIT_BAD_INPUT = 2
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from vcmrig.scenario import list_scenarios, load_scenario
     from vcmrig.simulate import run_scenario, write_outputs
+    from vcmrig.units import chosen, factor, show, unit
 
     if args.list:
         for name in list_scenarios():
@@ -42,21 +43,28 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=2))
         return 0
     agg = summary["aggregate"]
+    system = chosen(args, settings.display.units)
+    length, error, time = (
+        unit(kind, system, ascii_only=True) for kind in ("length", "error", "time")
+    )
+    fl, fe, ft = (factor(kind, system) for kind in ("length", "error", "time"))
     print(f"scenario {scenario.name}: {summary['samples']} samples at {summary['rate_hz']:g} Hz")
     print(
-        f"{'move':>4} {'target mm':>10} {'rms um':>9} {'max um':>9} "
-        f"{'settle ms':>10} {'final um':>9}"
+        f"{'move':>4} {'target ' + length:>10} {'rms ' + error:>9} {'max ' + error:>9} "
+        f"{'settle ' + time:>10} {'final ' + error:>9}"
     )
     for m in summary["moves"]:
         st = m.get("settling_time")
         print(
-            f"{m['index']:4d} {m['target'] * 1e3:10.3f} {m['rms_error'] * 1e6:9.3f} "
-            f"{m['max_error'] * 1e6:9.3f} {'-' if st is None else f'{st * 1e3:10.1f}':>10} "
-            f"{m['final_error'] * 1e6:9.3f}"
+            f"{m['index']:4d} {m['target'] * fl:10.4g} {m['rms_error'] * fe:9.4g} "
+            f"{m['max_error'] * fe:9.4g} {'-' if st is None else f'{st * ft:10.4g}':>10} "
+            f"{m['final_error'] * fe:9.4g}"
         )
     rms_mean = agg["rms_error_mean"]
     if rms_mean is not None:
-        print(f"mean RMS tracking error {rms_mean * 1e6:.3f} um over {agg['moves']} moves")
+        print(
+            f"mean RMS tracking error {show(rms_mean, 'error', system)} over {agg['moves']} moves"
+        )
     t = summary["truth"]
     for name, e in summary["estimates"].items():
         if e is None:
@@ -183,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
+    units.add_argument(p)
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("identify", help="offline identification from a CSV with t,u,y[,r]")

@@ -254,6 +254,12 @@ class RerunSettings(_Section):
     spawn_server: bool
 
 
+class DisplaySettings(_Section):
+    # display units of the CLI's human output and the dashboard's default (vcmrig.units);
+    # the API, the wire and the exports stay SI
+    units: Literal["si", "mm"]
+
+
 class Settings(_Section):
     """All of vcmrig's settings.
 
@@ -275,6 +281,7 @@ class Settings(_Section):
     api: ApiSettings
     recorder: RecorderSettings
     rerun: RerunSettings
+    display: DisplaySettings
 
     @model_validator(mode="after")
     def _unique_estimators(self) -> Settings:

@@ -70,6 +70,13 @@ def test_dashboard_docs_and_api_are_separate(client: TestClient) -> None:
     assert r.status_code == 404 and r.headers["content-type"].startswith("application/json")
 
 
+def test_display_units_are_the_configured_choice_and_the_table(client: TestClient) -> None:
+    d = client.get("/api/display").json()
+    assert d["units"] == "si" and d["systems"] == ["si", "mm"]
+    assert d["table"]["error"]["mm"] == {"unit": "µm", "factor": 1e6}
+    assert d["table"]["length"]["si"] == {"unit": "m", "factor": 1.0}
+
+
 def test_write_without_token_is_401_and_without_controller_is_503(client: TestClient) -> None:
     body = {"target": 0.001, "duration": 0.05}
     r = client.post("/api/moves", json=body)

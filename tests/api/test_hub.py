@@ -7,6 +7,7 @@ import contextlib
 import json
 import time
 
+import msgspec
 import pytest
 from vcmrig.api.hub import Subscription, SubscriptionError, TelemetryHub, _decimate_idx
 from vcmrig.api.live import LiveState, Ring
@@ -127,3 +128,56 @@ def test_starvation_is_visible_per_client() -> None:
     assert healthy["starved"] is False and float(healthy["fps"]) > 20  # type: ignore[arg-type]
     assert starved["starved"] is True and float(starved["fps"]) < 5  # type: ignore[arg-type]
     assert int(starved["skipped"]) > 50 and dropped == 0  # type: ignore[call-overload]
+
+
+def test_signal_picker_channels_carry_every_numeric_field() -> None:
+    """Issue 11: ``model``/``servo`` columns of controller/status, every rig/state row (``rig``)
+    and every numeric field of the params and the truth reach the frame."""
+    live = LiveState(Keys("rig1"), 1000.0, 5.0)
+    hub = TelemetryHub(live, queue_frames=4, max_rate=50)
+    sub = Subscription.parse(["model", "servo", "rig", "params", "truth"], 50, 2, default_rate=30,
+                             max_rate=50)  # fmt: skip
+    hub.add(sub)
+    group = hub.groups[sub]
+    for k in range(5):
+        st = msgspec.structs.replace(
+            CODEC.decode(_status(k), m.ControllerStatus), K=0.095, Tm=0.0048, command_age=k,
+            degraded=k == 4,
+        )  # fmt: skip
+        live.on_status(CODEC.encode(st))
+    live.on_rig_rows(
+        [m.RigState(k=k, t=k * 1e-3, y=k * 1e-6, u=0.1 * k, flags=1 if k == 3 else 0, ck=k - 1,
+                    tw=1.7e9 + k * 1e-3) for k in range(5)]
+    )  # fmt: skip
+    live.on_params(
+        CODEC.encode(
+            m.EstimatorParams(
+                name="default", k=4, t=0.004, theta=[-1.8, 0.8, 4e-8, 3.8e-8], Ts=1e-3, K=0.095,
+                Tm=0.0048, m=0.5, b=5.0, coulomb=0.3, coulomb_volts=0.03,
+                cov_diag=[1.0, 2.0, 3.0, 4.0], valid=True, updates=7, sigma_coulomb=0.01,
+            )
+        )
+    )  # fmt: skip
+    live.on_truth(
+        CODEC.encode(
+            m.RigTruth(k=4, t=0.004, m=0.5, b=5.0, coulomb=0.3, coulomb_pos=0.31, coulomb_neg=0.29,
+                       K=0.095, Tm=0.0048, position=4e-6, velocity=0.0, disturbance=0.2)
+        )
+    )  # fmt: skip
+    live.drain()
+    frame = hub._build(group)
+    assert frame is not None
+    assert frame["k"] == [0, 2, 4]  # decimate 2, the newest kept
+    assert frame["model"] == {"K": [0.095] * 3, "Tm": [0.0048] * 3, "coulomb_volts": [0.0] * 3}
+    assert frame["servo"] == {"command_age": [0.0, 2.0, 4.0], "degraded": [0.0, 0.0, 1.0]}
+    rig = frame["rig"]
+    assert rig["k"] == [0.0, 2.0, 4.0] and rig["u"] == pytest.approx([0.0, 0.2, 0.4])
+    assert set(rig) == {"k", "t", "y", "u", "flags", "ck", "tw"}
+    p = frame["params"]["default"]
+    assert p["a1"] == [-1.8] and p["b2"] == [3.8e-8] and p["updates"] == [7.0]
+    assert p["P3"] == [4.0] and p["P4"] == [None]  # no Coulomb regressor: four entries
+    assert p["coulomb_volts"] == [0.03] and p["sigma_coulomb"] == [0.01]
+    t = frame["truth"]
+    assert t["coulomb_pos"] == [0.31] and t["disturbance"] == [0.2]
+    assert t["breakaway_pos"] == [None]  # NaN (not emulated) -> null
+    json.dumps(frame, allow_nan=False)

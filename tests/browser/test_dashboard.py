@@ -90,7 +90,7 @@ def test_page_loads_with_every_process_alive(page: Any, operator_url: str, stack
     # accessible names on the main controls
     for label in ("Emergency stop", "Reset fault", "Time window"):
         expect(page.get_by_label(label, exact=True)).to_be_visible()
-    expect(page.get_by_label("Target [mm]", exact=True)).to_be_visible()
+    expect(page.get_by_label("Target [m]", exact=True)).to_be_visible()
     screenshot(page, "01-live-idle")
     assert not page.errors, page.errors
 
@@ -114,12 +114,13 @@ def test_move_from_the_form_runs_updates_the_chart_and_lands_in_history(
 ) -> None:
     _wait_idle(stack)
     _open(page, operator_url)
-    page.get_by_label("Target [mm]", exact=True).fill("4")
+    # SI by default ([display] units; test_plots.py covers the mm/ms toggle)
+    page.get_by_label("Target [m]", exact=True).fill("0.004")
     page.get_by_label("Profile", exact=True).select_option("quintic")
-    page.get_by_label("Duration [ms]", exact=True).fill("1200")
+    page.get_by_label("Duration [s]", exact=True).fill("1.2")
     # the preview comes from the API before anything moves
     expect(page.locator("#preview-info")).to_contain_text("quintic")
-    expect(page.locator("#preview-info")).to_contain_text("1200.0 ms")
+    expect(page.locator("#preview-info")).to_contain_text("0.004 m in 1.2 s")
     n_before = page.evaluate("() => vcmrig.charts.position.buf.len")
     page.get_by_role("button", name="Start move").click()
     move_id = _move_id_from_toast(page)
@@ -152,7 +153,7 @@ def test_move_from_the_form_runs_updates_the_chart_and_lands_in_history(
         "data-value", re.compile(r"^(complete|incomplete)$"), timeout=20_000
     )
     rms = row.locator('td[data-col="rms_error"]')
-    expect(rms).to_have_text(re.compile(r"^\d+\.\d+$"))
+    expect(rms).to_have_text(re.compile(r"^\d+(\.\d+)?(e-\d+)?$"))  # [m]: 1.234e-6
     assert float(rms.inner_text()) > 0
     # open it: full-rate traces from the CSV export, downloads offered
     row.get_by_role("button", name=f"Open move {move_id}").click()
@@ -168,7 +169,7 @@ def test_move_from_the_form_runs_updates_the_chart_and_lands_in_history(
 def test_refused_move_shows_the_api_reason(page: Any, operator_url: str, stack: Stack) -> None:
     _wait_idle(stack)
     _open(page, operator_url)
-    page.get_by_label("Target [mm]", exact=True).fill("30")  # soft limit is 24 mm
+    page.get_by_label("Target [m]", exact=True).fill("0.03")  # soft limit is 24 mm
     page.get_by_role("button", name="Start move").click()
     toast = page.locator(".toast.error", has_text="Move refused")
     expect(toast).to_be_visible()
@@ -453,7 +454,7 @@ def test_estop_button_puts_the_rig_in_the_safe_state(
     # the rig itself reports the safe state
     assert stack.rig()["estop"] is True
     # a move is refused while e-stopped, with the reason
-    page.get_by_label("Target [mm]", exact=True).fill("2")
+    page.get_by_label("Target [m]", exact=True).fill("0.002")
     page.get_by_role("button", name="Start move").click()
     expect(page.locator(".toast.error", has_text="Move refused")).to_contain_text("estop")
     screenshot(page, "11-estop")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -460,8 +461,10 @@ def test_operator_cli_move_estop_reset_and_tap(stack: Stack, tmp_path: Path) -> 
     stack.services(estimator=False)
     out = tmp_path / "tap.jsonl"
     tap = stack.start("tap", "--out", str(out), ready=r"READY tap")
-    res = vcmrig(stack, "move", "--target", "0.004", "--profile", "scurve", "--duration", "0.06")
+    res = vcmrig(stack, "move", "--target", "0.004", "--profile", "scurve", "--duration", "0.06",
+                 "--units", "mm")  # fmt: skip
     assert "done: " in res.stdout and "max_abs_error=" in res.stdout, res.stderr
+    assert "(target 4 mm)" in res.stdout and re.search(r"max_abs_error=\S+ um", res.stdout)
     assert res.returncode == (0 if "done: settled" in res.stdout else 1)
     res = vcmrig(stack, "move", "--target", "0.1")
     assert res.returncode == 1 and "soft limit" in res.stderr

@@ -20,10 +20,16 @@ Frame (JSON text)::
      "command": {"u": [...], "saturated": [...]}, # [V], 0/1
      "pid": {"u_pid": [...], "u_p": [...], "u_i": [...], "u_d": [...]},             # [V]
      "feedforward": {"u_ff": [...], "u_ff_inertia": [...], ...},                    # [V]
+     "model": {"K": [...], "Tm": [...], "coulomb_volts": [...]},  # feedforward model in use
+     "servo": {"command_age": [...], "degraded": [...]},          # samples, 0/1
+     "rig": {"k": [...], "t": [...], "y": [...], "u": [...], "flags": [...], "ck": [...],
+             "tw": [...]},                        # rig/state rows (own k, t; decimated alike)
      "params": {"<estimator>": {"k": [...], "m": [...], "b": [...], "K": [...], "Tm": [...],
                                 "coulomb": [...], "valid": [...], "sigma_m": [...],
                                 "sigma_b": [...], "sigma_K": [...], "sigma_Tm": [...],
-                                "excited": [...]}},                                # SI
+                                "excited": [...], "coulomb_volts", "sigma_coulomb", "Ts",
+                                "updates", "apply_k", "idle_k", "a1", "a2", "b1", "b2",
+                                "P0".."P4"}},                                      # SI
      "truth": {"k": [...], "m": [...], "b": [...], "coulomb": [...], ...},         # emulator
      "status": {"state": "moving", "move_id": "m3", "fault": "", ...}}
 
@@ -136,6 +142,7 @@ class _Group:
     cursor: int
     params_cursor: dict[str, int] = field(default_factory=dict)
     truth_cursor: int = 0
+    rig_cursor: int = 0
     next_due: float = 0.0
     clients: list[Client] = field(default_factory=list)
 
@@ -203,6 +210,7 @@ class TelemetryHub:
                 cursor=live.status_ring.total,
                 params_cursor={n: r.total for n, r in live.params_rings.items()},
                 truth_cursor=live.truth_ring.total,
+                rig_cursor=live.rig_ring.total,
                 next_due=time.monotonic(),
             )
             self.groups[client.sub] = group
@@ -301,6 +309,11 @@ class TelemetryHub:
             tring = live.truth_ring
             group.truth_cursor, tblock = tring.since(group.truth_cursor)
             frame["truth"] = {f: _floats(tblock[i]) for i, f in enumerate(tring.fields)}
+        if "rig" in sub.channels:
+            rring = live.rig_ring
+            group.rig_cursor, rblock = rring.since(group.rig_cursor)
+            ridx = _decimate_idx(rblock.shape[1], sub.decimate)
+            frame["rig"] = {f: _floats(rblock[i][ridx]) for i, f in enumerate(rring.fields)}
         if "status" in sub.channels:
             st = live.latest_status
             frame["status"] = (

@@ -8,6 +8,7 @@ blocks or slows a publisher: the API is never in the control loop.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -42,13 +43,31 @@ STATUS_FIELDS: Final = (
     "u_ff_viscous",
     "u_ff_coulomb",
     "saturated",
+    # issue 11 (appended): the feedforward model in use and the loop's health, for the
+    # dashboard's signal picker (every numeric field of the status row)
+    "K",
+    "Tm",
+    "coulomb_volts",
+    "command_age",
+    "degraded",
 )
+#: Covariance diagonal entries of estimator params sent as ``P0..`` (Coulomb regressor: one more).
+N_COV: Final = 5
 PARAM_FIELDS: Final = (
     "k", "t", "K", "Tm", "m", "b", "coulomb", "valid",
     # issue 12 (appended): one-sigma uncertainties and the excitation monitor (1 = excited)
     "sigma_K", "sigma_Tm", "sigma_m", "sigma_b", "excited",
+    # issue 11 (appended): every other numeric field (theta = [a1 a2 b1 b2], P = diag(cov))
+    "coulomb_volts", "sigma_coulomb", "Ts", "updates", "apply_k", "idle_k",
+    "a1", "a2", "b1", "b2", *(f"P{i}" for i in range(N_COV)),
 )  # fmt: skip
-TRUTH_FIELDS: Final = ("k", "t", "m", "b", "coulomb", "K", "Tm", "position", "velocity")
+TRUTH_FIELDS: Final = (
+    "k", "t", "m", "b", "coulomb", "K", "Tm", "position", "velocity",
+    # issue 11 (appended)
+    "coulomb_pos", "coulomb_neg", "disturbance", "breakaway_pos", "breakaway_neg",
+)  # fmt: skip
+#: Per-sample columns kept from ``rig/state`` (the ``rig/trace`` blocks; ``epoch`` is an id).
+RIG_FIELDS: Final = ("k", "t", "y", "u", "flags", "ck", "tw")
 
 #: WebSocket channels -> status columns they carry.
 CHANNELS: Final[dict[str, tuple[str, ...]]] = {
@@ -58,9 +77,12 @@ CHANNELS: Final[dict[str, tuple[str, ...]]] = {
     "command": ("u", "saturated"),
     "pid": ("u_pid", "u_p", "u_i", "u_d"),
     "feedforward": ("u_ff", "u_ff_inertia", "u_ff_viscous", "u_ff_coulomb"),
+    "model": ("K", "Tm", "coulomb_volts"),
+    "servo": ("command_age", "degraded"),
     "params": (),
     "truth": (),
     "status": (),
+    "rig": (),  # rig/state rows: their own k, t (RIG_FIELDS)
 }
 DEFAULT_CHANNELS: Final = tuple(CHANNELS)
 
@@ -142,11 +164,13 @@ class LiveState:
         self.status_ring = Ring(STATUS_FIELDS, n)
         self.params_rings: dict[str, Ring] = {}
         self.truth_ring = Ring(TRUTH_FIELDS, max(64, int(buffer_s * 200)))
+        self.rig_ring = Ring(RIG_FIELDS, n)
         self.params_capacity = max(64, int(buffer_s * 500))
         self._lock = threading.Lock()
         self._inbox_status: list[tuple[float, ...]] = []
         self._inbox_params: list[tuple[str, tuple[float, ...]]] = []
         self._inbox_truth: list[tuple[float, ...]] = []
+        self._inbox_rig: list[tuple[float, ...]] = []
         self.latest_status: m.ControllerStatus | None = None
         self.latest_state: m.RigState | None = None
         self.latest_rig_status: m.RigStatus | None = None
@@ -193,6 +217,11 @@ class LiveState:
             st.u_ff_viscous,
             st.u_ff_coulomb,
             1.0 if st.saturated else 0.0,
+            st.K,
+            st.Tm,
+            st.coulomb_volts,
+            st.command_age,
+            1.0 if st.degraded else 0.0,
         )
         now = time.time()
         with self._lock:
@@ -223,9 +252,13 @@ class LiveState:
         except MalformedPayloadError:
             self.malformed += 1
             return
+        theta = (list(p.theta) + [math.nan] * 4)[:4]
+        cov = (list(p.cov_diag) + [math.nan] * N_COV)[:N_COV]
         row = (
             p.k, p.t, p.K, p.Tm, p.m, p.b, p.coulomb, 1.0 if p.valid else 0.0,
             p.sigma_K, p.sigma_Tm, p.sigma_m, p.sigma_b, 1.0 if p.excited else 0.0,
+            p.coulomb_volts, p.sigma_coulomb, p.Ts, p.updates, p.apply_k, p.idle_k,
+            *theta, *cov,
         )  # fmt: skip
         with self._lock:
             self._inbox_params.append((p.name, row))
@@ -238,11 +271,20 @@ class LiveState:
         except MalformedPayloadError:
             self.malformed += 1
             return
-        row = (tr.k, tr.t, tr.m, tr.b, tr.coulomb, tr.K, tr.Tm, tr.position, tr.velocity)
+        row = (
+            tr.k, tr.t, tr.m, tr.b, tr.coulomb, tr.K, tr.Tm, tr.position, tr.velocity,
+            tr.coulomb_pos, tr.coulomb_neg, tr.disturbance, tr.breakaway_pos, tr.breakaway_neg,
+        )  # fmt: skip
         with self._lock:
             self._inbox_truth.append(row)
             self.latest_truth = tr
             self.latest_wall["truth"] = time.time()
+
+    def on_rig_rows(self, rows: list[m.RigState]) -> None:
+        """Every ``rig/state`` row of a ``rig/trace`` block (the WebSocket's ``rig`` channel)."""
+        block = [(r.k, r.t, r.y, r.u, r.flags, r.ck, r.tw) for r in rows]
+        with self._lock:
+            self._inbox_rig.extend(block)
 
     def on_rig_status(self, payload: bytes) -> None:
         try:
@@ -388,8 +430,10 @@ class LiveState:
             status, self._inbox_status = self._inbox_status, []
             params, self._inbox_params = self._inbox_params, []
             truth, self._inbox_truth = self._inbox_truth, []
+            rig, self._inbox_rig = self._inbox_rig, []
         self.status_ring.extend(status)
         self.truth_ring.extend(truth)
+        self.rig_ring.extend(rig)
         if params:
             per: dict[str, list[tuple[float, ...]]] = {}
             for name, row in params:
@@ -445,13 +489,15 @@ class LiveLink:
                                                on_malformed=live.count_malformed))  # fmt: skip
 
         def _state_rows(payload: bytes) -> None:
-            """rig/state is needed only as 'latest', except while a listener (an FRF capture)
-            wants every sample."""
+            """Every rig/state row goes to the ``rig`` ring (WebSocket channel); decoded as a
+            message only as 'latest', except while a listener (an FRF capture) wants every
+            sample."""
             try:
                 rows = CODEC.decode(payload, m.RigTrace).rows
             except MalformedPayloadError:
                 live.count_malformed()
                 return
+            live.on_rig_rows(rows)
             for row in rows if live.state_listeners else rows[-1:]:
                 live.on_state(CODEC.encode(row))
 

@@ -27,6 +27,7 @@ from vcmrig.api.guard import GuardStats, HostOriginGuard
 from vcmrig.api.routes import (
     configurations,
     controller,
+    display,
     estimator,
     experiments,
     moves,
@@ -122,6 +123,7 @@ def create_app(
         configurations,
         telemetry,
         rigs,
+        display,
     ):
         app.include_router(r.router)
     # every per-rig resource again under /api/rigs/{rig} (the fleet; same handlers)

@@ -37,6 +37,22 @@ class Out(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+# ------------------------------------------------------------------ display
+class DisplayUnit(Out):
+    unit: str = Field(description="unit label in this system, e.g. mm")
+    factor: float = Field(description="shown value = SI value x factor")
+
+
+class DisplayOut(Out):
+    units: Literal["si", "mm"] = Field(
+        description="[display] units: the CLI's --units default and the dashboard's first choice"
+    )
+    systems: list[str] = Field(description="the unit systems")
+    table: dict[str, dict[str, DisplayUnit]] = Field(
+        description="quantity kind (length, error, time, velocity, ...) -> system -> unit"
+    )
+
+
 # ------------------------------------------------------------------ moves
 class MoveCreate(Strict):
     """A point-to-point move. Give ``duration`` *or* the limits (``v_max`` + ``a_max``, plus

@@ -20,6 +20,8 @@ from typing import Any
 
 from vcmrig.core.metrics import REPEAT_METRICS
 from vcmrig.settings import ConfigError, load_settings
+from vcmrig.units import add_argument as add_units_argument
+from vcmrig.units import chosen, show
 
 
 class ApiCallError(RuntimeError):
@@ -103,14 +105,19 @@ def request_body(args: argparse.Namespace) -> dict[str, Any]:
     return body
 
 
-def format_statistics(result: dict[str, Any]) -> str:
+def format_statistics(result: dict[str, Any], system: str = "si") -> str:
+    """The statistics table; lengths [m] and times [s] in ``system`` (vcmrig.units: errors in
+    um and times in ms for ``mm``)."""
     stats = result.get("statistics") or {}
     units = stats.get("units") or REPEAT_METRICS
     rows = [f"{'metric':<14} {'n':>4} {'mean':>11} {'p95':>11} {'worst':>11} {'limit':>11}  pass"]
     for name, st in (stats.get("overall") or {}).items():
+        kind = {"m": "error", "s": "time"}.get(units.get(name, ""))
 
-        def f(v: Any, unit: str = units.get(name, "")) -> str:
-            return "-" if v is None else f"{v:.4g} {unit}"
+        def f(v: Any, unit: str = units.get(name, ""), kind: str | None = kind) -> str:
+            if v is None:
+                return "-"
+            return show(v, kind, system) if kind else f"{v:.4g} {unit}"
 
         verdict = "-" if st.get("passed") is None else f"{st['n_pass']}/{st['n']}"
         rows.append(
@@ -155,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"sequence {sid}: {job['state']}, {len(moves)} moves", flush=True)
         if job.get("error"):
             print(f"error: {job['error']}")
-        print(format_statistics(result))
+        print(format_statistics(result, chosen(args, s.display.units)))
     if job["state"] != "done":
         return 1
     return 0 if result.get("passed") in (True, None) else 1
@@ -181,4 +188,5 @@ def add_sequence_command(sub: Any) -> None:
         "settling_time [s]); repeatable",
     )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print the final job as JSON")
+    add_units_argument(p)
     p.set_defaults(func=run)

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from vcmrig import units
 from vcmrig.settings import ConfigError, Settings, load_settings
 
 Handler = Callable[[argparse.Namespace], int]
@@ -214,23 +215,28 @@ def _print_reply(reply: Any, as_json: bool) -> int:
     return 0 if reply.ok else 1
 
 
-def _fmt_metrics(data: dict[str, Any]) -> str:
+def _fmt_metrics(data: dict[str, Any], system: str) -> str:
+    from vcmrig.units import show
+
     parts = []
-    for key, unit, scale in (
-        ("max_abs_error", "um", 1e6),
-        ("rms_error_moving", "um", 1e6),
-        ("settle_time", "ms", 1e3),
-        ("profile_duration", "ms", 1e3),
-        ("saturated_samples", "", 1),
-        ("late_samples", "", 1),
+    for key, kind in (
+        ("max_abs_error", "error"),
+        ("rms_error_moving", "error"),
+        ("settle_time", "time"),
+        ("profile_duration", "time"),
+        ("saturated_samples", ""),
+        ("late_samples", ""),
     ):
         value = data.get(key)
         if isinstance(value, int | float):
-            parts.append(f"{key}={value * scale:.3f}{unit}" if unit else f"{key}={value}")
+            parts.append(f"{key}={show(value, kind, system)}" if kind else f"{key}={value}")
     return " ".join(parts)
 
 
 def _cmd_move(args: argparse.Namespace) -> int:
+    from vcmrig.units import chosen, show
+
+    system = chosen(args, settings_of(args).display.units)
     with _client(args) as client:
         if not args.no_wait:
             client.watch_events()
@@ -246,7 +252,7 @@ def _cmd_move(args: argparse.Namespace) -> int:
             return _print_reply(reply, args.json)
         move_id = reply.data.get("move_id")
         if not args.json:
-            print(f"move {move_id} {reply.reason} (target {args.target * 1e3:.4g} mm)")
+            print(f"move {move_id} {reply.reason} (target {show(args.target, 'length', system)})")
         ev = client.wait_move(
             str(move_id), timeout=args.wait_timeout, after_k=int(reply.data.get("k", -1))
         )
@@ -256,7 +262,7 @@ def _cmd_move(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"ok": ev.kind == "move_done", "event": ev.kind, "data": ev.data}))
     elif ev.kind == "move_done":
-        print(f"move {move_id} done: {ev.message}; {_fmt_metrics(ev.data)}")
+        print(f"move {move_id} done: {ev.message}; {_fmt_metrics(ev.data, system)}")
     else:
         print(f"move {move_id} ended by {ev.kind}: {ev.message}", file=sys.stderr)
     return 0 if ev.kind == "move_done" and ev.data.get("settled", True) else 1
@@ -264,6 +270,9 @@ def _cmd_move(args: argparse.Namespace) -> int:
 
 def _cmd_ramp(args: argparse.Namespace) -> int:
     """Open-loop breakaway ramp; prints the command at the end and the distance moved."""
+    from vcmrig.units import chosen, show
+
+    system = chosen(args, settings_of(args).display.units)
     direction = 1 if args.direction == "+" else -1
     with _client(args) as client:
         client.watch_events()
@@ -283,11 +292,11 @@ def _cmd_ramp(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"ok": bool(d.get("moved")), "event": ev.kind, "data": d}))
     else:
-        moved = (float(d.get("y_end", 0.0)) - float(d.get("y0", 0.0))) * 1e6
+        moved = float(d.get("y_end", 0.0)) - float(d.get("y0", 0.0))
         print(
             f"ramp {rid}: {d.get('reason')}; u at the end {float(d.get('u_end', 0.0)):+.4f} V, "
-            f"moved {moved:+.1f} um in {d.get('samples')} samples (the onset fit is in "
-            "POST /api/experiments/friction)"
+            f"moved {show(moved, 'error', system)} in {d.get('samples')} samples (the onset fit "
+            "is in POST /api/experiments/friction)"
         )
     return 0 if d.get("moved") else 1
 
@@ -410,6 +419,7 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--jmax", type=float, help="jerk limit [m/s^3] (scurve)")
     p.add_argument("--no-wait", action="store_true", help="return once the move is accepted")
     p.add_argument("--wait-timeout", type=float, default=30.0, help="wait for the end [s]")
+    units.add_argument(p)
     p.set_defaults(func=_guard(_cmd_move))
 
     p = sub.add_parser(
@@ -422,6 +432,7 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--u-max", type=float, default=1.0, help="largest command [V]")
     p.add_argument("--u-start", type=float, default=0.0, help="command at the start [V]")
     p.add_argument("--travel", type=float, default=30e-6, help="stop after moving this far [m]")
+    units.add_argument(p)
     p.set_defaults(func=_guard(_cmd_ramp))
 
     for op, text in (

@@ -5,6 +5,7 @@
 // cost of a frame does not grow with the sample rate.  Pause freezes the view (data keeps coming
 // into the buffer); drag-to-zoom pauses too; "Live" resumes.
 /* global uPlot */
+import { factor, logTicks, siUnit, ticks, unit } from "./units.js";
 
 export const COLORS = ["#1f5fbf", "#d84315", "#2e7d32", "#6a1b9a", "#00838f", "#ef6c00", "#5d4037"];
 export const TRUTH_COLOR = "#111111";
@@ -156,8 +157,9 @@ export function decimate(buf, i0, i1, buckets, scales) {
 // y range that never collapses below `minSpan` (idle noise is not blown up to full height).
 // `clip()` may return [lo, hi] limits (e.g. around the truth) so one wild estimate does not
 // squash the rest of the chart; the legend still shows the actual value.
-export function spanRange(minSpan, clip) {
+export function spanRange(minSpanOf, clip) {
   return (u, min, max) => {
+    const minSpan = typeof minSpanOf === "function" ? minSpanOf() : minSpanOf;
     const lim = clip ? clip() : null;
     if (lim && Number.isFinite(min) && Number.isFinite(max)) {
       min = Math.max(min, lim[0]);
@@ -198,12 +200,16 @@ function fmt(v, digits = 3) {
 }
 
 export class StreamChart {
-  // opts: { el, series: [{label, stroke, dash, width, scale}], yLabel, height, sync, points }
+  // opts: { el, series: [{label, stroke, dash, width, scale, field}], yKind (vcmrig units kind of
+  // every series: the page's unit system scales it), yLabel (text or () => text; default the
+  // unit), minSpan [SI], height, sync, points }.  The buffer holds SI values.
   constructor(opts) {
     this.el = opts.el;
     this.series = opts.series;
     this.buf = opts.buffer || new Buffer(opts.series.length, opts.capacity, opts.maxCapacity);
-    this.scales = opts.series.map((s) => s.scale ?? 1);
+    this.yKind = opts.yKind ?? "count";
+    this.yLabelOf = typeof opts.yLabel === "function" ? opts.yLabel : () => opts.yLabel ?? unit(this.yKind);
+    this.scales = this._scales();
     this.height = opts.height || 140;
     this.digits = opts.digits ?? 3;
     this.onZoom = opts.onZoom;
@@ -212,6 +218,7 @@ export class StreamChart {
     this._programmatic = false;
     const width = Math.max(200, this.el.clientWidth || 400);
     const self = this;
+    const minSpan = opts.minSpan ?? 1e-9;
     this.plot = new uPlot(
       {
         width,
@@ -222,11 +229,11 @@ export class StreamChart {
           sync: opts.sync ? { key: opts.sync, setSeries: false } : undefined,
           drag: { x: true, y: false, setScale: false },
         },
-        scales: { x: { time: false }, y: { range: spanRange(opts.minSpan ?? 1e-9, opts.clip) } },
+        scales: { x: { time: false }, y: { range: spanRange(() => minSpan * factor(this.yKind), opts.clip) } },
         bands: opts.bands,
         axes: [
           { label: opts.xLabel ?? "t [s]", labelSize: 14, size: 30, font: "11px sans-serif", labelFont: "11px sans-serif" },
-          { label: opts.yLabel, labelSize: 14, size: autoSize, font: "11px sans-serif", labelFont: "11px sans-serif" },
+          { label: this.yLabelOf(), labelSize: 14, size: autoSize, values: ticks, font: "11px sans-serif", labelFont: "11px sans-serif" },
         ],
         series: [
           { label: "t", value: (u, v) => (v === null ? "–" : v.toFixed(3)) },
@@ -258,7 +265,7 @@ export class StreamChart {
       this.el,
     );
     this.plot.root.setAttribute("role", "img");
-    this.plot.root.setAttribute("aria-label", opts.ariaLabel || opts.yLabel || "chart");
+    this.plot.root.setAttribute("aria-label", opts.ariaLabel || this.yLabelOf() || "chart");
     // band edges (series with `band: true`) are drawn but not listed in the legend
     const rows = this.plot.root.querySelectorAll(".u-legend .u-series");
     opts.series.forEach((s, i) => {
@@ -274,6 +281,41 @@ export class StreamChart {
       this.plot.setSize({ width: w, height: this.height });
       this._drawnKey = "";
     }
+  }
+
+  _scales() {
+    return this.series.map((s) => (s.scale ?? 1) * factor(this.yKind));
+  }
+
+  // The page's unit system changed: rescale (the buffer is SI) and relabel.
+  setUnits() {
+    this.scales = this._scales();
+    this.plot.axes[1].label = this.yLabelOf();
+    this._drawnKey = "";
+    this._drawnVersion = -1;
+  }
+
+  // Full-rate rows in the visible x window, SI, for the CSV export.
+  csv() {
+    const { min, max } = this.plot.scales.x;
+    const b = this.buf;
+    const i0 = b.indexOf(min);
+    const i1 = b.indexOf(max + 1e-9);
+    const u = siUnit(this.yKind);
+    const header = ["t [s]", ...this.series.map((s) => `${s.field ?? s.label} [${u}]`)];
+    const rows = [];
+    for (let i = i0; i < i1; i++) rows.push([b.x[i], ...b.ys.map((y) => y[i])]);
+    return { header, rows };
+  }
+
+  // Series i (uPlot index) at x, as shown: the full-rate sample nearest x.
+  value(i, x) {
+    const b = this.buf;
+    if (!b.len) return null;
+    let j = Math.min(b.len - 1, b.indexOf(x));
+    if (j > 0 && Math.abs(b.x[j - 1] - x) < Math.abs(b.x[j] - x)) j--;
+    const v = b.ys[i - 1][j];
+    return Number.isNaN(v) ? null : v * this.scales[i - 1];
   }
 
   // Draw rows with x in [x0, x1].  Returns true if it drew.
@@ -311,7 +353,8 @@ export class StreamChart {
 }
 
 // A plain (non-streaming) uPlot chart for history traces, previews and experiment plots.
-export function staticChart(el, { series, xLabel, yLabel, height = 200, data, points, digits = 4, ariaLabel, mode }) {
+// yLog: logarithmic y (spectra).
+export function staticChart(el, { series, xLabel, yLabel, height = 200, data, points, digits = 4, ariaLabel, mode, yLog, hooks }) {
   const width = Math.max(200, el.clientWidth || 400);
   const plot = new uPlot(
     {
@@ -320,10 +363,10 @@ export function staticChart(el, { series, xLabel, yLabel, height = 200, data, po
       mode: mode ?? 1,
       legend: { live: true },
       cursor: { drag: { x: true, y: false, setScale: true } },
-      scales: { x: { time: false } },
+      scales: { x: { time: false }, y: yLog ? { distr: 3 } : {} },
       axes: [
-        { label: xLabel, labelSize: 14, size: 30, font: "11px sans-serif", labelFont: "11px sans-serif" },
-        { label: yLabel, labelSize: 14, size: autoSize, font: "11px sans-serif", labelFont: "11px sans-serif" },
+        { label: xLabel, labelSize: 14, size: 30, values: ticks, font: "11px sans-serif", labelFont: "11px sans-serif" },
+        { label: yLabel, labelSize: 14, size: autoSize, values: yLog ? logTicks : ticks, font: "11px sans-serif", labelFont: "11px sans-serif" },
       ],
       series: [
         { label: xLabel },
@@ -338,6 +381,7 @@ export function staticChart(el, { series, xLabel, yLabel, height = 200, data, po
           value: (u, v) => fmt(v, digits),
         })),
       ],
+      hooks: hooks ?? {},
     },
     data ?? [[], ...series.map(() => [])],
     el,

@@ -4,6 +4,7 @@
 import { get, post } from "./api.js";
 import { destroyChart } from "./charts.js";
 import { $, checkbox, field, h, num, selectField, si } from "./dom.js";
+import { factor, num as numText, unit } from "./units.js";
 import { toast } from "./feedback.js";
 
 const POLL_MS = 500;
@@ -291,14 +292,16 @@ export class ExperimentsPanel {
       if (res.compare === "feedforward") return c.discrete ? "discrete inverse" : "continuous";
       return c.inertia ? "comp. on" : "comp. off";
     };
+    // [key, label, units kind] (the page's units)
     const keys = [
-      ["rms_error", "RMS error [µm]", 1e6, 2],
-      ["max_error", "max error [µm]", 1e6, 2],
-      ["settling_time", "settling [ms]", 1e3, 1],
-      ["overshoot", "overshoot [µm]", 1e6, 2],
-      ["final_error", "|final error| [µm]", 1e6, 2],
-      ["rms_u", "RMS u [V]", 1, 3],
+      ["rms_error", "RMS error", "error"],
+      ["max_error", "max error", "error"],
+      ["settling_time", "settling", "time"],
+      ["overshoot", "overshoot", "error"],
+      ["final_error", "|final error|", "error"],
+      ["rms_u", "RMS u", "voltage"],
     ];
+    const shown = (v, kind) => (Number.isFinite(v) ? numText(v * factor(kind), 4) : "–");
     box.appendChild(
       h(
         "table",
@@ -307,20 +310,20 @@ export class ExperimentsPanel {
         h(
           "tbody",
           {},
-          keys.map(([k, label, s, d]) => {
+          keys.map(([k, label, kind]) => {
             const a = A.mean?.[k];
             const b = B.mean?.[k];
             const ratio = Number.isFinite(a) && Number.isFinite(b) && b !== 0 ? `${(a / b).toFixed(2)}×` : "–";
-            return h("tr", {}, h("td", { class: "l", text: label }), h("td", { text: si(a, s, d) }), h("td", { text: si(b, s, d) }), h("td", { text: ratio }));
+            return h("tr", {}, h("td", { class: "l", text: `${label} [${unit(kind)}]` }), h("td", { text: shown(a, kind) }), h("td", { text: shown(b, kind) }), h("td", { text: ratio }));
           }),
         ),
       ),
     );
-    const per = h("table", { "aria-label": "A/B per move" }, h("thead", {}, h("tr", {}, h("th", { class: "l", text: "variant" }), h("th", { class: "l", text: "move" }), h("th", { text: "RMS e [µm]" }), h("th", { text: "max e [µm]" }), h("th", { text: "settle [ms]" }))));
+    const per = h("table", { "aria-label": "A/B per move" }, h("thead", {}, h("tr", {}, h("th", { class: "l", text: "variant" }), h("th", { class: "l", text: "move" }), h("th", { text: `RMS e [${unit("error")}]` }), h("th", { text: `max e [${unit("error")}]` }), h("th", { text: `settle [${unit("time")}]` }))));
     const tb = h("tbody");
     for (const [name, v] of [["A", A], ["B", B]]) {
       for (const r of v.moves || []) {
-        tb.appendChild(h("tr", {}, h("td", { class: "l", text: name }), h("td", { class: "l", text: r.move_id }), h("td", { text: si(r.rms_error, 1e6, 2) }), h("td", { text: si(r.max_error, 1e6, 2) }), h("td", { text: si(r.settling_time, 1e3, 1) })));
+        tb.appendChild(h("tr", {}, h("td", { class: "l", text: name }), h("td", { class: "l", text: r.move_id }), h("td", { text: shown(r.rms_error, "error") }), h("td", { text: shown(r.max_error, "error") }), h("td", { text: shown(r.settling_time, "time") })));
       }
     }
     per.appendChild(tb);

@@ -3,6 +3,7 @@
 // (?rig=<id> in the URL).
 import { currentRig, get, post } from "./api.js";
 import { $, h } from "./dom.js";
+import { fmt } from "./units.js";
 import { toast } from "./feedback.js";
 
 const ROLES = ["rig", "controller", "estimator", "recorder"];
@@ -108,7 +109,7 @@ export class FleetPanel {
             h("dt", { text: "Servo" }), h("dd", { class: `rc-servo v ${servoCls}`, text: servo }),
             h("dt", { text: "Late 10 s" }), h("dd", { class: `rc-late v ${lateCls}`, text: pct(late) }),
             h("dt", { text: "Move" }), h("dd", { class: "rc-move", text: r.current_move ?? "none" }),
-            h("dt", { text: "Position" }), h("dd", { class: "rc-pos", text: r.position === null ? "–" : `${(r.position * 1e3).toFixed(3)} mm` }),
+            h("dt", { text: "Position" }), h("dd", { class: "rc-pos", text: r.position === null ? "–" : fmt(r.position, "length", 5) }),
             h("dt", { text: "m" }), h("dd", { class: "rc-m", text: est(r.m, r.m_true, "kg") }),
             h("dt", { text: "b" }), h("dd", { class: "rc-b", text: est(r.b, r.b_true, "N s/m") }),
             h("dt", { text: "Faults" }), h("dd", { class: `rc-faults v ${faults.length ? "bad" : "ok"}`, text: faults.join("; ") || "none" }),

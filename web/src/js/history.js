@@ -5,30 +5,39 @@ import { get } from "./api.js";
 import { getToken } from "./auth.js";
 import { COLORS, destroyChart, staticChart } from "./charts.js";
 import { configLabel, diffTable, shortHash } from "./configs.js";
-import { $, h, si } from "./dom.js";
+import { $, h } from "./dom.js";
 import { toast } from "./feedback.js";
+import { SpectrumChart, describe, errorSpectrum } from "./spectrum.js";
+import { ChartTools } from "./tools.js";
+import { factor, fmt, num, onChange, siUnit, unit } from "./units.js";
 
-// [key, header, getter(move) -> number|string, scale, digits, title]
+// [key, header, getter(move) -> number|string, units kind (null: text), title]
 const COLUMNS = [
-  ["id", "Move", (m) => m.id, null, 0, "Move id"],
-  ["state", "State", (m) => m.state, null, 0, "Final state"],
-  ["created_at", "Time", (m) => m.created_at, null, 0, "When the move was requested"],
-  ["target", "Target|mm", (m) => m.request?.target, 1e3, 3, "Target position"],
-  ["profile", "Profile", (m) => m.request?.profile, null, 0, "Profile kind"],
-  ["duration", "T|ms", (m) => m.request?.duration, 1e3, 0, "Move duration"],
-  ["rms_error", "RMS e|µm", (m) => m.metrics?.rms_error, 1e6, 2, "RMS tracking error during the move"],
-  ["max_error", "max |e||µm", (m) => m.metrics?.max_error, 1e6, 2, "Largest tracking error during the move"],
-  ["settling_time", "settle|ms", (m) => m.metrics?.settling_time, 1e3, 1, "Settling time after the reference stops"],
-  ["overshoot_pct", "overshoot|%", (m) => m.metrics?.overshoot_pct, 1, 2, "Overshoot in % of the distance"],
-  ["final_error", "final e|µm", (m) => m.metrics?.final_error, 1e6, 2, "y − target at the end of the record"],
-  ["rms_u", "RMS u|V", (m) => m.metrics?.rms_u, 1, 3, "RMS command"],
-  ["late", "late|cmds", (m) => m.metrics?.controller?.late_samples, 1, 0, "Samples of the move after which the rig applied a held command (the controller answered late): metrics of such a move describe the host as much as the servo"],
-  ["config", "Config", (m) => configLabel(m), null, 0, "Configuration the move ran with: its saved name@version, else its hash"],
-  ["recording", "Rec.", (m) => m.recording?.status, null, 0, "Recording status"],
+  ["id", "Move", (m) => m.id, null, "Move id"],
+  ["state", "State", (m) => m.state, null, "Final state"],
+  ["created_at", "Time", (m) => m.created_at, null, "When the move was requested"],
+  ["target", "Target", (m) => m.request?.target, "length", "Target position"],
+  ["profile", "Profile", (m) => m.request?.profile, null, "Profile kind"],
+  ["duration", "T", (m) => m.request?.duration, "time", "Move duration"],
+  ["rms_error", "RMS e", (m) => m.metrics?.rms_error, "error", "RMS tracking error during the move"],
+  ["max_error", "max |e|", (m) => m.metrics?.max_error, "error", "Largest tracking error during the move"],
+  ["settling_time", "settle", (m) => m.metrics?.settling_time, "time", "Settling time after the reference stops"],
+  ["overshoot_pct", "overshoot", (m) => m.metrics?.overshoot_pct, "percent", "Overshoot in % of the distance"],
+  ["final_error", "final e", (m) => m.metrics?.final_error, "error", "y − target at the end of the record"],
+  ["rms_u", "RMS u", (m) => m.metrics?.rms_u, "voltage", "RMS command"],
+  ["late", "late cmds", (m) => m.metrics?.controller?.late_samples, null, "Samples of the move after which the rig applied a held command (the controller answered late): metrics of such a move describe the host as much as the servo"],
+  ["config", "Config", (m) => configLabel(m), null, "Configuration the move ran with: its saved name@version, else its hash"],
+  ["recording", "Rec.", (m) => m.recording?.status, null, "Recording status"],
 ];
-// "label|unit" -> "label [unit]" for text, two lines in the table header
-const plain = (label) => (label.includes("|") ? `${label.slice(0, label.lastIndexOf("|"))} [${label.slice(label.lastIndexOf("|") + 1)}]` : label);
+const plain = (col) => (col[3] ? `${col[1]} [${unit(col[3])}]` : col[1]);
+const shown = (v, kind) => (typeof v === "number" && Number.isFinite(v) ? num(v * factor(kind), 4) : "–");
 const METRIC_KEYS = ["rms_error", "max_error", "settling_time", "overshoot_pct", "final_error", "rms_u"];
+// the detail charts: [element id, tools name, units kind, series fields]
+const CHARTS = [
+  ["hch-position", "history-position", "length"],
+  ["hch-error", "history-error", "error"],
+  ["hch-effort", "history-effort", "voltage"],
+];
 
 export function parseCsv(text) {
   const lines = text.split("\n").filter((l) => l.length);
@@ -54,6 +63,7 @@ export class HistoryPanel {
     this.selected = new Set();
     this.openId = null;
     this.charts = [];
+    this.tables = [];
     this.cache = new Map();
     this.configFilter = "";
     $("btn-hist-refresh").addEventListener("click", () => this.load(true));
@@ -63,16 +73,27 @@ export class HistoryPanel {
       this.load();
     });
     $("btn-compare").addEventListener("click", () => this.compare());
+    this.sets = null; // the moves on the detail charts: [{label, tr}]
+    this.tools = CHARTS.map(([id, name], i) => new ChartTools($(id).closest("figure"), { name, xKind: "time", plot: () => this.charts[i], csv: () => this._csv(i) }));
+    this.spectrum = new SpectrumChart($("hch-spectrum"), "history-spectrum");
     this._header();
+    onChange(() => {
+      this._header();
+      this.render();
+      if (this._shownMoves) this._metricsTable(this._shownMoves);
+      if (this.sets) {
+        this._clearCharts();
+        this._plot(this.sets);
+      }
+    });
   }
 
   _header() {
     const tr = h("tr", {}, h("th", { scope: "col", class: "l" }, h("span", { class: "small", text: "Cmp" })));
-    for (const [key, label, , , , title] of COLUMNS) {
+    for (const [key, label, , kind, title] of COLUMNS) {
       const th = h("th", { scope: "col", "data-key": key, title, class: ["id", "state", "profile", "config", "recording"].includes(key) ? "l" : "" });
-      const i = label.lastIndexOf("|");
       const btn = h("button", { type: "button", title: `Sort by ${title.toLowerCase()}`, onclick: () => this.sortBy(key) });
-      if (i > 0) btn.append(label.slice(0, i), h("br"), h("span", { class: "unit", text: label.slice(i + 1) }));
+      if (kind) btn.append(label, h("br"), h("span", { class: "unit", text: unit(kind) }));
       else btn.textContent = label;
       th.appendChild(btn);
       tr.appendChild(th);
@@ -141,14 +162,14 @@ export class HistoryPanel {
         this.render();
       });
       tr.appendChild(h("td", { class: "l" }, cb));
-      for (const [key, , fn, scale, digits] of COLUMNS) {
+      for (const [key, , fn, kind] of COLUMNS) {
         const v = fn(m);
         let text;
         if (key === "created_at") text = v ? new Date(v * 1000).toLocaleTimeString([], { hour12: false }) : "–";
         else if (key === "recording") text = { complete: "✓", incomplete: "partial", pending: "…", recording: "rec", not_recorded: "none" }[v] ?? v ?? "–";
-        else if (scale === null) text = v ?? "–";
-        else text = si(v, scale, digits);
-        const td = h("td", { class: scale === null ? "l" : "", "data-col": key, "data-value": v ?? "" });
+        else if (kind === null) text = v ?? "–";
+        else text = shown(v, kind);
+        const td = h("td", { class: kind === null ? "l" : "", "data-col": key, "data-value": v ?? "" });
         if (key === "state") td.appendChild(h("span", { class: `state-${v}`, text, title: m.reason || "" }));
         else if (key === "id") td.appendChild(h("button", { type: "button", class: "linkish", text, title: "Open: full-rate traces and metrics", "aria-label": `Open move ${m.id}`, onclick: () => this.open(m.id) }));
         else if (key === "config") {
@@ -248,7 +269,10 @@ export class HistoryPanel {
   _clearCharts() {
     for (const c of this.charts) destroyChart(c);
     this.charts = [];
-    for (const id of ["hch-position", "hch-error", "hch-effort"]) $(id).replaceChildren();
+    this.tables = [];
+    for (const [id] of CHARTS) $(id).replaceChildren();
+    this.spectrum.show([]);
+    $("hsp-info").textContent = "";
   }
 
   _downloads(moves) {
@@ -261,64 +285,106 @@ export class HistoryPanel {
   }
 
   _metricsTable(moves) {
+    this._shownMoves = moves;
     const box = $("hist-metrics");
     const head = h("tr", {}, h("th", { class: "l", text: "metric" }), ...moves.map((m) => h("th", { text: m.id })));
     if (moves.length === 2) head.appendChild(h("th", { text: "Δ (B − A)" }));
     const rows = METRIC_KEYS.map((key) => {
       const col = COLUMNS.find((c) => c[0] === key);
       const vals = moves.map((m) => col[2](m));
-      const tr = h("tr", {}, h("td", { class: "l", text: plain(col[1]) }), ...vals.map((v) => h("td", { text: si(v, col[3], col[4]) })));
+      const tr = h("tr", {}, h("td", { class: "l", text: plain(col) }), ...vals.map((v) => h("td", { text: shown(v, col[3]) })));
       if (moves.length === 2) {
         const [a, b] = vals;
         const d = Number.isFinite(a) && Number.isFinite(b) ? b - a : null;
         const pct = d !== null && a ? ` (${((100 * d) / Math.abs(a)).toFixed(0)} %)` : "";
         const cls = d === null || d === 0 ? "" : (key === "final_error" ? Math.abs(b) - Math.abs(a) : d) > 0 ? "delta-pos" : "delta-neg";
-        tr.appendChild(h("td", { class: cls, text: d === null ? "–" : `${si(d, col[3], col[4])}${pct}` }));
+        tr.appendChild(h("td", { class: cls, text: d === null ? "–" : `${shown(d, col[3])}${pct}` }));
       }
       return tr;
     });
     box.replaceChildren(h("table", { "aria-label": "Move metrics", class: "metrics" }, h("thead", {}, head), h("tbody", {}, rows)));
   }
 
+  // sets: [{label, tr}], one move or two (aligned on their own start). Each chart keeps its SI
+  // table (for the CSV export) and shows it in the page's units.
   _plot(sets) {
-    // sets: [{label, tr}]; one or two moves
+    this.sets = sets;
     const single = sets.length === 1;
-    const x = (tr) => tr.t.map((v) => v * 1e3);
-    const mk = (id, yLabel, series, ys) => {
-      if (single) {
-        return staticChart($(id), { xLabel: "t − t_start [ms]", yLabel, height: 170, series, data: [x(sets[0].tr), ...ys(sets[0].tr)] });
-      }
-      // two moves: align both on their own start time; uPlot needs one x, so join them
-      const a = sets[0].tr;
-      const b = sets[1].tr;
-      const xa = x(a);
-      const xb = x(b);
-      const all = [...new Set([...xa, ...xb])].sort((p, q) => p - q);
-      const ia = new Map(xa.map((v, i) => [v, i]));
-      const ib = new Map(xb.map((v, i) => [v, i]));
-      const ya = ys(a);
-      const yb = ys(b);
-      const data = [all, ...ya.map((col) => all.map((v) => (ia.has(v) ? col[ia.get(v)] : null))), ...yb.map((col) => all.map((v) => (ib.has(v) ? col[ib.get(v)] : null)))];
-      const ser = [
-        ...series.map((s) => ({ ...s, label: `${sets[0].label} ${s.label}`, spanGaps: true })),
-        ...series.map((s) => ({ ...s, label: `${sets[1].label} ${s.label}`, dash: [6, 3], spanGaps: true })),
-      ];
-      return staticChart($(id), { xLabel: "t − t_start [ms]", yLabel, height: 170, series: ser, data });
-    };
-    this.charts.push(
-      mk("hch-position", "mm", single ? [{ label: "r", stroke: "#d84315", dash: [6, 3] }, { label: "y", stroke: "#1f5fbf" }] : [{ label: "y", stroke: "#1f5fbf" }], (tr) =>
-        single ? [tr.r.map((v) => (v === null ? null : v * 1e3)), tr.y.map((v) => (v === null ? null : v * 1e3))] : [tr.y.map((v) => (v === null ? null : v * 1e3))],
-      ),
-      mk("hch-error", "µm", [{ label: "r − y", stroke: "#6a1b9a" }], (tr) => [tr.e.map((v) => (v === null ? null : v * 1e6))]),
-      mk(
-        "hch-effort",
-        "V",
-        single
-          ? [{ label: "u", stroke: "#111" }, { label: "PID", stroke: COLORS[0] }, { label: "feedforward", stroke: COLORS[2] }]
-          : [{ label: "u", stroke: "#111" }],
-        (tr) => (single ? [tr.u, tr.u_pid, tr.u_ff] : [tr.u]),
-      ),
-    );
+    const col = { "status.r": "r", "status.y": "y", "status.error": "e", "status.u": "u", "status.u_pid": "u_pid", "status.u_ff": "u_ff" };
+    const specs = [
+      single ? [["r", "status.r", "#d84315", [6, 3]], ["y", "status.y", "#1f5fbf"]] : [["y", "status.y", "#1f5fbf"]],
+      [["r − y", "status.error", "#6a1b9a"]],
+      single ? [["u", "status.u", "#111"], ["PID", "status.u_pid", COLORS[0]], ["feedforward", "status.u_ff", COLORS[2]]] : [["u", "status.u", "#111"]],
+    ];
+    const xs = single ? sets[0].tr.t : [...new Set([...sets[0].tr.t, ...sets[1].tr.t])].sort((p, q) => p - q);
+    const at = sets.map(({ tr }) => (single ? null : new Map(tr.t.map((v, i) => [v, i]))));
+    const ft = factor("time");
+    CHARTS.forEach(([id, , kind], i) => {
+      const series = [];
+      const cols = [];
+      const header = ["t - t_start [s]"];
+      sets.forEach((set, j) => {
+        for (const [label, field, stroke, dash] of specs[i]) {
+          const src = set.tr[col[field]];
+          cols.push(single ? src : xs.map((x) => (at[j].has(x) ? src[at[j].get(x)] : null)));
+          series.push({ label: single ? label : `${set.label} ${label}`, stroke, dash: j === 1 ? [6, 3] : dash, spanGaps: !single });
+          header.push(`${single ? "" : `${set.label}.`}${field} [${siUnit(kind)}]`);
+        }
+      });
+      this.tables[i] = { header, x: xs, cols };
+      const f = factor(kind);
+      const data = [xs.map((x) => x * ft), ...cols.map((c) => c.map((v) => (v === null ? null : v * f)))];
+      const hooks = i === 1 ? { setScale: [(u, key) => key === "x" && this._spectrumSoon()] } : undefined;
+      const chart = staticChart($(id), { xLabel: `t − t_start [${unit("time")}]`, yLabel: unit(kind), height: 170, series, data, hooks });
+      this.charts[i] = chart;
+      this.tools[i].bind(chart);
+    });
+    this._spectrumNow();
+  }
+
+  _csv(i) {
+    const tab = this.tables?.[i];
+    const u = this.charts[i];
+    if (!tab || !u) return null;
+    const ft = factor("time");
+    const lo = u.scales.x.min / ft - 1e-12;
+    const hi = u.scales.x.max / ft + 1e-12;
+    const rows = [];
+    tab.x.forEach((x, r) => {
+      if (x >= lo && x <= hi) rows.push([x, ...tab.cols.map((c) => c[r])]);
+    });
+    return { header: tab.header, rows };
+  }
+
+  _spectrumSoon() {
+    cancelAnimationFrame(this._spRaf);
+    this._spRaf = requestAnimationFrame(() => this._spectrumNow());
+  }
+
+  // The error spectrum of each shown move over the error chart's visible window.
+  _spectrumNow() {
+    const u = this.charts[1];
+    if (!u || !this.sets) return;
+    const ft = factor("time");
+    const lo = u.scales.x.min / ft - 1e-12;
+    const hi = u.scales.x.max / ft + 1e-12;
+    const info = $("hsp-info");
+    try {
+      const out = this.sets.map(({ label, tr }) => {
+        let i0 = 0;
+        while (i0 < tr.t.length && tr.t[i0] < lo) i0++;
+        let i1 = i0;
+        while (i1 < tr.t.length && tr.t[i1] <= hi) i1++;
+        return { label: this.sets.length === 1 ? "r − y" : `${label} r − y`, res: errorSpectrum(tr.t, tr.e, i0, i1) };
+      });
+      this.spectrum.show(out);
+      info.textContent = out.map((o) => `${o.label}: ${describe(o.res)}`).join(" · ");
+      Object.assign(info.dataset, { peakHz: String(out[0].res.peak.f), n: String(out[0].res.n), state: "ok" });
+    } catch (err) {
+      this.spectrum.show([]);
+      info.textContent = `No spectrum: ${err.message}`;
+      info.dataset.state = "none";
+    }
   }
 
   async open(id) {
@@ -328,11 +394,12 @@ export class HistoryPanel {
     this.render();
     $("hist-detail-title").textContent = `Move ${m.id} — ${m.state}`;
     const req = m.request || {};
-    $("hist-detail-hint").textContent = `${req.profile ?? ""} to ${si(req.target, 1e3, 3)} mm${req.duration ? ` in ${si(req.duration, 1e3, 1)} ms` : ""}; recording ${m.recording?.status}${m.recording?.gaps?.length ? ` (${m.recording.gaps.length} gaps)` : ""}${m.reason ? `; ${m.reason}` : ""}`;
+    $("hist-detail-hint").textContent = `${req.profile ?? ""} to ${fmt(req.target, "length")}${req.duration ? ` in ${fmt(req.duration, "time")}` : ""}; recording ${m.recording?.status}${m.recording?.gaps?.length ? ` (${m.recording.gaps.length} gaps)` : ""}${m.reason ? `; ${m.reason}` : ""}`;
     this._downloads([m]);
     this._metricsTable([m]);
     this._config([m]);
     this._clearCharts();
+    this.sets = null;
     try {
       const tr = await this.traces(m);
       if (this.openId !== id) return;
@@ -354,6 +421,7 @@ export class HistoryPanel {
     this._metricsTable(moves);
     this._config(moves);
     this._clearCharts();
+    this.sets = null;
     try {
       const trs = await Promise.all(moves.map((m) => this.traces(m)));
       this._plot(moves.map((m, i) => ({ label: m.id, tr: trs[i] })));

@@ -1,15 +1,27 @@
 // Live charts: reference vs measured position, tracking error, control effort (PID and
 // feedforward parts) and parameter convergence (m, b, K, Tm per estimator, truth overlaid).
-import { Buffer, COLORS, StreamChart, SYNC_KEY, TRUTH_COLOR } from "./charts.js";
+import { COLORS, StreamChart, SYNC_KEY, TRUTH_COLOR } from "./charts.js";
+import { ChartTools } from "./tools.js";
+import { factor, onChange, unit } from "./units.js";
 
-// sig: the one-sigma field of estimator-params; phys: the axis limits [display units] when the
-// truth is not known (a real rig), so that one wild estimate cannot rescale the chart.
+// sig: the one-sigma field of estimator-params; kind: its vcmrig units kind; minSpan [SI]; phys:
+// the axis limits [SI] when the truth is not known (a real rig), so that one wild estimate
+// cannot rescale the chart.
 const PARAMS = [
-  { key: "m", sig: "sigma_m", el: "ch-m", label: "m [kg]", scale: 1, digits: 4, minSpan: 0.05, phys: [0, 10] },
-  { key: "b", sig: "sigma_b", el: "ch-b", label: "b [N s/m]", scale: 1, digits: 3, minSpan: 0.5, phys: [-10, 200] },
-  { key: "K", sig: "sigma_K", el: "ch-K", label: "K [m/(V s)]", scale: 1, digits: 5, minSpan: 0.005, phys: [0, 1] },
-  { key: "Tm", sig: "sigma_Tm", el: "ch-Tm", label: "Tm [ms]", scale: 1e3, digits: 3, minSpan: 0.5, phys: [0, 100] },
+  { key: "m", sig: "sigma_m", el: "ch-m", kind: "mass", digits: 4, minSpan: 0.05, phys: [0, 10] },
+  { key: "b", sig: "sigma_b", el: "ch-b", kind: "damping", digits: 3, minSpan: 0.5, phys: [-10, 200] },
+  { key: "K", sig: "sigma_K", el: "ch-K", kind: "gain", digits: 5, minSpan: 0.005, phys: [0, 1] },
+  { key: "Tm", sig: "sigma_Tm", el: "ch-Tm", kind: "time", digits: 3, minSpan: 0.5e-3, phys: [0, 0.1] },
 ];
+
+// The chart's figure gets the export / cursor tools; its handle follows re-created plots.
+function tools(chart, name, xKind = "clock") {
+  const fig = chart.el.closest("figure");
+  const t = new ChartTools(fig, { name, xKind, plot: () => t.chart.plot, csv: () => t.chart.csv(), value: (i, x) => t.chart.value(i, x), skip: (i) => t.chart.series[i - 1]?.band });
+  t.chart = chart;
+  t.bind(chart.plot);
+  return t;
+}
 
 export class LiveCharts {
   constructor() {
@@ -27,47 +39,53 @@ export class LiveCharts {
     const onZoom = (x0, x1) => this.zoom(x0, x1);
     this.position = new StreamChart({
       el: document.getElementById("ch-position"),
-      yLabel: "mm",
+      yKind: "length",
       ariaLabel: "Reference and measured position",
       sync: SYNC_KEY,
       onZoom,
       digits: 4,
-      minSpan: 0.01,
+      minSpan: 1e-5,
       series: [
-        { label: "reference r", stroke: "#d84315", dash: [6, 3], width: 1.5, scale: 1e3 },
-        { label: "measured y", stroke: "#1f5fbf", width: 1.25, scale: 1e3 },
+        { label: "reference r", field: "status.r", stroke: "#d84315", dash: [6, 3], width: 1.5 },
+        { label: "measured y", field: "status.y", stroke: "#1f5fbf", width: 1.25 },
       ],
     });
     this.error = new StreamChart({
       el: document.getElementById("ch-error"),
-      yLabel: "µm",
+      yKind: "error",
       ariaLabel: "Tracking error",
       sync: SYNC_KEY,
       onZoom,
       digits: 2,
-      minSpan: 1,
-      series: [{ label: "r − y", stroke: "#6a1b9a", scale: 1e6 }],
+      minSpan: 1e-6,
+      series: [{ label: "r − y", field: "status.error", stroke: "#6a1b9a" }],
     });
     this.effort = new StreamChart({
       el: document.getElementById("ch-effort"),
-      yLabel: "V",
+      yKind: "voltage",
       ariaLabel: "Control effort split into PID and feedforward",
       sync: SYNC_KEY,
       onZoom,
       minSpan: 0.2,
       series: [
-        { label: "u", stroke: "#111111", width: 1.5 },
-        { label: "PID", stroke: "#1f5fbf" },
-        { label: "ff", stroke: "#2e7d32" },
-        { label: "ff·a", stroke: "#00838f", dash: [4, 3], show: false },
-        { label: "ff·v", stroke: "#ef6c00", dash: [4, 3], show: false },
-        { label: "ff·Fc", stroke: "#5d4037", dash: [4, 3], show: false },
+        { label: "u", field: "status.u", stroke: "#111111", width: 1.5 },
+        { label: "PID", field: "status.u_pid", stroke: "#1f5fbf" },
+        { label: "ff", field: "status.u_ff", stroke: "#2e7d32" },
+        { label: "ff·a", field: "status.u_ff_inertia", stroke: "#00838f", dash: [4, 3], show: false },
+        { label: "ff·v", field: "status.u_ff_viscous", stroke: "#ef6c00", dash: [4, 3], show: false },
+        { label: "ff·Fc", field: "status.u_ff_coulomb", stroke: "#5d4037", dash: [4, 3], show: false },
       ],
     });
     this.streams = [this.position, this.error, this.effort];
+    this.extras = []; // other charts following the live view (signal picker): render(x0, x1), clear()
     this.paramCharts = {};
+    this.tools = { position: tools(this.position, "position"), error: tools(this.error, "error"), effort: tools(this.effort, "effort") };
     this._onZoom = onZoom;
     this.setEstimators([]);
+    onChange(() => {
+      for (const c of this.allCharts()) c.setUnits?.();
+      this._dirty = true;
+    });
     this._raf = this._raf.bind(this);
     requestAnimationFrame(this._raf);
   }
@@ -84,31 +102,39 @@ export class LiveCharts {
       el.replaceChildren();
       this.paramCharts[p.key] = new StreamChart({
         el,
-        yLabel: p.label,
+        yKind: p.kind,
+        yLabel: () => `${p.key} [${unit(p.kind)}]`,
         ariaLabel: `Estimated ${p.key} per estimator with the emulator's truth`,
         sync: SYNC_KEY,
         onZoom: this._onZoom,
         height: p.key === "m" ? 140 : 118,
         minSpan: p.minSpan,
         clip: () => {
+          const f = factor(p.kind);
           const t = this.lastTruth ? this.lastTruth[p.key] : null;
-          if (!Number.isFinite(t) || t === 0) return p.phys;
-          const a = Math.abs(t) * p.scale;
-          return [Math.min(0, t * p.scale) - a, Math.max(0, t * p.scale) + 2 * a];
+          if (!Number.isFinite(t) || t === 0) return [p.phys[0] * f, p.phys[1] * f];
+          const a = Math.abs(t) * f;
+          return [Math.min(0, t * f) - a, Math.max(0, t * f) + 2 * a];
         },
         digits: p.digits,
         points: false,
         // estimators, truth, then the +sigma and -sigma edges of each estimator's band (appended
         // so that the estimator and truth columns keep their indices)
         series: [
-          ...list.map((n, i) => ({ label: n, stroke: COLORS[i % COLORS.length], width: 1.5, scale: p.scale })),
-          { label: "truth", stroke: TRUTH_COLOR, dash: [5, 4], width: 1.5, scale: p.scale },
+          ...list.map((n, i) => ({ label: n, field: `params/${n}.${p.key}`, stroke: COLORS[i % COLORS.length], width: 1.5 })),
+          { label: "truth", field: `truth.${p.key}`, stroke: TRUTH_COLOR, dash: [5, 4], width: 1.5 },
           ...["+σ", "−σ"].flatMap((sgn) =>
-            list.map((n, i) => ({ label: `${n} ${sgn}`, stroke: `${COLORS[i % COLORS.length]}55`, width: 0.5, scale: p.scale, band: true })),
+            list.map((n, i) => ({ label: `${n} ${sgn}`, field: `params/${n}.${p.key}${sgn === "+σ" ? "+" : "-"}sigma_${p.key}`, stroke: `${COLORS[i % COLORS.length]}55`, width: 0.5, band: true })),
           ),
         ],
         bands: list.map((_, i) => ({ series: [list.length + 2 + i, 2 * list.length + 2 + i], fill: `${COLORS[i % COLORS.length]}22` })),
       });
+      if (this.tools[p.key]) {
+        this.tools[p.key].chart = this.paramCharts[p.key];
+        this.tools[p.key].bind(this.paramCharts[p.key].plot);
+      } else {
+        this.tools[p.key] = tools(this.paramCharts[p.key], p.key);
+      }
     }
     this._rest = "";
     this._dirty = true;
@@ -135,11 +161,16 @@ export class LiveCharts {
   }
 
   allCharts() {
-    return [...this.streams, ...Object.values(this.paramCharts)];
+    return [...this.streams, ...Object.values(this.paramCharts), ...this.extras];
+  }
+
+  // The x window shown: [x0, x1] (follows the newest sample unless paused or zoomed).
+  window() {
+    return this.view ? [this.view.x0, this.view.x1] : [this.lastT - this.windowS, this.lastT];
   }
 
   clear() {
-    for (const c of this.allCharts()) c.buf.clear();
+    for (const c of this.allCharts()) c.clear ? c.clear() : c.buf.clear();
     this._dirty = true;
   }
 
@@ -276,8 +307,7 @@ export class LiveCharts {
     requestAnimationFrame(this._raf);
     if (document.hidden) return;
     if (this.paused && !this._dirty) return;
-    const x1 = this.view ? this.view.x1 : this.lastT;
-    const x0 = this.view ? this.view.x0 : this.lastT - this.windowS;
+    const [x0, x1] = this.window();
     let drew = false;
     for (const c of this.allCharts()) drew = c.render(x0, x1) || drew;
     this._dirty = false;

@@ -12,15 +12,21 @@ import { HistoryPanel } from "./history.js";
 import { LiveCharts } from "./live.js";
 import { MovePanel } from "./move.js";
 import { SettingsPanel } from "./settings.js";
+import { SignalsPanel } from "./signals.js";
+import { LiveSpectrum } from "./spectrum.js";
 import { StatusBar } from "./status.js";
+import { REGISTRY } from "./tools.js";
+import * as units from "./units.js";
 import { Telemetry } from "./ws.js";
 
+// what the built-in charts need; the signal picker adds the channels of the fields it plots
 const CHANNELS = ["position", "reference", "error", "command", "pid", "feedforward", "params", "truth", "status"];
 const FINAL = new Set(["done", "aborted", "failed"]);
 
 class App {
   constructor() {
     initToken();
+    this._units();
     this.latestReference = NaN;
     this.lastStatus = null;
     this.knownMoves = new Map(); // id -> state, to announce transitions
@@ -37,11 +43,16 @@ class App {
     this.cycles = new CyclesPanel(this);
     this.frf = new FrfPanel(this);
     this.fleet = new FleetPanel(this);
+    this.telemetry = null;
+    this.signals = new SignalsPanel(this);
+    this.spectrum = new LiveSpectrum(this.charts);
+    this.tools = REGISTRY;
+    this.units = units;
     this._tabs();
     this._toolbar();
     this.applyWritable();
     this.telemetry = new Telemetry({
-      channels: CHANNELS,
+      channels: [...CHANNELS, ...this.signals.channels()],
       rateHz: 30,
       onFrame: (f) => this.onFrame(f),
       onState: (s, why) => this.onWsState(s, why),
@@ -54,6 +65,36 @@ class App {
     this.telemetry.start();
     this._initEstimators(); // recent parameter history is put in front of the live stream
     window.vcmrig = this; // for tests and the console
+  }
+
+  // The units toggle (status bar): one choice for the page, kept in localStorage; the server's
+  // [display] units when this browser never chose.
+  _units() {
+    const radios = [...document.querySelectorAll('#units-toggle input[name="units"]')];
+    const sync = () => {
+      for (const r of radios) r.checked = r.value === units.system();
+      document.body.dataset.units = units.system();
+    };
+    units.onChange((s, before) => {
+      units.relabel(document, before);
+      sync();
+    });
+    for (const r of radios) r.addEventListener("change", () => r.checked && units.setSystem(r.value));
+    units.relabel(document, "si"); // the page is written in SI
+    sync();
+    if (!units.userChose()) {
+      get("/api/display", { timeoutMs: 3000 })
+        .then((d) => {
+          if (!units.userChose() && units.SYSTEMS.includes(d.units)) units.setSystem(d.units, { persist: false });
+        })
+        .catch(() => {
+          /* an older API: SI */
+        });
+    }
+  }
+
+  updateChannels() {
+    if (this.telemetry) this.telemetry.setChannels([...CHANNELS, ...this.signals.channels()]);
   }
 
   writable() {
@@ -153,6 +194,7 @@ class App {
     }
     if (f.type !== "telemetry") return;
     this.charts.ingest(f);
+    this.signals.ingest(f);
     const r = f.reference?.r;
     if (r && r.length && r[r.length - 1] !== null) this.latestReference = r[r.length - 1];
     if (f.status) {
@@ -182,7 +224,7 @@ class App {
           finished = true;
           const e = m.metrics?.rms_error;
           const kind = m.state === "done" ? "ok" : "error";
-          const text = `Move ${m.id} ${m.state}${m.reason ? `: ${m.reason}` : ""}${Number.isFinite(e) ? ` — RMS error ${(e * 1e6).toFixed(2)} µm` : ""}`;
+          const text = `Move ${m.id} ${m.state}${m.reason ? `: ${m.reason}` : ""}${Number.isFinite(e) ? ` — RMS error ${units.fmt(e, "error")}` : ""}`;
           if (this.ownMoves.has(m.id)) toast(kind, text);
           else logActivity(kind, text);
         }

@@ -2,8 +2,10 @@
 // moves), start / abort, and the queue of pending moves.
 /* global uPlot */
 import { get, post } from "./api.js";
-import { $, h, num, si, sig } from "./dom.js";
+import { autoSize } from "./charts.js";
+import { $, h, num } from "./dom.js";
 import { toast } from "./feedback.js";
+import { factor, fmt, fromShown, onChange, ticks, unit } from "./units.js";
 
 const PREVIEW_H = 120;
 
@@ -26,6 +28,12 @@ export class MovePanel {
       this.schedulePreview();
     });
     this._specUi();
+    onChange(() => {
+      const u = this.preview;
+      u.series[1].label = `position [${unit("length")}]`;
+      u.series[2].label = `velocity [${unit("velocity")}]`;
+      this.updatePreview();
+    });
   }
 
   _makePreviewChart() {
@@ -39,14 +47,14 @@ export class MovePanel {
         cursor: { drag: { x: false, y: false } },
         scales: { x: { time: false }, v: {} },
         axes: [
-          { size: 22, font: "10px sans-serif" },
-          { scale: "mm", size: 42, font: "10px sans-serif", stroke: "#1f5fbf" },
-          { scale: "v", side: 1, size: 40, font: "10px sans-serif", stroke: "#2e7d32", grid: { show: false } },
+          { size: 22, font: "10px sans-serif", values: ticks },
+          { scale: "mm", size: autoSize, font: "10px sans-serif", stroke: "#1f5fbf", values: ticks },
+          { scale: "v", side: 1, size: autoSize, font: "10px sans-serif", stroke: "#2e7d32", grid: { show: false }, values: ticks },
         ],
         series: [
-          { label: "t [ms]" },
-          { label: "position [mm]", stroke: "#1f5fbf", width: 1.5, scale: "mm" },
-          { label: "velocity [m/s]", stroke: "#2e7d32", width: 1.25, scale: "v" },
+          { label: "t" },
+          { label: `position [${unit("length")}]`, stroke: "#1f5fbf", width: 1.5, scale: "mm" },
+          { label: `velocity [${unit("velocity")}]`, stroke: "#2e7d32", width: 1.25, scale: "v" },
         ],
       },
       [[], [], []],
@@ -73,18 +81,18 @@ export class MovePanel {
     for (const e of this.form.querySelectorAll(".spec-jerk")) e.classList.toggle("hidden", !limits || kind !== "scurve");
   }
 
-  // The request body for POST /api/moves (SI units).
+  // The request body for POST /api/moves (SI units; the form shows the page's units).
   body() {
     const target = num("mv-target");
-    if (target === null) throw new Error("Target [mm]: enter a value");
-    const b = { target: target / 1e3, profile: $("mv-profile").value };
+    if (target === null) throw new Error(`Target [${unit("length")}]: enter a value`);
+    const b = { target: fromShown(target, "length"), profile: $("mv-profile").value };
     if (this.spec() === "duration") {
       const d = num("mv-duration");
-      if (d !== null) b.duration = d / 1e3;
+      if (d !== null) b.duration = fromShown(d, "time");
     } else {
-      b.v_max = num("mv-vmax");
-      b.a_max = num("mv-amax");
-      if (b.profile === "scurve") b.j_max = num("mv-jmax");
+      b.v_max = fromShown(num("mv-vmax"), "velocity");
+      b.a_max = fromShown(num("mv-amax"), "acceleration");
+      if (b.profile === "scurve") b.j_max = fromShown(num("mv-jmax"), "jerk");
       for (const k of ["v_max", "a_max", "j_max"]) if (b[k] === null) delete b[k];
     }
     return b;
@@ -118,9 +126,10 @@ export class MovePanel {
     try {
       const p = await get(`/api/profiles/${encodeURIComponent(b.profile)}/preview?${q}`);
       if (seq !== this.previewSeq) return;
-      this.preview.setData([p.t.map((t) => t * 1e3), p.p.map((x) => x * 1e3), p.v]);
-      const jerk = p.peak_jerk === null ? "unbounded (a steps)" : `${sig(p.peak_jerk)} m/s³`;
-      info.textContent = `${p.kind}: ${si(p.start, 1e3, 2)} → ${si(p.target, 1e3, 2)} mm in ${si(p.duration, 1e3, 1)} ms; peak v ${sig(p.peak_velocity)} m/s, a ${sig(p.peak_acceleration)} m/s², jerk ${jerk}`;
+      const [ft, fl, fv] = [factor("time"), factor("length"), factor("velocity")];
+      this.preview.setData([p.t.map((t) => t * ft), p.p.map((x) => x * fl), p.v.map((v) => v * fv)]);
+      const jerk = p.peak_jerk === null ? "unbounded (a steps)" : fmt(p.peak_jerk, "jerk", 3);
+      info.textContent = `${p.kind}: ${fmt(p.start, "length")} → ${fmt(p.target, "length")} in ${fmt(p.duration, "time")}; peak v ${fmt(p.peak_velocity, "velocity", 3)}, a ${fmt(p.peak_acceleration, "acceleration", 3)}, jerk ${jerk}`;
       info.dataset.state = "ok";
     } catch (err) {
       if (seq !== this.previewSeq) return;
@@ -144,7 +153,7 @@ export class MovePanel {
     try {
       const r = await post("/api/moves", b);
       const where = r.queued_position > 0 ? `queued (${r.queued_position} ahead)` : r.state;
-      toast("ok", `Move ${r.id} accepted: ${r.profile} to ${si(r.target, 1e3, 3)} mm in ${si(r.duration, 1e3, 1)} ms, ${where}`);
+      toast("ok", `Move ${r.id} accepted: ${r.profile} to ${fmt(r.target, "length")} in ${fmt(r.duration, "time")}, ${where}`);
       this.app.onMoveAccepted(r);
     } catch (err) {
       toast("error", `Move refused (${err.status || "no answer"}): ${err.reason || err.message}`);
@@ -174,12 +183,12 @@ export class MovePanel {
     }
     for (const m of pending) {
       const req = m.request || {};
-      const how = req.duration ? `${si(req.duration, 1e3, 0)} ms` : req.v_max ? `v≤${req.v_max} a≤${req.a_max}` : "";
+      const how = req.duration ? fmt(req.duration, "time") : req.v_max ? `v≤${fmt(req.v_max, "velocity", 3)} a≤${fmt(req.a_max, "acceleration", 3)}` : "";
       list.appendChild(
         h(
           "li",
           { "data-state": m.state, "data-move-id": m.id },
-          h("span", { text: `${m.id}  → ${si(req.target, 1e3, 3)} mm ${req.profile || ""} ${how}` }),
+          h("span", { text: `${m.id}  → ${fmt(req.target, "length")} ${req.profile || ""} ${how}` }),
           h("span", { class: "st", text: m.state }),
         ),
       );

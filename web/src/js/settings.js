@@ -2,6 +2,7 @@
 // (method, λ, prefilter, rate), gains proposed from the identified model, emulator controls.
 import { get, post, put } from "./api.js";
 import { $, checkbox, field, h, num, selectField, si } from "./dom.js";
+import { fmt } from "./units.js";
 import { toast } from "./feedback.js";
 
 const GAIN_FIELDS = [
@@ -136,7 +137,7 @@ export class SettingsPanel {
     if (c.compensation) for (const k of ["inertia", "viscous", "coulomb", "adaptive", "discrete", "integrator_release"]) $(`c-${k}`).checked = !!c.compensation[k];
     this._fillSource();
     const p = c.params_in_use || {};
-    $("c-inuse").textContent = `model in use: K ${si(p.K, 1, 4)} m/(V s), Tm ${si(p.Tm, 1e3, 2)} ms, Coulomb ${si(p.coulomb_volts, 1, 3)} V (${p.source ?? "?"})${c.degraded ? " — degraded" : ""}`;
+    $("c-inuse").textContent = `model in use: K ${si(p.K, 1, 4)} m/(V s), Tm ${fmt(p.Tm, "time")}, Coulomb ${si(p.coulomb_volts, 1, 3)} V (${p.source ?? "?"})${c.degraded ? " — degraded" : ""}`;
     if (c.default_profile) {
       $("p-kind").value = c.default_profile.kind;
       $("p-duration").value = String(Math.round(c.default_profile.duration * 1e3 * 1000) / 1000);
@@ -156,7 +157,7 @@ export class SettingsPanel {
         "form",
         { class: "est-card form-grid", novalidate: true, "aria-label": `Estimator ${e.name}`, "data-estimator": e.name },
         h("div", { class: "title full" }, h("span", { text: e.name }), h("span", { class: "small muted", text: `${e.valid ? "valid" : "invalid"} · ${e.health} · ${e.updates} updates` })),
-        h("div", { class: "small full", text: `m = ${si(e.m, 1, 4)} kg · b = ${si(e.b, 1, 3)} N s/m · K = ${si(e.K, 1, 4)} m/(V s) · Tm = ${si(e.Tm, 1e3, 2)} ms` }),
+        h("div", { class: "small full", text: `m = ${si(e.m, 1, 4)} kg · b = ${si(e.b, 1, 3)} N s/m · K = ${si(e.K, 1, 4)} m/(V s) · Tm = ${fmt(e.Tm, "time")}` }),
         selectField(id("method"), "method", [["rive", "RIVE"], ["rls", "RLS"]], cfg.method),
         field(id("lam"), "forgetting λ", { type: "number", step: "any", min: "0", max: "1", value: cfg.lam }),
         field(id("prefilter_tau"), "prefilter τ [ms]", { type: "number", step: "any", min: "0", value: cfg.prefilter_tau ? cfg.prefilter_tau * 1e3 : 0 }),
@@ -321,7 +322,7 @@ export class SettingsPanel {
       this.proposal = p;
       const g = p.gains;
       box.replaceChildren(
-        h("div", { text: `From ${p.estimator ?? "the nominal model"}: K ${si(p.K, 1, 4)} m/(V s), Tm ${si(p.Tm, 1e3, 2)} ms, poles at ${p.bandwidth_hz} Hz` }),
+        h("div", { text: `From ${p.estimator ?? "the nominal model"}: K ${si(p.K, 1, 4)} m/(V s), Tm ${fmt(p.Tm, "time")}, poles at ${p.bandwidth_hz} Hz` }),
         h("div", { class: "mono", text: `kp ${si(g.kp, 1, 1)}  ki ${si(g.ki, 1, 0)}  kd ${si(g.kd, 1, 4)}  kaw ${si(g.kaw, 1, 2)}` }),
         h("div", { text: `phase margin ${si(p.phase_margin_deg, 1, 1)}°, −3 dB ${si(p.bandwidth_3db_hz, 1, 1)} Hz, crossover ${si(p.crossover_hz, 1, 1)} Hz, |S|max ${si(p.sensitivity_peak, 1, 2)}` }),
         ...(p.warnings || []).map((w) => h("div", { class: "small", style: "color: var(--warn)", text: `⚠ ${w}` })),

@@ -28,6 +28,14 @@ export class Telemetry {
     return `${proto}//${window.location.host}/ws/telemetry?${q}`;
   }
 
+  // Change the subscription (the next reconnect asks for it too).
+  setChannels(channels) {
+    const next = [...new Set(channels)].sort();
+    if (next.join(",") === [...this.channels].sort().join(",")) return;
+    this.channels = next;
+    if (this.ws && this.ws.readyState === WebSocket.OPEN) this.ws.send(JSON.stringify({ channels: next }));
+  }
+
   start() {
     this.closed = false;
     this._connect();

@@ -1,10 +1,11 @@
 """``/ws/telemetry``: batched, decimated live frames (see :mod:`vcmrig.api.hub` for the format).
 
 Query parameters: ``channels`` (comma-separated: position, reference, error, command, pid,
-feedforward, params, truth, status; default all), ``rate_hz`` (1..api.ws_max_rate_hz, default
-api.ws_rate_hz), ``decimate`` (keep every n-th sample, newest always kept; default 1),
-``token`` (only needed from non-loopback clients). Send a JSON object with the same keys to change
-the subscription. Bad parameters close the socket with code 1008 and the reason.
+feedforward, model, servo, params, truth, status, rig; default all), ``rate_hz``
+(1..api.ws_max_rate_hz, default api.ws_rate_hz), ``decimate`` (keep every n-th sample, newest
+always kept; default 1), ``token`` (only needed from non-loopback clients). Send a JSON object
+with the same keys to change the subscription. Bad parameters close the socket with code 1008
+and the reason.
 """
 
 from __future__ import annotations
@@ -96,8 +97,11 @@ async def telemetry(ws: WebSocket) -> None:
                     "command": "V",
                     "pid": "V",
                     "feedforward": "V",
+                    "model": "K m/(V s), Tm s, coulomb_volts V",
+                    "servo": "command_age samples, degraded 0/1",
                     "params": "K m/(V s), Tm s, m kg, b N s/m, coulomb N",
                     "truth": "SI",
+                    "rig": "y m, u V, flags bit mask, ck sample index, tw s (wall clock)",
                 },
             }
         )
