@@ -5,6 +5,7 @@
 // cost of a frame does not grow with the sample rate.  Pause freezes the view (data keeps coming
 // into the buffer); drag-to-zoom pauses too; "Live" resumes.
 /* global uPlot */
+import { logSplits } from "./logscale.js";
 import { factor, logTicks, siUnit, ticks, unit } from "./units.js";
 
 export const COLORS = ["#1f5fbf", "#d84315", "#2e7d32", "#6a1b9a", "#00838f", "#ef6c00", "#5d4037"];
@@ -353,7 +354,7 @@ export class StreamChart {
 }
 
 // A plain (non-streaming) uPlot chart for history traces, previews and experiment plots.
-// yLog: logarithmic y (spectra).
+// yLog: logarithmic y (spectra); set its range with decadeRange (logscale.js).
 export function staticChart(el, { series, xLabel, yLabel, height = 200, data, points, digits = 4, ariaLabel, mode, yLog, hooks }) {
   const width = Math.max(200, el.clientWidth || 400);
   const plot = new uPlot(
@@ -366,7 +367,7 @@ export function staticChart(el, { series, xLabel, yLabel, height = 200, data, po
       scales: { x: { time: false }, y: yLog ? { distr: 3 } : {} },
       axes: [
         { label: xLabel, labelSize: 14, size: 30, values: ticks, font: "11px sans-serif", labelFont: "11px sans-serif" },
-        { label: yLabel, labelSize: 14, size: autoSize, values: yLog ? logTicks : ticks, font: "11px sans-serif", labelFont: "11px sans-serif" },
+        { label: yLabel, labelSize: 14, size: autoSize, values: yLog ? logTicks : ticks, splits: yLog ? logSplits : undefined, font: "11px sans-serif", labelFont: "11px sans-serif" },
       ],
       series: [
         { label: xLabel },

@@ -1,6 +1,7 @@
 // Chart export. PNG: the chart's own canvas on white with its title and legend. SVG: drawn from the
 // uPlot series data (axes, grid, one path per series, points, cursors; vector, not a raster).
 // CSV: rows the chart hands over (SI, header "name [unit]").
+import { decades } from "./logscale.js";
 import { num, ticks } from "./units.js";
 
 export function download(name, blob) {
@@ -141,8 +142,7 @@ function scaleMap(sc, lo, hi) {
 
 function axisTicks(u, sc) {
   if (sc.distr === 3) {
-    const splits = [];
-    for (let e = Math.ceil(Math.log10(sc.min) - 1e-9); e <= Math.floor(Math.log10(sc.max) + 1e-9); e++) splits.push(10 ** e);
+    const splits = decades(sc.min, sc.max); // bounded (a 0 minimum stepped from -Infinity)
     return { splits, labels: splits.map((v) => num(v, 3)) };
   }
   const { splits, incr } = niceTicks(sc.min, sc.max);

@@ -7,6 +7,7 @@ import { get, post } from "./api.js";
 import { destroyChart } from "./charts.js";
 import { $, checkbox, field, h, num, selectField, si } from "./dom.js";
 import { toast } from "./feedback.js";
+import { logSplits } from "./logscale.js";
 
 const POLL_MS = 500;
 const RESPONSES = [
@@ -187,7 +188,7 @@ export class FrfPanel {
           height: 240,
           scales: { x: { time: false, distr: 3, log: 10 } },
           axes: [
-            { label: "frequency [Hz]", labelSize: 14, size: 32, font: "11px sans-serif" },
+            { label: "frequency [Hz]", labelSize: 14, size: 32, font: "11px sans-serif", splits: logSplits }, // a drag-zoom sets any min
             { label, labelSize: 14, size: 56, font: "11px sans-serif" },
           ],
           series: [

@@ -4,6 +4,7 @@
 import { COLORS, destroyChart, staticChart } from "./charts.js";
 import { $ } from "./dom.js";
 import { amplitudeSpectrum } from "./fft.js";
+import { decadeRange } from "./logscale.js";
 import { ChartTools } from "./tools.js";
 import { factor, fmt, num, onChange, unit } from "./units.js";
 
@@ -106,7 +107,7 @@ export class SpectrumChart {
     this._fit();
   }
 
-  // New data; x: the whole band unless the user zoomed; y (log): the drawn data's range.
+  // New data; x: the whole band unless the user zoomed; y (log): the decades around the drawn data.
   _fit() {
     const u = this.plot;
     const [f, ...cols] = this.data;
@@ -127,7 +128,9 @@ export class SpectrumChart {
         }
       }
       u.setScale("x", { min: x0, max: x1 });
-      if (hi > 0) u.setScale("y", { min: lo / 2, max: hi * 2 });
+      // exact decades: uPlot's log splits run away from an arbitrary minimum (logscale.js)
+      const yr = decadeRange(lo / 2, hi * 2);
+      if (yr) u.setScale("y", { min: yr[0], max: yr[1] });
     });
     this._own = false;
   }
