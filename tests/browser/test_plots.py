@@ -28,17 +28,12 @@ SVG_NS = "{http://www.w3.org/2000/svg}"
 
 
 def _wait_idle(stack: Stack, timeout: float = 30.0) -> None:
-    """Every process alive, servo idle; a fault left by a VM stall (watchdog) is reset."""
-    with httpx.Client(base_url=stack.url, timeout=30.0) as c:
+    """Every process alive, servo idle, no fault (no test of this module faults the rig)."""
+    with httpx.Client(base_url=stack.url, timeout=15.0) as c:
 
         def idle() -> bool:
-            try:
-                r = c.get("/api/rig").json()
-            except httpx.TimeoutException:  # a loaded VM: ask again
-                return False
-            if r["faults"] or r["estop"]:
-                c.post("/api/rig/reset", headers=AUTH)
-                return False
+            r = c.get("/api/rig").json()
+            assert not r["faults"] and not r["estop"], r
             alive = all(r["processes"].get(p, {}).get("alive") for p in PROCESSES)
             return alive and r["controller_state"] == "idle"
 
@@ -66,18 +61,14 @@ def _download(page: Any, button: str) -> tuple[str, bytes]:
 
 
 def _move(stack: Stack, **body: Any) -> dict[str, Any]:
-    """A move through the API, recorded; posted again once if a VM stall faulted the rig."""
-    with httpx.Client(base_url=stack.url, timeout=60.0) as c:
-        for attempt in range(2):
-            _wait_idle(stack)
-            r = c.post("/api/moves", json=body, headers=AUTH)
-            if r.status_code != 202:
-                assert attempt == 0, r.text
-                continue
-            mv = stack.wait_move(c, r.json()["id"], timeout=30.0)
-            if mv["state"] == "done" or attempt == 1:
-                return mv
-    raise AssertionError("unreachable")
+    """A move through the API, recorded, done (the rig runs in paced lock-step: no stall faults)."""
+    with httpx.Client(base_url=stack.url, timeout=15.0) as c:
+        _wait_idle(stack)
+        r = c.post("/api/moves", json=body, headers=AUTH)
+        assert r.status_code == 202, r.text
+        mv = stack.wait_move(c, r.json()["id"], timeout=30.0)
+        assert mv["state"] == "done", mv
+        return mv
 
 
 def test_units_toggle_changes_labels_and_values_and_is_kept(
@@ -160,7 +151,7 @@ def test_export_png_svg_and_the_visible_window_as_csv(
     )
     assert [list(r) for r in data] == page_rows
     # ... and the recorder's samples of the same k (exactly: both are the controller's rows)
-    with httpx.Client(base_url=stack.url, timeout=60.0) as c:
+    with httpx.Client(base_url=stack.url, timeout=15.0) as c:
         rec = list(csv.DictReader(io.StringIO(c.get(f"/api/moves/{mv['id']}/data.csv").text)))
     by_k = {int(r["k"]): float(r["status.error"]) for r in rec if r["status.error"]}
     inside = [(round(t / T), e) for t, e in data if mv["k_start"] <= round(t / T) <= mv["k_end"]]
@@ -235,29 +226,17 @@ def test_error_spectrum_of_a_known_sine_peaks_at_its_frequency(
                        "f_hi": SINE_HZ + 0.5, "lines": 1, "period_samples": 1000, "periods": 2,
                        "settle_periods": 1}
     }  # fmt: skip
-    job: dict[str, Any] = {}
-    # the job's analysis (python-control, scipy) runs in a thread of the API and can hold the
-    # GIL for seconds on a loaded VM: generous timeouts, and a poll that times out is retried
-    with httpx.Client(base_url=stack.url, timeout=60.0) as c:
-
-        def run() -> dict[str, Any]:
-            _wait_idle(stack)
-            r = c.post("/api/experiments/frf", json=body, headers=AUTH)
-            assert r.status_code == 202, r.text
-            url = f"/api/experiments/{r.json()['id']}"
-
-            def finished() -> dict[str, Any] | None:
-                try:
-                    j = c.get(url, timeout=10.0).json()
-                except httpx.TimeoutException:
-                    return None
-                return dict(j) if j["state"] in ("done", "failed") else None
-
-            return dict(wait_until(finished, 120, "the excitation job", interval=0.2))
-
-        job = run()
-        if job["state"] != "done":  # once more if a VM stall tripped the watchdog mid-run
-            job = run()
+    with httpx.Client(base_url=stack.url, timeout=15.0) as c:
+        _wait_idle(stack)
+        r = c.post("/api/experiments/frf", json=body, headers=AUTH)
+        assert r.status_code == 202, r.text
+        url = f"/api/experiments/{r.json()['id']}"
+        job = wait_until(
+            lambda: (j := c.get(url).json())["state"] in ("done", "failed") and j,
+            90,
+            "the excitation job",
+            interval=0.2,
+        )
         assert job["state"] == "done", job["error"]
         mv = stack.wait_move(c, job["result"]["move_id"], timeout=30.0)
     T = mv["period"]
@@ -290,6 +269,44 @@ def test_error_spectrum_of_a_known_sine_peaks_at_its_frequency(
     assert float(best[0]) == pytest.approx(hpeak)
     page.locator("#hch-spectrum").scroll_into_view_if_needed()
     screenshot(page, "23-spectrum-history")
+    assert not page.errors, page.errors
+
+
+# A spectrum whose drawn range was [lo/2, 2 hi] = [9.565e-10, 7.32e-7] m: caught by pausing the
+# blocked page through CDP (uPlot's logAxisSplits stuck at split 0 with 23 million splits; see
+# web/src/js/logscale.js). Any minimum with a mantissa in [9.5, 10) did it (~2 % of the live
+# spectrum's fits every second, and the refit of a units change).
+SPECTRUM_LO, SPECTRUM_HI = 2 * 9.565226892998298e-10, 7.321187901591168e-7 / 2
+
+
+def test_spectrum_log_axis_of_a_range_that_blocked_uplot_draws_at_once(
+    page: Any, operator_url: str
+) -> None:
+    _open(page, operator_url, "si")
+    show = f"""() => {{
+        const n = 64;
+        const f = Float64Array.from({{ length: n }}, (_, i) => i);
+        const amp = f.map((_, i) => (i === 0 ? 0 : {SPECTRUM_LO} + (i % 7) * 1e-8));
+        amp[9] = {SPECTRUM_HI};
+        const sp = vcmrig.history.spectrum; // no move open: it keeps these sets across units
+        const t0 = performance.now();
+        sp.show([{{ label: "r − y", res: {{ f, amp, df: 1 }} }}]);
+        const s = sp.plot.scales.y;
+        return {{ ms: performance.now() - t0, y: [s.min, s.max], splits: sp.plot.axes[1]._splits }};
+    }}"""
+    got = page.evaluate(show)
+    assert got["ms"] < 2000, got  # blocked for seconds, then "Invalid array length" before
+    assert got["y"] == [1e-10, 1e-6]  # exact decades around [lo/2, 2 hi]
+    assert got["splits"][0] == 1e-10 and got["splits"][-1] == 1e-6
+    assert len(got["splits"]) == 37  # 1..9 per decade, 4 decades, then 1e-6
+    # a units change refits the same sets in µm (lo/2 = 9.565e-4): the click returns at once
+    _set_units(page, "mm")
+    y = page.evaluate(
+        "() => { const s = vcmrig.history.spectrum.plot.scales.y; return [s.min, s.max]; }"
+    )
+    assert y == [1e-4, 1.0]
+    assert page.evaluate("() => vcmrig.history.spectrum.plot.axes[1].label") == "µm"
+    _set_units(page, "si")
     assert not page.errors, page.errors
 
 
