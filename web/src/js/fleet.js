@@ -89,39 +89,88 @@ export class FleetPanel {
     const shown = currentRig() || d.default_rig;
     note.textContent = `${d.rigs.length} rig${d.rigs.length === 1 ? "" : "s"}; the other pages show ${shown}.`;
     const ro = document.body.dataset.readonly === "true";
-    box.replaceChildren(
-      ...d.rigs.map((r) => {
-        const faults = [...r.faults];
-        if (r.estop) faults.unshift("e-stop latched");
-        const late = r.late_command_rate_10s;
-        const lateCls = late === null || late === undefined ? "" : late > 0.01 ? "bad" : late > 0.001 ? "warn" : "ok";
-        const servo = r.controller_state ?? "–";
-        const servoCls = ["fault", "estop"].includes(servo) ? "bad" : ["moving", "settling"].includes(servo) ? "warn" : "ok";
-        return h(
-          "article",
-          { class: `rig-card${r.rig_id === shown ? " shown" : ""}`, "data-rig": r.rig_id, "data-estop": String(r.estop), "aria-label": `rig ${r.rig_id}` },
-          h("h3", {}, r.rig_id, r.default ? h("small", { text: " default" }) : null),
-          h("ul", { class: "procs" }, ...ROLES.map((role) => h("li", { class: "proc", "data-role": role, "data-alive": String(!!r.alive[role]), text: role }))),
-          h(
-            "dl",
-            {},
-            h("dt", { text: "Rig" }), h("dd", { class: "rc-state", text: r.state ?? "–" }),
-            h("dt", { text: "Servo" }), h("dd", { class: `rc-servo v ${servoCls}`, text: servo }),
-            h("dt", { text: "Late 10 s" }), h("dd", { class: `rc-late v ${lateCls}`, text: pct(late) }),
-            h("dt", { text: "Move" }), h("dd", { class: "rc-move", text: r.current_move ?? "none" }),
-            h("dt", { text: "Position" }), h("dd", { class: "rc-pos", text: r.position === null ? "–" : fmt(r.position, "length", 5) }),
-            h("dt", { text: "m" }), h("dd", { class: "rc-m", text: est(r.m, r.m_true, "kg") }),
-            h("dt", { text: "b" }), h("dd", { class: "rc-b", text: est(r.b, r.b_true, "N s/m") }),
-            h("dt", { text: "Faults" }), h("dd", { class: `rc-faults v ${faults.length ? "bad" : "ok"}`, text: faults.join("; ") || "none" }),
-          ),
-          h(
-            "div",
-            { class: "rc-actions" },
-            h("a", { class: "btn", href: rigUrl(r.rig_id, r.default), text: r.rig_id === shown ? "shown" : "Show" }),
-            h("button", { type: "button", class: "rc-estop write", disabled: ro, "aria-label": `E-stop ${r.rig_id}`, onclick: () => this.estop(r.rig_id), text: "E-stop" }),
-          ),
-        );
-      }),
+    // cards are updated in place (one per rig, kept across polls): a re-render must never
+    // replace the E-stop button an operator is about to click
+    this.cards = this.cards || new Map();
+    const ids = d.rigs.map((r) => r.rig_id);
+    for (const [id, card] of this.cards) {
+      if (!ids.includes(id)) {
+        card.remove();
+        this.cards.delete(id);
+      }
+    }
+    d.rigs.forEach((r, i) => {
+      let card = this.cards.get(r.rig_id);
+      if (!card) {
+        card = this._card(r.rig_id);
+        this.cards.set(r.rig_id, card);
+      }
+      if (box.children[i] !== card) box.insertBefore(card, box.children[i] || null);
+      this._update(card, r, shown, ro);
+    });
+  }
+
+  _card(id) {
+    const dd = (cls) => h("dd", { class: cls });
+    return h(
+      "article",
+      { class: "rig-card", "data-rig": id, "aria-label": `rig ${id}` },
+      h("h3", {}, id, h("small", { class: "rc-default" })),
+      h("ul", { class: "procs" }, ...ROLES.map((role) => h("li", { class: "proc", "data-role": role, text: role }))),
+      h(
+        "dl",
+        {},
+        h("dt", { text: "Rig" }), dd("rc-state"),
+        h("dt", { text: "Servo" }), dd("rc-servo v"),
+        h("dt", { text: "Late 10 s" }), dd("rc-late v"),
+        h("dt", { text: "Move" }), dd("rc-move"),
+        h("dt", { text: "Position" }), dd("rc-pos"),
+        h("dt", { text: "m" }), dd("rc-m"),
+        h("dt", { text: "b" }), dd("rc-b"),
+        h("dt", { text: "Faults" }), dd("rc-faults v"),
+      ),
+      h(
+        "div",
+        { class: "rc-actions" },
+        h("a", { class: "btn rc-show" }),
+        h("button", { type: "button", class: "rc-estop write", "aria-label": `E-stop ${id}`, onclick: () => this.estop(id), text: "E-stop" }),
+      ),
     );
+  }
+
+  _update(card, r, shown, ro) {
+    const set = (sel, text, cls) => {
+      const e = card.querySelector(sel);
+      if (e.textContent !== text) e.textContent = text;
+      if (cls !== undefined) {
+        const base = e.className.split(" ").filter((c) => !["ok", "warn", "bad"].includes(c));
+        const next = [...base, cls].filter(Boolean).join(" ");
+        if (e.className !== next) e.className = next;
+      }
+    };
+    const faults = [...r.faults];
+    if (r.estop) faults.unshift("e-stop latched");
+    const late = r.late_command_rate_10s;
+    const lateCls = late === null || late === undefined ? "" : late > 0.01 ? "bad" : late > 0.001 ? "warn" : "ok";
+    const servo = r.controller_state ?? "–";
+    const servoCls = ["fault", "estop"].includes(servo) ? "bad" : ["moving", "settling"].includes(servo) ? "warn" : "ok";
+    card.className = `rig-card${r.rig_id === shown ? " shown" : ""}`;
+    card.dataset.estop = String(r.estop);
+    set(".rc-default", r.default ? " default" : "");
+    for (const li of card.querySelectorAll(".proc")) li.dataset.alive = String(!!r.alive[li.dataset.role]);
+    set(".rc-state", r.state ?? "–");
+    set(".rc-servo", servo, servoCls);
+    set(".rc-late", pct(late), lateCls);
+    set(".rc-move", r.current_move ?? "none");
+    set(".rc-pos", r.position === null ? "–" : fmt(r.position, "length", 5));
+    set(".rc-m", est(r.m, r.m_true, "kg"));
+    set(".rc-b", est(r.b, r.b_true, "N s/m"));
+    set(".rc-faults", faults.join("; ") || "none", faults.length ? "bad" : "ok");
+    const link = card.querySelector(".rc-show");
+    const href = rigUrl(r.rig_id, r.default);
+    if (link.getAttribute("href") !== href) link.setAttribute("href", href);
+    set(".rc-show", r.rig_id === shown ? "shown" : "Show");
+    const btn = card.querySelector(".rc-estop");
+    if (btn.disabled !== ro) btn.disabled = ro;
   }
 }
