@@ -12,6 +12,7 @@ from __future__ import annotations
 import subprocess
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 from apistack import wait_until
@@ -175,3 +176,74 @@ def test_cpu_hog_on_the_loop_cpu_keeps_the_watchdog_invariant(rt_stack: FaultSta
     finally:
         sub.undeclare()
         client.close()
+
+
+def _watch_states(stack: FaultStack) -> tuple[RigClient, Any, list[m.RigState], int]:
+    settings = load_settings(environ=stack.env)
+    watchdog = round(settings.runtime.watchdog_ms * 1e-3 * settings.rig.rate_hz)  # [samples]
+    client = RigClient.connect(settings)
+    states: list[m.RigState] = []
+    sub = client.session.declare_subscriber(
+        Keys(settings.rig.id).state,
+        lambda s: states.append(m.CODEC.decode(s.payload.to_bytes(), m.RigState)),
+    )
+    return client, sub, states, watchdog
+
+
+def test_sigstop_of_the_controller_trips_the_watchdog_and_recovers(rt_stack: FaultStack) -> None:
+    """The controller stopped (SIGSTOP, its sockets open) for 1.5 s mid-move: the rig's output
+    is 0 from the first sample whose command is older than the watchdog and stays 0; the move
+    ends with a reason; after SIGCONT and a reset the loop is closed again."""
+    stack = rt_stack
+    stack.wait_operational()
+    client, sub, states, watchdog = _watch_states(stack)
+    try:
+        with stack.client() as c:
+            mid = stack.move(c, target=-0.004, duration=2.0)["id"]
+            wait_recording(stack, c, mid)
+            k0 = states[-1].k
+            stack.pause("controller")
+            try:
+                wait_until(lambda: any(s.flags & m.FLAG_SAFE for s in states[-50:]), 10, "safe")
+                time.sleep(FAULT_S)  # the fault lasts this long (not a synchronisation)
+            finally:
+                stack.resume("controller")
+            after = [s for s in list(states) if s.k > k0]
+            i = next(i for i, s in enumerate(after) if s.flags & m.FLAG_SAFE)
+            assert all(s.u == 0.0 for s in after[i:]), [s for s in after[i:] if s.u][:3]
+            last_ck = max(s.ck for s in after[: i + 1])
+            assert after[i].k - 1 - last_ck <= watchdog + 1, (after[i], last_ck)
+            stale = [s for s in after if s.ck >= 0 and s.k - 1 - s.ck > watchdog + 1]
+            assert all(s.u == 0.0 for s in stale), [s for s in stale if s.u][:3]
+            move = stack.wait_move(c, mid, timeout=30, recorded=False)
+            assert move["state"] in ("aborted", "failed") and move["reason"], move
+            wait_until(lambda: move_row(stack, mid).recording in CLOSED, 30, "recording closed")
+            loop_closed_again(stack)
+            rig_ok(c)
+    finally:
+        sub.undeclare()
+        client.close()
+
+
+def test_sigkill_of_the_rig_closes_the_move_and_a_new_rig_run_is_driven(
+    rt_stack: FaultStack,
+) -> None:
+    """The rig (emulator) killed mid-move: the controller e-stops and the move ends aborted, "rig
+    lost" (it was recorded "done" with the axis 4 mm short before), its recording is closed
+    (the samples up to the kill stored), and a restarted rig (a new run: new epoch) is armed and
+    driven by the same controller after a reset."""
+    stack = rt_stack
+    stack.wait_operational()
+    with stack.client() as c:
+        mid = stack.move(c, target=0.004, duration=2.0)["id"]
+        wait_recording(stack, c, mid)
+        stack.kill("rig")
+        move = stack.wait_move(c, mid, timeout=30, recorded=False)
+        assert move["state"] in ("aborted", "failed"), move
+        assert "rig lost" in (move["reason"] or ""), move  # the cause, not "done" or "e-stop"
+        wait_until(lambda: move_row(stack, mid).recording in CLOSED, 30, "recording closed")
+        row = move_row(stack, mid)
+        assert row.counts.get("state", 0) > 0, row  # the samples before the kill are stored
+        stack.restart("rig")
+        loop_closed_again(stack)
+        rig_ok(c)

@@ -858,11 +858,20 @@ class ServoController:
         )
         return True
 
-    def estop(self, k: int | None = None) -> None:
-        """Emergency stop: command 0 from the next step, queue cleared, moves refused."""
+    def estop(self, k: int | None = None, reason: str = "e-stop") -> None:
+        """Emergency stop: command 0 from the next step, queue cleared, moves refused.
+
+        ``reason`` names the cause in the ``estop`` event and in the active move's
+        ``move_aborted`` (e.g. the rig's safe state, the rig lost)."""
         if self._state == ESTOP:
             return
-        self._enter_safe(ESTOP, "e-stop", k)
+        self._enter_safe(ESTOP, reason, k)
+
+    def take_events(self, k: int) -> tuple[Event, ...]:
+        """The events queued since the last :meth:`step` (``k`` where they name none), for a
+        shell that must publish them without a step, e.g. after an e-stop because the rig (the
+        source of the steps) is gone."""
+        return self._flush_events(k) if self._pending else _NO_EVENTS
 
     def reset_fault(self, k: int | None = None) -> bool:
         """Leave 'fault'/'estop': reference := last measured position, PID reset (bumpless).

@@ -25,7 +25,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
@@ -92,7 +92,9 @@ class Controller:
         self.min_updates = settings.compensation.min_updates
         self._lock = threading.RLock()
         self._params_cv = threading.Condition()
-        self._params_by_k: dict[int, m.EstimatorParams] = {}
+        # lock-step: every estimator's sets by (name, k), so that a switch of the compensation
+        # source finds the new source's sets already received (none is waited for in vain)
+        self._params_by_k: dict[tuple[str, int], m.EstimatorParams] = {}
         self._params_new: m.EstimatorParams | None = None
         self.params_in_use_from = ""
         self.params_k = -1
@@ -228,7 +230,7 @@ class Controller:
             if st.flags & m.FLAG_SAFE and servo.state not in (FAULT, ESTOP):
                 why = m.flag_names(st.flags & m.FLAG_SAFE)
                 self.rig_safe_reason = "rig in safe state (" + ",".join(why) + ")"
-                servo.estop(k)
+                servo.estop(k, reason=self.rig_safe_reason)
             out = servo.step(k, st.y)
             cmd = CODEC.encode(m.Command(k=k, u=out.u, epoch=st.epoch))
             self._cmd_pub.put(cmd)  # first: everything below is off the loop's critical path
@@ -311,7 +313,10 @@ class Controller:
         return msg
 
     def _publish_events(self, out: ServoOutput) -> None:
-        for ev in out.events:
+        self._publish_event_list(out.events)
+
+    def _publish_event_list(self, events: Sequence[Mapping[str, Any]]) -> None:
+        for ev in events:
             kind = str(ev.get("type", "event"))
             kv = ev.get("k")
             k = -1 if kv is None else int(kv)
@@ -356,18 +361,18 @@ class Controller:
 
     # ------------------------------------------------------------------ estimator params
     def _on_params(self, msg: m.EstimatorParams) -> None:
-        if msg.name != self.source:
-            self.sources_seen.add(msg.name)
-            return
-        # "stale" means the source stopped publishing, not that its estimates are not yet
-        # offered (no excitation at rest keeps them invalid without anything being wrong)
-        self._last_params_t = time.monotonic()
         with self._params_cv:
             if self.lockstep:
-                self._params_by_k[msg.k] = msg
-                if len(self._params_by_k) > 64:
-                    for old in sorted(self._params_by_k)[:-32]:
+                self._params_by_k[(msg.name, msg.k)] = msg
+                if len(self._params_by_k) > 64 * max(1, len(self.sources_seen)):
+                    for old in sorted(self._params_by_k, key=lambda nk: nk[1])[:-32]:
                         del self._params_by_k[old]
+            if msg.name != self.source:
+                self.sources_seen.add(msg.name)
+                return
+            # "stale" means the source stopped publishing, not that its estimates are not yet
+            # offered (no excitation at rest keeps them invalid without anything being wrong)
+            self._last_params_t = time.monotonic()
             self._params_new = msg
             self._params_cv.notify_all()
 
@@ -391,13 +396,13 @@ class Controller:
                 return
             with self._params_cv:
                 deadline = time.monotonic() + PARAMS_WAIT_S
-                while j not in self._params_by_k and self.estimator_alive:
+                while (self.source, j) not in self._params_by_k and self.estimator_alive:
                     left = deadline - time.monotonic()
                     if left <= 0:
                         log.warning("lock-step: params for k=%d not received, continuing", j)
                         break
                     self._params_cv.wait(left)
-                msg = self._params_by_k.pop(j, None)
+                msg = self._params_by_k.pop((self.source, j), None)
             if msg is not None:
                 self._offer(servo, msg, k)
         else:
@@ -441,12 +446,23 @@ class Controller:
     def _on_rig_alive(self, alive: bool) -> None:
         if self.rig_alive and not alive:
             self.node.event("rig_lost", "rig liveliness lost", severity="warning", k=self.last_k)
+            # no measurement, no steps: e-stop now, so that the running move and the queue end
+            # with the cause (published here: no step will flush them)
+            with self._lock:
+                servo = self.servo
+                if servo is not None and servo.state not in (FAULT, ESTOP):
+                    self.rig_safe_reason = "rig lost (liveliness)"
+                    servo.estop(self.last_k + 1, reason=self.rig_safe_reason)
+                    self._publish_event_list(servo.take_events(self.last_k + 1))
         self.rig_alive = alive
 
     # ------------------------------------------------------------------ requests
     def _servo_or_refuse(self, op: str) -> tuple[ServoController | None, m.Reply | None]:
         servo = self.servo
-        if servo is None or time.monotonic() - self._last_state_t > RIG_SILENT_S:
+        # in lock-step the rig waits for this controller, which may itself wait up to
+        # PARAMS_WAIT_S for an estimator's set: only a longer silence is the rig's
+        silent = RIG_SILENT_S + (PARAMS_WAIT_S if self.lockstep else 0.0)
+        if servo is None or time.monotonic() - self._last_state_t > silent:
             return None, m.refuse(
                 op, "no rig/state received recently: is the rig running?", code="unavailable"
             )
@@ -614,7 +630,6 @@ class Controller:
         agree, as after a real payload change)."""
         with self._params_cv:
             self.source = source
-            self._params_by_k.clear()
             self._params_new = None
             self._last_params_t = time.monotonic()
 
