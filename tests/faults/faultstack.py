@@ -10,6 +10,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -171,6 +172,16 @@ class FaultStack(Stack):
                 capture_output=True, text=True, check=False,
             )  # fmt: skip
             killed += out.stdout.count("ESTAB")
+        return killed
+
+    def cut_link_for(self, a: str, b: str, seconds: float) -> int:
+        """Keep the link between ``a`` and ``b`` down for ``seconds``: every connection Zenoh
+        re-dials is dropped again (a cable out for that long; one ``ss -K`` alone heals in tens
+        of milliseconds, faster than a 100 ms watchdog). The sockets destroyed in all."""
+        killed = 0
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            killed += self.cut_link(a, b)
         return killed
 
     def hog(self, seconds: float) -> list[int]:

@@ -34,6 +34,7 @@ from vcmrig.settings import load_settings
 pytestmark = pytest.mark.integration
 
 FAULT_S = 1.5  # how long a SIGSTOPped process stays stopped [s]
+LINK_DOWN_S = 0.5  # how long the rig-controller link stays cut [s] (> the watchdog)
 
 
 #: The watchdog of this module's rig [ms]. The shipped 20 ms is exercised by tests/runtime (the
@@ -85,7 +86,8 @@ def test_sigstop_of_an_auxiliary_process_does_not_stall_the_loop(
 
 
 def test_link_cut_between_rig_and_controller_goes_safe_and_recovers(rt_stack: FaultStack) -> None:
-    """The TCP link between rig and controller dropped mid-move (``ss -K``): the rig's output
+    """The TCP link between rig and controller dropped mid-move for 0.5 s (``ss -K`` of every
+    connection Zenoh re-dials meanwhile): the rig's output
     is 0 within the watchdog of the last command it got, and stays 0; the move ends with a
     reason; Zenoh re-links by itself and after a reset the loop is closed again."""
     stack = rt_stack
@@ -104,7 +106,7 @@ def test_link_cut_between_rig_and_controller_goes_safe_and_recovers(rt_stack: Fa
             wait_recording(stack, c, mid)
             k_cut = states[-1].k
             try:
-                killed = stack.cut_link("rig", "controller")
+                killed = stack.cut_link_for("rig", "controller", LINK_DOWN_S)
             except (OSError, subprocess.CalledProcessError) as exc:
                 pytest.skip(f"cannot drop TCP connections here: {exc}")
             if killed == 0:
@@ -247,3 +249,36 @@ def test_sigkill_of_the_rig_closes_the_move_and_a_new_rig_run_is_driven(
         stack.restart("rig")
         loop_closed_again(stack)
         rig_ok(c)
+
+
+def test_sigstop_of_the_rig_mid_move_ends_the_move_and_recovers(rt_stack: FaultStack) -> None:
+    """The rig (emulator) stopped 1.5 s mid-move (SIGSTOP: its clock, plant and sockets frozen):
+    when it runs again it never applies a command older than its watchdog (the emulated time is
+    paused over its own stall, see README "Real time"), the move ends in a terminal state (with a
+    reason if it did not finish), its recording is closed, and after a reset the loop is closed
+    again."""
+    stack = rt_stack
+    stack.wait_operational()
+    client, sub, states, watchdog = _watch_states(stack)
+    try:
+        with stack.client() as c:
+            mid = stack.move(c, target=-0.002, duration=2.0)["id"]
+            wait_recording(stack, c, mid)
+            k0 = states[-1].k
+            stack.pause("rig")
+            try:
+                time.sleep(FAULT_S)  # the fault lasts this long (not a synchronisation)
+            finally:
+                stack.resume("rig")
+            move = stack.wait_move(c, mid, timeout=30, recorded=False)
+            assert move["state"] == "done" or move["reason"], move
+            after = [s for s in list(states) if s.k > k0]
+            assert len(after) > 100, len(after)
+            stale = [s for s in after if s.ck >= 0 and s.k - 1 - s.ck > watchdog + 1]
+            assert all(s.u == 0.0 for s in stale), [s for s in stale if s.u][:3]
+            wait_until(lambda: move_row(stack, mid).recording in CLOSED, 30, "recording closed")
+            loop_closed_again(stack)
+            rig_ok(c)
+    finally:
+        sub.undeclare()
+        client.close()
