@@ -3,6 +3,7 @@ each one can be killed on its own; built on the API tests' helpers (tests/api/ap
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -11,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -49,33 +51,44 @@ def small_buffer_zenoh(tmp: Path) -> Path:
 
 
 # ----------------------------------------------------------------------------- checks
+@contextlib.contextmanager
+def watch_states(stack: FaultStack) -> Iterator[tuple[list[Any], int]]:
+    """Subscribe to the stack's ``rig/state`` from an outside session for the ``with`` block:
+    yields the list the decoded samples are appended to and the watchdog in samples."""
+    from vcmrig.runtime import messages as m
+    from vcmrig.runtime.keys import Keys
+    from vcmrig.runtime.ops import RigClient
+    from vcmrig.settings import load_settings
+
+    settings = load_settings(environ=stack.env)
+    watchdog = round(settings.runtime.watchdog_ms * 1e-3 * settings.rig.rate_hz)  # [samples]
+    client = RigClient.connect(settings)
+    states: list[m.RigState] = []
+    sub = client.session.declare_subscriber(
+        Keys(settings.rig.id).state,
+        lambda s: states.append(m.CODEC.decode(s.payload.to_bytes(), m.RigState)),
+    )
+    try:
+        yield states, watchdog
+    finally:
+        sub.undeclare()
+        client.close()
+
+
 def loop_closed_again(stack: FaultStack, samples: int = 200, timeout: float = 30.0) -> None:
     """After a fault on the real-time rig: reset to an operational, idle stack, then the rig
     applies on-time commands again (``ck = k - 1``) with no safe flag, over ``samples`` samples
     seen by an outside subscriber. (A move after it is what the lock-step suite checks: on a
     host that stalls, a real-time move may trip the following-error limit by itself.)"""
     from vcmrig.runtime import messages as m
-    from vcmrig.runtime.keys import Keys
-    from vcmrig.runtime.ops import RigClient
-    from vcmrig.settings import load_settings
 
     stack.wait_operational()
-    settings = load_settings(environ=stack.env)
-    client = RigClient.connect(settings)
-    got: list[m.RigState] = []
-    sub = client.session.declare_subscriber(
-        Keys(settings.rig.id).state,
-        lambda s: got.append(m.CODEC.decode(s.payload.to_bytes(), m.RigState)),
-    )
-    try:
+    with watch_states(stack) as (got, _watchdog):
         wait_until(lambda: len(got) >= samples, timeout, f"{samples} rig/state samples")
         seen = list(got)
         on_time = [s for s in seen if s.ck == s.k - 1]
         assert len(on_time) > samples // 2, f"{len(on_time)} of {len(seen)} commands on time"
         assert not any(s.flags & m.FLAG_SAFE for s in on_time), "safe flag after the reset"
-    finally:
-        sub.undeclare()
-        client.close()
 
 
 CLOSED = ("complete", "incomplete", "not_recorded")

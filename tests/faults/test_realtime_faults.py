@@ -12,7 +12,6 @@ from __future__ import annotations
 import subprocess
 import time
 from collections.abc import Iterator
-from typing import Any
 
 import pytest
 from apistack import wait_until
@@ -25,11 +24,9 @@ from faultstack import (
     next_move_works,
     rig_ok,
     wait_recording,
+    watch_states,
 )
 from vcmrig.runtime import messages as m
-from vcmrig.runtime.keys import Keys
-from vcmrig.runtime.ops import RigClient
-from vcmrig.settings import load_settings
 
 pytestmark = pytest.mark.integration
 
@@ -92,44 +89,32 @@ def test_link_cut_between_rig_and_controller_goes_safe_and_recovers(rt_stack: Fa
     reason; Zenoh re-links by itself and after a reset the loop is closed again."""
     stack = rt_stack
     stack.wait_operational()
-    settings = load_settings(environ=stack.env)
-    watchdog = round(settings.runtime.watchdog_ms * 1e-3 * settings.rig.rate_hz)  # [samples]
-    client = RigClient.connect(settings)
-    states: list[m.RigState] = []
-    sub = client.session.declare_subscriber(
-        Keys(settings.rig.id).state,
-        lambda s: states.append(m.CODEC.decode(s.payload.to_bytes(), m.RigState)),
-    )
-    try:
-        with stack.client() as c:
-            mid = stack.move(c, target=0.006, duration=2.0)["id"]
-            wait_recording(stack, c, mid)
-            k_cut = states[-1].k
-            try:
-                killed = stack.cut_link_for("rig", "controller", LINK_DOWN_S)
-            except (OSError, subprocess.CalledProcessError) as exc:
-                pytest.skip(f"cannot drop TCP connections here: {exc}")
-            if killed == 0:
-                pytest.skip("ss -K destroyed no socket (kernel without INET_DIAG_DESTROY?)")
-            wait_until(lambda: any(s.flags & m.FLAG_SAFE for s in states[-50:]), 10, "safe")
-            after = [s for s in list(states) if s.k > k_cut]
-            i = next(i for i, s in enumerate(after) if s.flags & m.FLAG_SAFE)
-            safe = after[i]
-            # every sample from the safe one on has u = 0 (until the reset below)
-            assert all(s.u == 0.0 for s in after[i:]), [s for s in after[i:] if s.u][:3]
-            # and the rig went safe within the watchdog of the last command that reached it
-            last_ck = max(s.ck for s in after[: i + 1])
-            assert safe.k - 1 - last_ck <= watchdog + 1, (safe, last_ck)
-            move = stack.wait_move(c, mid, timeout=30, recorded=False)
-            assert move["state"] in ("aborted", "failed") and move["reason"], move
-            wait_until(lambda: move_state(stack, mid) not in (None, "running"), 20, "recorded end")
-            assert move_row(stack, mid).reason, move_row(stack, mid)
-            # the link is back (Zenoh re-dials its connect endpoints): reset, then move again
-            loop_closed_again(stack)
-            rig_ok(c)
-    finally:
-        sub.undeclare()
-        client.close()
+    with watch_states(stack) as (states, watchdog), stack.client() as c:
+        mid = stack.move(c, target=0.006, duration=2.0)["id"]
+        wait_recording(stack, c, mid)
+        k_cut = states[-1].k
+        try:
+            killed = stack.cut_link_for("rig", "controller", LINK_DOWN_S)
+        except (OSError, subprocess.CalledProcessError) as exc:
+            pytest.skip(f"cannot drop TCP connections here: {exc}")
+        if killed == 0:
+            pytest.skip("ss -K destroyed no socket (kernel without INET_DIAG_DESTROY?)")
+        wait_until(lambda: any(s.flags & m.FLAG_SAFE for s in states[-50:]), 10, "safe")
+        after = [s for s in list(states) if s.k > k_cut]
+        i = next(i for i, s in enumerate(after) if s.flags & m.FLAG_SAFE)
+        safe = after[i]
+        # every sample from the safe one on has u = 0 (until the reset below)
+        assert all(s.u == 0.0 for s in after[i:]), [s for s in after[i:] if s.u][:3]
+        # and the rig went safe within the watchdog of the last command that reached it
+        last_ck = max(s.ck for s in after[: i + 1])
+        assert safe.k - 1 - last_ck <= watchdog + 1, (safe, last_ck)
+        move = stack.wait_move(c, mid, timeout=30, recorded=False)
+        assert move["state"] in ("aborted", "failed") and move["reason"], move
+        wait_until(lambda: move_state(stack, mid) not in (None, "running"), 20, "recorded end")
+        assert move_row(stack, mid).reason, move_row(stack, mid)
+        # the link is back (Zenoh re-dials its connect endpoints): reset, then move again
+        loop_closed_again(stack)
+        rig_ok(c)
 
 
 HOG_S = 2.0  # how long the CPU hog runs [s]
@@ -143,53 +128,29 @@ def test_cpu_hog_on_the_loop_cpu_keeps_the_watchdog_invariant(rt_stack: FaultSta
     is closed again."""
     stack = rt_stack
     stack.wait_operational()
-    settings = load_settings(environ=stack.env)
-    watchdog = round(settings.runtime.watchdog_ms * 1e-3 * settings.rig.rate_hz)  # [samples]
-    client = RigClient.connect(settings)
-    states: list[m.RigState] = []
-    sub = client.session.declare_subscriber(
-        Keys(settings.rig.id).state,
-        lambda s: states.append(m.CODEC.decode(s.payload.to_bytes(), m.RigState)),
-    )
-    try:
-        with stack.client() as c:
-            mid = stack.move(c, target=0.006, duration=3.0)["id"]
-            wait_recording(stack, c, mid)
-            k0 = states[-1].k
-            cpus = stack.hog(HOG_S)
-            move = stack.wait_move(c, mid, timeout=60, recorded=False)
-            assert move["state"] in ("done", "aborted", "failed"), move
-            assert move["state"] == "done" or move["reason"], move
-            during = [s for s in list(states) if s.k > k0]
-            assert len(during) > 100, len(during)
-            stale = [s for s in during if s.ck >= 0 and s.k - 1 - s.ck > watchdog + 1]
-            unsafe = [s for s in stale if s.u != 0.0 or not s.flags & m.FLAG_SAFE]
-            assert not unsafe, unsafe[:3]
-            late = sum(1 for s in during if s.ck >= 0 and s.k - 1 - s.ck > 0)
-            print(
-                f"CPU hog on CPU {cpus} for {HOG_S} s: move {move['state']} "
-                f"({move.get('reason') or 'no fault'}), {late}/{len(during)} samples late, "
-                f"{len(stale)} older than the watchdog (all safe); rig: "
-                f"{c.get('/api/rig').json()['faults']}"
-            )
-            wait_until(lambda: move_row(stack, mid).recording in CLOSED, 30, "recording closed")
-            loop_closed_again(stack)
-            rig_ok(c)
-    finally:
-        sub.undeclare()
-        client.close()
-
-
-def _watch_states(stack: FaultStack) -> tuple[RigClient, Any, list[m.RigState], int]:
-    settings = load_settings(environ=stack.env)
-    watchdog = round(settings.runtime.watchdog_ms * 1e-3 * settings.rig.rate_hz)  # [samples]
-    client = RigClient.connect(settings)
-    states: list[m.RigState] = []
-    sub = client.session.declare_subscriber(
-        Keys(settings.rig.id).state,
-        lambda s: states.append(m.CODEC.decode(s.payload.to_bytes(), m.RigState)),
-    )
-    return client, sub, states, watchdog
+    with watch_states(stack) as (states, watchdog), stack.client() as c:
+        mid = stack.move(c, target=0.006, duration=3.0)["id"]
+        wait_recording(stack, c, mid)
+        k0 = states[-1].k
+        cpus = stack.hog(HOG_S)
+        move = stack.wait_move(c, mid, timeout=60, recorded=False)
+        assert move["state"] in ("done", "aborted", "failed"), move
+        assert move["state"] == "done" or move["reason"], move
+        during = [s for s in list(states) if s.k > k0]
+        assert len(during) > 100, len(during)
+        stale = [s for s in during if s.ck >= 0 and s.k - 1 - s.ck > watchdog + 1]
+        unsafe = [s for s in stale if s.u != 0.0 or not s.flags & m.FLAG_SAFE]
+        assert not unsafe, unsafe[:3]
+        late = sum(1 for s in during if s.ck >= 0 and s.k - 1 - s.ck > 0)
+        print(
+            f"CPU hog on CPU {cpus} for {HOG_S} s: move {move['state']} "
+            f"({move.get('reason') or 'no fault'}), {late}/{len(during)} samples late, "
+            f"{len(stale)} older than the watchdog (all safe); rig: "
+            f"{c.get('/api/rig').json()['faults']}"
+        )
+        wait_until(lambda: move_row(stack, mid).recording in CLOSED, 30, "recording closed")
+        loop_closed_again(stack)
+        rig_ok(c)
 
 
 def test_sigstop_of_the_controller_trips_the_watchdog_and_recovers(rt_stack: FaultStack) -> None:
@@ -198,33 +159,28 @@ def test_sigstop_of_the_controller_trips_the_watchdog_and_recovers(rt_stack: Fau
     ends with a reason; after SIGCONT and a reset the loop is closed again."""
     stack = rt_stack
     stack.wait_operational()
-    client, sub, states, watchdog = _watch_states(stack)
-    try:
-        with stack.client() as c:
-            mid = stack.move(c, target=-0.004, duration=2.0)["id"]
-            wait_recording(stack, c, mid)
-            k0 = states[-1].k
-            stack.pause("controller")
-            try:
-                wait_until(lambda: any(s.flags & m.FLAG_SAFE for s in states[-50:]), 10, "safe")
-                time.sleep(FAULT_S)  # the fault lasts this long (not a synchronisation)
-            finally:
-                stack.resume("controller")
-            after = [s for s in list(states) if s.k > k0]
-            i = next(i for i, s in enumerate(after) if s.flags & m.FLAG_SAFE)
-            assert all(s.u == 0.0 for s in after[i:]), [s for s in after[i:] if s.u][:3]
-            last_ck = max(s.ck for s in after[: i + 1])
-            assert after[i].k - 1 - last_ck <= watchdog + 1, (after[i], last_ck)
-            stale = [s for s in after if s.ck >= 0 and s.k - 1 - s.ck > watchdog + 1]
-            assert all(s.u == 0.0 for s in stale), [s for s in stale if s.u][:3]
-            move = stack.wait_move(c, mid, timeout=30, recorded=False)
-            assert move["state"] in ("aborted", "failed") and move["reason"], move
-            wait_until(lambda: move_row(stack, mid).recording in CLOSED, 30, "recording closed")
-            loop_closed_again(stack)
-            rig_ok(c)
-    finally:
-        sub.undeclare()
-        client.close()
+    with watch_states(stack) as (states, watchdog), stack.client() as c:
+        mid = stack.move(c, target=-0.004, duration=2.0)["id"]
+        wait_recording(stack, c, mid)
+        k0 = states[-1].k
+        stack.pause("controller")
+        try:
+            wait_until(lambda: any(s.flags & m.FLAG_SAFE for s in states[-50:]), 10, "safe")
+            time.sleep(FAULT_S)  # the fault lasts this long (not a synchronisation)
+        finally:
+            stack.resume("controller")
+        after = [s for s in list(states) if s.k > k0]
+        i = next(i for i, s in enumerate(after) if s.flags & m.FLAG_SAFE)
+        assert all(s.u == 0.0 for s in after[i:]), [s for s in after[i:] if s.u][:3]
+        last_ck = max(s.ck for s in after[: i + 1])
+        assert after[i].k - 1 - last_ck <= watchdog + 1, (after[i], last_ck)
+        stale = [s for s in after if s.ck >= 0 and s.k - 1 - s.ck > watchdog + 1]
+        assert all(s.u == 0.0 for s in stale), [s for s in stale if s.u][:3]
+        move = stack.wait_move(c, mid, timeout=30, recorded=False)
+        assert move["state"] in ("aborted", "failed") and move["reason"], move
+        wait_until(lambda: move_row(stack, mid).recording in CLOSED, 30, "recording closed")
+        loop_closed_again(stack)
+        rig_ok(c)
 
 
 def test_sigkill_of_the_rig_closes_the_move_and_a_new_rig_run_is_driven(
@@ -259,26 +215,21 @@ def test_sigstop_of_the_rig_mid_move_ends_the_move_and_recovers(rt_stack: FaultS
     again."""
     stack = rt_stack
     stack.wait_operational()
-    client, sub, states, watchdog = _watch_states(stack)
-    try:
-        with stack.client() as c:
-            mid = stack.move(c, target=-0.002, duration=2.0)["id"]
-            wait_recording(stack, c, mid)
-            k0 = states[-1].k
-            stack.pause("rig")
-            try:
-                time.sleep(FAULT_S)  # the fault lasts this long (not a synchronisation)
-            finally:
-                stack.resume("rig")
-            move = stack.wait_move(c, mid, timeout=30, recorded=False)
-            assert move["state"] == "done" or move["reason"], move
-            after = [s for s in list(states) if s.k > k0]
-            assert len(after) > 100, len(after)
-            stale = [s for s in after if s.ck >= 0 and s.k - 1 - s.ck > watchdog + 1]
-            assert all(s.u == 0.0 for s in stale), [s for s in stale if s.u][:3]
-            wait_until(lambda: move_row(stack, mid).recording in CLOSED, 30, "recording closed")
-            loop_closed_again(stack)
-            rig_ok(c)
-    finally:
-        sub.undeclare()
-        client.close()
+    with watch_states(stack) as (states, watchdog), stack.client() as c:
+        mid = stack.move(c, target=-0.002, duration=2.0)["id"]
+        wait_recording(stack, c, mid)
+        k0 = states[-1].k
+        stack.pause("rig")
+        try:
+            time.sleep(FAULT_S)  # the fault lasts this long (not a synchronisation)
+        finally:
+            stack.resume("rig")
+        move = stack.wait_move(c, mid, timeout=30, recorded=False)
+        assert move["state"] == "done" or move["reason"], move
+        after = [s for s in list(states) if s.k > k0]
+        assert len(after) > 100, len(after)
+        stale = [s for s in after if s.ck >= 0 and s.k - 1 - s.ck > watchdog + 1]
+        assert all(s.u == 0.0 for s in stale), [s for s in stale if s.u][:3]
+        wait_until(lambda: move_row(stack, mid).recording in CLOSED, 30, "recording closed")
+        loop_closed_again(stack)
+        rig_ok(c)

@@ -6,8 +6,8 @@ import { destroyChart } from "./charts.js";
 import { $, checkbox, field, h, num, selectField, si } from "./dom.js";
 import { factor, num as numText, unit } from "./units.js";
 import { toast } from "./feedback.js";
+import { jobActive, jobHeader, pollJob } from "./jobs.js";
 
-const POLL_MS = 500;
 
 export class ExperimentsPanel {
   constructor(app) {
@@ -77,7 +77,7 @@ export class ExperimentsPanel {
       for (const kind of ["friction", "ab"]) {
         const job = r.items.find((j) => j.kind === kind);
         if (job) this._show(job);
-        if (job && (job.state === "queued" || job.state === "running")) this._poll(job.id, kind);
+        if (job && jobActive(job)) this._poll(job.id, kind);
       }
     } catch (err) {
       toast("error", `Experiments unavailable: ${err.message}`);
@@ -161,36 +161,24 @@ export class ExperimentsPanel {
 
   _poll(id, kind) {
     this.jobs[kind] = id;
-    clearTimeout(this[`_timer_${kind}`]);
-    const tick = async () => {
-      if (this.jobs[kind] !== id) return;
-      try {
-        const job = await get(`/api/experiments/${encodeURIComponent(id)}`);
-        this._show(job);
-        if (job.state === "queued" || job.state === "running") {
-          this[`_timer_${kind}`] = setTimeout(tick, POLL_MS);
-        } else if (job.state === "done") {
-          toast("ok", `${kind === "ab" ? "A/B comparison" : "Friction characterisation"} ${id} finished`);
-        } else {
-          toast("error", `Experiment ${id} ${job.state}: ${job.error || "no reason given"}`);
-        }
-      } catch (err) {
-        toast("error", `Experiment ${id}: ${err.message}`);
-      }
-    };
-    this[`_timer_${kind}`] = setTimeout(tick, POLL_MS);
+    this._stopPoll ??= {};
+    this._stopPoll[kind]?.();
+    this._stopPoll[kind] = pollJob(`/api/experiments/${encodeURIComponent(id)}`, {
+      isCurrent: () => this.jobs[kind] === id,
+      onUpdate: (job) => this._show(job),
+      onEnd: (job) => {
+        if (job.state === "done") toast("ok", `${kind === "ab" ? "A/B comparison" : "Friction characterisation"} ${id} finished`);
+        else toast("error", `Experiment ${id} ${job.state}: ${job.error || "no reason given"}`);
+      },
+      onError: (err) => toast("error", `Experiment ${id}: ${err.message}`),
+    });
   }
 
   _show(job) {
     const box = $(job.kind === "ab" ? "ab-job" : "friction-job");
-    const running = job.state === "queued" || job.state === "running";
+    const running = jobActive(job);
     $(job.kind === "ab" ? "btn-ab-cancel" : "btn-friction-cancel").disabled = !running || document.body.dataset.readonly === "true";
-    const pct = Math.round((job.progress || 0) * 100);
-    const parts = [
-      h("div", {}, h("b", { text: `${job.id} ` }), h("span", { class: `status-${job.state}`, "data-state": job.state, text: job.state }), ` · ${pct} % · ${job.step || ""}`),
-      h("progress", { max: "100", value: String(pct), "aria-label": `Progress of ${job.id}`, style: "width: 100%" }),
-    ];
-    if (job.error) parts.push(h("div", { style: "color: var(--bad)", text: job.error }));
+    const parts = jobHeader(job);
     box.replaceChildren(h("div", { class: "job", "data-job-id": job.id, "data-state": job.state }, ...parts));
     if (job.state === "done" && job.result) {
       if (job.kind === "friction") this._friction(job.result, box);

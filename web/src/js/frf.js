@@ -7,9 +7,9 @@ import { get, post } from "./api.js";
 import { destroyChart } from "./charts.js";
 import { $, checkbox, field, h, num, selectField, si } from "./dom.js";
 import { toast } from "./feedback.js";
+import { jobActive, jobHeader, pollJob } from "./jobs.js";
 import { logSplits } from "./logscale.js";
 
-const POLL_MS = 500;
 const RESPONSES = [
   ["P", "plant P (command → position) [dB m/V]"],
   ["S", "sensitivity S = 1/(1+L)"],
@@ -53,7 +53,7 @@ export class FrfPanel {
       const r = await get("/api/experiments");
       const job = r.items.find((j) => j.kind === "frf");
       if (job) this._show(job);
-      if (job && (job.state === "queued" || job.state === "running")) this._poll(job.id);
+      if (job && jobActive(job)) this._poll(job.id);
     } catch (err) {
       toast("error", `Experiments unavailable: ${err.message}`);
     }
@@ -99,32 +99,23 @@ export class FrfPanel {
 
   _poll(id) {
     this.jobId = id;
-    clearTimeout(this._timer);
-    const tick = async () => {
-      if (this.jobId !== id) return;
-      try {
-        const job = await get(`/api/experiments/${encodeURIComponent(id)}`);
-        this._show(job);
-        if (job.state === "queued" || job.state === "running") this._timer = setTimeout(tick, POLL_MS);
-        else if (job.state === "done") toast("ok", `Frequency response ${id} finished`);
+    this._stopPoll?.();
+    this._stopPoll = pollJob(`/api/experiments/${encodeURIComponent(id)}`, {
+      isCurrent: () => this.jobId === id,
+      onUpdate: (job) => this._show(job),
+      onEnd: (job) => {
+        if (job.state === "done") toast("ok", `Frequency response ${id} finished`);
         else toast("error", `Experiment ${id} ${job.state}: ${job.error || "no reason given"}`);
-      } catch (err) {
-        toast("error", `Experiment ${id}: ${err.message}`);
-      }
-    };
-    this._timer = setTimeout(tick, POLL_MS);
+      },
+      onError: (err) => toast("error", `Experiment ${id}: ${err.message}`),
+    });
   }
 
   _show(job) {
     const box = $("frf-job");
-    const running = job.state === "queued" || job.state === "running";
+    const running = jobActive(job);
     $("btn-frf-cancel").disabled = !running || document.body.dataset.readonly === "true";
-    const pct = Math.round((job.progress || 0) * 100);
-    const parts = [
-      h("div", {}, h("b", { text: `${job.id} ` }), h("span", { class: `status-${job.state}`, "data-state": job.state, text: job.state }), ` · ${pct} % · ${job.step || ""}`),
-      h("progress", { max: "100", value: String(pct), "aria-label": `Progress of ${job.id}`, style: "width: 100%" }),
-    ];
-    if (job.error) parts.push(h("div", { style: "color: var(--bad)", text: job.error }));
+    const parts = jobHeader(job);
     box.replaceChildren(h("div", { class: "job", "data-job-id": job.id, "data-state": job.state }, ...parts));
     if (job.state === "done" && job.result) {
       this.result = job.result;

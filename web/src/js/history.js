@@ -114,11 +114,20 @@ export class HistoryPanel {
     return $("tab-history").classList.contains("active");
   }
 
-  async load(announce = false) {
+  load(announce = false) {
+    this._latest = this._load(announce);
+    return this._latest;
+  }
+
+  async _load(announce) {
     clearTimeout(this._timer);
+    // loads overlap (tab switch, refresh timer, opening a move): only the newest answer is shown
+    // (an older one arriving last would put back a stale list); a superseded caller awaits it
+    const seq = (this._loadSeq = (this._loadSeq || 0) + 1);
     try {
       const filter = this.configFilter ? `&config_hash=${this.configFilter}` : "";
       const [r] = await Promise.all([get(`/api/moves?limit=500${filter}`), this._configs()]);
+      if (seq !== this._loadSeq) return this._latest;
       this.moves = r.items;
       // refresh while a move or its recording is still open (metrics arrive when it closes)
       const open = r.items.some((m) => !["done", "aborted", "failed"].includes(m.state) || ["pending", "recording"].includes(m.recording?.status));
