@@ -4,7 +4,11 @@
   "broken" by a lazy import is still a cycle (``TYPE_CHECKING`` imports do not count);
 - the runtime processes do not import the offline tools or the API; the API does not import the
   recorder process (only its store); the Rerun logger does not import the API. The command-line
-  entry points (``cli`` modules) are the composition root and may import any process.
+  entry points (``cli`` modules) are the composition root and may import any process;
+- a process module (the body of one OS process: rig, controller, estimator, recorder, API, Rerun
+  logger, ...) is imported by the entry points only, never by another module, so no process
+  borrows from another process's module (shared code lives in a library module both import);
+- the offline simulation tool (``vcmrig.simulate``) is imported by the offline tools only;
 (The numerical core's purity is tested in test_core_purity.py.)
 """
 
@@ -88,6 +92,28 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return found
 
 
+#: modules that are the body of one OS process (``vcmrig <command>`` runs its ``main``/``serve``)
+PROCESS_MODULES = frozenset(
+    {
+        "vcmrig.runtime.rig",
+        "vcmrig.runtime.controller",
+        "vcmrig.runtime.estimator",
+        "vcmrig.runtime.supervisor",
+        "vcmrig.runtime.router",
+        "vcmrig.runtime.tap",
+        "vcmrig.runtime.conformance",
+        "vcmrig.recorder.recorder",
+        "vcmrig.rerun_logger",
+        "vcmrig.api.main",
+    }
+)
+ENTRY_POINTS = frozenset({"vcmrig.cli", "vcmrig.api.cli", "vcmrig.runtime.cli"})
+#: the shell's library modules that define (or wrap) process set-up and sessions
+_SHELL_LIBRARY = frozenset(
+    {"vcmrig.runtime.timing", "vcmrig.runtime.session", "vcmrig.runtime.ops"}
+)
+
+
 def test_no_import_cycles_lazy_imports_included() -> None:
     assert _cycles(_graph()) == []
 
@@ -100,7 +126,7 @@ def test_layers_import_only_downwards() -> None:
         "vcmrig.rerun_logger": ("vcmrig.api",),
         "vcmrig.recorder": ("vcmrig.api",),
     }
-    roots = {"vcmrig.cli", "vcmrig.api.cli", "vcmrig.runtime.cli"}  # entry points wire anything
+    roots = ENTRY_POINTS  # entry points wire anything
     bad = [
         (mod, dep)
         for mod, deps in graph.items()
@@ -111,6 +137,67 @@ def test_layers_import_only_downwards() -> None:
         if any(dep == b or dep.startswith(b + ".") for b in banned)
     ]
     assert bad == []
+
+
+def _process_imports(graph: dict[str, set[str]]) -> list[tuple[str, str]]:
+    return sorted(
+        (mod, dep)
+        for mod, deps in graph.items()
+        if mod not in ENTRY_POINTS
+        for dep in deps & PROCESS_MODULES
+    )
+
+
+def test_process_modules_are_imported_by_the_entry_points_only() -> None:
+    bad = _process_imports(_graph())
+    assert bad == [], f"imports from a process module (move the shared code to a library): {bad}"
+
+
+def test_the_process_rule_names_what_the_issue_saw() -> None:
+    """The rule fails on the leak issue 10 saw (the API's live state importing from the recorder
+    process module) and on one process importing another's module; the entry points may."""
+    graph = {
+        "vcmrig.api.live": {"vcmrig.recorder.recorder", "vcmrig.runtime.messages"},
+        "vcmrig.rerun_logger": {"vcmrig.api.main"},
+        "vcmrig.api.cli": {"vcmrig.recorder.recorder", "vcmrig.api.main"},
+    }
+    assert _process_imports(graph) == [
+        ("vcmrig.api.live", "vcmrig.recorder.recorder"),
+        ("vcmrig.rerun_logger", "vcmrig.api.main"),
+    ]
+
+
+def test_every_process_module_is_listed() -> None:
+    """A module that sets a process up (``setup_process``) or opens its own Zenoh session is a
+    process module: the list above cannot miss a new one."""
+    files = {_module_name(p): p for p in PKG.rglob("*.py")}
+    found = set()
+    for name, path in files.items():
+        if name in _SHELL_LIBRARY:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Call):
+                fn = node.func
+                called = fn.id if isinstance(fn, ast.Name) else getattr(fn, "attr", "")
+                if called in ("setup_process", "open_session", "open"):
+                    if called == "open" and not (
+                        isinstance(fn, ast.Attribute)
+                        and isinstance(fn.value, ast.Name)
+                        and fn.value.id == "zenoh"
+                    ):
+                        continue
+                    found.add(name)
+    unlisted = sorted(found - PROCESS_MODULES - ENTRY_POINTS)
+    assert unlisted == [], f"process modules missing from PROCESS_MODULES: {unlisted}"
+    assert not PROCESS_MODULES - set(files), sorted(PROCESS_MODULES - set(files))
+
+
+def test_only_the_offline_tools_import_the_simulate_tool() -> None:
+    """``vcmrig simulate`` is an offline tool: the runtime takes a scenario's schedule from
+    ``vcmrig.schedule`` and the offer rule from ``vcmrig.core.sim``, never from it."""
+    graph = _graph()
+    importers = sorted(mod for mod, deps in graph.items() if "vcmrig.simulate" in deps)
+    assert importers == ["vcmrig.cli", "vcmrig.paper"]
 
 
 def test_the_checker_sees_lazy_imports_and_ignores_type_checking(tmp_path: Path) -> None:
