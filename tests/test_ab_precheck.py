@@ -1,10 +1,10 @@
-"""A/B pre-check on the in-process loop (vcmrig.api.experiments.ab_precheck) with the shipped
+"""A/B pre-check on the in-process loop (vcmrig.experiments.ab.ab_precheck) with the shipped
 configuration: the old dashboard defaults would latch a following-error fault with PID only."""
 
 from __future__ import annotations
 
 import pytest
-from vcmrig.api.experiments import PRECHECK_MARGIN, ab_precheck, predict_max_error
+from vcmrig.experiments.ab import PRECHECK_MARGIN, ab_precheck, predict_max_error
 from vcmrig.settings import load_settings
 
 OFF = {"inertia": False, "viscous": False, "coulomb": False}

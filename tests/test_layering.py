@@ -125,6 +125,8 @@ def test_layers_import_only_downwards() -> None:
         "vcmrig.api": ("vcmrig.recorder.recorder", "vcmrig.rerun_logger"),
         "vcmrig.rerun_logger": ("vcmrig.api",),
         "vcmrig.recorder": ("vcmrig.api",),
+        # the procedures reach a stack through experiments.stack.Stack, never the API's modules
+        "vcmrig.experiments": ("vcmrig.api", "vcmrig.recorder", "vcmrig.rerun_logger"),
     }
     roots = ENTRY_POINTS  # entry points wire anything
     bad = [

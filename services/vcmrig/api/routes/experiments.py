@@ -7,7 +7,6 @@ from fastapi import APIRouter
 
 from vcmrig.api.deps import ContextDep, ReadAuth, WriteAuth
 from vcmrig.api.errors import ApiError
-from vcmrig.api.experiments import ab_precheck, resolve_ab_estimators
 from vcmrig.api.routes.moves import WRITE_ERRORS
 from vcmrig.api.schemas import (
     ABExperimentCreate,
@@ -16,6 +15,7 @@ from vcmrig.api.schemas import (
     FrfExperimentCreate,
     FrictionExperimentCreate,
 )
+from vcmrig.experiments.ab import ab_precheck, resolve_ab_estimators
 
 router = APIRouter(prefix="/api/experiments", tags=["experiments"])
 

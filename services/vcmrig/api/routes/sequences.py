@@ -12,7 +12,7 @@ from vcmrig.api.deps import ContextDep, ReadAuth, WriteAuth
 from vcmrig.api.errors import ApiError
 from vcmrig.api.routes.moves import WRITE_ERRORS
 from vcmrig.api.schemas import ExperimentList, ExperimentOut, SequenceCreate
-from vcmrig.api.sequences import plan_steps
+from vcmrig.experiments.sequence import plan_steps
 
 router = APIRouter(prefix="/api/sequences", tags=["sequences"])
 

@@ -1,6 +1,6 @@
 """Live move sequences (``POST /api/sequences``): moves with dwells, repeated, on the running stack.
 
-A sequence is a job of the experiment manager (one job runs at a time, progress and results kept
+A sequence is a job of the API's experiment manager (one job at a time, progress and results kept
 like the experiments'): each step is one move through the controller's ``move`` queryable, so the
 recorder keeps one recording per move; the sequence groups them (its result lists every move id
 with the step, the repeat and the move's metrics) and is written to
@@ -17,13 +17,12 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from vcmrig.core.metrics import REPEAT_METRICS, repeat_statistics
+from vcmrig.experiments.capture import capture_metrics
+from vcmrig.experiments.stack import Stack
 from vcmrig.settings import ConfigError
-
-if TYPE_CHECKING:
-    from vcmrig.api.experiments import ExperimentManager, Job
 
 
 def plan_steps(req: dict[str, Any]) -> tuple[list[dict[str, Any]], int, list[str]]:
@@ -66,31 +65,30 @@ def plan_steps(req: dict[str, Any]) -> tuple[list[dict[str, Any]], int, list[str
     return steps, repeats, notes
 
 
-async def run_sequence(mgr: ExperimentManager, job: Job) -> dict[str, Any]:
-    """Run the steps ``repeats`` times; one result row per move (grouped under the job id)."""
-    steps, repeats, notes = plan_steps(job.request)
-    s = mgr.ctx.settings
+async def run_sequence(stack: Stack, req: dict[str, Any], sequence_id: str) -> dict[str, Any]:
+    """Run the steps of request ``req`` ``repeats`` times; one result row per move (grouped under
+    ``sequence_id``, the job's id)."""
+    steps, repeats, notes = plan_steps(req)
+    s = stack.settings
     total = len(steps) * repeats
     rows: list[dict[str, Any]] = []
     t0 = time.time()
     out: dict[str, Any] = {
-        "sequence_id": job.id,
+        "sequence_id": sequence_id,
         "steps": len(steps),
         "repeats": repeats,
         "notes": notes,
         "moves": rows,
     }
-    job.result = out  # partial results are visible while it runs
+    stack.partial(out)  # partial results are visible while it runs
     for rep in range(repeats):
         for i, st in enumerate(steps):
             n = rep * len(steps) + i
-            job.progress = n / total
-            job.step = f"move {n + 1}/{total} (step {i + 1}, repeat {rep + 1})"
+            stack.report(f"move {n + 1}/{total} (step {i + 1}, repeat {rep + 1})", n / total)
             duration = st.get("duration")
             if duration is None and st.get("vmax") is None:
                 duration = s.profile.duration
-            mid, data, ctl = await mgr._run_move(
-                job,
+            mid, data, ctl = await stack.run_move(
                 float(st["target"]),
                 profile=st.get("profile") or s.profile.kind,
                 duration=duration,
@@ -103,14 +101,14 @@ async def run_sequence(mgr: ExperimentManager, job: Job) -> dict[str, Any]:
                     "step": i,
                     "repeat": rep,
                     "target": float(st["target"]),
-                    **mgr._metrics(data, float(st["target"])),
+                    **capture_metrics(data, float(st["target"]), s.rig.T, s.controller.settle_band),
                     "controller": ctl,
                 }
             )
             dwell = float(st.get("dwell") or 0.0)
             end = time.monotonic() + dwell
             while time.monotonic() < end:
-                mgr._check(job)
+                stack.check()
                 await asyncio.sleep(min(0.02, max(0.0, end - time.monotonic())))
     rms = [r["rms_error"] for r in rows if isinstance(r.get("rms_error"), float)]
     out["elapsed_s"] = time.time() - t0
@@ -127,7 +125,7 @@ async def run_sequence(mgr: ExperimentManager, job: Job) -> dict[str, Any]:
         out["summary"]["rms_error_mean"]
     ):
         out["summary"]["rms_error_mean"] = None
-    out["statistics"] = cycle_statistics(rows, len(steps), job.request.get("limits") or {})
+    out["statistics"] = cycle_statistics(rows, len(steps), req.get("limits") or {})
     out["passed"] = out["statistics"]["passed"]
     return out
 
