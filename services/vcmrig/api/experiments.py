@@ -73,6 +73,14 @@ class Job:
         }
 
 
+def _worker_ready() -> bool:
+    """Run once in a fresh worker process: the imports the experiments' computations need."""
+    import vcmrig.experiments.ab
+    import vcmrig.experiments.frequency  # noqa: F401
+
+    return True
+
+
 class ExperimentManager:
     def __init__(self, ctx: ApiContext) -> None:
         self.ctx = ctx
@@ -151,9 +159,7 @@ class ExperimentManager:
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = None
 
-    async def compute(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
-        """Run a CPU-heavy pure function (a simulation) in a worker *process*: in a thread it
-        would hold the GIL for seconds and starve the API's Zenoh callbacks and replies."""
+    def _worker_pool(self) -> Any:
         if self._pool is None:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
@@ -161,8 +167,20 @@ class ExperimentManager:
             self._pool = ProcessPoolExecutor(
                 max_workers=1, mp_context=multiprocessing.get_context("spawn")
             )
+        return self._pool
+
+    def warm(self) -> None:
+        """Start the worker process now, in the background: spawning it (a new interpreter
+        importing numpy and the experiments) takes 1-2 s on a quiet host and over 15 s on a
+        loaded one, which the first A/B request's pre-check would otherwise wait for."""
+        self._worker_pool().submit(_worker_ready)
+
+    async def compute(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        """Run a CPU-heavy pure function (a simulation) in a worker *process*: in a thread it
+        would hold the GIL for seconds and starve the API's Zenoh callbacks and replies."""
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._pool, functools.partial(fn, *args, **kwargs))
+        pool = self._worker_pool()
+        return await loop.run_in_executor(pool, functools.partial(fn, *args, **kwargs))
 
     async def _run(self, job: Job) -> None:
         async with self._lock:

@@ -84,7 +84,10 @@ def create_app(
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         ctx = ApiContext(s, token, session=session, db_path=db_path)
         await ctx.start()
-        ctx.attach_experiments(ExperimentManager(ctx))
+        experiments = ExperimentManager(ctx)
+        ctx.attach_experiments(experiments)
+        if session is None:  # a served API (not an app built on a test's session): spawn now
+            experiments.warm()
         app.state.ctx = ctx
         try:
             yield
