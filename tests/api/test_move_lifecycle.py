@@ -85,7 +85,7 @@ def test_outcome_unknown_to_the_recorder_is_taken_from_the_api_events(tmp_path: 
     assert row is not None and row.state == "failed"
     live = LiveState(KEYS, 1000.0, 1.0)
     assert move_out(row, None).state == "failed"
-    done = m.Event(kind="move_done", source="controller", k=50, data={"move_id": "m5"})
+    done = m.MoveDone(source="controller", k=50, move_id="m5")
     live.on_event(m.CODEC.encode(done))
     out = move_out(row, live.moves["m5"])
     assert out.state == "done" and out.reason is None

@@ -6,6 +6,16 @@ from pathlib import Path
 
 from vcmrig.recorder.recorder import MoveRecorder, RecorderConfig, default_metrics
 from vcmrig.recorder.store import OUTCOME_UNKNOWN, StoreReader, StoreWriter, encode_sample
+from vcmrig.runtime import messages as m
+
+
+def _ev(kind: str, k: int, move_id: int | None = None, **fields: object) -> m.EventBase:
+    """The controller's event ``kind`` at sample ``k`` (ids as the strings they are)."""
+    if move_id is not None:
+        fields["move_id"] = str(move_id)
+    if "cleared" in fields:
+        fields["cleared"] = [str(c) for c in fields["cleared"]]  # type: ignore[attr-defined]
+    return m.make_event(kind, source="controller", k=k, **fields)
 
 
 class FakeClock:
@@ -61,9 +71,9 @@ def test_complete_recording_window_and_counts(tmp_path: Path) -> None:
     rec = MoveRecorder(w, _cfg(), metrics_fn=default_metrics, clock=FakeClock())
     plan = {k: (1, "moving") for k in range(20, 50)} | {k: (1, "settling") for k in range(50, 60)}
     plan |= {k: (1, "idle") for k in range(60, 100)}
-    rec.on_event("move_started", 20, {"move_id": 1, "kind": "cubic", "target": 6e-5})
+    rec.on_event(_ev("move_started", 20, move_id=1, profile="cubic", target=6e-5))
     _run(rec, range(0, 100), plan, {})
-    rec.on_event("move_done", 60, {"move_id": 1, "settled": True, "max_abs_error": 0.0})
+    rec.on_event(_ev("move_done", 60, move_id=1, settled=True, max_abs_error=0.0))
     r = StoreReader(tmp_path / "db.sqlite")
     move = r.get_move("1")
     assert move is not None
@@ -198,7 +208,6 @@ def test_sparse_stream_gaps_are_detected(tmp_path: Path) -> None:
 def test_wire_messages_through_the_process_handler(tmp_path: Path) -> None:
     """The recorder's payload handler on real wire messages (the runtime's schemas and codec)."""
     from vcmrig.recorder.recorder import _handle
-    from vcmrig.runtime import messages as m
     from vcmrig.runtime.messages import CODEC
 
     db = tmp_path / "db.sqlite"
@@ -210,7 +219,7 @@ def test_wire_messages_through_the_process_handler(tmp_path: Path) -> None:
     for k in range(60):
         mid, st = ("m1", "moving") if 20 <= k < 30 else ("", "idle")
         if k == 20:
-            ev = m.Event(kind="move_started", source="controller", k=k, data={"move_id": "m1"})
+            ev = m.MoveStarted(source="controller", k=k, move_id="m1")
             _handle(rec, "events", CODEC.encode(ev))
         _handle(rec, "state", CODEC.encode(m.RigState(k=k, t=k * 1e-3, y=0.0, u=0.0, flags=0)))
         _handle(rec, "command", CODEC.encode(m.Command(k=k, u=0.0)))
@@ -246,9 +255,9 @@ def test_metrics_of_a_move_stop_where_the_next_queued_move_starts(tmp_path: Path
         for stream in ("state", "command", "status"):
             rec.on_sample(stream, k, encode_sample(data), data)
         if k == 20:
-            rec.on_event("move_started", 20, {"move_id": 1, "kind": "cubic", "target": target})
+            rec.on_event(_ev("move_started", 20, move_id=1, profile="cubic", target=target))
         if k == 45:
-            rec.on_event("move_done", 45, {"move_id": 1, "settled": True})
+            rec.on_event(_ev("move_done", 45, move_id=1, settled=True))
     rec.shutdown()
     m1 = StoreReader(tmp_path / "db.sqlite").get_move("1")
     assert m1 is not None and m1.metrics is not None
@@ -263,7 +272,7 @@ def test_move_finished_while_the_recorder_was_down_gets_a_terminal_state(tmp_pat
     db = tmp_path / "db.sqlite"
     w = StoreWriter(db)
     rec = MoveRecorder(w, _cfg(), clock=FakeClock())
-    rec.on_event("move_queued", 10, {"move_id": 9, "target": 1e-3})
+    rec.on_event(_ev("move_queued", 10, move_id=9, target=1e-3))
     _run(rec, range(0, 30), {k: (8, "moving") for k in range(20, 100)}, {})
     rec._flush(force=True)
     w.close()  # crash: no shutdown()
@@ -284,7 +293,7 @@ def test_start_up_reconciliation_follows_the_controller(tmp_path: Path) -> None:
     db = tmp_path / "db.sqlite"
     w = StoreWriter(db)
     rec = MoveRecorder(w, _cfg(), clock=FakeClock())
-    rec.on_event("move_queued", 10, {"move_id": 2, "target": 1e-3})
+    rec.on_event(_ev("move_queued", 10, move_id=2, target=1e-3))
     _run(rec, range(0, 30), {k: (1, "moving") for k in range(20, 100)}, {})
     rec._flush(force=True)
     w.close()
@@ -294,8 +303,8 @@ def test_start_up_reconciliation_follows_the_controller(tmp_path: Path) -> None:
     assert (r.get_move("2").state, r.get_move("2").recording) == ("queued", "pending")  # type: ignore[union-attr]
     plan = {k: (1, "moving") for k in range(40, 60)} | {k: (2, "moving") for k in range(60, 80)}
     _run(rec2, range(40, 100), plan, {})
-    rec2.on_event("move_done", 60, {"move_id": 1})
-    rec2.on_event("move_done", 80, {"move_id": 2})
+    rec2.on_event(_ev("move_done", 60, move_id=1))
+    rec2.on_event(_ev("move_done", 80, move_id=2))
     one, two = r.get_move("1"), r.get_move("2")
     assert one is not None and one.state == "done" and one.reason is None
     assert one.recording == "incomplete"  # the hole while no recorder ran
@@ -306,8 +315,8 @@ def test_queue_cleared_moves_get_a_terminal_recording_status(tmp_path: Path) -> 
     db = tmp_path / "db.sqlite"
     rec = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
     for mid in (3, 4):
-        rec.on_event("move_queued", 10, {"move_id": mid, "target": 1e-3})
-    rec.on_event("move_aborted", 12, {"move_id": 1, "cleared": [3, 4]})
+        rec.on_event(_ev("move_queued", 10, move_id=mid, target=1e-3))
+    rec.on_event(_ev("move_aborted", 12, move_id=1, cleared=[3, 4]))
     rec._flush(force=True)
     for mid in ("3", "4"):
         move = StoreReader(db).get_move(mid)
@@ -320,7 +329,7 @@ def test_controller_lost_mid_move_closes_it_with_the_reason(tmp_path: Path) -> N
     clock = FakeClock()
     rec = MoveRecorder(StoreWriter(db), _cfg(), clock=clock)
     rec.on_controller_alive(True)
-    rec.on_event("move_queued", 5, {"move_id": 7, "target": 1e-3})
+    rec.on_event(_ev("move_queued", 5, move_id=7, target=1e-3))
     _run(rec, range(0, 40), {k: (6, "moving") for k in range(20, 100)}, {})
     rec.on_controller_alive(False)  # liveliness token gone: the controller process died
     # the rig keeps publishing rig/state; command and status have stopped
@@ -348,9 +357,9 @@ def test_an_aborted_move_always_names_a_reason(tmp_path: Path) -> None:
     rec = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
     plan = {k: (11, "moving") for k in range(20, 40)}
     _run(rec, range(0, 30), plan, {})
-    rec.on_event("move_aborted", 30, {"move_id": 11})  # no reason in the event
+    rec.on_event(_ev("move_aborted", 30, move_id=11))  # no reason in the event
     _run(rec, range(30, 80), {}, {})
-    rec.on_event("move_aborted", 80, {"move_id": 12})  # never seen running
+    rec.on_event(_ev("move_aborted", 80, move_id=12))  # never seen running
     rec._flush(force=True)
     r = StoreReader(db)
     for mid in ("11", "12"):

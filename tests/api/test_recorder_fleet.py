@@ -6,7 +6,7 @@ from __future__ import annotations
 import sqlite3
 from pathlib import Path
 
-from test_recorder_core import FakeClock, _run
+from test_recorder_core import FakeClock, _ev, _run
 from vcmrig.recorder.recorder import MoveRecorder, RecorderConfig, default_metrics
 from vcmrig.recorder.store import SCHEMA_VERSION, StoreReader, StoreWriter, encode_sample
 from vcmrig.runtime.keys import ANY_RIG, Keys, rig_of
@@ -81,14 +81,14 @@ def test_two_rigs_same_move_id_are_recorded_apart(tmp_path: Path) -> None:
     plan = {k: (1, "moving") for k in range(20, 50)} | {k: (1, "settling") for k in range(50, 60)}
     plan |= {k: (1, "idle") for k in range(60, 100)}
     for rec, target in ((a, 6e-5), (b, -6e-5)):
-        rec.on_event("move_queued", 10, {"move_id": 1, "kind": "cubic", "target": target})
-        rec.on_event("move_started", 20, {"move_id": 1, "kind": "cubic", "target": target})
+        rec.on_event(_ev("move_queued", 10, move_id=1, profile="cubic", target=target))
+        rec.on_event(_ev("move_started", 20, move_id=1, profile="cubic", target=target))
     # interleaved, sample by sample, as one recorder thread sees a fleet
     for k in range(100):
         _run(a, range(k, k + 1), plan, {})
         _run(b, range(k, k + 1), plan, {})
-    a.on_event("move_done", 60, {"move_id": 1, "settled": True})
-    b.on_event("move_done", 60, {"move_id": 1, "settled": True})
+    a.on_event(_ev("move_done", 60, move_id=1, settled=True))
+    b.on_event(_ev("move_done", 60, move_id=1, settled=True))
     a.shutdown()
     b.shutdown()  # flushes the parameter history still pending
     with StoreReader(db) as r:

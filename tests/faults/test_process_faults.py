@@ -14,6 +14,7 @@ test_realtime_faults.py, on the real-time rig.
 
 from __future__ import annotations
 
+import msgspec
 import pytest
 import zenoh
 from apistack import wait_until
@@ -105,7 +106,7 @@ def test_garbage_on_every_key_is_counted_and_dropped(stack: FaultStack) -> None:
     settings = load_settings(environ={"VCMRIG_ZENOH__PORT": str(stack.base)})
     bad = [b"", b"\xc1", b"not msgpack", m.CODEC.encode(m.Empty()), b"\x92\x01\x02"]
     # an event whose fields have the wrong types (a queue-cleared list that is a number)
-    forged = m.Event(kind="move_aborted", source="x", data={"move_id": 7, "cleared": 3})
+    forged = {"v": 2, "kind": "move_aborted", "source": "x", "move_id": 7, "cleared": 3}
     targets = [
         keys.state,
         keys.command,
@@ -124,7 +125,7 @@ def test_garbage_on_every_key_is_counted_and_dropped(stack: FaultStack) -> None:
             for key in targets:
                 for payload in bad:
                     client.session.put(key, payload, encoding=zenoh.Encoding("application/msgpack"))
-            client.session.put(keys.events, m.CODEC.encode(forged))
+            client.session.put(keys.events, msgspec.msgpack.encode(forged))
         finally:
             client.close()
         # the API decodes the two trace blocks, params, truth, rig status and events (the

@@ -92,16 +92,16 @@ def test_realtime_moves_metrics_counters_and_independent_logger(
         done: dict[str, dict[str, Any]] = {}
         for reply, travel in ((first, 0.005), (second, 0.007)):
             ev = c.wait_move(reply.data["move_id"], 10)
-            assert ev is not None and ev.kind == "move_done", ev
-            assert ev.data["settled"], ev
-            assert ev.data["rms_error_moving"] > 0
-            assert ev.data["loop_samples"] > 0
-            if ev.data["late_samples"] == 0:
+            assert isinstance(ev, m.MoveDone), ev
+            assert ev.settled, ev
+            assert ev.rms_error_moving > 0
+            assert ev.loop_samples > 0
+            if ev.late_samples == 0:
                 # every command on time: it tracks (well under 1 mm on an idle box). With held
                 # commands (a host stall, counted in the event) a 50 ms move saturating the
                 # actuator can run off by millimetres: then the event must say so (below)
-                assert ev.data["max_abs_error"] < travel, ev
-            done[reply.data["move_id"]] = ev.data
+                assert ev.max_abs_error < travel, ev
+            done[reply.data["move_id"]] = m.event_fields(ev)
         wait_for(lambda: time.monotonic() - t0 > 1.5, 5, "1.5 s of states")
         sub.undeclare()
         got = raw[n0:]
@@ -529,7 +529,7 @@ def test_two_up_stacks_side_by_side_and_clean_shutdown(stack: Stack, client_of: 
             assert reply.ok, reply.reason
             done = cl.wait_move(reply.data["move_id"], 10)
             assert done is not None and done.kind == "move_done"
-        assert {ev.data.get("target") for ev in a_events.items if ev.kind == "move_done"} == {0.002}
+        assert {ev.target for ev in a_events.items if ev.kind == "move_done"} == {0.002}
         a_events.close()
         children = [int(x) for x in _child_pids(ups[0].pid)]
         assert len(children) == 3
@@ -588,7 +588,7 @@ def test_host_stall_pauses_emulated_time_and_a_parked_axis_does_not_trip(
     for role in ("controller", "rig"):
         procs[role].signal(signal.SIGCONT)
     ev = c.wait_event(lambda e: e.kind == "stall" and e.source == "rig", 5)
-    assert ev is not None and ev.data["lag_ms"] >= 250, ev
+    assert isinstance(ev, m.Stall) and ev.lag_ms >= 250, ev
     st = c.status("rig").data
     assert st["stalls"] > stalls0
     assert st["state"] == "running" and not st["fault"], st

@@ -116,7 +116,67 @@ SAMPLES += [
         controller_alive=True,
         malformed=0,
     ),
-    m.Event(kind="move_done", source="controller", k=5, data={"move_id": "m1", "settled": True}),
+    m.MoveQueued(
+        source="controller",
+        k=4,
+        move_id="m1",
+        target=0.01,
+        profile="cubic",
+        start=0.0,
+        duration=0.05,
+        queued_position=0,
+        v_max=0.2,
+    ),
+    m.MoveStarted(
+        source="controller",
+        k=5,
+        move_id="m1",
+        profile="cubic",
+        start=0.0,
+        target=0.01,
+        duration=0.05,
+        latency=1,
+    ),
+    m.MoveDone(
+        source="controller",
+        k=5,
+        move_id="m1",
+        settled=True,
+        settle_time=0.01,
+        profile_duration=0.05,
+        max_abs_error=1e-6,
+        rms_error_moving=5e-7,
+        target=0.01,
+        loop_samples=60,
+        late_samples=1,
+        max_command_age=1,
+    ),
+    m.MoveAborted(source="controller", k=6, move_id=None, cleared=["m2"], reason="abort"),
+    m.OpenloopStarted(
+        source="controller", k=7, move_id="ol1", direction=1, rate=0.5, u_max=0.2, travel=2e-5
+    ),
+    m.OpenloopDone(
+        source="controller",
+        k=8,
+        move_id="ol1",
+        moved=True,
+        reason="moved",
+        u_end=0.1,
+        y0=0.0,
+        y_end=2e-5,
+        samples=3,
+    ),
+    m.Fault(source="controller", k=9, severity="fault", reason="following error", move_id="m3"),
+    m.Estop(source="controller", k=9, severity="fault", reason="e-stop", cleared=["m4"]),
+    m.Watchdog(source="rig", k=10, severity="fault", reason="no command for 20 ms"),
+    m.Reset(source="controller", k=11, previous="fault", position=0.001),
+    m.ConfigChanged(source="controller", changes={"kp": 2.0, "names": ["rls"]}),
+    m.Degraded(source="controller", severity="warning"),
+    m.Recovered(source="controller"),
+    m.RigRestart(source="controller", k=0),
+    m.RigLost(source="controller", severity="warning"),
+    m.Realtime(source="rig", severity="warning", late_pct=2.5),
+    m.Stall(source="rig", severity="warning", lag_ms=300.0),
     m.Empty(),
     m.MoveRequest(target=0.01, profile="quintic", duration=0.05),
     m.GainsRequest(kp=1.0),
@@ -143,8 +203,11 @@ def test_roundtrip_is_a_versioned_msgpack_map(msg: m.Msg) -> None:
     data = CODEC.encode(msg)
     assert CODEC.decode(data, type(msg)) == msg
     plain = msgspec.msgpack.decode(data)
-    assert isinstance(plain, dict) and plain["v"] == 1
-    assert CODEC.encoding(type(msg)) == f"application/msgpack;vcmrig={type(msg).TYPE}/v1"
+    version = 2 if isinstance(msg, m.EventBase) else 1  # events: schema v2 (one struct per kind)
+    assert isinstance(plain, dict) and plain["v"] == version
+    assert CODEC.encoding(type(msg)) == f"application/msgpack;vcmrig={type(msg).TYPE}/v{version}"
+    if isinstance(msg, m.EventBase):
+        assert plain["kind"] == msg.kind and CODEC.decode_event(data) == msg
 
 
 @pytest.mark.parametrize(
@@ -180,8 +243,42 @@ def test_unknown_fields_are_ignored_in_telemetry_refused_in_requests() -> None:
 
 
 def test_numpy_values_in_event_data_encode() -> None:
-    ev = m.Event(kind="x", source="rig", data={"a": np.int64(3), "b": np.arange(2.0)})
-    assert CODEC.decode(CODEC.encode(ev), m.Event).data == {"a": 3, "b": [0.0, 1.0]}
+    ev = m.make_event("config", source="rig", changes={"a": np.int64(3), "b": np.float64(0.5)})
+    assert CODEC.decode_event(CODEC.encode(ev)).changes == {"a": 3, "b": 0.5}  # type: ignore[union-attr]
+    done = m.make_event("move_done", source="controller", move_id="m1", settled=np.bool_(True),
+                        max_abs_error=np.float64(1e-6), saturated_samples=np.int64(2))  # fmt: skip
+    assert isinstance(done, m.MoveDone) and done.saturated_samples == 2 and done.settled
+
+
+def test_unknown_event_kind_is_refused_naming_the_known_ones() -> None:
+    """v2 events are a tagged union: a kind nobody defines, a field of the wrong type or a v1
+    event (its fields in ``data``) is malformed, with the reason."""
+    bad = msgspec.msgpack.encode({"v": 2, "kind": "move_failed", "source": "x", "move_id": "m1"})
+    with pytest.raises(
+        MalformedPayloadError, match=r"unknown kind 'move_failed' \(one of .*move_done"
+    ):
+        CODEC.decode_event(bad)
+    with pytest.raises(MalformedPayloadError, match="unknown kind 'move_refused'"):
+        m.make_event("move_refused", source="controller")
+    wrong = {"v": 2, "kind": "move_aborted", "source": "x", "move_id": 7, "cleared": 3}
+    with pytest.raises(MalformedPayloadError, match="move_id"):
+        CODEC.decode_event(msgspec.msgpack.encode(wrong))
+    v1 = {"v": 1, "kind": "move_done", "source": "controller", "data": {"move_id": "m1"}}
+    with pytest.raises(MalformedPayloadError):
+        CODEC.decode_event(msgspec.msgpack.encode(v1))
+
+
+def test_move_transitions_of_the_events() -> None:
+    q = m.MoveQueued(source="controller", k=3, move_id="m1", target=0.01)
+    ab = m.MoveAborted(source="controller", k=9, move_id="m1", cleared=["m2"], reason="abort")
+    f = m.Fault(source="controller", k=9, reason="travel", move_id="m1")
+    assert m.move_transitions(q) == [("m1", "queued", None)]
+    assert m.move_transitions(ab) == [
+        ("m1", "aborted", "abort"),
+        ("m2", "aborted", "cleared from the queue by move_aborted"),
+    ]
+    assert m.move_transitions(f) == [("m1", "failed", "travel")]
+    assert m.move_transitions(m.Stall(source="rig", lag_ms=1.0)) == []
 
 
 def test_flag_names() -> None:

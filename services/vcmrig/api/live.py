@@ -18,9 +18,10 @@ from typing import Any, Final
 
 import numpy as np
 
+from vcmrig.core.lifecycle import FINAL_STATES, LifecycleError, MoveLife, MoveState, advance
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
-from vcmrig.runtime.messages import CODEC, MalformedPayloadError, unwrap_event_data
+from vcmrig.runtime.messages import CODEC, MalformedPayloadError, event_fields, move_transitions
 
 log = logging.getLogger("vcmrig.api.live")
 
@@ -152,6 +153,24 @@ class LiveMove:
     controller_metrics: dict[str, Any] = field(default_factory=dict)
     queued_position: int | None = None
     t_posted: float | None = None  # monotonic time of the POST (latency benchmark)
+
+    @property
+    def life(self) -> MoveLife:
+        return MoveLife(self.id, self.state, self.k_queued, self.k_start, self.k_end, self.reason)  # type: ignore[arg-type]
+
+    def enter(self, to: MoveState, k: int | None = None, reason: str | None = None) -> bool:
+        """Apply a transition through the one move reducer (:func:`vcmrig.core.lifecycle.advance`);
+        False (nothing changes, logged) when it is impossible, e.g. a late event for a move that
+        has already ended."""
+        before = self.state
+        try:
+            life = advance(self.life, self.id, to, k, reason)
+        except LifecycleError as exc:
+            log.info("ignored: %s", exc)
+            return False
+        self.state, self.k_queued, self.k_start = life.state, life.k_queued, life.k_start
+        self.k_end, self.reason = life.k_end, life.reason
+        return life.state != before
 
 
 class LiveState:
@@ -301,11 +320,11 @@ class LiveState:
 
     def on_event(self, payload: bytes) -> None:
         try:
-            ev = CODEC.decode(payload, m.Event)
-        except MalformedPayloadError:
+            ev = CODEC.decode_event(payload)
+        except MalformedPayloadError as exc:
             self.malformed += 1
+            log.debug("malformed event: %s", exc)
             return
-        data = unwrap_event_data(ev.data)
         entry = {
             "kind": ev.kind,
             "source": ev.source,
@@ -313,10 +332,10 @@ class LiveState:
             "wall": ev.tw,
             "severity": ev.severity,
             "message": ev.message,
-            "data": data,
+            "data": event_fields(ev),
         }
         self.events.append(entry)
-        self._move_event(ev.kind, ev.k, data, ev.message)
+        self._move_event(ev)
 
     # ------------------------------------------------------------------ moves
     def register_move(
@@ -372,9 +391,7 @@ class LiveState:
         with self._lock:
             mv = self._get_or_create(move_id, "running")
             if mv.state == "queued":
-                mv.state = "running"
-                if mv.k_start is None:
-                    mv.k_start = k
+                mv.enter("running", k)
                 self.first_status_wall.setdefault(move_id, now)
                 changed = True
             else:
@@ -383,45 +400,43 @@ class LiveState:
             for fn in self.move_listeners:
                 fn(move_id, "running")
 
-    def _move_event(self, kind: str, k: int, data: Mapping[str, Any], message: str) -> None:
-        raw = data.get("move_id")
-        move_id = None if raw in (None, 0, "") else str(raw)
-        final: str | None = None
+    def _move_event(self, ev: m.EventBase) -> None:
+        """The move transitions an event carries (:func:`messages.move_transitions`), through
+        the reducer; the plan and the controller's metrics kept with the move."""
+        changed: list[tuple[str, str]] = []
         with self._lock:
-            if kind == "move_started" and move_id is not None:
-                mv = self._get_or_create(move_id, "running")
-                if mv.state == "queued":
-                    mv.state = "running"
-                mv.k_start = k
-                for key in ("kind", "start", "target", "duration"):
-                    if key in data:
-                        mv.request.setdefault("profile" if key == "kind" else key, data[key])
-            elif kind == "move_done" and move_id is not None:
-                mv = self._get_or_create(move_id, "done")
-                mv.state = final = "done"
-                mv.k_end = k
-                mv.controller_metrics = {
-                    key: v
-                    for key, v in data.items()
-                    if isinstance(v, int | float | bool) and key != "move_id"
-                }
-            elif kind == "move_aborted" and move_id is not None:
-                mv = self._get_or_create(move_id, "aborted")
-                mv.state = final = "aborted"
-                mv.k_end = k
-                mv.reason = str(data.get("reason") or message or "aborted")
-            cleared_ids = data.get("cleared")
-            for cleared in cleared_ids if isinstance(cleared_ids, list) else []:
-                cm = self._get_or_create(str(cleared), "aborted")
-                cm.state = "aborted"
-                cm.reason = f"cleared from the queue by {kind}"
-            if kind == "fault" and move_id is not None:
-                mv = self._get_or_create(move_id, "failed")
-                mv.state = final = "failed"
-                mv.reason = str(data.get("reason") or message or "fault")
-        if final is not None and move_id is not None:
+            for move_id, to, reason in move_transitions(ev):
+                mv = self.moves.get(move_id)
+                if mv is None:  # first seen: its life starts in this state
+                    life = advance(None, move_id, to, ev.k, reason)
+                    mv = self._get_or_create(move_id, to)
+                    mv.k_queued, mv.k_start, mv.k_end = life.k_queued, life.k_start, life.k_end
+                    mv.reason = life.reason
+                    entered = True
+                else:
+                    entered = mv.enter(to, ev.k, reason)
+                if isinstance(ev, m.MoveQueued):
+                    plan = {"target": ev.target, "profile": ev.profile, "start": ev.start,
+                            "duration": ev.duration, "v_max": ev.v_max, "a_max": ev.a_max,
+                            "j_max": ev.j_max}  # fmt: skip
+                    mv.request = {**{k: v for k, v in plan.items() if v is not None}, **mv.request}
+                    mv.queued_position = ev.queued_position
+                elif isinstance(ev, m.MoveStarted):
+                    for key in ("profile", "start", "target", "duration"):
+                        mv.request.setdefault(key, getattr(ev, key))
+                elif isinstance(ev, m.MoveDone):
+                    mv.controller_metrics = {
+                        key: v
+                        for key, v in event_fields(ev).items()
+                        if isinstance(v, int | float | bool) and key != "move_id"
+                    }
+                if isinstance(ev, m.MoveStarted):
+                    mv.k_start = ev.k  # the controller's own start sample (status may lag)
+                if entered and to in FINAL_STATES and move_id == getattr(ev, "move_id", None):
+                    changed.append((move_id, to))
+        for move_id, state in changed:
             for fn in self.move_listeners:
-                fn(move_id, final)
+                fn(move_id, state)
 
     # ------------------------------------------------------------------ asyncio side
     def drain(self) -> None:

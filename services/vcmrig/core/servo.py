@@ -261,6 +261,10 @@ class MoveDecision(NamedTuple):
     code : {"invalid", "state"} or None
         Why refused: the request itself (``invalid``) or the servo's state (``state``: e-stop,
         fault, busy, queue full); None when accepted.
+    start : float
+        Planned start position [m]: the end of the queue ahead of the move (nan when refused).
+    duration : float
+        Planned duration of its profile [s] (nan when refused).
     """
 
     accepted: bool
@@ -268,6 +272,8 @@ class MoveDecision(NamedTuple):
     move_id: str | None
     queued_position: int
     code: RefusalKind | None = None
+    start: float = math.nan
+    duration: float = math.nan
 
 
 class ServoOutput(NamedTuple):
@@ -632,7 +638,9 @@ class ServoController:
         )
         self._queue.append(move)
         self._counters["moves_accepted"] += 1
-        return MoveDecision(True, "queued" if ahead else "accepted", mid, ahead)
+        return MoveDecision(
+            True, "queued" if ahead else "accepted", mid, ahead, None, start, duration
+        )
 
     def request_open_loop(self, ramp: OpenLoopRamp, k: int) -> MoveDecision:
         """Start an open-loop command ramp (breakaway test, :mod:`vcmrig.core.openloop`).
@@ -671,7 +679,7 @@ class ServoController:
         self._ol = _OpenLoop(ramp, rid, k_requested=int(k))
         self._state = OPENLOOP
         self._counters["moves_accepted"] += 1
-        return MoveDecision(True, "accepted", rid, 0)
+        return MoveDecision(True, "accepted", rid, 0, None, y, ramp.duration)
 
     def _end_open_loop(self, k: int | None, y: float, reason: str, moved: bool) -> None:
         ol = self._ol
@@ -1092,7 +1100,9 @@ class ServoController:
         )
         self._queue.append(move)
         self._counters["moves_accepted"] += 1
-        return MoveDecision(True, "queued" if ahead else "accepted", mid, ahead)
+        return MoveDecision(
+            True, "queued" if ahead else "accepted", mid, ahead, None, start, duration
+        )
 
     def step(self, k: int, y: float) -> ServoOutput:
         """One control sample.
@@ -1141,7 +1151,7 @@ class ServoController:
                     "type": "move_started",
                     "k": k,
                     "move_id": move.move_id,
-                    "kind": move.kind,
+                    "profile": move.kind,
                     "start": move.start,
                     "target": move.target,
                     "duration": move.duration,

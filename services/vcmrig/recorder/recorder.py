@@ -49,13 +49,14 @@ import math
 import queue
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final
 
 import msgspec
 
+from vcmrig.core.lifecycle import LifecycleError, MoveLife, MoveState, advance
 from vcmrig.recorder.configwatch import (
     SNAPSHOT_DECODER,
     STREAM_CONFIG,
@@ -67,9 +68,7 @@ from vcmrig.recorder.store import (
     FINAL_STATES,
     OUTCOME_UNKNOWN,
     Gap,
-    StoreError,
     StoreWriter,
-    decode_sample,
     find_gaps,
     sanitize_json,
 )
@@ -84,8 +83,9 @@ from vcmrig.recorder.streams import (
     RigStreams,
     gated,
 )
+from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import ANY_RIG, Keys, rig_of
-from vcmrig.runtime.messages import MalformedPayloadError, unwrap_event_data
+from vcmrig.runtime.messages import CODEC, MalformedPayloadError
 
 log = logging.getLogger("vcmrig.recorder")
 
@@ -215,6 +215,8 @@ class MoveRecorder:
         self.held: Callable[[], bool] = lambda: False
         # moves that ended (event) while their status samples were held: outcome for _start
         self.early: dict[str, tuple[str, str | None, dict[str, Any]]] = {}
+        # every move's life, from the events (the one reducer; bounded, oldest dropped)
+        self.lives: OrderedDict[str, MoveLife] = OrderedDict()
 
     def touch(self) -> None:
         """A dense stream's message arrived (its samples may be held for a recovery)."""
@@ -474,79 +476,57 @@ class MoveRecorder:
                 self.awaiting_config.clear()
 
     # ------------------------------------------------------------------ events
-    def on_event(self, kind: str, k: int, data: Mapping[str, Any], message: str = "") -> None:
-        """A controller/rig event (``move_started``, ``move_done``, ``move_aborted``, ...)."""
-        move_id_raw = data.get("move_id")
-        move_id = None if move_id_raw in (None, 0, "", "0") else str(move_id_raw)
-        if kind in {"move_queued", "move_accepted"} and move_id is not None:
-            self.aliases.pop(move_id, None)  # a fresh move with that id
-        if move_id is not None:
-            move_id = self._own_id(move_id)
+    def on_event(self, ev: m.EventBase) -> None:
+        """A controller/rig event: the move transitions it carries (``move_queued`` creates the
+        row with the controller's plan, ``move_started`` completes the request, the ends set
+        the outcome, ``cleared`` ids end never run) go through the one move reducer
+        (:func:`vcmrig.core.lifecycle.advance`); every event is stored."""
+        kind = ev.kind
+        k = ev.k
+        raw_id = getattr(ev, "move_id", None) or None
+        if isinstance(ev, m.MoveQueued) and raw_id is not None:
+            self.aliases.pop(raw_id, None)  # a fresh move with that id
+        move_id = None if raw_id is None else self._own_id(raw_id)
+        data = m.event_fields(ev)
         w = self.writer
-        if kind in {"move_queued", "move_accepted"} and move_id is not None:
-            w.create_move(
-                move_id,
-                rig_id=self.cfg.rig_id,
-                state="queued",
-                period=self.cfg.T,
-                request=_request_of(data),
-                k_queued=k if k >= 0 else None,
-            )
-        elif kind == "move_started" and move_id is not None:
-            w.create_move(move_id, rig_id=self.cfg.rig_id, state="running", period=self.cfg.T)
-            request = _request_of(data)
-            row = w.get_move(move_id)
-            if row is not None:
-                request = {**row.request, **request}
-            w.update_move(move_id, request=request)
-            self.move_info[move_id] = request
-            active = self.active.get(move_id)
-            if active is not None:
-                active.target = _float_or_none(request.get("target"))
-                active.start = _float_or_none(request.get("start"))
-        elif kind in {"move_done", "move_aborted", "move_failed", "move_refused"} and move_id:
-            outcome = {
-                "move_done": "done",
-                "move_aborted": "aborted",
-                "move_failed": "failed",
-                "move_refused": "failed",
-            }[kind]
-            rec = self.active.get(move_id)
-            controller_metrics = {
-                key: value
-                for key, value in data.items()
-                if isinstance(value, int | float | bool) and key != "move_id"
-            }
-            if rec is not None:
-                rec.outcome = outcome
-                if outcome != "done":
-                    rec.reason = str(data.get("reason") or message or "") or None
-                rec.controller_metrics = controller_metrics
-            else:
-                w.create_move(move_id, rig_id=self.cfg.rig_id, state=outcome, period=self.cfg.T)
-                fields: dict[str, Any] = {"state": outcome}
-                if outcome != "done":
-                    why = data.get("reason") or message
-                    fields["reason"] = str(why) if why else f"{kind}: no reason given"
+        for tid, to, why in m.move_transitions(ev):
+            if tid != raw_id:
+                continue  # the cleared ids: below
+            assert move_id is not None
+            if not self._advance(move_id, to, k, why):
+                continue
+            if to == "queued":
+                w.create_move(
+                    move_id,
+                    rig_id=self.cfg.rig_id,
+                    state="queued",
+                    period=self.cfg.T,
+                    request=_request_of(data),
+                    k_queued=k if k >= 0 else None,
+                )
+            elif to == "running":
+                w.create_move(move_id, rig_id=self.cfg.rig_id, state="running", period=self.cfg.T)
+                request = _request_of(data)
                 row = w.get_move(move_id)
-                if row is not None and controller_metrics:
-                    fields["metrics"] = {**(row.metrics or {}), "controller": controller_metrics}
-                if row is not None and row.recording == "pending":
-                    fields["recording"] = "incomplete"
-                    fields["incomplete_reason"] = "the move was not seen running by the recorder"
-                w.update_move(move_id, **fields)
-                if self.held():  # its samples may be held for a recovery: the start may follow
-                    self.early[move_id] = (outcome, fields.get("reason"), controller_metrics)
-                    while len(self.early) > 64:
-                        self.early.pop(next(iter(self.early)))
-        if kind in {"fault", "estop"} and move_id is not None:
-            rec = self.active.get(move_id)
-            if rec is not None:
-                rec.outcome = "failed" if kind == "fault" else "aborted"
-                rec.reason = str(data.get("reason") or message or kind)
-        cleared_ids = data.get("cleared")
-        for cleared in cleared_ids if isinstance(cleared_ids, list) else []:
+                if row is not None:
+                    request = {**row.request, **request}
+                w.update_move(move_id, request=request)
+                self.move_info[move_id] = request
+                active = self.active.get(move_id)
+                if active is not None:
+                    active.target = _float_or_none(request.get("target"))
+                    active.start = _float_or_none(request.get("start"))
+            elif isinstance(ev, m.MoveDone | m.MoveAborted):
+                self._ended(move_id, to, why, data, ev.message)
+            else:  # fault / estop naming the move (after its move_aborted)
+                rec = self.active.get(move_id)
+                if rec is not None:
+                    rec.outcome = to
+                    rec.reason = why
+        for cleared in getattr(ev, "cleared", ()):
             cid = str(cleared)
+            if not self._advance(cid, "aborted", k, f"cleared from the queue by {kind}"):
+                continue
             w.create_move(cid, rig_id=self.cfg.rig_id, state="aborted", period=self.cfg.T)
             w.update_move(cid, state="aborted", reason=f"cleared from the queue by {kind}")
             crow = w.get_move(cid)
@@ -558,11 +538,60 @@ class MoveRecorder:
                 )
         w.add_event(
             kind,
-            {**sanitize_json(dict(data)), **({"message": message} if message else {})},
+            {**sanitize_json(data), **({"message": ev.message} if ev.message else {})},
             move_id=move_id,
             k=k if k >= 0 else None,
             rig_id=self.cfg.rig_id,
         )
+
+    def _advance(self, move_id: str, to: MoveState, k: int, reason: str | None) -> bool:
+        """Apply a transition to the move's life; False (logged, nothing stored) when it is
+        impossible, e.g. a late ``move_done`` after the move was aborted."""
+        try:
+            life = advance(self.lives.get(move_id), move_id, to, k if k >= 0 else None, reason)
+        except LifecycleError as exc:
+            log.warning("event ignored: %s", exc)
+            return False
+        self.lives[move_id] = life
+        self.lives.move_to_end(move_id)
+        while len(self.lives) > 4096:
+            self.lives.popitem(last=False)
+        return True
+
+    def _ended(
+        self, move_id: str, outcome: str, why: str | None, data: Mapping[str, Any], message: str
+    ) -> None:
+        """``move_done`` / ``move_aborted``: the outcome, the reason and the controller's
+        metrics, on the open recording or (never seen running) on the row itself."""
+        w = self.writer
+        rec = self.active.get(move_id)
+        controller_metrics = {
+            key: value
+            for key, value in data.items()
+            if isinstance(value, int | float | bool) and key != "move_id"
+        }
+        if rec is not None:
+            rec.outcome = outcome
+            if outcome != "done":
+                rec.reason = str(data.get("reason") or message or "") or None
+            rec.controller_metrics = controller_metrics
+            return
+        w.create_move(move_id, rig_id=self.cfg.rig_id, state=outcome, period=self.cfg.T)
+        fields: dict[str, Any] = {"state": outcome}
+        if outcome != "done":
+            reason = data.get("reason") or message
+            fields["reason"] = str(reason) if reason else f"move_{outcome}: no reason given"
+        row = w.get_move(move_id)
+        if row is not None and controller_metrics:
+            fields["metrics"] = {**(row.metrics or {}), "controller": controller_metrics}
+        if row is not None and row.recording == "pending":
+            fields["recording"] = "incomplete"
+            fields["incomplete_reason"] = "the move was not seen running by the recorder"
+        w.update_move(move_id, **fields)
+        if self.held():  # its samples may be held for a recovery: the start may follow
+            self.early[move_id] = (outcome, fields.get("reason"), controller_metrics)
+            while len(self.early) > 64:
+                self.early.pop(next(iter(self.early)))
 
     # ------------------------------------------------------------------ time
     def tick(self) -> None:
@@ -741,23 +770,9 @@ def _float_or_none(value: Any) -> float | None:
 
 
 def _request_of(data: Mapping[str, Any]) -> dict[str, Any]:
-    keys = (
-        "target",
-        "kind",
-        "profile",
-        "start",
-        "duration",
-        "v_max",
-        "a_max",
-        "j_max",
-        "vmax",
-        "amax",
-        "jmax",
-    )
-    out = {k: data[k] for k in keys if k in data and data[k] is not None}
-    if "kind" in out and "profile" not in out:
-        out["profile"] = out.pop("kind")
-    return out
+    """The move's request and plan from its ``move_queued`` / ``move_started`` fields."""
+    keys = ("target", "profile", "start", "duration", "v_max", "a_max", "j_max")
+    return {k: data[k] for k in keys if data.get(k) not in (None, "")}
 
 
 def default_metrics(
@@ -1082,10 +1097,10 @@ def run_recorder(
         payload = sample.payload.to_bytes()
         inbox.put(rig, "events", payload)
         try:
-            kind = _event_head.decode(payload).kind
-        except (msgspec.DecodeError, msgspec.ValidationError):
+            ev = m.CODEC.decode_event(payload)
+        except m.MalformedPayloadError:
             return  # counted as malformed by the recorder thread
-        if kind == "config":  # gains, compensation, profile or an estimator changed
+        if isinstance(ev, m.ConfigChanged):  # gains, compensation, profile or an estimator
             watcher.dirty(rig)
 
     subs.append(session.declare_subscriber(every.events, _event))
@@ -1202,13 +1217,6 @@ class _Head(msgspec.Struct):
 _head_decoder = msgspec.msgpack.Decoder(_Head)
 
 
-class _EventHead(msgspec.Struct):
-    kind: str
-
-
-_event_head = msgspec.msgpack.Decoder(_EventHead)
-
-
 def _handle(rec: MoveRecorder, stream: str, payload: bytes) -> None:
     if stream == STREAM_CONTROLLER_ALIVE:
         rec.on_controller_alive(payload == b"1")
@@ -1222,20 +1230,12 @@ def _handle(rec: MoveRecorder, stream: str, payload: bytes) -> None:
         return
     if stream == "events":
         try:
-            data = decode_sample(payload)
-        except (ValueError, TypeError, StoreError) as exc:  # not msgpack / not a map
+            ev = CODEC.decode_event(payload)
+        except MalformedPayloadError as exc:  # not msgpack, unknown kind, wrong field types
             rec.counters["malformed"] += 1
             log.debug("malformed event payload: %s", exc)
             return
-        raw_data = data.get("data")
-        event_data = unwrap_event_data(raw_data) if isinstance(raw_data, dict) else {}
-        k_raw = data.get("k", -1)
-        rec.on_event(
-            str(data.get("kind", "")),
-            int(k_raw) if isinstance(k_raw, int) else -1,
-            event_data,
-            str(data.get("message", "")),
-        )
+        rec.on_event(ev)
         return
     # samples: decode only the head (k, epoch, move_id, state); the payload is stored as is
     try:

@@ -268,6 +268,7 @@ def _fmt_metrics(data: dict[str, Any], system: str) -> str:
 
 
 def _cmd_move(args: argparse.Namespace) -> int:
+    from vcmrig.runtime import messages as m
     from vcmrig.units import chosen, show
 
     system = chosen(args, settings_of(args).display.units)
@@ -293,17 +294,20 @@ def _cmd_move(args: argparse.Namespace) -> int:
     if ev is None:
         print(f"move {move_id}: no end event within {args.wait_timeout:g} s", file=sys.stderr)
         return 1
+    data = m.event_fields(ev)
+    done = isinstance(ev, m.MoveDone)
     if args.json:
-        print(json.dumps({"ok": ev.kind == "move_done", "event": ev.kind, "data": ev.data}))
-    elif ev.kind == "move_done":
-        print(f"move {move_id} done: {ev.message}; {_fmt_metrics(ev.data, system)}")
+        print(json.dumps({"ok": done, "event": ev.kind, "data": data}))
+    elif done:
+        print(f"move {move_id} done: {ev.message}; {_fmt_metrics(data, system)}")
     else:
         print(f"move {move_id} ended by {ev.kind}: {ev.message}", file=sys.stderr)
-    return 0 if ev.kind == "move_done" and ev.data.get("settled", True) else 1
+    return 0 if isinstance(ev, m.MoveDone) and ev.settled else 1
 
 
 def _cmd_ramp(args: argparse.Namespace) -> int:
     """Open-loop breakaway ramp; prints the command at the end and the distance moved."""
+    from vcmrig.runtime import messages as m
     from vcmrig.units import chosen, show
 
     system = chosen(args, settings_of(args).display.units)
@@ -318,11 +322,11 @@ def _cmd_ramp(args: argparse.Namespace) -> int:
         rid = str(reply.data.get("move_id"))
         wait = float(reply.data.get("duration") or 10.0) + 5.0
         ev = client.wait_move(rid, timeout=wait, after_k=int(reply.data.get("k", -1)))
-    if ev is None or ev.kind != "openloop_done":
+    if not isinstance(ev, m.OpenloopDone):
         why = "no end event" if ev is None else f"{ev.kind}: {ev.message}"
         print(f"ramp {rid}: {why}", file=sys.stderr)
         return 1
-    d = ev.data
+    d = m.event_fields(ev)
     if args.json:
         print(json.dumps({"ok": bool(d.get("moved")), "event": ev.kind, "data": d}))
     else:

@@ -127,7 +127,7 @@ class Controller:
         if n:
             self._trace_hist = History(n)
             serve_history(node, keys.controller_trace, self._trace_hist)
-        self._outbox: deque[tuple[str, str, str, int, dict[str, Any]]] = deque()
+        self._outbox: deque[tuple[str, str, m.Severity, int, dict[str, Any]]] = deque()
         self._outbox_ready = threading.Event()
         # per move: [samples, samples with a held command, largest command age]
         self._move_loop: dict[str, list[int]] = {}
@@ -316,12 +316,16 @@ class Controller:
         self._publish_event_list(out.events)
 
     def _publish_event_list(self, events: Sequence[Mapping[str, Any]]) -> None:
+        """Queue the servo's events (dicts with ``type`` and ``k``) as wire events (their
+        structs in :data:`messages.Event`), for the main thread to publish."""
         for ev in events:
             kind = str(ev.get("type", "event"))
             kv = ev.get("k")
             k = -1 if kv is None else int(kv)
             data = {key: val for key, val in ev.items() if key not in ("type", "k")}
-            severity = "info"
+            if kind == "reset":  # the servo names the state it left "from"
+                data["previous"] = str(data.pop("from", ""))
+            severity: m.Severity = "info"
             message = str(ev.get("reason", "")) or kind
             if kind in ("fault", "estop"):
                 severity = "fault"
@@ -357,7 +361,10 @@ class Controller:
         box = self._outbox
         while box:
             kind, message, severity, k, data = box.popleft()
-            self.node.event(kind, message, severity=severity, k=k, data=data)
+            try:
+                self.node.event(kind, message, severity=severity, k=k, **data)
+            except m.MalformedPayloadError as exc:  # a servo event the schema does not know
+                log.error("event %s not published: %s", kind, exc)
 
     # ------------------------------------------------------------------ estimator params
     def _on_params(self, msg: m.EstimatorParams) -> None:
@@ -524,11 +531,25 @@ class Controller:
                 dec = servo.request_move(core_req, k)
             else:
                 dec = servo.commit_move(planned, k)  # re-plans if the queue end has moved
+            if dec.accepted:
+                plan = m.MovePlan(
+                    move_id=str(dec.move_id),
+                    k=k,
+                    target=req.target,
+                    profile=kind,
+                    start=dec.start,
+                    duration=dec.duration,
+                    queued_position=dec.queued_position,
+                )
+                fields = {f: getattr(plan, f) for f in plan.__struct_fields__}
+                limits = {"v_max": req.vmax, "a_max": req.amax, "j_max": req.jmax}
+                # in the outbox under the lock: published before the move's move_started
+                queued = {key: v for key, v in fields.items() if key != "k"}
+                self._outbox.append(("move_queued", dec.reason, "info", k, {**queued, **limits}))
+                self._outbox_ready.set()
         if not dec.accepted:
             return m.refuse("move", dec.reason, code=dec.code or "invalid")
-        return m.ok(
-            "move", dec.reason, move_id=dec.move_id, queued_position=dec.queued_position, k=k
-        )
+        return m.ok("move", dec.reason, **fields)
 
     def _req_openloop(self, req: m.OpenLoopRequest) -> m.Reply:
         with self._lock:
@@ -593,7 +614,7 @@ class Controller:
             if self.servo is not None:
                 self.servo.set_gains(gains)
             self._gains = gains
-        self.node.event("config", "gains changed", k=self.last_k, data=changes)
+        self.node.event("config", "gains changed", k=self.last_k, changes=changes)
         return m.ok("gains", "applied", **{k: getattr(gains, k) for k in ("kp", "ki", "kd")})
 
     def _req_comp(self, req: m.CompensationRequest) -> m.Reply:
@@ -619,7 +640,7 @@ class Controller:
         data: dict[str, Any] = dict(changes)
         if source is not None:
             data["source"] = source
-        self.node.event("config", "compensation changed", k=self.last_k, data=data)
+        self.node.event("config", "compensation changed", k=self.last_k, changes=data)
         return m.ok("compensation", "applied", **self._comp, source=self.source or "")
 
     def _switch_source(self, source: str) -> None:
@@ -644,7 +665,7 @@ class Controller:
             self.profile_kind = req.kind or self.profile_kind
             self.profile_duration = req.duration or self.profile_duration
         data = {"kind": self.profile_kind, "duration": self.profile_duration}
-        self.node.event("config", "default profile changed", k=self.last_k, data=data)
+        self.node.event("config", "default profile changed", k=self.last_k, changes=data)
         return m.ok("profile", "applied", **data)
 
     def _req_status(self, _req: m.Empty) -> m.Reply:

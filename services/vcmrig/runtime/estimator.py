@@ -303,7 +303,7 @@ class EstimatorProcess:
         reply = self._in_main(apply)
         if reply.ok:
             self.node.event(
-                "config", f"estimator config: {reply.reason}", k=self.last_k, data=reply.data
+                "config", f"estimator config: {reply.reason}", k=self.last_k, changes=reply.data
             )
         return reply
 

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Any, ClassVar, Final, Literal, TypeVar, get_args
 
 import msgspec
 
 from vcmrig.core.bounds import BOUNDS
+from vcmrig.core.lifecycle import MoveState
 from vcmrig.core.plant import NoiseKind
 from vcmrig.core.profiles import PROFILE_KINDS
 
@@ -57,6 +58,7 @@ class Msg(msgspec.Struct, kw_only=True):
     """Base of every wire message; ``TYPE`` names it in the Zenoh encoding."""
 
     TYPE: ClassVar[str] = "msg"
+    VERSION: ClassVar[int] = SCHEMA_VERSION
     v: Literal[1] = 1
 
 
@@ -265,17 +267,241 @@ def feed_rows(
     return _feed
 
 
-class Event(Msg):
-    """``events``: faults, move start/end (with metrics), config changes, process join/leave."""
+EVENT_VERSION: Final = 2  # v2: one struct per kind, fields at the top level (v1: a `data` map)
+
+Severity = Literal["info", "warning", "fault"]
+
+
+class EventBase(Msg, tag_field="kind", kw_only=True):
+    """``events``: one struct per ``kind`` (the tag), decoded as the :data:`Event` union.
+
+    Every event carries the envelope below; the fields of its kind follow at the top level of
+    the same map (docs/PROTOCOL.md lists every kind). An unknown ``kind`` or a field of the wrong
+    type is malformed (counted and dropped)."""
 
     TYPE: ClassVar[str] = "event"
-    kind: str  # e.g. move_start, move_end, fault, watchdog, estop, reset, config, degraded
-    source: str  # rig | controller | estimator | api
-    k: int = -1
+    VERSION: ClassVar[int] = EVENT_VERSION
+    v: Literal[2] = 2  # type: ignore[assignment]  # events: their own version (EVENT_VERSION)
+    source: str  # rig | controller | estimator
+    k: int = -1  # sample index (-1: none)
     tw: float = 0.0  # wall clock [s]
-    severity: str = "info"  # info | warning | fault
+    severity: Severity = "info"
     message: str = ""
-    data: dict[str, Any] = msgspec.field(default_factory=dict)
+
+    @property
+    def kind(self) -> str:
+        """The event's kind (its tag on the wire)."""
+        return str(type(self).__struct_config__.tag)
+
+
+class MoveQueued(EventBase, tag="move_queued"):
+    """The controller accepted a move (``k``: the sample the request arrived at): its plan."""
+
+    move_id: str
+    # the controller gives every field; None/"" only in events of other publishers
+    target: float | None = None  # [m]
+    profile: str = ""  # cubic | quintic | trapezoid | scurve | excitation
+    start: float | None = None  # planned start position: the end of the queue ahead [m]
+    duration: float | None = None  # planned duration of the profile [s]
+    queued_position: int = 0  # moves that run before it (0: starts next)
+    v_max: float | None = None  # [m/s] as requested
+    a_max: float | None = None  # [m/s^2]
+    j_max: float | None = None  # [m/s^3]
+
+
+class MoveStarted(EventBase, tag="move_started"):
+    """The move became active at sample ``k`` (the controller gives every field)."""
+
+    move_id: str
+    profile: str = ""
+    start: float | None = None  # [m]
+    target: float | None = None  # [m]
+    duration: float | None = None  # [s]
+    latency: int = 0  # samples from the request to the start
+
+
+class MoveDone(EventBase, tag="move_done"):
+    move_id: str
+    # the controller gives every field; None only in events of other publishers
+    settled: bool = True  # False: the settling timeout ended it
+    settle_time: float | None = None  # [s] (None: not settled)
+    profile_duration: float | None = None  # [s]
+    max_abs_error: float | None = None  # [m]
+    rms_error_moving: float | None = None  # [m]
+    saturated_samples: int = 0
+    target: float | None = None  # [m]
+    # how well the loop was served during the move
+    loop_samples: int = 0  # samples of the move
+    late_samples: int = 0  # samples after which the rig applied a held command
+    max_command_age: int = 0  # oldest command applied [samples]; 0 = every one on time
+
+
+class MoveAborted(EventBase, tag="move_aborted"):
+    move_id: str | None = None  # the active move (None: only the queue was cleared)
+    cleared: list[str] = msgspec.field(default_factory=list)  # queued moves dropped with it
+    reason: str = ""
+    # how well the loop was served during the move
+    loop_samples: int = 0  # samples of the move
+    late_samples: int = 0  # samples after which the rig applied a held command
+    max_command_age: int = 0  # oldest command applied [samples]; 0 = every one on time
+
+
+class OpenloopStarted(EventBase, tag="openloop_started"):
+    move_id: str
+    direction: int
+    rate: float  # [V/s]
+    u_max: float  # [V]
+    travel: float  # [m]
+    latency: int = 0  # [samples]
+
+
+class OpenloopDone(EventBase, tag="openloop_done"):
+    move_id: str
+    moved: bool
+    reason: str
+    u_end: float  # [V]
+    y0: float  # [m]
+    y_end: float  # [m]
+    samples: int = 0
+
+
+class Fault(EventBase, tag="fault"):
+    """Controller: following error, travel, non-finite measurement (the move it ended, the
+    queue it cleared); rig: controller lost."""
+
+    reason: str
+    move_id: str | None = None
+    cleared: list[str] = msgspec.field(default_factory=list)
+
+
+class Estop(EventBase, tag="estop"):
+    reason: str
+    move_id: str | None = None
+    cleared: list[str] = msgspec.field(default_factory=list)
+
+
+class Watchdog(EventBase, tag="watchdog"):
+    """Rig: no command for ``runtime.watchdog_ms``."""
+
+    reason: str
+
+
+class Reset(EventBase, tag="reset"):
+    """A fault cleared: ``previous`` names it (the controller's state ``fault``/``estop``, the
+    rig's latched reason)."""
+
+    previous: str = ""
+    position: float | None = None  # controller: the position held from now on [m]
+
+
+class ConfigChanged(EventBase, tag="config"):
+    """Gains, compensation, default profile (controller), scenario (rig) or estimator changes."""
+
+    changes: dict[str, Scalar | list[str]] = msgspec.field(default_factory=dict)
+
+
+class Degraded(EventBase, tag="degraded"):
+    """The feedforward runs on the last valid parameters (estimator lost or stale)."""
+
+
+class Recovered(EventBase, tag="recovered"):
+    """The estimator is back."""
+
+
+class RigRestart(EventBase, tag="rig_restart"):
+    """The controller saw a new rig run (epoch): its state was reset."""
+
+
+class RigLost(EventBase, tag="rig_lost"):
+    """The controller lost the rig's liveliness (it e-stops)."""
+
+
+class Realtime(EventBase, tag="realtime"):
+    """The rig's host does not hold the rate (warning), or holds it again (info)."""
+
+    late_pct: float | None = None  # share of held ticks over 10 s [%]
+
+
+class Stall(EventBase, tag="stall"):
+    """The rig loop stalled longer than half the watchdog: emulated time paused."""
+
+    lag_ms: float  # [ms]
+
+
+#: Every event, decoded by its ``kind`` (``CODEC.decode(payload, Event)``).
+Event = (
+    MoveQueued
+    | MoveStarted
+    | MoveDone
+    | MoveAborted
+    | OpenloopStarted
+    | OpenloopDone
+    | Fault
+    | Estop
+    | Watchdog
+    | Reset
+    | ConfigChanged
+    | Degraded
+    | Recovered
+    | RigRestart
+    | RigLost
+    | Realtime
+    | Stall
+)
+EVENT_TYPES: Final[tuple[type[EventBase], ...]] = get_args(Event)
+EVENT_KINDS: Final[dict[str, type[EventBase]]] = {
+    str(cls.__struct_config__.tag): cls for cls in EVENT_TYPES
+}
+_ENVELOPE: Final = frozenset({"v", "source", "k", "tw", "severity", "message"})
+
+
+def make_event(kind: str, **fields: Any) -> EventBase:
+    """Build the event of ``kind`` from keyword fields (numpy values converted); an unknown kind
+    or a wrong field raises :class:`MalformedPayloadError` naming it."""
+    cls = EVENT_KINDS.get(kind)
+    if cls is None:
+        raise MalformedPayloadError(
+            f"event: unknown kind {kind!r} (one of {', '.join(sorted(EVENT_KINDS))})"
+        )
+    try:
+        ev: EventBase = msgspec.convert(
+            msgspec.to_builtins(fields, enc_hook=_enc_hook), cls, strict=False
+        )
+    except msgspec.ValidationError as exc:
+        raise MalformedPayloadError(f"event {kind}: {exc}") from exc
+    return ev
+
+
+def event_fields(ev: EventBase) -> dict[str, Any]:
+    """The fields of the event's kind (no envelope), as JSON-friendly builtins."""
+    out: dict[str, Any] = msgspec.to_builtins(ev)
+    return {k: v for k, v in out.items() if k not in _ENVELOPE and k != "kind"}
+
+
+#: The events that end a move or a ramp.
+MOVE_END_EVENTS: Final = (MoveDone, MoveAborted, OpenloopDone)
+
+
+def move_transitions(ev: EventBase) -> list[tuple[str, MoveState, str | None]]:
+    """The move transitions an event carries, as ``(move_id, state, reason)`` at ``ev.k``, for
+    the one reducer (:func:`vcmrig.core.lifecycle.advance`): ``move_queued`` → queued,
+    ``move_started`` → running, ``move_done`` → done, ``move_aborted`` → aborted (its move),
+    ``fault`` → failed and ``estop`` → aborted (the move they name); every id in ``cleared`` →
+    aborted. Open-loop ramps and the other kinds carry none."""
+    out: list[tuple[str, MoveState, str | None]] = []
+    if isinstance(ev, MoveQueued):
+        out.append((ev.move_id, "queued", None))
+    elif isinstance(ev, MoveStarted):
+        out.append((ev.move_id, "running", None))
+    elif isinstance(ev, MoveDone):
+        out.append((ev.move_id, "done", None))
+    elif isinstance(ev, MoveAborted | Fault | Estop):
+        if ev.move_id:
+            to: MoveState = "failed" if isinstance(ev, Fault) else "aborted"
+            out.append((ev.move_id, to, ev.reason or ev.message or ev.kind))
+        why = f"cleared from the queue by {ev.kind}"
+        out.extend((cid, "aborted", why) for cid in ev.cleared)
+    return out
 
 
 # ----------------------------------------------------------------------------- requests
@@ -533,6 +759,28 @@ class Reply(Msg):
     code: str = ""
 
 
+class MovePlan(msgspec.Struct, kw_only=True):
+    """``data`` of an accepted ``controller/request/move`` reply: the controller's plan (the
+    same fields as its ``move_queued`` event). The servo starts a queued move from the end of
+    the queue ahead of it, so only the controller knows ``start`` and ``duration``."""
+
+    move_id: str
+    k: int  # sample at which the request arrived
+    target: float  # [m]
+    profile: str  # the profile kind used (the controller's default when none was asked)
+    start: float  # planned start position [m]
+    duration: float  # planned duration [s]
+    queued_position: int  # moves that run before it (0: starts next)
+
+    @classmethod
+    def of(cls, data: dict[str, Any]) -> MovePlan:
+        """The plan in a move reply's ``data`` (:class:`MalformedPayloadError` if it is not)."""
+        try:
+            return msgspec.convert(data, cls)
+        except msgspec.ValidationError as exc:
+            raise MalformedPayloadError(f"move reply: {exc}") from exc
+
+
 # ----------------------------------------------------------------------------- history
 HISTORY_MAX_SPAN: Final = 1000  # samples per history request (a longer hole takes several)
 
@@ -587,7 +835,7 @@ ALL_MESSAGES: Final[tuple[type[Msg], ...]] = (
     EstimatorParams,
     RigTruth,
     RigStatus,
-    Event,
+    *EVENT_TYPES,
     Empty,
     MoveRequest,
     OpenLoopRequest,
@@ -620,11 +868,12 @@ class Codec:
         self._enc = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
         self._dec: dict[type[Msg], msgspec.msgpack.Decoder[Any]] = {}
         self._generic = msgspec.msgpack.Decoder()
+        self._event_dec: msgspec.msgpack.Decoder[Any] = msgspec.msgpack.Decoder(Event)
 
     @staticmethod
     def encoding(msg_type: type[Msg]) -> str:
         """The Zenoh encoding string declared with every sample of ``msg_type``."""
-        return f"{ENCODING_PREFIX};vcmrig={msg_type.TYPE}/v{SCHEMA_VERSION}"
+        return f"{ENCODING_PREFIX};vcmrig={msg_type.TYPE}/v{msg_type.VERSION}"
 
     def encode(self, msg: Msg) -> bytes:
         return self._enc.encode(msg)
@@ -637,7 +886,24 @@ class Codec:
         try:
             return dec.decode(data)
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-            raise MalformedPayloadError(f"{cls.TYPE}: {exc}") from exc
+            raise MalformedPayloadError(f"{getattr(cls, 'TYPE', 'event')}: {exc}") from exc
+
+    def decode_event(self, data: bytes | bytearray | memoryview) -> Event:
+        """Decode an ``events`` payload into its kind's struct; an unknown ``kind`` is refused
+        with the known ones named (:class:`MalformedPayloadError`)."""
+        try:
+            ev: Event = self._event_dec.decode(data)
+        except msgspec.ValidationError as exc:
+            if "`$.kind`" in str(exc):
+                raw = self._generic.decode(data)
+                kind = raw.get("kind") if isinstance(raw, dict) else None
+                raise MalformedPayloadError(
+                    f"event: unknown kind {kind!r} (one of {', '.join(sorted(EVENT_KINDS))})"
+                ) from exc
+            raise MalformedPayloadError(f"event: {exc}") from exc
+        except msgspec.DecodeError as exc:
+            raise MalformedPayloadError(f"event: {exc}") from exc
+        return ev
 
     def decode_any(self, data: bytes | bytearray | memoryview) -> Any:
         """Schema-less decode (for loggers): MessagePack -> dicts/lists/scalars."""
@@ -667,17 +933,6 @@ def decode_request(data: bytes | None, cls: type[M]) -> M:
         except msgspec.ValidationError as exc:
             raise MalformedPayloadError(f"{cls.TYPE}: {exc}") from exc
     return CODEC.decode(data, cls)
-
-
-def unwrap_event_data(data: Mapping[str, Any]) -> dict[str, Any]:
-    """Event data, with a nested ``{"data": {...}}`` (as some publishers send) flattened."""
-    out = dict(data)
-    inner = out.pop("data", None)
-    if isinstance(inner, Mapping):
-        return {**dict(inner), **out}
-    if inner is not None:
-        out["data"] = inner
-    return out
 
 
 def ok(op: str, reason: str = "", **data: Any) -> Reply:

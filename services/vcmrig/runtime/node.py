@@ -14,14 +14,24 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from types import FrameType
 from typing import Any, Final, TypeVar
 
 import zenoh
 
 from vcmrig.runtime.keys import Keys, Role
-from vcmrig.runtime.messages import CODEC, Event, MalformedPayloadError, Msg, Reply, decode_request
+from vcmrig.runtime.messages import (
+    CODEC,
+    EventBase,
+    MalformedPayloadError,
+    Msg,
+    Reply,
+    Severity,
+    decode_request,
+    event_fields,
+    make_event,
+)
 
 M = TypeVar("M", bound=Msg)
 log = logging.getLogger("vcmrig.runtime")
@@ -81,7 +91,7 @@ class Node:
         self.stop = threading.Event()
         self.malformed = MalformedCounter(malformed_interval_s)
         self._keep: list[Any] = []  # declared entities (kept alive until close)
-        self._events = self.publisher(keys.events, Event)
+        self._events = self.publisher(keys.events, EventBase)
         self.token: zenoh.LivelinessToken | None = None
         self.closing = False
 
@@ -142,25 +152,19 @@ class Node:
         kind: str,
         message: str = "",
         *,
-        severity: str = "info",
+        severity: Severity = "info",
         k: int = -1,
-        data: Mapping[str, Any] | None = None,
-        **extra: Any,
+        **fields: Any,
     ) -> None:
-        """Publish an :class:`Event` on ``vcmrig/<rig>/events`` (and log it)."""
-        payload = {**(data or {}), **extra}
-        ev = Event(
-            kind=kind,
-            source=self.role,
-            k=k,
-            tw=time.time(),
-            severity=severity,
-            message=message,
-            data=payload,
-        )
+        """Publish the event of ``kind`` (its struct in :data:`messages.Event`, built from
+        ``fields``) on ``vcmrig/<rig>/events``, and log it."""
+        ev = make_event(
+            kind, source=self.role, k=k, tw=time.time(), severity=severity, message=message,
+            **fields,
+        )  # fmt: skip
         self._events.put(CODEC.encode(ev))
         logf = log.info if severity == "info" else log.warning
-        logf("event %s: %s %s", kind, message, payload or "")
+        logf("event %s: %s %s", kind, message, event_fields(ev) or "")
 
     # -- subscribe -----------------------------------------------------------------------
     def subscribe(

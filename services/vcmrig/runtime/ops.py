@@ -295,11 +295,11 @@ class RigClient:
         """Start buffering ``events`` (call before a request whose outcome you will wait for)."""
         if self._events_sub is not None:
             return
-        dec = CODEC.decode
+        dec = CODEC.decode_event
 
         def _cb(sample: zenoh.Sample) -> None:
             try:
-                ev = dec(sample.payload.to_bytes(), m.Event)
+                ev = dec(sample.payload.to_bytes())
             except MalformedPayloadError:
                 return
             with self._events_cv:
@@ -329,9 +329,9 @@ class RigClient:
         ``k >= after_k`` (pass the ``k`` of the move reply to ignore faults from before it)."""
 
         def match(ev: m.Event) -> bool:
-            if ev.kind in ("move_done", "move_aborted", "openloop_done"):
-                return ev.data.get("move_id") == move_id
-            fault = ev.kind in ("fault", "estop", "watchdog") and ev.severity == "fault"
+            if isinstance(ev, m.MOVE_END_EVENTS):
+                return ev.move_id == move_id
+            fault = isinstance(ev, m.Fault | m.Estop | m.Watchdog) and ev.severity == "fault"
             return fault and ev.k >= after_k
 
         return self.wait_event(match, timeout)

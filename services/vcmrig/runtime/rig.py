@@ -478,7 +478,7 @@ class Rig:
         if err:
             return m.refuse("scenario", err, code="invalid")
         changed = {k: v for k, v in msgspec_fields(req).items() if v is not None}
-        self.node.event("config", "scenario changed", k=self._published_k, data=changed)
+        self.node.event("config", "scenario changed", k=self._published_k, changes=changed)
         return m.ok("scenario", "applied", k=self._published_k, **changed)
 
     def _req_estop(self, _req: m.Empty) -> m.Reply:

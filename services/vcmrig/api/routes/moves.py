@@ -12,7 +12,6 @@ Rig state policy (documented in docs/API.md):
 from __future__ import annotations
 
 import asyncio
-import math
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -35,9 +34,9 @@ from vcmrig.api.schemas import (
 )
 from vcmrig.configuration.contents import ConfigError
 from vcmrig.configuration.store import ConfigStore, Ref, store_path
-from vcmrig.core.profiles import make_profile
 from vcmrig.recorder.export import MoveData, iter_csv_text, load_move_data, move_rrd
 from vcmrig.recorder.store import OUTCOME_UNKNOWN, MoveRow, StoreReader
+from vcmrig.runtime.messages import MovePlan
 
 router = APIRouter(prefix="/api/moves", tags=["moves"])
 
@@ -161,11 +160,6 @@ def move_out(
     )
 
 
-def _planned_start(ctx: Any) -> float:
-    st = ctx.live.latest_status
-    return float(st.r) if st is not None and math.isfinite(st.r) else 0.0
-
-
 @router.post(
     "",
     status_code=202,
@@ -186,15 +180,6 @@ async def create_move(body: MoveCreate, ctx: ContextDep) -> MoveAccepted:
             f"target {body.target:.6g} m is outside the travel limits ±{limit:g} m "
             "(controller.soft_limit)",
         )
-    kind = body.profile or s.profile.kind
-    duration = body.duration
-    if duration is None and body.v_max is None:
-        duration = s.profile.duration
-    start = _planned_start(ctx)
-    try:
-        prof = make_profile(kind, start, body.target, duration, body.v_max, body.a_max, body.j_max)
-    except ValueError as exc:
-        raise ApiError(422, f"invalid profile parameters: {exc}") from exc
     st = ctx.live.latest_status
     if st is not None and st.state in FAULT_STATES:
         raise ApiError(
@@ -206,12 +191,14 @@ async def create_move(body: MoveCreate, ctx: ContextDep) -> MoveAccepted:
         raise ApiError(409, f"a move ({st.move_id}) is running and api.busy_policy is 'refuse'")
     t_posted = time.monotonic()
     new_id = ctx.next_move_id()
+    # the controller plans the move (profile, limits, start from the end of its queue) and
+    # refuses what it cannot run (invalid profile parameters -> 422): the reply is its plan
     reply = await ctx.call(
         "controller",
         lambda c: c.move(
             body.target,
-            profile=kind,
-            duration=duration,
+            profile=body.profile,
+            duration=body.duration,
             vmax=body.v_max,
             amax=body.a_max,
             jmax=body.j_max,
@@ -219,32 +206,28 @@ async def create_move(body: MoveCreate, ctx: ContextDep) -> MoveAccepted:
         ),
         what="move",
     )
-    data = reply.data
-    move_id = str(data.get("move_id"))
+    plan = MovePlan.of(reply.data)
     request = {
         "target": body.target,
-        "profile": kind,
-        "duration": duration,
+        "profile": plan.profile,
+        "start": plan.start,
+        "duration": plan.duration,
         "v_max": body.v_max,
         "a_max": body.a_max,
         "j_max": body.j_max,
     }
     request = {k: v for k, v in request.items() if v is not None}
-    k = data.get("k")
-    pos = int(data.get("queued_position", 0) or 0)
-    live = ctx.live.register_move(
-        move_id, request, k if isinstance(k, int) else None, pos, t_posted
-    )
+    live = ctx.live.register_move(plan.move_id, request, plan.k, plan.queued_position, t_posted)
     return MoveAccepted(
-        id=move_id,
+        id=plan.move_id,
         state="running" if live.state == "running" else "queued",
-        queued_position=pos,
+        queued_position=plan.queued_position,
         target=body.target,
-        profile=kind,
-        start=start,
-        duration=prof.duration,
-        k_queued=k if isinstance(k, int) else None,
-        links=links(move_id),
+        profile=plan.profile,
+        start=plan.start,
+        duration=plan.duration,
+        k_queued=plan.k,
+        links=links(plan.move_id),
     )
 
 
