@@ -205,6 +205,30 @@ def test_busy_rig_queues_and_abort(stack: Stack) -> None:
         assert m["state"] == "done"
 
 
+def test_a_queued_move_reports_the_controllers_plan(stack: Stack) -> None:
+    """The servo starts a queued move where the queue ahead of it ends: the 202 reply gives
+    that start and the duration planned from it (the API used to plan from the current
+    position), and the move's life (queued, running, done) comes from the controller's events."""
+    from vcmrig.core.profiles import make_profile
+
+    with stack.client() as c:
+        stack.wait_operational()
+        a = stack.move(c, target=0.004, profile="cubic", duration=0.4)
+        b = stack.move(c, target=-0.002, profile="trapezoid", v_max=0.05, a_max=2.0)
+        assert b["state"] == "queued" and b["queued_position"] == 1, b
+        assert a["duration"] == pytest.approx(0.4)
+        assert b["start"] == pytest.approx(0.004, abs=1e-12), b  # a's target, not where it is
+        plan = make_profile("trapezoid", b["start"], b["target"], None, 0.05, 2.0, None)
+        assert b["duration"] == pytest.approx(plan.duration, rel=1e-12), b
+        moved = stack.wait_move(c, b["id"], timeout=30)
+        assert moved["state"] == "done", moved
+        assert moved["request"]["start"] == pytest.approx(b["start"], abs=1e-12)
+        assert moved["request"]["duration"] == pytest.approx(b["duration"], rel=1e-12)
+        assert moved["request"]["profile"] == "trapezoid"
+        events = c.get(f"/api/moves/{b['id']}").json()
+        assert events["k_start"] is not None and events["k_end"] is not None
+
+
 # ---------------------------------------------------------------------------------- export
 def test_csv_export_round_trip_matches_the_database(stack: Stack) -> None:
     with stack.client() as c:

@@ -181,3 +181,43 @@ def test_signal_picker_channels_carry_every_numeric_field() -> None:
     assert t["coulomb_pos"] == [0.31] and t["disturbance"] == [0.2]
     assert t["breakaway_pos"] == [None]  # NaN (not emulated) -> null
     json.dumps(frame, allow_nan=False)
+
+
+def test_moves_channel_carries_each_change_once_from_the_events() -> None:
+    """The dashboard learns a move's end from the WebSocket (``moves``), not by polling: the
+    controller's events go through the one reducer; a late event for an ended move is ignored."""
+    live = LiveState(Keys("rig1"), 1000.0, 5.0)
+    hub = TelemetryHub(live, queue_frames=4, max_rate=50)
+    sub = Subscription.parse(["moves"], 30, 1, default_rate=30, max_rate=50)
+    hub.add(sub)
+    group = hub.groups[sub]
+    ctl = {"source": "controller"}
+    live.on_event(CODEC.encode(m.MoveQueued(**ctl, k=10, move_id="m1", target=0.004,
+                                            profile="cubic", start=0.0, duration=0.4)))  # fmt: skip
+    live.on_event(CODEC.encode(m.MoveQueued(**ctl, k=11, move_id="m2", target=0.0,
+                                            profile="cubic", start=0.004, duration=0.1,
+                                            queued_position=1)))  # fmt: skip
+    frame = hub._build(group)
+    assert frame is not None
+    assert [(mv["id"], mv["state"]) for mv in frame["moves"]] == [
+        ("m1", "queued"),
+        ("m2", "queued"),
+    ]
+    assert frame["moves"][1]["request"]["start"] == 0.004
+    live.on_event(CODEC.encode(m.MoveStarted(**ctl, k=12, move_id="m1", profile="cubic",
+                                             start=0.0, target=0.004, duration=0.4)))  # fmt: skip
+    live.on_event(CODEC.encode(m.MoveAborted(**ctl, k=50, move_id="m1", cleared=["m2"],
+                                             reason="abort")))  # fmt: skip
+    live.on_event(CODEC.encode(m.MoveDone(**ctl, k=60, move_id="m1")))  # impossible: ignored
+    frame = hub._build(group)
+    assert frame is not None
+    got = {mv["id"]: mv for mv in frame["moves"]}
+    assert got["m1"]["state"] == "aborted" and got["m1"]["k_start"] == 12
+    assert (got["m1"]["k_end"], got["m1"]["reason"]) == (50, "abort")
+    assert (got["m2"]["state"], got["m2"]["reason"]) == (
+        "aborted",
+        "cleared from the queue by move_aborted",
+    )
+    json.dumps(frame, allow_nan=False)  # what the hub sends
+    frame = hub._build(group)
+    assert frame is not None and frame["moves"] == []  # nothing changed since

@@ -31,7 +31,13 @@ Frame (JSON text)::
                                 "updates", "apply_k", "idle_k", "a1", "a2", "b1", "b2",
                                 "P0".."P4"}},                                      # SI
      "truth": {"k": [...], "m": [...], "b": [...], "coulomb": [...], ...},         # emulator
-     "status": {"state": "moving", "move_id": "m3", "fault": "", ...}}
+     "status": {"state": "moving", "move_id": "m3", "fault": "", ...},
+     "moves": [{"id": "m3", "state": "done", "k_queued": 100, "k_start": 101, "k_end": 420,
+                "reason": null, "queued_position": 0, "request": {...}, "controller": {...}}]}
+
+``moves``: every move whose state changed since the group's last frame (queued, running, done,
+aborted, failed: the controller's events through the one reducer), each once with its newest
+state, so a page learns that a move ended without polling ``GET /api/moves``.
 
 Client messages (JSON) change the subscription at any time:
 ``{"channels": ["position", "reference"], "rate_hz": 20, "decimate": 2}``.
@@ -143,6 +149,7 @@ class _Group:
     params_cursor: dict[str, int] = field(default_factory=dict)
     truth_cursor: int = 0
     rig_cursor: int = 0
+    moves_cursor: int = 0
     next_due: float = 0.0
     clients: list[Client] = field(default_factory=list)
 
@@ -211,6 +218,7 @@ class TelemetryHub:
                 params_cursor={n: r.total for n, r in live.params_rings.items()},
                 truth_cursor=live.truth_ring.total,
                 rig_cursor=live.rig_ring.total,
+                moves_cursor=live.move_seq,
                 next_due=time.monotonic(),
             )
             self.groups[client.sub] = group
@@ -314,6 +322,8 @@ class TelemetryHub:
             group.rig_cursor, rblock = rring.since(group.rig_cursor)
             ridx = _decimate_idx(rblock.shape[1], sub.decimate)
             frame["rig"] = {f: _floats(rblock[i][ridx]) for i, f in enumerate(rring.fields)}
+        if "moves" in sub.channels:
+            group.moves_cursor, frame["moves"] = live.moves_since(group.moves_cursor)
         if "status" in sub.channels:
             st = live.latest_status
             frame["status"] = (

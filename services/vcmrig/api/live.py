@@ -84,6 +84,7 @@ CHANNELS: Final[dict[str, tuple[str, ...]]] = {
     "truth": (),
     "status": (),
     "rig": (),  # rig/state rows: their own k, t (RIG_FIELDS)
+    "moves": (),  # move state changes (queued, running, done, aborted, failed) since the last frame
 }
 DEFAULT_CHANNELS: Final = tuple(CHANNELS)
 
@@ -138,6 +139,10 @@ class Ring:
         return block[self.index[name]]
 
 
+def _finite_values(d: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in d.items()}
+
+
 @dataclass
 class LiveMove:
     """What the API knows about a move from replies and events (before the recorder has it)."""
@@ -156,7 +161,22 @@ class LiveMove:
 
     @property
     def life(self) -> MoveLife:
-        return MoveLife(self.id, self.state, self.k_queued, self.k_start, self.k_end, self.reason)  # type: ignore[arg-type]
+        state: MoveState = self.state  # type: ignore[assignment]
+        return MoveLife(self.id, state, self.k_queued, self.k_start, self.k_end, self.reason)
+
+    def snapshot(self) -> dict[str, Any]:
+        """JSON-friendly copy (non-finite numbers as None) for the WebSocket ``moves`` channel."""
+        return {
+            "id": self.id,
+            "state": self.state,
+            "k_queued": self.k_queued,
+            "k_start": self.k_start,
+            "k_end": self.k_end,
+            "reason": self.reason,
+            "queued_position": self.queued_position,
+            "request": _finite_values(self.request),
+            "controller": _finite_values(self.controller_metrics),
+        }
 
     def enter(self, to: MoveState, k: int | None = None, reason: str | None = None) -> bool:
         """Apply a transition through the one move reducer (:func:`vcmrig.core.lifecycle.advance`);
@@ -205,6 +225,9 @@ class LiveState:
         self.samples = 0
         self.first_status_wall: dict[str, float] = {}  # move id -> wall time of its 1st sample
         self.move_listeners: list[Callable[[str, str], None]] = []
+        # every change of a move (its snapshot), numbered: the WebSocket's ``moves`` channel
+        self.move_seq = 0
+        self.move_updates: deque[tuple[int, dict[str, Any]]] = deque(maxlen=2000)
         self.status_listeners: list[Callable[[m.ControllerStatus], None]] = []
         self.state_listeners: list[Callable[[m.RigState], None]] = []  # rig/state, every sample
 
@@ -367,7 +390,24 @@ class LiveState:
             mv.k_queued = k
             mv.queued_position = queued_position
             mv.t_posted = t_posted
+            self._changed(mv)
         return mv
+
+    def _changed(self, mv: LiveMove) -> None:
+        """Note a change of ``mv`` for the ``moves`` channel (call with the lock held)."""
+        self.move_seq += 1
+        self.move_updates.append((self.move_seq, mv.snapshot()))
+
+    def moves_since(self, cursor: int) -> tuple[int, list[dict[str, Any]]]:
+        """The move snapshots changed after ``cursor`` (each move once, its newest state) and
+        the new cursor (safe from any thread)."""
+        with self._lock:
+            newest: dict[str, dict[str, Any]] = {}
+            for seq, snap in self.move_updates:
+                if seq > cursor:
+                    newest.pop(snap["id"], None)
+                    newest[snap["id"]] = snap
+            return self.move_seq, list(newest.values())
 
     def move_ids(self) -> list[str]:
         """A snapshot of the known move ids, oldest first (safe from any thread)."""
@@ -393,6 +433,7 @@ class LiveState:
             if mv.state == "queued":
                 mv.enter("running", k)
                 self.first_status_wall.setdefault(move_id, now)
+                self._changed(mv)
                 changed = True
             else:
                 changed = False
@@ -432,6 +473,7 @@ class LiveState:
                     }
                 if isinstance(ev, m.MoveStarted):
                     mv.k_start = ev.k  # the controller's own start sample (status may lag)
+                self._changed(mv)
                 if entered and to in FINAL_STATES and move_id == getattr(ev, "move_id", None):
                     changed.append((move_id, to))
         for move_id, state in changed:

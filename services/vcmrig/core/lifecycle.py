@@ -102,7 +102,7 @@ def advance(
     if not allowed(life.state, to, same_k=same_k):
         raise LifecycleError(f"move {move_id}: {life.state} -> {to} is impossible")
     if life.state == to:
-        if to in FINAL_STATES and life.reason is None and reason:
+        if to in ("aborted", "failed") and life.reason is None and reason:
             return replace(life, reason=reason)
         return life
     return _stamp(replace(life, state=to), to, k, reason)

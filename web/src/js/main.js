@@ -20,7 +20,8 @@ import * as units from "./units.js";
 import { Telemetry } from "./ws.js";
 
 // what the built-in charts need; the signal picker adds the channels of the fields it plots
-const CHANNELS = ["position", "reference", "error", "command", "pid", "feedforward", "params", "truth", "status"];
+// (`moves`: move state changes, so the page learns that a move ended without polling)
+const CHANNELS = ["position", "reference", "error", "command", "pid", "feedforward", "params", "truth", "status", "moves"];
 const FINAL = new Set(["done", "aborted", "failed"]);
 
 class App {
@@ -30,9 +31,9 @@ class App {
     this.latestReference = NaN;
     this.lastStatus = null;
     this.knownMoves = new Map(); // id -> state, to announce transitions
+    this.liveMoves = new Map(); // id -> move (GET /api/moves once, then the WebSocket's `moves`)
     this.ownMoves = new Set(); // moves started from this page: their end is a toast
     this.seenRunning = new Set(); // moves the telemetry showed moving/settling
-    this.movesTimer = null;
     this.status = new StatusBar(this);
     this.charts = new LiveCharts();
     this.move = new MovePanel(this);
@@ -60,7 +61,7 @@ class App {
     this._statsLoop();
     this.status.start(1000);
     this.fleet.start(1000);
-    this.pollMoves();
+    this.loadMoves();
     this.move.updatePreview();
     this.telemetry.start();
     this._initEstimators(); // recent parameter history is put in front of the live stream
@@ -182,7 +183,10 @@ class App {
   }
 
   onWsState(state, why) {
-    if (state === "open") logActivity("ok", "telemetry connected");
+    if (state === "open") {
+      logActivity("ok", "telemetry connected");
+      if (this.wsState && this.wsState !== "open") this.loadMoves(); // changes missed meanwhile
+    }
     if (state === "closed") logActivity("warn", `telemetry closed (${why}); reconnecting`);
     this.wsState = state;
   }
@@ -202,39 +206,70 @@ class App {
       this.lastStatus = f.status;
       if (f.status.move_id) this.seenRunning.add(f.status.move_id);
       this.move.setActive(f.status);
-      if (!prev || prev.state !== f.status.state || prev.move_id !== f.status.move_id) this.pollMoves();
     }
+    if (f.moves && f.moves.length) this.onMoves(f.moves);
   }
 
   onMoveAccepted(r) {
-    this.knownMoves.set(r.id, r.state);
     this.ownMoves.add(r.id);
-    this.pollMoves();
+    const seen = this.liveMoves.get(r.id);
+    if (seen && FINAL.has(seen.state)) {
+      this._announce(seen); // over before the reply came back: its end arrived first
+      return;
+    }
+    this.knownMoves.set(r.id, seen ? seen.state : r.state);
+    const req = { target: r.target, profile: r.profile, start: r.start, duration: r.duration };
+    if (!seen) this.onMoves([{ id: r.id, state: r.state, queued_position: r.queued_position, request: req }]);
   }
 
-  async pollMoves() {
-    clearTimeout(this.movesTimer);
+  // Move state changes from the WebSocket (the controller's events, newest state per move).
+  onMoves(changes) {
+    let finished = false;
+    for (const m of changes) {
+      const before = this.knownMoves.get(m.id);
+      this.liveMoves.delete(m.id); // re-inserted: newest last
+      this.liveMoves.set(m.id, m);
+      if (before !== m.state && FINAL.has(m.state) && (before !== undefined || this.ownMoves.has(m.id))) {
+        this._announce(m);
+        finished = true;
+      }
+      this.knownMoves.set(m.id, m.state);
+    }
+    while (this.liveMoves.size > 200) this.liveMoves.delete(this.liveMoves.keys().next().value);
+    this._showMoves();
+    if (finished && $("tab-history").classList.contains("active")) this.history.load();
+  }
+
+  _announce(m) {
+    if (this.announced?.has(m.id)) return;
+    (this.announced ??= new Set()).add(m.id);
+    const e = m.metrics?.rms_error ?? m.controller?.rms_error_moving;
+    const kind = m.state === "done" ? "ok" : "error";
+    const text = `Move ${m.id} ${m.state}${m.reason ? `: ${m.reason}` : ""}${Number.isFinite(e) ? ` — RMS error ${units.fmt(e, "error")}` : ""}`;
+    if (this.ownMoves.has(m.id)) toast(kind, text);
+    else logActivity(kind, text);
+    this.knownMoves.set(m.id, m.state);
+  }
+
+  _showMoves() {
+    this.move.setMoves([...this.liveMoves.values()].reverse()); // newest first, as the API lists
+  }
+
+  // The recent moves once (page load, telemetry reconnected); from then on the WebSocket's
+  // `moves` channel says when a move is queued, runs and ends: no polling.
+  async loadMoves() {
     try {
       const res = await get("/api/moves?limit=30", { timeoutMs: 4000 });
-      this.move.setMoves(res.items);
-      let finished = false;
-      for (const m of res.items) {
-        const before = this.knownMoves.get(m.id);
-        if (before !== undefined && before !== m.state && FINAL.has(m.state)) {
-          finished = true;
-          const e = m.metrics?.rms_error;
-          const kind = m.state === "done" ? "ok" : "error";
-          const text = `Move ${m.id} ${m.state}${m.reason ? `: ${m.reason}` : ""}${Number.isFinite(e) ? ` — RMS error ${units.fmt(e, "error")}` : ""}`;
-          if (this.ownMoves.has(m.id)) toast(kind, text);
-          else logActivity(kind, text);
-        }
-        this.knownMoves.set(m.id, m.state);
+      for (const m of [...res.items].reverse()) {
+        const known = this.liveMoves.get(m.id);
+        if (known && FINAL.has(known.state) && !FINAL.has(m.state)) continue; // WS is newer
+        this.liveMoves.delete(m.id);
+        this.liveMoves.set(m.id, m);
+        if (!this.knownMoves.has(m.id)) this.knownMoves.set(m.id, m.state);
       }
-      if (finished && $("tab-history").classList.contains("active")) this.history.load();
-      const active = res.items.some((m) => !FINAL.has(m.state) || m.recording?.status === "recording");
-      this.movesTimer = setTimeout(() => this.pollMoves(), active ? 500 : 3000);
+      this._showMoves();
     } catch {
-      this.movesTimer = setTimeout(() => this.pollMoves(), 3000);
+      setTimeout(() => this.loadMoves(), 3000); // the API is not up yet: try again
     }
   }
 

@@ -170,10 +170,9 @@ export class MovePanel {
     } catch (err) {
       toast("error", `Abort failed: ${err.reason || err.message}`);
     }
-    this.app.pollMoves();
   }
 
-  // Moves from GET /api/moves (newest first): show queued and running ones.
+  // Moves (newest first; GET /api/moves, then the WebSocket's `moves`): show queued and running ones.
   setMoves(items) {
     const pending = items.filter((m) => m.state === "queued" || m.state === "running").reverse();
     const list = $("queue-list");
