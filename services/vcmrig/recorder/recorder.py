@@ -54,8 +54,6 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final
 
-import msgspec
-
 from vcmrig.core.lifecycle import LifecycleError, MoveLife, MoveState, advance
 from vcmrig.recorder.configwatch import (
     SNAPSHOT_DECODER,
@@ -1205,16 +1203,14 @@ def _loop(fleet: FleetRecorder, inbox: _Inbox, stop: threading.Event) -> None:
         dispatch(rig, stream, payload)
 
 
-class _Head(msgspec.Struct):
-    """The fields the recorder needs from any sample (the rest stays in the stored bytes)."""
-
-    k: int
-    epoch: int | None = None
-    move_id: str | int | None = None
-    state: str | None = None
-
-
-_head_decoder = msgspec.msgpack.Decoder(_Head)
+#: The wire schema of each recorded stream (the shared structs of :mod:`vcmrig.runtime.messages`).
+_Sample = m.RigState | m.Command | m.ControllerStatus | m.RigTruth | m.EstimatorParams
+_SAMPLE_TYPES: Final[dict[str, type[_Sample]]] = {
+    STREAM_STATE: m.RigState,
+    STREAM_COMMAND: m.Command,
+    STREAM_STATUS: m.ControllerStatus,
+    STREAM_TRUTH: m.RigTruth,
+}
 
 
 def _handle(rec: MoveRecorder, stream: str, payload: bytes) -> None:
@@ -1237,17 +1233,25 @@ def _handle(rec: MoveRecorder, stream: str, payload: bytes) -> None:
             return
         rec.on_event(ev)
         return
-    # samples: decode only the head (k, epoch, move_id, state); the payload is stored as is
+    # samples: decoded through the shared schema (k, epoch, move_id, state are used); the
+    # payload is stored as received
+    cls: type[_Sample] | None = _SAMPLE_TYPES.get(stream) or (
+        m.EstimatorParams if stream.startswith(PARAMS_PREFIX) else None
+    )
+    if cls is None:
+        rec.counters["malformed"] += 1
+        log.debug("sample of an unknown stream %s dropped", stream)
+        return
     try:
-        head = _head_decoder.decode(payload)
-    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        msg: _Sample = CODEC.decode(payload, cls)
+    except MalformedPayloadError as exc:
         rec.counters["malformed"] += 1
         log.debug("malformed %s payload: %s", stream, exc)
         return
     fields: dict[str, Any] = {}
-    if head.epoch is not None:
-        fields["epoch"] = head.epoch
-    if stream == STREAM_STATUS:
-        fields["move_id"] = head.move_id
-        fields["state"] = head.state or ""
-    rec.on_sample(stream, head.k, payload, fields)
+    if isinstance(msg, m.RigState):
+        fields["epoch"] = msg.epoch
+    elif isinstance(msg, m.ControllerStatus):
+        fields["move_id"] = msg.move_id
+        fields["state"] = msg.state
+    rec.on_sample(stream, int(msg.k), payload, fields)
