@@ -403,11 +403,11 @@ class LiveState:
         the new cursor (safe from any thread)."""
         with self._lock:
             newest: dict[str, dict[str, Any]] = {}
-            for seq, snap in self.move_updates:
-                if seq > cursor:
-                    newest.pop(snap["id"], None)
-                    newest[snap["id"]] = snap
-            return self.move_seq, list(newest.values())
+            for seq, snap in reversed(self.move_updates):  # newest first: stop at the cursor
+                if seq <= cursor:
+                    break
+                newest.setdefault(snap["id"], snap)
+            return self.move_seq, list(reversed(newest.values()))
 
     def move_ids(self) -> list[str]:
         """A snapshot of the known move ids, oldest first (safe from any thread)."""
