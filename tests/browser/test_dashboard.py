@@ -124,9 +124,10 @@ def test_move_from_the_form_runs_updates_the_chart_and_lands_in_history(
     n_before = page.evaluate("() => vcmrig.charts.position.buf.len")
     page.get_by_role("button", name="Start move").click()
     move_id = _move_id_from_toast(page)
-    # it appears running (queue list from the API, servo state from the telemetry)
+    # it appears in the queue list (the WebSocket's moves channel): running, or already as the
+    # last finished move when the accepted toast came after its end (a loaded host, 1.2 s move)
     expect(page.locator(f'#queue-list li[data-move-id="{move_id}"]')).to_have_attribute(
-        "data-state", "running", timeout=10_000
+        "data-state", re.compile(r"^(running|done)$"), timeout=10_000
     )
     # ... and the servo status line named it while it ran (checked from the page's record of the
     # telemetry: on a slow machine the 1.2 s move may be over before the next assertion runs)
@@ -143,6 +144,9 @@ def test_move_from_the_form_runs_updates_the_chart_and_lands_in_history(
     screenshot(page, "03-live-moving")
     # it finishes and lands in history with its metrics
     expect(page.locator(".toast", has_text=f"Move {move_id} done")).to_be_visible(timeout=20_000)
+    expect(page.locator(f'#queue-list li.finished[data-move-id="{move_id}"]')).to_have_attribute(
+        "data-state", "done"
+    )
     page.get_by_role("tab", name="History").click()
     row = page.locator(f'#hist-table tr[data-move-id="{move_id}"]')
     expect(row).to_be_visible(timeout=10_000)

@@ -172,26 +172,27 @@ export class MovePanel {
     }
   }
 
-  // Moves (newest first; GET /api/moves, then the WebSocket's `moves`): show queued and running ones.
+  // Moves (newest first; GET /api/moves, then the WebSocket's `moves`): the last finished move
+  // (with how it ended: a move shorter than the page's round trip is otherwise never seen), then
+  // the running and queued ones.
   setMoves(items) {
     const pending = items.filter((m) => m.state === "queued" || m.state === "running").reverse();
+    const last = items.find((m) => m.state === "done" || m.state === "aborted" || m.state === "failed");
     const list = $("queue-list");
-    list.replaceChildren();
-    if (!pending.length) {
-      list.appendChild(h("li", { class: "muted", text: "empty" }));
-    }
-    for (const m of pending) {
+    const row = (m, cls) => {
       const req = m.request || {};
       const how = req.duration ? fmt(req.duration, "time") : req.v_max ? `v≤${fmt(req.v_max, "velocity", 3)} a≤${fmt(req.a_max, "acceleration", 3)}` : "";
-      list.appendChild(
-        h(
-          "li",
-          { "data-state": m.state, "data-move-id": m.id },
-          h("span", { text: `${m.id}  → ${fmt(req.target, "length")} ${req.profile || ""} ${how}` }),
-          h("span", { class: "st", text: m.state }),
-        ),
+      return h(
+        "li",
+        { class: cls, "data-state": m.state, "data-move-id": m.id },
+        h("span", { text: `${m.id}  → ${fmt(req.target, "length")} ${req.profile || ""} ${how}` }),
+        h("span", { class: "st", text: cls ? `last: ${m.state}` : m.state }),
       );
-    }
+    };
+    list.replaceChildren();
+    if (last) list.appendChild(row(last, "finished"));
+    if (!pending.length) list.appendChild(h("li", { class: "muted", text: "queue empty" }));
+    for (const m of pending) list.appendChild(row(m, ""));
   }
 
   setActive(status) {
