@@ -155,7 +155,13 @@ from vcmrig.core._checks import nonnegative as _nonneg
 from vcmrig.core._checks import positive as _positive
 from vcmrig.core.bounds import BOUNDS
 from vcmrig.core.control import DEFAULT_GAINS, PID, PIDGains
-from vcmrig.core.estimators_fast import STATE_FIELDS, KernelParams, initial_state, run_kernel4
+from vcmrig.core.estimators_fast import (
+    STATE_FIELDS,
+    KernelFn,
+    KernelParams,
+    initial_state,
+    select_kernel,
+)
 from vcmrig.core.model import ModelEstimate, theta_to_model, zoh_theta
 
 __all__ = [
@@ -697,6 +703,7 @@ class RecursiveEstimator:
         self._exc_thr = ve * ve
         self._exc_beta = math.exp(-self.T / cfg.excitation_window)
         self._kp: KernelParams | None = None
+        self._fast: tuple[KernelParams, KernelFn, KernelFn] | None = None
         if cfg.fast and self.fast_path_supported(cfg):
             self._kp = KernelParams(
                 lam=cfg.lam,
@@ -718,6 +725,8 @@ class RecursiveEstimator:
                 exc_beta=self._exc_beta,
                 ref_sign=cfg.sign_source == "reference",
             )
+            # the constants and the kernels for samples without and with r, chosen once
+            self._fast = (self._kp, select_kernel(self._kp, False), select_kernel(self._kp, True))
         self._ref = self._iv and cfg.instrument == "reference"
         # r is used for the friction sign only (aux/RLS): drop it when the sign comes from the model
         self._drop_r = not self._ref and cfg.sign_source == "model"
@@ -759,6 +768,7 @@ class RecursiveEstimator:
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Return to the initial state (``theta0``, ``P = p0 I``, empty histories, zero counts)."""
+        self._stale = False  # the fast kernel ran since the last _sync
         cfg, N = self.cfg, self.N
         n = self.n_params
         self._theta = np.zeros(n)
@@ -795,8 +805,9 @@ class RecursiveEstimator:
 
     def _sync(self) -> None:
         """Copy the fast kernel's state into the attributes used by the read-outs."""
-        if self._kp is None:
+        if not self._stale:
             return
+        self._stale = False
         st = self._fs
         self._theta = np.array(st[0:4])
         self._P = np.array(st[4:20]).reshape(4, 4)
@@ -1047,15 +1058,17 @@ class RecursiveEstimator:
         """
         if self._drop_r:
             r = None
-        kp = self._kp
-        if kp is None:
+        fast = self._fast
+        if fast is None:
             return self._update_generic(y, u, r)
-        st = self._fs
-        n0 = st[_I_NUP]
-        run_kernel4(st, kp, (y,), (u,), None if r is None else (r,), self._events)
+        self._stale = True
+        if r is None:
+            took = fast[1](self._fs, fast[0], (y,), (u,), None, self._events)
+        else:
+            took = fast[2](self._fs, fast[0], (y,), (u,), (r,), self._events)
         if self._events:
             self._drain_events()
-        return st[_I_NUP] != n0
+        return took != 0.0
 
     def update_many(
         self, y: npt.ArrayLike, u: npt.ArrayLike, r: npt.ArrayLike | None = None
@@ -1078,13 +1091,14 @@ class RecursiveEstimator:
         ra = None if r is None else np.asarray(r, dtype=float).reshape(-1).tolist()
         if ra is not None and len(ra) != len(ya):
             raise ValueError("r must have the same length as y")
-        if self._kp is not None:
-            st = self._fs
-            n0 = st[_I_NUP]
-            run_kernel4(st, self._kp, ya, ua, ra, self._events)
+        fast = self._fast
+        if fast is not None:
+            self._stale = True
+            kern = fast[1] if ra is None else fast[2]
+            took = kern(self._fs, fast[0], ya, ua, ra, self._events)
             if self._events:
                 self._drain_events()
-            return int(st[_I_NUP] - n0)
+            return int(took)
         n = 0
         if r is None:
             for yk, uk in zip(ya, ua, strict=True):

@@ -25,7 +25,7 @@ the paper's eq. 8 is wrong).
 
 from __future__ import annotations
 
-import re
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -34,7 +34,15 @@ import numpy.typing as npt
 
 from vcmrig.core.model import theta_to_KTm_batch
 
-__all__ = ["STATE_FIELDS", "BatchEstimator", "KernelParams", "initial_state", "run_kernel4"]
+__all__ = [
+    "STATE_FIELDS",
+    "BatchEstimator",
+    "KernelFn",
+    "KernelParams",
+    "initial_state",
+    "run_kernel4",
+    "select_kernel",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -133,15 +141,33 @@ def initial_state(theta: Sequence[float], p0: float, theta_fast: Sequence[float]
     return st
 
 
-# The kernel is written once as a template and specialised per configuration (as ``dataclasses``
-# generates ``__init__``): ``#?FLAG code`` keeps ``code`` when FLAG is set, ``#?!FLAG code`` when
-# it is not.  Flags: R (reference given), PF (prefilter), SIGN (velocity sign needed), IV (RIVE),
-# INT (known-integrator layout), COUL (Coulomb term), GATE (motion gate), PRES (integrator-
-# preserving auxiliary model), L1 (lam = 1: ``@IL@``, the 1/lam factor, is dropped), EXC
-# (excitation monitor: no regression step while the axis is at rest).  Removing
-# the untaken branches is what makes it fast.
-_KERNEL_TEMPLATE = """
-def kernel(st, kp, ys, us, rs, events):
+# The scalar kernels.  Every state lives in a local variable for a whole block of samples (the
+# state list is unpacked on entry and packed on exit): attribute and list access per sample is
+# what would make a Python kernel slow.  ``_kernel_general`` implements every configuration, its
+# options being local booleans tested per sample; ``_kernel_default`` is the same loop written out
+# for the options of the shipped default (:data:`~vcmrig.core.estimators.DEFAULT_ESTIMATOR`, the
+# hot path of the live loop and of the in-process simulation) with the untaken branches removed,
+# and :func:`select_kernel` picks it when it applies.  ``tests/test_estimator_kernels.py`` compares
+# the two bit for bit, and the general kernel with the reference implementation for every option
+# set an ``EstimatorConfig`` can reach.
+
+#: Signature of a scalar kernel: ``(state, params, ys, us, rs or None, events) -> accepted steps``.
+KernelFn = Callable[
+    [list[float], KernelParams, Sequence[float], Sequence[float], Sequence[float] | None,
+     list[tuple[str, str]]],
+    float,
+]  # fmt: skip
+
+
+def _kernel_general(
+    st: list[float],
+    kp: KernelParams,
+    ys: Sequence[float],
+    us: Sequence[float],
+    rs: Sequence[float] | None,
+    events: list[tuple[str, str]],
+) -> float:
+    """Scalar kernel for every configuration (see :func:`run_kernel4`); returns accepted steps."""
     (
         t1, t2, t3, t4,
         p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33, p34, p41, p42, p43, p44,
@@ -150,7 +176,18 @@ def kernel(st, kp, ys, us, rs, events):
         fa1, fa2, fb1, fb2, fc,
         r1, r1ok, filled, nup, gen_on, rejected, gated, okf,
         ew, wn, w2, ev, exc, idle,
-    ) = st
+    ) = st  # fmt: skip
+    # options
+    pf = kp.alpha > 0.0  # prefilter
+    sign = kp.need_sign  # velocity sign (Coulomb term or motion gate)
+    iv = kp.iv  # RIVE with the u-driven auxiliary model (else RLS)
+    intl = kp.integrator_layout  # ``int`` layout (else ``free``)
+    coul = kp.coulomb  # Coulomb regressor
+    gate = kp.gate_window > 0  # motion gate
+    pres = kp.preserving  # integrator-preserving auxiliary model
+    excm = kp.exc_thr > 0.0  # excitation monitor
+    has_r = rs is not None  # reference given
+    # constants
     lam = kp.lam
     il = 1.0 / lam
     p0 = kp.p0
@@ -165,63 +202,66 @@ def kernel(st, kp, ys, us, rs, events):
     ethr = kp.exc_thr
     ehold = kp.exc_hold
     eb = kp.exc_beta
-    inf = float("inf")
+    inf = math.inf
     nup0 = nup
-    #?!R rs = ys
-    #?!R if len(ys):
-        #?!R r1ok = 0.0  # the generic path forgets r(k-1) on a sample without r
-    for y, u, r in zip(ys, us, rs):
-        #?R if y - y + u - u + r - r != 0.0:
-        #?!R if y - y + u - u != 0.0:
+    xp = 0.0
+    if rs is None:
+        rs = ys  # the finiteness test below then tests y twice
+        if len(ys):
+            r1ok = 0.0  # the generic path forgets r(k-1) on a sample without r
+    for y, u, r in zip(ys, us, rs, strict=False):
+        if y - y + u - u + r - r != 0.0:  # a sample that is not finite restarts the history
             rejected += 1
             filled = 0
             r1ok = 0.0
             continue
         ys_ = y * sc
-        if filled == 0:
+        if filled == 0:  # (re)start: the filters start at rest on this sample
             yf = ys_
-            #?PF uf = bb * u
-            #?!PF uf = u
+            uf = bb * u if pf else u
             y1 = y2 = ys_
             u1 = u2 = u
             sk = 0.0
-            #?PF sf = 0.0
-            #?IV if gen_on:
-                #?IV xr1 = xr2 = ys_
-                #?IV xf = yf
-            #?IV else:
-                #?IV xf = 0.0
+            sf = 0.0
+            if iv:
+                if gen_on:
+                    xr1 = xr2 = ys_
+                    xf = yf
+                else:
+                    xf = 0.0
         else:
-            #?PF yf = al * yfa + bb * ys_
-            #?PF uf = al * ufa + bb * u
-            #?!PF yf = ys_
-            #?!PF uf = u
-            #?!SIGN sk = 0.0
-            #?IV if gen_on:
-                #?IV xp = -fa1 * xr1 - fa2 * xr2 + fb1 * u1 + fb2 * u2 - fc * s1
-                #?IV #?SIGN v = xp - xr1
-            #?SIGN #?IV else:
-                #?SIGN #?IV v = ys_ - y1
-            #?SIGN #?!IV v = ys_ - y1
-            #?SIGN #?R if r1ok:
-                #?SIGN #?R v = (r - r1) * sc
-            #?SIGN sk = 1.0 if v > db else (-1.0 if v < -db else 0.0)
-            #?PF sf = al * sfa + bb * sk
-            #?IV if gen_on:
-                #?IV xr = xp - fc * 0.5 * (sk - s1)
-                #?IV #?PF xf = al * xfa + bb * xr
-                #?IV #?!PF xf = xr
-                #?IV xr2 = xr1
-                #?IV xr1 = xr
-            #?IV else:
-                #?IV xf = 0.0
-        #?!PF sf = sk
-        #?GATE if sk == 0.0:
-            #?GATE run = 0
-        #?GATE elif sk == s1:
-            #?GATE run += 1
-        #?GATE else:
-            #?GATE run = 1
+            if pf:
+                yf = al * yfa + bb * ys_
+                uf = al * ufa + bb * u
+            else:
+                yf = ys_
+                uf = u
+            ivg = iv and gen_on
+            if ivg:  # a-priori auxiliary model output with the previous friction sign
+                xp = -fa1 * xr1 - fa2 * xr2 + fb1 * u1 + fb2 * u2 - fc * s1
+            if sign:
+                v = xp - xr1 if ivg else ys_ - y1
+                if r1ok:  # set only when r is given
+                    v = (r - r1) * sc
+                sk = 1.0 if v > db else (-1.0 if v < -db else 0.0)
+            else:
+                sk = 0.0
+            sf = al * sfa + bb * sk if pf else sk
+            if iv:
+                if gen_on:
+                    xr = xp - fc * 0.5 * (sk - s1)
+                    xf = al * xfa + bb * xr if pf else xr
+                    xr2 = xr1
+                    xr1 = xr
+                else:
+                    xf = 0.0
+        if gate:
+            if sk == 0.0:
+                run = 0
+            elif sk == s1:
+                run += 1
+            else:
+                run = 1
         s1 = sk
         yfc = yfb
         yfb = yfa
@@ -231,77 +271,81 @@ def kernel(st, kp, ys, us, rs, events):
         ufa = uf
         sfb = sfa
         sfa = sf
-        #?IV xfc = xfb
-        #?IV xfb = xfa
-        #?IV xfa = xf
+        if iv:
+            xfc = xfb
+            xfb = xfa
+            xfa = xf
         y2 = y1
         y1 = ys_
         u2 = u1
         u1 = u
-        #?R r1 = r
-        #?R r1ok = 1.0
+        if has_r:
+            r1 = r
+            r1ok = 1.0
         filled += 1
-        #?EXC if filled > 1:
-            #?EXC dv = yfa - yfb
-            #?EXC ev = eb * ev + (1.0 - eb) * dv * dv
-            #?EXC if ev > ethr:
-                #?EXC exc = ehold
-            #?EXC elif exc > 0.0:
-                #?EXC exc -= 1.0
+        if excm and filled > 1:
+            dv = yfa - yfb
+            ev = eb * ev + (1.0 - eb) * dv * dv
+            if ev > ethr:
+                exc = ehold
+            elif exc > 0.0:
+                exc -= 1.0
         if filled <= min_fill:
             continue
-        #?GATE if run < gw:
-            #?GATE gated += 1
-            #?GATE continue
-        #?EXC if exc <= 0.0:
-            #?EXC idle += 1
-            #?EXC #?IV if gen_on:
-                #?EXC #?IV xr1 = y1
-                #?EXC #?IV xr2 = y2
-                #?EXC #?IV xfa = yfa
-                #?EXC #?IV xfb = yfb
-                #?EXC #?IV xfc = yfc
-            #?EXC continue
-        #?INT f1 = yfb - yfc
-        #?INT f2 = ufb
-        #?INT f3 = ufc
-        #?INT #?COUL f4 = -0.5 * (sfa + sfb)
-        #?INT #?!COUL f4 = 0.0
-        #?INT target = yfa - yfb
-        #?!INT f1 = -yfb
-        #?!INT f2 = -yfc
-        #?!INT f3 = ufb
-        #?!INT f4 = ufc
-        #?!INT target = yfa
-        #?IV if gen_on:
-            #?IV #?INT z1 = xfb - xfc
-            #?IV #?!INT z1 = -xfb
-            #?IV #?!INT z2 = -xfc
-        #?IV else:
-            #?IV z1 = f1
-            #?IV #?!INT z2 = f2
-        #?IV #?INT z2 = f2
-        #?!IV z1 = f1
-        #?!IV z2 = f2
-        z3 = f3
-        z4 = f4
-        g1 = p11 * z1 + p12 * z2 + p13 * z3 + p14 * z4
-        g2 = p21 * z1 + p22 * z2 + p23 * z3 + p24 * z4
-        g3 = p31 * z1 + p32 * z2 + p33 * z3 + p34 * z4
-        g4 = p41 * z1 + p42 * z2 + p43 * z3 + p44 * z4
+        if gate and run < gw:
+            gated += 1
+            continue
+        if excm and exc <= 0.0:  # at rest: hold the estimate, re-anchor the auxiliary model
+            idle += 1
+            if iv and gen_on:
+                xr1 = y1
+                xr2 = y2
+                xfa = yfa
+                xfb = yfb
+                xfc = yfc
+            continue
+        # regressor phi = (f1, f2, f3, f4), instrument z = (z1, z2, f3, f4)
+        if intl:
+            f1 = yfb - yfc
+            f2 = ufb
+            f3 = ufc
+            f4 = -0.5 * (sfa + sfb) if coul else 0.0
+            target = yfa - yfb
+        else:
+            f1 = -yfb
+            f2 = -yfc
+            f3 = ufb
+            f4 = ufc
+            target = yfa
+        if iv and gen_on:
+            if intl:
+                z1 = xfb - xfc
+                z2 = f2
+            else:
+                z1 = -xfb
+                z2 = -xfc
+        else:
+            z1 = f1
+            z2 = f2
+        g1 = p11 * z1 + p12 * z2 + p13 * f3 + p14 * f4
+        g2 = p21 * z1 + p22 * z2 + p23 * f3 + p24 * f4
+        g3 = p31 * z1 + p32 * z2 + p33 * f3 + p34 * f4
+        g4 = p41 * z1 + p42 * z2 + p43 * f3 + p44 * f4
         d = lam + f1 * g1 + f2 * g2 + f3 * g3 + f4 * g4
         kind = ""
         if not 1e-300 < abs(d) < inf:
             kind = "singular"
         else:
-            #?IV h1 = f1 * p11 + f2 * p21 + f3 * p31 + f4 * p41
-            #?IV h2 = f1 * p12 + f2 * p22 + f3 * p32 + f4 * p42
-            #?IV h3 = f1 * p13 + f2 * p23 + f3 * p33 + f4 * p43
-            #?IV h4 = f1 * p14 + f2 * p24 + f3 * p34 + f4 * p44
-            #?!IV h1 = g1
-            #?!IV h2 = g2
-            #?!IV h3 = g3
-            #?!IV h4 = g4
+            if iv:  # phi^T P (RLS keeps P symmetric: phi^T P = (P phi)^T = g^T)
+                h1 = f1 * p11 + f2 * p21 + f3 * p31 + f4 * p41
+                h2 = f1 * p12 + f2 * p22 + f3 * p32 + f4 * p42
+                h3 = f1 * p13 + f2 * p23 + f3 * p33 + f4 * p43
+                h4 = f1 * p14 + f2 * p24 + f3 * p34 + f4 * p44
+            else:
+                h1 = g1
+                h2 = g2
+                h3 = g3
+                h4 = g4
             di = 1.0 / d
             eps0 = target - (f1 * t1 + f2 * t2 + f3 * t3 + f4 * t4)
             e = eps0 * di
@@ -310,34 +354,41 @@ def kernel(st, kp, ys, us, rs, events):
             k3 = g3 * di
             k4 = g4 * di
             # P is updated in place: a rejected step resets it to p0 I anyway
-            p11 = (p11 - k1 * h1)@IL@
-            p12 = (p12 - k1 * h2)@IL@
-            p13 = (p13 - k1 * h3)@IL@
-            p14 = (p14 - k1 * h4)@IL@
-            p22 = (p22 - k2 * h2)@IL@
-            p23 = (p23 - k2 * h3)@IL@
-            p24 = (p24 - k2 * h4)@IL@
-            p33 = (p33 - k3 * h3)@IL@
-            p34 = (p34 - k3 * h4)@IL@
-            p44 = (p44 - k4 * h4)@IL@
-            #?IV p21 = (p21 - k2 * h1)@IL@
-            #?IV p31 = (p31 - k3 * h1)@IL@
-            #?IV p32 = (p32 - k3 * h2)@IL@
-            #?IV p41 = (p41 - k4 * h1)@IL@
-            #?IV p42 = (p42 - k4 * h2)@IL@
-            #?IV p43 = (p43 - k4 * h3)@IL@
-            #?!IV p21 = p12
-            #?!IV p31 = p13
-            #?!IV p32 = p23
-            #?!IV p41 = p14
-            #?!IV p42 = p24
-            #?!IV p43 = p34
+            p11 = (p11 - k1 * h1) * il
+            p12 = (p12 - k1 * h2) * il
+            p13 = (p13 - k1 * h3) * il
+            p14 = (p14 - k1 * h4) * il
+            p22 = (p22 - k2 * h2) * il
+            p23 = (p23 - k2 * h3) * il
+            p24 = (p24 - k2 * h4) * il
+            p33 = (p33 - k3 * h3) * il
+            p34 = (p34 - k3 * h4) * il
+            p44 = (p44 - k4 * h4) * il
             tr = p11 + p22 + p33 + p44
-            #?IV if not (e - e == 0.0 and tr <= tlim):
-            #?!IV if not (
-                #?!IV e - e == 0.0 and tr <= tlim and p11 > 0.0 and p22 > 0.0 and p33 > 0.0
-                #?!IV and p44 > 0.0
-            #?!IV ):
+            if iv:
+                p21 = (p21 - k2 * h1) * il
+                p31 = (p31 - k3 * h1) * il
+                p32 = (p32 - k3 * h2) * il
+                p41 = (p41 - k4 * h1) * il
+                p42 = (p42 - k4 * h2) * il
+                p43 = (p43 - k4 * h3) * il
+                good = e - e == 0.0 and tr <= tlim
+            else:
+                p21 = p12
+                p31 = p13
+                p32 = p23
+                p41 = p14
+                p42 = p24
+                p43 = p34
+                good = (
+                    e - e == 0.0
+                    and tr <= tlim
+                    and p11 > 0.0
+                    and p22 > 0.0
+                    and p33 > 0.0
+                    and p44 > 0.0
+                )
+            if not good:
                 chk = e + tr
                 if chk - chk != 0.0:
                     kind = "nan"
@@ -360,33 +411,32 @@ def kernel(st, kp, ys, us, rs, events):
             events.append((kind, _event_message(kind, d, nup)))
             p11 = p22 = p33 = p44 = p0
             p12 = p13 = p14 = p21 = p23 = p24 = p31 = p32 = p34 = p41 = p42 = p43 = 0.0
-        #?IV #?INT #?PRES if 0.0 < t1 < 1.0 and t2 + t3 > 0.0:
-            #?IV #?INT #?PRES fa1 = -(1.0 + t1)
-            #?IV #?INT #?PRES fa2 = t1
-            #?IV #?INT #?PRES fb1 = t2
-            #?IV #?INT #?PRES fb2 = t3
-            #?IV #?INT #?PRES #?COUL fc = t4
-        #?IV #?!INT #?PRES if 0.0 < t2 < 1.0 and t3 + t4 > 0.0:
-            #?IV #?!INT #?PRES fa1 = -(1.0 + t2)
-            #?IV #?!INT #?PRES fa2 = t2
-            #?IV #?!INT #?PRES fb1 = t3
-            #?IV #?!INT #?PRES fb2 = t4
-        #?IV #?INT #?!PRES fa1 = -(1.0 + t1)
-        #?IV #?INT #?!PRES fa2 = t1
-        #?IV #?INT #?!PRES fb1 = t2
-        #?IV #?INT #?!PRES fb2 = t3
-        #?IV #?INT #?!PRES #?COUL fc = t4
-        #?IV #?!INT #?!PRES fa1 = t1
-        #?IV #?!INT #?!PRES fa2 = t2
-        #?IV #?!INT #?!PRES fb1 = t3
-        #?IV #?!INT #?!PRES fb2 = t4
-        #?IV if not gen_on and nup >= warmup:
-            #?IV gen_on = 1.0
-            #?IV xr1 = y1
-            #?IV xr2 = y2
-            #?IV xfa = yfa
-            #?IV xfb = yfb
-            #?IV xfc = yfc
+        if iv:  # auxiliary model from the new estimate (only a physical one if preserving)
+            if intl:
+                if not pres or (0.0 < t1 < 1.0 and t2 + t3 > 0.0):
+                    fa1 = -(1.0 + t1)
+                    fa2 = t1
+                    fb1 = t2
+                    fb2 = t3
+                    if coul:
+                        fc = t4
+            elif not pres:
+                fa1 = t1
+                fa2 = t2
+                fb1 = t3
+                fb2 = t4
+            elif 0.0 < t2 < 1.0 and t3 + t4 > 0.0:
+                fa1 = -(1.0 + t2)
+                fa2 = t2
+                fb1 = t3
+                fb2 = t4
+            if not gen_on and nup >= warmup:  # end of the RLS warm-up: anchor on the data
+                gen_on = 1.0
+                xr1 = y1
+                xr2 = y2
+                xfa = yfa
+                xfb = yfb
+                xfc = yfc
     st[:] = [
         t1, t2, t3, t4,
         p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33, p34, p41, p42, p43, p44,
@@ -395,78 +445,230 @@ def kernel(st, kp, ys, us, rs, events):
         fa1, fa2, fb1, fb2, fc,
         r1, r1ok, filled, nup, gen_on, rejected, gated, okf,
         ew, wn, w2, ev, exc, idle,
-    ]
+    ]  # fmt: skip
     return nup - nup0
-"""
-
-_TAG = re.compile(r"#\?(!?)([A-Z]+) ")
-_FLAGS = ("R", "PF", "SIGN", "IV", "INT", "COUL", "GATE", "PRES", "L1", "EXC")
-_KERNELS: dict[tuple[bool, ...], Callable[..., float]] = {}
 
 
-def _specialise(flags: dict[str, bool]) -> str:
-    """Source of the kernel for one flag set (see the template comment)."""
-    out = []
-    for line in _KERNEL_TEMPLATE.splitlines():
-        body = line.lstrip(" ")
-        indent = line[: len(line) - len(body)]
-        keep = True
-        while True:
-            m = _TAG.match(body)
-            if m is None:
-                break
-            want = m.group(1) != "!"
-            if flags[m.group(2)] != want:
-                keep = False
-            body = body[m.end() :]
-        if keep:
-            out.append(indent + body)
-    src = "\n".join(out).replace("@IL@", "" if flags["L1"] else " * il")
-    # an ``if`` whose whole body was removed would not compile: drop blocks left empty
-    return _drop_empty_blocks(src)
+def _kernel_default(
+    st: list[float],
+    kp: KernelParams,
+    ys: Sequence[float],
+    us: Sequence[float],
+    rs: Sequence[float] | None,
+    events: list[tuple[str, str]],
+) -> float:
+    """:func:`_kernel_general` for the default's options only (see :func:`select_kernel`).
+
+    No ``r``, prefilter, velocity sign from the auxiliary model, RIVE, ``int`` layout with the
+    Coulomb term, integrator-preserving auxiliary model, excitation monitor, no motion gate.
+    """
+    (
+        t1, t2, t3, t4,
+        p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33, p34, p41, p42, p43, p44,
+        yfa, yfb, yfc, ufa, ufb, ufc, sfa, sfb, xfa, xfb, xfc,
+        y1, y2, u1, u2, xr1, xr2, ur1, ur2, s1, run,
+        fa1, fa2, fb1, fb2, fc,
+        r1, r1ok, filled, nup, gen_on, rejected, gated, okf,
+        ew, wn, w2, ev, exc, idle,
+    ) = st  # fmt: skip
+    lam = kp.lam
+    il = 1.0 / lam
+    p0 = kp.p0
+    al = kp.alpha
+    bb = 1.0 - al
+    sc = kp.scale
+    db = kp.db
+    min_fill = kp.min_fill
+    warmup = kp.warmup
+    tlim = kp.trace_limit
+    ethr = kp.exc_thr
+    ehold = kp.exc_hold
+    eb = kp.exc_beta
+    inf = math.inf
+    nup0 = nup
+    if len(ys):
+        r1ok = 0.0
+    for y, u in zip(ys, us, strict=False):
+        if y - y + u - u != 0.0:
+            rejected += 1
+            filled = 0
+            r1ok = 0.0
+            continue
+        ys_ = y * sc
+        if filled == 0:
+            yf = ys_
+            uf = bb * u
+            y1 = y2 = ys_
+            u1 = u2 = u
+            sk = 0.0
+            sf = 0.0
+            if gen_on:
+                xr1 = xr2 = ys_
+                xf = yf
+            else:
+                xf = 0.0
+        else:
+            yf = al * yfa + bb * ys_
+            uf = al * ufa + bb * u
+            if gen_on:
+                xp = -fa1 * xr1 - fa2 * xr2 + fb1 * u1 + fb2 * u2 - fc * s1
+                v = xp - xr1
+                sk = 1.0 if v > db else (-1.0 if v < -db else 0.0)
+                xr = xp - fc * 0.5 * (sk - s1)
+                xf = al * xfa + bb * xr
+                xr2 = xr1
+                xr1 = xr
+            else:
+                v = ys_ - y1
+                sk = 1.0 if v > db else (-1.0 if v < -db else 0.0)
+                xf = 0.0
+            sf = al * sfa + bb * sk
+        s1 = sk
+        yfc = yfb
+        yfb = yfa
+        yfa = yf
+        ufc = ufb
+        ufb = ufa
+        ufa = uf
+        sfb = sfa
+        sfa = sf
+        xfc = xfb
+        xfb = xfa
+        xfa = xf
+        y2 = y1
+        y1 = ys_
+        u2 = u1
+        u1 = u
+        filled += 1
+        if filled > 1:
+            dv = yfa - yfb
+            ev = eb * ev + (1.0 - eb) * dv * dv
+            if ev > ethr:
+                exc = ehold
+            elif exc > 0.0:
+                exc -= 1.0
+        if filled <= min_fill:
+            continue
+        if exc <= 0.0:
+            idle += 1
+            if gen_on:
+                xr1 = y1
+                xr2 = y2
+                xfa = yfa
+                xfb = yfb
+                xfc = yfc
+            continue
+        f1 = yfb - yfc
+        f3 = ufc
+        f4 = -0.5 * (sfa + sfb)
+        z1 = xfb - xfc if gen_on else f1
+        g1 = p11 * z1 + p12 * ufb + p13 * f3 + p14 * f4
+        g2 = p21 * z1 + p22 * ufb + p23 * f3 + p24 * f4
+        g3 = p31 * z1 + p32 * ufb + p33 * f3 + p34 * f4
+        g4 = p41 * z1 + p42 * ufb + p43 * f3 + p44 * f4
+        d = lam + f1 * g1 + ufb * g2 + f3 * g3 + f4 * g4
+        kind = ""
+        if not 1e-300 < abs(d) < inf:
+            kind = "singular"
+        else:
+            h1 = f1 * p11 + ufb * p21 + f3 * p31 + f4 * p41
+            h2 = f1 * p12 + ufb * p22 + f3 * p32 + f4 * p42
+            h3 = f1 * p13 + ufb * p23 + f3 * p33 + f4 * p43
+            h4 = f1 * p14 + ufb * p24 + f3 * p34 + f4 * p44
+            di = 1.0 / d
+            eps0 = (yfa - yfb) - (f1 * t1 + ufb * t2 + f3 * t3 + f4 * t4)
+            e = eps0 * di
+            k1 = g1 * di
+            k2 = g2 * di
+            k3 = g3 * di
+            k4 = g4 * di
+            p11 = (p11 - k1 * h1) * il
+            p12 = (p12 - k1 * h2) * il
+            p13 = (p13 - k1 * h3) * il
+            p14 = (p14 - k1 * h4) * il
+            p21 = (p21 - k2 * h1) * il
+            p22 = (p22 - k2 * h2) * il
+            p23 = (p23 - k2 * h3) * il
+            p24 = (p24 - k2 * h4) * il
+            p31 = (p31 - k3 * h1) * il
+            p32 = (p32 - k3 * h2) * il
+            p33 = (p33 - k3 * h3) * il
+            p34 = (p34 - k3 * h4) * il
+            p41 = (p41 - k4 * h1) * il
+            p42 = (p42 - k4 * h2) * il
+            p43 = (p43 - k4 * h3) * il
+            p44 = (p44 - k4 * h4) * il
+            tr = p11 + p22 + p33 + p44
+            if not (e - e == 0.0 and tr <= tlim):
+                chk = e + tr
+                if chk - chk != 0.0:
+                    kind = "nan"
+                elif tr > tlim:
+                    kind = "blowup"
+                else:
+                    kind = "indefinite"
+            else:
+                t1 += g1 * e
+                t2 += g2 * e
+                t3 += g3 * e
+                t4 += g4 * e
+                okf = 1.0
+                nup += 1
+                ew = lam * ew + eps0 * eps0
+                wn = lam * wn + 1.0
+                w2 = lam * lam * w2 + 1.0
+        if kind:
+            okf = 0.0
+            events.append((kind, _event_message(kind, d, nup)))
+            p11 = p22 = p33 = p44 = p0
+            p12 = p13 = p14 = p21 = p23 = p24 = p31 = p32 = p34 = p41 = p42 = p43 = 0.0
+        if 0.0 < t1 < 1.0 and t2 + t3 > 0.0:
+            fa1 = -(1.0 + t1)
+            fa2 = t1
+            fb1 = t2
+            fb2 = t3
+            fc = t4
+        if not gen_on and nup >= warmup:
+            gen_on = 1.0
+            xr1 = y1
+            xr2 = y2
+            xfa = yfa
+            xfb = yfb
+            xfc = yfc
+    st[:] = [
+        t1, t2, t3, t4,
+        p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33, p34, p41, p42, p43, p44,
+        yfa, yfb, yfc, ufa, ufb, ufc, sfa, sfb, xfa, xfb, xfc,
+        y1, y2, u1, u2, xr1, xr2, ur1, ur2, s1, run,
+        fa1, fa2, fb1, fb2, fc,
+        r1, r1ok, filled, nup, gen_on, rejected, gated, okf,
+        ew, wn, w2, ev, exc, idle,
+    ]  # fmt: skip
+    return nup - nup0
 
 
-def _drop_empty_blocks(src: str) -> str:
-    lines = src.splitlines()
-    changed = True
-    while changed:
-        changed = False
-        res: list[str] = []
-        for i, line in enumerate(lines):
-            stripped = line.strip()
-            if stripped.endswith(":") and stripped.split(" ")[0] in ("if", "elif", "else:", "else"):
-                ind = len(line) - len(line.lstrip())
-                nxt = next((ln for ln in lines[i + 1 :] if ln.strip()), "")
-                if len(nxt) - len(nxt.lstrip()) <= ind:
-                    changed = True
-                    continue
-            res.append(line)
-        lines = res
-    return "\n".join(lines)
+def default_kernel_applies(kp: KernelParams, has_r: bool) -> bool:
+    """Whether :func:`_kernel_default` implements ``kp`` (called without ``r`` if not ``has_r``)."""
+    return (
+        not has_r
+        and kp.alpha > 0.0
+        and kp.need_sign
+        and kp.iv
+        and kp.integrator_layout
+        and kp.coulomb
+        and kp.gate_window == 0
+        and kp.preserving
+        and kp.exc_thr > 0.0
+    )
 
 
-def _kernel(kp: KernelParams, has_r: bool) -> Callable[..., float]:
-    flags = {
-        "R": has_r,
-        "PF": kp.alpha > 0.0,
-        "SIGN": kp.need_sign,
-        "IV": kp.iv,
-        "INT": kp.integrator_layout,
-        "COUL": kp.coulomb,
-        "GATE": kp.gate_window > 0,
-        "PRES": kp.preserving,
-        "L1": kp.lam == 1.0,
-        "EXC": kp.exc_thr > 0.0,
-    }
-    key = tuple(flags[f] for f in _FLAGS)
-    cached = _KERNELS.get(key)
-    if cached is not None:
-        return cached
-    namespace: dict[str, object] = {"_event_message": _event_message}
-    exec(compile(_specialise(flags), "<estimators_fast kernel>", "exec"), namespace)
-    fn: Callable[..., float] = namespace["kernel"]  # type: ignore[assignment]
-    _KERNELS[key] = fn
-    return fn
+def select_kernel(kp: KernelParams, has_r: bool) -> KernelFn:
+    """The scalar kernel for ``kp``, called with (``has_r``) or without a reference.
+
+    The written-out default kernel when it applies, else the general one; both give the same
+    result bit for bit.
+    """
+    return _kernel_default if default_kernel_applies(kp, has_r) else _kernel_general
 
 
 def run_kernel4(
@@ -499,16 +701,14 @@ def run_kernel4(
 
     Notes
     -----
-    The loop is generated from a template for the configuration's flags (prefilter, sign, RLS or
-    RIVE, layout, gate, ...) and compiled once per flag set; it keeps every state in a local
-    variable.  For RLS ``P`` is kept symmetric (``phi^T P = (P phi)^T``), so only 10 of the 16
-    entries are computed.  The finiteness check is on ``eps/d`` and ``trace(P)``: a non-finite
-    gain or ``phi^T P`` entry ``i`` makes the new diagonal entry ``i`` non-finite (``inf * 0`` is
-    NaN), so with finite inputs only an overflow of an off-diagonal entry could escape it, and
-    the trace limit comes first.
+    The kernel (:func:`select_kernel`) keeps every state in a local variable for the whole block.
+    For RLS ``P`` is kept symmetric (``phi^T P = (P phi)^T``), so only 10 of the 16 entries are
+    computed.  The finiteness check is on ``eps/d`` and ``trace(P)``: a non-finite gain or
+    ``phi^T P`` entry ``i`` makes the new diagonal entry ``i`` non-finite (``inf * 0`` is NaN), so
+    with finite inputs only an overflow of an off-diagonal entry could escape it, and the trace
+    limit comes first.
     """
-    fn = _kernel(kp, rs is not None)
-    return int(fn(st, kp, ys, us, rs, events))
+    return int(select_kernel(kp, rs is not None)(st, kp, ys, us, rs, events))
 
 
 def _event_message(kind: str, d: float, nup: float) -> str:
