@@ -317,6 +317,7 @@ class ServoOutput(NamedTuple):
 
 
 _NO_EVENTS: tuple[Event, ...] = ()
+_new_output = tuple.__new__  # ServoOutput from a tuple of all its fields (hot path)
 
 
 class _Trajectory:
@@ -1217,24 +1218,29 @@ class ServoController:
         up = pid.u_p
         ud = pid.u_d
         uint = pid.u_i
-        return ServoOutput(
-            u,
-            r,
-            v,
-            a,
-            e,
-            up + uint + ud,
-            up,
-            uint,
-            ud,
-            ui,
-            uv,
-            uc,
-            sat,
-            None if active is None else active.move_id,
-            state,
-            ev,
-            ux,
+        # built as a plain tuple of all 17 fields: the NamedTuple's generated __new__ costs
+        # several times more, once per sample
+        return _new_output(
+            ServoOutput,
+            (
+                u,
+                r,
+                v,
+                a,
+                e,
+                up + uint + ud,
+                up,
+                uint,
+                ud,
+                ui,
+                uv,
+                uc,
+                sat,
+                None if active is None else active.move_id,
+                state,
+                ev,
+                ux,
+            ),
         )
 
     def _zpetc(self, traj: _Trajectory, i: int) -> tuple[float, float]:

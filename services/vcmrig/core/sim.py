@@ -24,7 +24,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from vcmrig.core.plant import VoiceCoilPlant
-from vcmrig.core.servo import MoveRequest, ServoController
+from vcmrig.core.servo import MoveRequest, ServoController, ServoOutput
 
 
 class OnlineEstimator(Protocol):
@@ -43,6 +43,8 @@ class OnlineEstimator(Protocol):
     def coulomb_volts(self) -> float: ...
 
     def update(self, y: float, u: float, r: float | None = None) -> object: ...
+
+    def update_many(self, y: Sequence[float], u: Sequence[float], r: Sequence[float]) -> object: ...
 
     def estimate(self, Ka: float, Kf: float, Kbemf: float) -> Any: ...
 
@@ -198,66 +200,65 @@ def run_closed_loop(
         raise ValueError(f"compensation_source {compensation_source!r} is not one of {names}")
     plan = sorted(moves, key=lambda mv: mv.k)
     plan_i = 0
+    k_move = plan[0].k if plan else n_samples  # sample of the next move request
     T = plant.T
 
-    cols: dict[str, list[float]] = {
-        key: []
-        for key in (
-            "y",
-            "u",
-            "r",
-            "v_ref",
-            "a_ref",
-            "error",
-            "u_cmd",
-            "u_p",
-            "u_i",
-            "u_d",
-            "u_ff_inertia",
-            "u_ff_viscous",
-            "u_ff_coulomb",
-            "x_true",
-            "v_true",
-            "m_true",
-            "b_true",
-        )
-    }
+    # per-sample records, made into columns after the loop
+    ys: list[float] = []  # y(k), also the estimators' input
+    us: list[float] = []  # u(k) as the estimators see it: the command computed at k - 1
+    rs: list[float] = []  # r(k), also the estimators' input
+    outs: list[ServoOutput] = []
+    applied: list[float] = []
     sat: list[bool] = []
-    states: list[str] = []
-    move_ids: list[str | None] = []
+    truth: list[tuple[float, float, float, float]] = []
     events: list[dict[str, Any]] = []
     ptrace: dict[str, dict[str, list[Any]]] = {
         n: {"k": [], "K": [], "Tm": [], "m": [], "b": [], "valid": [], "theta": []} for n in names
     }
-    ap = {key: lst.append for key, lst in cols.items()}
-    sat_ap, st_ap, mid_ap = sat.append, states.append, move_ids.append
+    y_ap, u_ap, r_ap, out_ap = ys.append, us.append, rs.append, outs.append
+    app_ap, sat_ap, truth_ap = applied.append, sat.append, truth.append
+    measure, advance, servo_step = plant.measure, plant.advance, servo.step
+    feeds = [est.update_many for est in estimators]
+    fed = 0  # samples given to the estimators so far (they get them in blocks of params_every)
     u_next = 0.0
     # offers waiting for their step: (apply before step, K, Tm, coulomb volts or None, j)
     offers: deque[tuple[int, float, float, float | None, int]] = deque()
+    k_offer = n_samples  # step before which the next offer is applied
+    countdown = params_every
     for k in range(n_samples):
-        while offers and offers[0][0] <= k:
-            _, oK, oTm, ocv, oj = offers.popleft()
-            servo.offer_params(oK, oTm, ocv, oj)
-        while plan_i < len(plan) and plan[plan_i].k <= k:
-            decision = servo.request_move(plan[plan_i].request, k)
-            events.append(
-                {
-                    "type": "move_request",
-                    "k": k,
-                    "accepted": decision.accepted,
-                    "reason": decision.reason,
-                    "move_id": decision.move_id,
-                }
-            )
-            plan_i += 1
-        y = plant.measure()
-        u_applied = u_next
-        out = servo.step(k, y)
+        if k >= k_offer:
+            while offers and offers[0][0] <= k:
+                _, oK, oTm, ocv, oj = offers.popleft()
+                servo.offer_params(oK, oTm, ocv, oj)
+            k_offer = offers[0][0] if offers else n_samples
+        if k >= k_move:
+            while plan_i < len(plan) and plan[plan_i].k <= k:
+                decision = servo.request_move(plan[plan_i].request, k)
+                events.append(
+                    {
+                        "type": "move_request",
+                        "k": k,
+                        "accepted": decision.accepted,
+                        "reason": decision.reason,
+                        "move_id": decision.move_id,
+                    }
+                )
+                plan_i += 1
+            k_move = plan[plan_i].k if plan_i < len(plan) else n_samples
+        y = measure()
+        out = servo_step(k, y)
         if out.events:
             events.extend(out.events)
-        for est in estimators:
-            est.update(y, u_applied, out.r)
-        if (k + 1) % params_every == 0:
+        y_ap(y)
+        u_ap(u_next)
+        r_ap(out.r)
+        countdown -= 1
+        if not countdown:
+            countdown = params_every
+            # the estimators see (y(k), u(k), r(k)) of every sample up to k, in order
+            for feed in feeds:
+                feed(ys[fed:], us[fed:], rs[fed:])
+            fed = k + 1
             for est in estimators:
                 e = est.estimate(Ka, Kf, Kbemf)
                 tr = ptrace[est.name]
@@ -274,35 +275,48 @@ def run_closed_loop(
                     )
                     if args is not None:
                         offers.append((k + 1 + params_delay, *args, k))
+                        k_offer = offers[0][0]
         if record_truth:
-            ap["x_true"](plant.position)
-            ap["v_true"](plant.velocity)
-            ap["m_true"](plant.mass)
-            ap["b_true"](plant.viscous)
-        plant.advance(u_applied)
-        ap["y"](y)
-        ap["u"](plant.applied_command)
-        ap["r"](out.r)
-        ap["v_ref"](out.v_ref)
-        ap["a_ref"](out.a_ref)
-        ap["error"](out.error)
-        ap["u_cmd"](out.u)
-        ap["u_p"](out.u_p)
-        ap["u_i"](out.u_i)
-        ap["u_d"](out.u_d)
-        ap["u_ff_inertia"](out.u_ff_inertia)
-        ap["u_ff_viscous"](out.u_ff_viscous)
-        ap["u_ff_coulomb"](out.u_ff_coulomb)
+            truth_ap((plant.position, plant.velocity, plant.mass, plant.viscous))
+        advance(u_next)
+        app_ap(plant.applied_command)
         sat_ap(plant.saturated)
-        st_ap(out.state)
-        mid_ap(out.move_id)
+        out_ap(out)
         u_next = out.u
+    if fed < n_samples:
+        for feed in feeds:
+            feed(ys[fed:], us[fed:], rs[fed:])
 
     kk = np.arange(n_samples, dtype=np.int64)
-    arr = {key: np.asarray(v, dtype=float) for key, v in cols.items()}
-    if not record_truth:
+    fcols = list(zip(*outs, strict=True)) if outs else [()] * len(ServoOutput._fields)
+    col = dict(zip(ServoOutput._fields, fcols, strict=True))
+    arr = {
+        key: np.asarray(col[field], dtype=float)
+        for key, field in (
+            ("v_ref", "v_ref"),
+            ("a_ref", "a_ref"),
+            ("error", "error"),
+            ("u_cmd", "u"),
+            ("u_p", "u_p"),
+            ("u_i", "u_i"),
+            ("u_d", "u_d"),
+            ("u_ff_inertia", "u_ff_inertia"),
+            ("u_ff_viscous", "u_ff_viscous"),
+            ("u_ff_coulomb", "u_ff_coulomb"),
+        )
+    }
+    arr["y"] = np.asarray(ys, dtype=float)
+    arr["u"] = np.asarray(applied, dtype=float)
+    arr["r"] = np.asarray(rs, dtype=float)
+    if record_truth:
+        tt = np.asarray(truth, dtype=float).reshape(-1, 4)
+        for i, key in enumerate(("x_true", "v_true", "m_true", "b_true")):
+            arr[key] = tt[:, i].copy()
+    else:
         for key in ("x_true", "v_true", "m_true", "b_true"):
             arr[key] = np.full(n_samples, np.nan)
+    states = list(col["state"])
+    move_ids = list(col["move_id"])
     params = {
         n: ParamTrace(
             name=n,
