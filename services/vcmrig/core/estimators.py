@@ -625,6 +625,24 @@ _I_EW: Final = STATE_FIELDS.index("ew")
 _I_EV: Final = STATE_FIELDS.index("ev")
 
 
+def _floats(x: npt.ArrayLike) -> list[float]:
+    """``x`` flattened to a list of Python floats (a flat list without numpy: the live loop and
+    the simulation give the estimators lists of ~20 samples)."""
+    if type(x) is list:
+        try:
+            return list(map(float, x))
+        except TypeError:  # nested: let numpy flatten it
+            pass
+    return np.asarray(x, dtype=float).reshape(-1).tolist()
+
+
+def _length(x: npt.ArrayLike) -> int:
+    """Number of elements of ``x`` once flattened (without numpy for a flat list of floats)."""
+    if type(x) is list and all(type(v) is float for v in x):
+        return len(x)
+    return int(np.asarray(x).reshape(-1).shape[0])
+
+
 def _sgn(v: float, db: float) -> float:
     return 1.0 if v > db else (-1.0 if v < -db else 0.0)
 
@@ -1080,15 +1098,15 @@ class RecursiveEstimator:
         int
             Number of regression steps taken.
         """
-        ya = np.asarray(y, dtype=float).reshape(-1).tolist()
-        ua = np.asarray(u, dtype=float).reshape(-1).tolist()
+        ya = _floats(y)
+        ua = _floats(u)
         if len(ya) != len(ua):
             raise ValueError("y and u must have the same length")
         if self._drop_r and r is not None:
-            if np.asarray(r).reshape(-1).shape[0] != len(ya):
+            if _length(r) != len(ya):
                 raise ValueError("r must have the same length as y")
             r = None
-        ra = None if r is None else np.asarray(r, dtype=float).reshape(-1).tolist()
+        ra = None if r is None else _floats(r)
         if ra is not None and len(ra) != len(ya):
             raise ValueError("r must have the same length as y")
         fast = self._fast
