@@ -153,3 +153,27 @@ def test_params_delay_offers_estimate_of_j_before_step_j_plus_1_plus_delay(delay
         run_closed_loop(
             build.build_plant(s), servo, [], [], 1, Ka=1, Kf=10, Kbemf=10, params_delay=-1
         )
+
+
+def test_estimators_fed_in_blocks_equal_one_update_per_sample() -> None:
+    """The loop gives the estimators their samples in blocks of params_every (update_many, as the
+    runtime's estimator does); an estimator fed (y(k), u(k), r(k)) one sample at a time ends in
+    the same state, and its estimates at the trace samples are the traced ones, bit for bit."""
+    s = load_settings(environ={})
+    sc = load_scenario("default")
+    res = run_scenario(s, sc).result
+    assert set(res.params) == {e.name for e in build.build_estimators(s)}
+    u_seen = np.concatenate(([0.0], res.u_cmd[:-1]))  # the command computed at k - 1
+    for est in build.build_estimators(s):
+        tr = res.params[est.name]
+        j = 0
+        for k in range(res.n):
+            est.update(float(res.y[k]), float(u_seen[k]), float(res.r[k]))
+            if j < tr.k.size and tr.k[j] == k:
+                e = est.estimate(s.plant.ka, s.plant.kf, s.plant.kbemf)
+                assert (e.K, e.Tm, e.m, e.b) == (tr.K[j], tr.Tm[j], tr.m[j], tr.b[j]) or (
+                    not e.valid and not tr.valid[j]
+                )
+                np.testing.assert_array_equal(est.theta, tr.theta[j])
+                j += 1
+        assert j == tr.k.size > 10
