@@ -258,7 +258,10 @@ class EstimatorConfig:
         ``r``.  In closed loop without feedforward the axis lags the reference, so the reference
         sign is wrong at every move end: measured on ``bench/bench_ident.py`` it put the default's
         m off by +7 % and b by up to 34 % on PID-only records, the model sign by < 0.3 % / 1 %.
-        Reference-driven instruments (``instrument="reference"``) always see ``r``.
+        Reference-driven instruments (``instrument="reference"``) always see ``r``; with
+        ``"model"`` and ``ref_feedforward`` off (a PID-only loop) their Coulomb regressor takes
+        the sign of the copy's closed-loop output (``rive_reference`` on PID-only records: m
+        +7 % with the reference sign, < 1 % with the copy's, bench_ident).
     """
 
     name: str = "default"
@@ -721,6 +724,11 @@ class RecursiveEstimator:
         self._ref = self._iv and cfg.instrument == "reference"
         # r is used for the friction sign only (aux/RLS): drop it when the sign comes from the model
         self._drop_r = not self._ref and cfg.sign_source == "model"
+        # reference-driven copy of a PID-only loop with sign_source="model": the Coulomb
+        # regressor's sign is the one of the copy's closed-loop output (it lags r as the axis
+        # does), not of r.  With feedforward the axis tracks r and the reference sign is right
+        # (bench_ident: with the copy's sign there m was off by 5 %, b by 47 %).
+        self._ref_model_sign = self._ref and cfg.sign_source == "model" and not cfg.ref_feedforward
         self.controller: InstrumentController | None = None
         if self._ref:
             self.controller = controller or PIDInstrumentController(
@@ -1229,7 +1237,7 @@ class RecursiveEstimator:
             )
         if self._need_sign and not first:
             db = self._db
-            if r is not None and self._r1 is not None:
+            if r is not None and self._r1 is not None and not (gen and self._ref_model_sign):
                 sk = _sgn((r - self._r1) * s, db)
             elif gen:
                 sk = _sgn(xp - self._xr1, db)

@@ -246,6 +246,7 @@ def identify_batch(
     hac_lags: int = 120,
     p_init: tuple[float, float] | None = None,
     gate: int = 0,
+    friction_check: bool = True,
 ) -> BatchResult:
     """Closed-loop refined-IV identification of ``K, Tm`` (and ``m, b``) from a whole record.
 
@@ -275,6 +276,13 @@ def identify_batch(
         correlated at short lags, so short windows overstate sigma.
     p_init : (K, Tm) or None
         Starting model; ``None`` = prefiltered least squares.
+    gate : int
+        Keep only the rows whose model velocity sign is constant and non-zero over
+        ``+-gate`` samples (0 = all rows).
+    friction_check : bool
+        With ``gate = 0``: also fit with ``gate = 1`` and add the excess of the two estimates'
+        squared difference over the difference of their variances to each variance (see
+        :func:`_with_friction_term`).
     """
     ya = np.asarray(y, dtype=float).reshape(-1)
     ua = np.asarray(u, dtype=float).reshape(-1)
@@ -395,7 +403,79 @@ def identify_batch(
         den = 1.0 - float(ctrl[0]) - float(ctrl[1])
         cs = float(np.sum(ctrl[5 + nr : 5 + nr + ns]))
         res = replace(res, coulomb_feedforward=cs / den if abs(den) > 1e-9 else cs)
+    if friction_check and gate == 0:
+        gated = identify_batch(
+            ya,
+            ua,
+            ra,
+            T,
+            Ka,
+            Kf,
+            Kbemf,
+            coulomb=coulomb,
+            iterations=iterations,
+            scale=scale,
+            deadband=deadband,
+            hac_lags=hac_lags,
+            p_init=p_init,
+            gate=1,
+            friction_check=False,
+        )
+        res = _with_friction_term(res, gated)
     return res
+
+
+_SIGMA_FIELDS = (
+    ("K", "sigma_K"),
+    ("Tm", "sigma_Tm"),
+    ("m", "sigma_m"),
+    ("b", "sigma_b"),
+    ("coulomb_volts", "sigma_coulomb_volts"),
+)
+
+
+def _with_friction_term(res: BatchResult, gated: BatchResult) -> BatchResult:
+    r"""Add a friction-model error term to the sandwich sigmas (a Hausman-type check).
+
+    The regression rows at rest and at velocity reversals are where the Coulomb model (the
+    model's own friction sign) is least right; the fit restricted to rows whose model velocity
+    keeps its sign (``gate = 1``) does without them and is free of that bias, at the price of
+    more scatter.  Measured on ``bench/bench_ident.py`` (24 seeds): on ``dwell_100ms`` the full
+    fit's b was 1.2 sigma low on average (truth inside +-2 sigma in 75 % of the runs), the gated
+    fit's 0.3 sigma (but its b scatter is up to 2x larger on other cells).  Per parameter,
+    :math:`\sigma^2 \leftarrow \sigma^2 + \max(0, d^2 - |\sigma_g^2 - \sigma^2|)` with ``d`` the
+    difference of the two estimates: no change where they agree within their sampling
+    difference, the systematic part of the disagreement where they do not.
+    """
+    if not gated.valid:
+        return res
+    upd: dict[str, float] = {}
+    grown = []
+    for name, sname in _SIGMA_FIELDS:
+        v, sv = float(getattr(res, name)), float(getattr(res, sname))
+        vg, sg = float(getattr(gated, name)), float(getattr(gated, sname))
+        if not all(math.isfinite(x) for x in (v, sv, vg, sg)):
+            continue
+        extra = max(0.0, (v - vg) ** 2 - abs(sg * sg - sv * sv))
+        if extra > 0.0:
+            upd[sname] = math.sqrt(sv * sv + extra)
+            if name in ("m", "b") and upd[sname] > 1.2 * sv:
+                grown.append(f"{name} {sv:.3g} -> {upd[sname]:.3g}")
+    if not upd:
+        return res
+    notes = list(res.notes)
+    if grown:
+        notes.append(
+            "the fit without the rows at rest / velocity reversals differs beyond its scatter "
+            "(friction model): sigma includes that difference (" + ", ".join(grown) + ")"
+        )
+    rel_m = upd.get("sigma_m", res.sigma_m) / res.m if res.m > 0.0 else math.inf
+    if not rel_m < POOR_REL_SIGMA and not any("poorly excited" in n for n in notes):
+        notes.append(
+            f"poorly excited record: sigma_m/m = {rel_m:.0%} (>= {POOR_REL_SIGMA:.0%}); "
+            "the estimate is not informative (longer, faster or larger moves help)"
+        )
+    return replace(res, notes=notes, **upd)  # type: ignore[arg-type]
 
 
 def _initial(Y: FloatArray, Phi: FloatArray, T: float, coulomb: bool, np_: int) -> FloatArray:
