@@ -1,13 +1,16 @@
 """Identification accuracy on the generated family (issue 12): every method, every cell.
 
 Run: ``.venv/bin/python bench/bench_ident.py [--seeds N] [--cells a,b] [--methods x,y]``
-(default 10 seeds per cell; about 1-2 min on one core).
+(default 10 seeds per cell for the error table, 30 for the coverage table).
 
 Records: ``tests/ident_family.py`` (closed-loop emulator runs varied one factor at a time around
 a PID-only base cell -- 5 mm cubic moves of 60 ms, 20 ms dwells, 1 um white noise, 1.2 s, the
 servo's gains -- a second plant m = 0.8 kg, b = 3 N s/m, and open-loop PRBS/chirp).  Per cell and
 method: median and worst |error| of m and b over the seeds [%], and for methods reporting a
-standard deviation the share of runs with the truth inside +-2 sigma (m and b both).
+standard deviation the share of runs with the truth inside +-2 sigma (m and b both); then the
+coverage table: the share of runs with the truth inside +-2 sigma for m, for b and for both, per
+cell and over all cells but the uninformative one, for ``identify`` (the offline default), the
+on-line ``default`` and ``rive_reference``.
 ``clriv`` is the offline default of ``vcmrig identify``; ``rls_pf4Tm`` is the baseline (plain
 RLS with a first-order prefilter of 4 Tm).
 """
@@ -23,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from ident_family import CELLS, METHODS, errors, generate, within
+from ident_family import CELLS, METHODS, UNINFORMATIVE, Cell, errors, generate, inside, within
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,6 +34,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--cells", default="", help="comma-separated cell names (default: all)")
     ap.add_argument("--methods", default="", help="comma-separated methods (default: all)")
+    ap.add_argument(
+        "--cover-seeds",
+        type=int,
+        default=30,
+        help="seeds per cell for the coverage table (identify, default, rive_reference; 0 = off)",
+    )
     args = ap.parse_args(argv)
     cells = [c for c in CELLS if not args.cells or c.name in args.cells.split(",")]
     methods = [m for m in METHODS if not args.methods or m in args.methods.split(",")]
@@ -62,7 +71,45 @@ def main(argv: list[str] | None = None) -> int:
         cv = [f"{m} cov {100 * np.mean(c):.0f}%" for m, c in cover.items() if c]
         print("   " + ", ".join(cv), flush=True)
     print(f"({time.perf_counter() - t0:.0f} s)")
+    if args.cover_seeds > 0:
+        coverage_table(cells, args.cover_seeds)
     return 0
+
+
+COVER_METHODS = ("identify", "default", "rive_reference")
+
+
+def coverage_table(cells: list[Cell], seeds: int) -> None:
+    """Share of runs with the truth inside the reported +-2 sigma: m, b, both (per cell, all)."""
+    t0 = time.perf_counter()
+    print(
+        f"\ncoverage: truth inside +-2 sigma, {seeds} seeds per cell, m / b / both [%] "
+        "(a 95 % interval per parameter gives ~90 % for both)"
+    )
+    print(f"{'cell':28s} " + "  ".join(f"{m:>16s}" for m in COVER_METHODS))
+    tot: dict[str, list[tuple[bool, bool]]] = {m: [] for m in COVER_METHODS}
+    for cell in cells:
+        row: dict[str, list[tuple[bool, bool]]] = {m: [] for m in COVER_METHODS}
+        for seed in range(seeds):
+            rec = generate(cell, seed)
+            for m in COVER_METHODS:
+                row[m].append(inside(cell, METHODS[m](cell, rec)))
+        parts = []
+        for m in COVER_METHODS:
+            a = np.array(row[m], dtype=bool)
+            parts.append(_cov(a))
+            if cell.name not in UNINFORMATIVE:
+                tot[m] += row[m]
+        print(f"{cell.name:28s} " + "  ".join(f"{p:>16s}" for p in parts), flush=True)
+    print(
+        f"{'all but ' + ','.join(UNINFORMATIVE):28s} "
+        + "  ".join(f"{_cov(np.array(tot[m], dtype=bool)):>16s}" for m in COVER_METHODS)
+    )
+    print(f"({time.perf_counter() - t0:.0f} s)")
+
+
+def _cov(a: np.ndarray) -> str:
+    return f"{100 * a[:, 0].mean():.0f}/{100 * a[:, 1].mean():.0f}/{100 * a.all(axis=1).mean():.0f}"
 
 
 def _f(v: float) -> str:

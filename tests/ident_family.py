@@ -274,6 +274,17 @@ def errors(cell: Cell, est: Estimate) -> tuple[float, float]:
     return (est.m - m) / m, (est.b - b) / b
 
 
+#: Cells where the record is not informative (the result says "poorly excited"): left out of
+#: the overall coverage figures.
+UNINFORMATIVE = ("dur_200ms_1mm_3um",)
+
+
+def inside(cell: Cell, est: Estimate, k: float = 2.0) -> tuple[bool, bool]:
+    """Truth inside +-k sigma, for m and for b separately (False when no sigma)."""
+    m, b = cell.truth
+    return bool(abs(est.m - m) <= k * est.sm), bool(abs(est.b - b) <= k * est.sb)
+
+
 def within(cell: Cell, est: Estimate, k: float = 2.0) -> bool:
     """Truth inside +-k sigma for both m and b."""
     m, b = cell.truth
