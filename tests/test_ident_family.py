@@ -4,8 +4,10 @@ A seeded subset of ``tests/ident_family.py`` (the full table with 10 seeds per c
 ``bench/bench_ident.py``).  Claims: on informative closed-loop records (peak acceleration
 >= 5 m/s^2, noise <= 2 um, feedforward off: the PID-only axis of the issue) m within 2 % and b
 within 10 % (20 % at 2 um with doubled gains); open loop m within 1 %; never worse than the
-baseline (RLS with a 4 Tm prefilter); the truth inside +-2 sigma in >= 85 % of the runs of the
-consistent cells.
+baseline (RLS with a 4 Tm prefilter); the truth inside the reported +-2 sigma per parameter in
+>= 90 % of the runs of a seeded subset (bench_ident, 30 seeds per cell: ~97 % for m and for b,
+~95 % for both), including the cells where the full fit is biased by the friction model
+(dwell_100ms, small or slow moves); ``rive_reference`` unbiased on PID-only records.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import math
 
 import numpy as np
 import pytest
-from ident_family import CELLS, METHODS, Cell, T, errors, generate, within
+from ident_family import CELLS, METHODS, Cell, T, errors, generate, inside, within
 from vcmrig.core.offline import identify_batch
 from vcmrig.core.plant import PlantParams, VoiceCoilPlant
 
@@ -171,3 +173,68 @@ def test_reference_sign_was_the_closed_loop_bias() -> None:
     em_ref, _ = errors(cell, METHODS["default_rsign"](cell, rec))
     em_model, _ = errors(cell, METHODS["default"](cell, rec))
     assert em_ref > 0.04 and abs(em_model) < 0.01
+
+
+#: Coverage subset: the cells where the full fit's friction-model bias showed (dwell_100ms,
+#: move_1mm, heavy_slow_0.5um_small: truth inside +-2 sigma in 75-88 % of the runs without the
+#: friction term, bench_ident), plus base, heavy noise, fast moves and open loop.
+COVER_CELLS = [
+    "base",
+    "dwell_100ms",
+    "move_1mm",
+    "heavy_slow_0.5um_small",
+    "white_3um",
+    "dur_30ms",
+    "prbs",
+    "heavy_prbs",
+]
+COVER_SEEDS = range(6)
+
+
+def test_identify_two_sigma_coverage_per_parameter() -> None:
+    """``vcmrig identify``'s default: truth inside +-2 sigma for m, for b and for both (measured on
+    this subset: 98 / 100 / 98 %; bench_ident with 30 seeds per cell is the reference figure)."""
+    hits = np.array(
+        [
+            inside(_BY_NAME[n], METHODS["identify"](_BY_NAME[n], generate(_BY_NAME[n], seed)))
+            for n in COVER_CELLS
+            for seed in COVER_SEEDS
+        ]
+    )
+    cov_m, cov_b = hits.mean(axis=0)
+    joint = hits.all(axis=1).mean()
+    assert cov_m >= 0.90 and cov_b >= 0.90, (cov_m, cov_b)
+    assert joint >= 0.85, joint
+    # and not by inflating sigma without bound: the intervals stay informative
+    cell = _BY_NAME["base"]
+    est = METHODS["identify"](cell, generate(cell, 0))
+    assert est.sm / cell.truth[0] < 0.01 and est.sb / cell.truth[1] < 0.05, est
+
+
+def test_friction_term_restores_coverage_on_long_dwells() -> None:
+    """dwell_100ms: the full fit's b is biased by the rows at rest (1.2 sigma low on average);
+    the friction term (difference to the fit without those rows) makes sigma say so."""
+    cell = _BY_NAME["dwell_100ms"]
+    with_term = without = 0
+    for seed in range(16):
+        rec = generate(cell, seed)
+        for check in (True, False):
+            res = identify_batch(rec.y, rec.u, rec.r, T, 1.0, 10.0, 10.0, friction_check=check)
+            ok = abs(res.b - cell.truth[1]) <= 2.0 * res.sigma_b
+            if check:
+                with_term += ok
+            else:
+                without += ok
+    assert with_term >= 14, with_term  # measured 15 / 16
+    assert without <= 13, without  # measured 12 / 16: the mechanism is still there
+
+
+@pytest.mark.parametrize("name", ["base", "gain_x0.5", "gain_x2", "heavy_fast_0.5um", "ff_on"])
+def test_rive_reference_on_pid_only_records(name: str) -> None:
+    """rive_reference takes the Coulomb sign from its closed-loop copy on PID-only loops (the axis
+    lags r): m within 1 %, b within 5 % (with the reference sign m was off by +4-7 %); with
+    feedforward it keeps the reference sign (measured: m 0.6 %, b 4 % worst here)."""
+    cell = _BY_NAME[name]
+    for seed in SEEDS:
+        em, eb = errors(cell, METHODS["rive_reference"](cell, generate(cell, seed)))
+        assert abs(em) < 0.01 and abs(eb) < 0.05, (name, seed, em, eb)
