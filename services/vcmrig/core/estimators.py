@@ -912,8 +912,12 @@ class RecursiveEstimator:
         with :math:`w_n = \sum \lambda^i`, :math:`w_2 = \sum \lambda^{2i}` (so ``sigma^2 P`` for
         ``lam = 1`` and ``sigma^2 P / (1 + lam)`` in steady state with forgetting).  For IV the
         symmetric part of ``P`` stands in for :math:`P \sum z z^T P^T`.  It assumes a white
-        equation error, which the prefiltered noise is not: see the coverage figures of
-        ``bench/bench_ident.py``.
+        equation error, which the prefiltered noise is not, so it is a scale, not a confidence
+        interval: measured on ``bench/bench_ident.py`` (the on-line default, 50 seeds per cell)
+        the standardised error's RMS is 0.03-0.5 on most cells (sigma 2-30x too wide), yet
+        the biases are not seen (``dwell_100ms``: b -15 %, truth inside +-2 sigma in 0 % of the
+        runs).  A calibrated on-line sigma would need the kernel to carry the a-posteriori
+        residual and lagged instrument-residual sums (a Newey-West sandwich, as ``clriv``).
         """
         self._sync()
         if not self._wn > 0.0:

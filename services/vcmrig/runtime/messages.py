@@ -155,7 +155,7 @@ class EstimatorParams(Msg):
     excited: bool = True  # False: at rest, the estimate is held at its last excited value
     excitation: str = ""  # why not excited ("at rest: ..."); "" when excited
     idle_k: int = -1  # first sample of the current rest period (-1 when excited)
-    sigma_K: float = math.nan  # one standard deviation [m/(V s)] (P x residual variance)
+    sigma_K: float = math.nan  # one sigma [m/(V s)] (P x residual variance: a scale, not a CI)
     sigma_Tm: float = math.nan  # [s]
     sigma_m: float = math.nan  # [kg]
     sigma_b: float = math.nan  # [N s/m]
