@@ -33,7 +33,9 @@ noise.  The method (``"clriv"``):
    :math:`(A^T W A)^{-1} A^T W S W A (A^T W A)^{-1}`, :math:`A = Z^T \Phi J`, with ``S`` the
    Newey-West (Bartlett, ``hac_lags``) estimate of :math:`\mathrm{Cov}(Z^T g)`: the equation error
    of a noisy integrator is strongly autocorrelated, so "P times the residual variance" alone
-   would understate it.  Propagated to ``K, Tm, m, b`` by the delta method.
+   would understate it.  Propagated to ``K, Tm, m, b`` by the delta method.  Plus a
+   friction-model term: the excess disagreement with the fit that leaves out the rows at rest and
+   at velocity reversals (:func:`_with_friction_term`).
 
 Pure numpy; no I/O.
 """
