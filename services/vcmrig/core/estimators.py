@@ -264,7 +264,10 @@ class EstimatorConfig:
         ``r``.  In closed loop without feedforward the axis lags the reference, so the reference
         sign is wrong at every move end: measured on ``bench/bench_ident.py`` it put the default's
         m off by +7 % and b by up to 34 % on PID-only records, the model sign by < 0.3 % / 1 %.
-        Reference-driven instruments (``instrument="reference"``) always see ``r``.
+        Reference-driven instruments (``instrument="reference"``) always see ``r``; with
+        ``"model"`` and ``ref_feedforward`` off (a PID-only loop) their Coulomb regressor takes
+        the sign of the copy's closed-loop output (``rive_reference`` on PID-only records: m
+        +7 % with the reference sign, < 1 % with the copy's, bench_ident).
     """
 
     name: str = "default"
@@ -748,6 +751,11 @@ class RecursiveEstimator:
         self._ref = self._iv and cfg.instrument == "reference"
         # r is used for the friction sign only (aux/RLS): drop it when the sign comes from the model
         self._drop_r = not self._ref and cfg.sign_source == "model"
+        # reference-driven copy of a PID-only loop with sign_source="model": the Coulomb
+        # regressor's sign is the one of the copy's closed-loop output (it lags r as the axis
+        # does), not of r.  With feedforward the axis tracks r and the reference sign is right
+        # (bench_ident: with the copy's sign there m was off by 5 %, b by 47 %).
+        self._ref_model_sign = self._ref and cfg.sign_source == "model" and not cfg.ref_feedforward
         self.controller: InstrumentController | None = None
         if self._ref:
             self.controller = controller or PIDInstrumentController(
@@ -933,8 +941,12 @@ class RecursiveEstimator:
         with :math:`w_n = \sum \lambda^i`, :math:`w_2 = \sum \lambda^{2i}` (so ``sigma^2 P`` for
         ``lam = 1`` and ``sigma^2 P / (1 + lam)`` in steady state with forgetting).  For IV the
         symmetric part of ``P`` stands in for :math:`P \sum z z^T P^T`.  It assumes a white
-        equation error, which the prefiltered noise is not: see the coverage figures of
-        ``bench/bench_ident.py``.
+        equation error, which the prefiltered noise is not, so it is a scale, not a confidence
+        interval: measured on ``bench/bench_ident.py`` (the on-line default, 50 seeds per cell)
+        the standardised error's RMS is 0.03-0.5 on most cells (sigma 2-30x too wide), yet
+        the biases are not seen (``dwell_100ms``: b -15 %, truth inside +-2 sigma in 0 % of the
+        runs).  A calibrated on-line sigma would need the kernel to carry the a-posteriori
+        residual and lagged instrument-residual sums (a Newey-West sandwich, as ``clriv``).
         """
         self._sync()
         if not self._wn > 0.0:
@@ -1261,7 +1273,7 @@ class RecursiveEstimator:
             )
         if self._need_sign and not first:
             db = self._db
-            if r is not None and self._r1 is not None:
+            if r is not None and self._r1 is not None and not (gen and self._ref_model_sign):
                 sk = _sgn((r - self._r1) * s, db)
             elif gen:
                 sk = _sgn(xp - self._xr1, db)
