@@ -217,8 +217,12 @@ CONVERGED = """() => {
 def test_parameter_charts_converge_to_the_truth(page: Any, operator_url: str, stack: Stack) -> None:
     _wait_idle(stack)
     _open(page, operator_url)
-    # excite the loop: moves back and forth (through the API, the form is tested above)
-    _excite(stack, (0.003, -0.003, 0.004, -0.002, 0.003, 0.0), duration=0.12)
+    # excite the loop: moves back and forth (through the API, the form is tested above), fast
+    # enough to be informative (peak acceleration 5-12 m/s², README "Identification"): with
+    # 120 ms moves (1.3-2.9 m/s²) the default's m was > 15 % off in 7 of 36 in-process replays of
+    # this sequence (seeds x start offsets; one clean-clone failure, m +26 %), with 60 ms in none
+    # (worst 4.0 %)
+    _excite(stack, (0.003, -0.003, 0.004, -0.002, 0.003, 0.0), duration=0.06)
     # the consistent estimator ("default") lands on the truth line for m, K and Tm (b is ~20x
     # more sensitive, NOTES §1, and only has to be shown), and is closer than the biased RLS
     try:
