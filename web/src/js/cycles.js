@@ -5,8 +5,8 @@
 import { get, post } from "./api.js";
 import { $, field, h, num, selectField, si } from "./dom.js";
 import { toast } from "./feedback.js";
-import { jobActive, jobHeader, pollJob } from "./jobs.js";
 
+const POLL_MS = 500;
 // metric -> [label, display scale, unit, digits] (the API speaks SI: m, s)
 export const METRICS = {
   max_error: ["max |e|", 1e6, "µm", 2],
@@ -194,19 +194,15 @@ export class CyclesPanel {
   }
 
   async load() {
-    // loads overlap (a finished job and a tab switch both ask): only the newest answer counts, an
-    // older one arriving last would put back a list in which the job was still running
-    const seq = (this._loadSeq = (this._loadSeq || 0) + 1);
     try {
       const r = await get("/api/sequences?moves=false&limit=50");
-      if (seq !== this._loadSeq) return;
       this.list = r.items || [];
       this._fillCompare();
       const latest = this.list[0];
       if (latest && !this.jobId) {
         const job = await get(`/api/sequences/${encodeURIComponent(latest.id)}`);
         this._show(job);
-        if (jobActive(job)) this._poll(job.id);
+        if (job.state === "queued" || job.state === "running") this._poll(job.id);
       }
     } catch (err) {
       toast("error", `Cycle tests unavailable: ${err.message}`);
@@ -215,27 +211,38 @@ export class CyclesPanel {
 
   _poll(id) {
     this.jobId = id;
-    this._stopPoll?.();
-    this._stopPoll = pollJob(`/api/sequences/${encodeURIComponent(id)}`, {
-      isCurrent: () => this.jobId === id,
-      onUpdate: (job) => this._show(job),
-      onEnd: (job) => {
-        if (job.state === "done") toast(job.result?.passed === false ? "warn" : "ok", `Cycle test ${id}: ${verdictText(job.result?.passed)}`);
-        else toast("error", `Cycle test ${id} ${job.state}: ${job.error || "no reason given"}`);
-        this.load();
-      },
-      onError: (err) => toast("error", `Cycle test ${id}: ${err.message}`),
-    });
+    clearTimeout(this._timer);
+    const tick = async () => {
+      if (this.jobId !== id) return;
+      try {
+        const job = await get(`/api/sequences/${encodeURIComponent(id)}`);
+        this._show(job);
+        if (job.state === "queued" || job.state === "running") this._timer = setTimeout(tick, POLL_MS);
+        else {
+          if (job.state === "done") toast(job.result?.passed === false ? "warn" : "ok", `Cycle test ${id}: ${verdictText(job.result?.passed)}`);
+          else toast("error", `Cycle test ${id} ${job.state}: ${job.error || "no reason given"}`);
+          this.load();
+        }
+      } catch (err) {
+        toast("error", `Cycle test ${id}: ${err.message}`);
+      }
+    };
+    this._timer = setTimeout(tick, POLL_MS);
   }
 
   _show(job) {
     this.job = job;
     this.jobId = job.id;
     const box = $("cycle-job");
-    const running = jobActive(job);
+    const running = job.state === "queued" || job.state === "running";
     $("btn-cycle-abort").disabled = !running || document.body.dataset.readonly === "true";
+    const pct = Math.round((job.progress || 0) * 100);
     const res = job.result || {};
-    const parts = jobHeader(job);
+    const parts = [
+      h("div", {}, h("b", { text: `${job.id} ` }), h("span", { class: `status-${job.state}`, "data-state": job.state, text: job.state }), ` · ${pct} % · ${job.step || ""}`),
+      h("progress", { max: "100", value: String(pct), "aria-label": `Progress of ${job.id}`, style: "width: 100%" }),
+    ];
+    if (job.error) parts.push(h("div", { style: "color: var(--bad)", text: job.error }));
     for (const note of res.notes || []) parts.push(h("div", { class: "small muted", text: note }));
     box.replaceChildren(h("div", { class: "job", "data-job-id": job.id, "data-state": job.state }, ...parts));
     if (res.statistics) this._result(res, box);
