@@ -92,6 +92,7 @@ def test_gaps_are_reported_and_mark_incomplete(tmp_path: Path) -> None:
     plan = {k: (3, "moving") for k in range(20, 40)}
     drop = {25: {"command"}, 26: {"command"}, 30: {"state"}}
     _run(rec, range(0, 80), plan, drop)
+    rec.on_event(_ev("move_done", 40, move_id=3))
     move = StoreReader(tmp_path / "db.sqlite").get_move("3")
     assert move is not None and move.recording == "incomplete"
     assert {(g["stream"], g["k_from"], g["k_to"], g["n"]) for g in move.gaps} == {
@@ -164,6 +165,7 @@ def test_restarted_recorder_resumes_the_running_move_and_reports_the_hole(tmp_pa
     w.close()  # crash at k=29
     rec2 = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
     _run(rec2, range(40, 100), plan, {})  # back at k=40: 30..39 lost
+    rec2.on_event(_ev("move_done", 60, move_id=9))
     move = StoreReader(db).get_move("9")
     assert move is not None and move.recording == "incomplete"
     reason = move.incomplete_reason or ""
@@ -178,7 +180,10 @@ def test_reused_move_id_after_a_controller_restart_is_a_new_move(tmp_path: Path)
     db = tmp_path / "db.sqlite"
     rec = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
     plan = {k: (1, "moving") for k in range(20, 30)} | {k: (1, "moving") for k in range(60, 70)}
-    _run(rec, range(0, 100), plan, {})
+    _run(rec, range(0, 50), plan, {})
+    rec.on_event(_ev("move_done", 30, move_id=1))
+    _run(rec, range(50, 100), plan, {})
+    rec.on_event(_ev("move_done", 70, move_id=1))
     r = StoreReader(db)
     first, second = r.get_move("1"), r.get_move("1.2")
     assert first is not None and second is not None
@@ -197,6 +202,8 @@ def test_sparse_stream_gaps_are_detected(tmp_path: Path) -> None:
         _tick(rec, k, mid, st)
         if k == 140:  # the params sample of k=140 is lost: undo it
             rec.pending = [r for r in rec.pending if not (r[1] == "params/default" and r[2] == 140)]
+        if k in (60, 160):
+            rec.on_event(_ev("move_done", k, move_id=2 if k == 60 else 3))
     r = StoreReader(db)
     ok, bad = r.get_move("2"), r.get_move("3")
     assert ok is not None and ok.recording == "complete"  # every 10th sample: no gap
@@ -227,6 +234,8 @@ def test_wire_messages_through_the_process_handler(tmp_path: Path) -> None:
             k=k, t=k * 1e-3, **zeros, **parts, saturated=False, move_id=mid, state=st
         )
         _handle(rec, "status", CODEC.encode(status))
+        if k == 30:
+            _handle(rec, "events", CODEC.encode(m.MoveDone(source="controller", k=k, move_id="m1")))
     _handle(rec, "state", b"\xc1garbage")
     assert rec.counters["malformed"] == 1
     r = StoreReader(db)
@@ -376,3 +385,30 @@ def test_start_up_reconciliation_leaves_other_rigs_moves_alone(tmp_path: Path) -
     rec = MoveRecorder(w, _cfg(), clock=FakeClock())  # cfg: rig1
     assert rec.reconciled == ["x2"]
     assert StoreReader(db).get_move("x1").state == "running"  # type: ignore[union-attr]
+
+
+def test_an_abort_event_after_the_window_still_ends_the_move_aborted(tmp_path: Path) -> None:
+    """Events and samples travel on different keys: the samples past an aborted move's window
+    can all arrive before its ``move_aborted``. The recording waits for the end event, so the
+    row is never stored ``done`` (the API's busy-rig test once read that ``done`` and stopped
+    waiting); without an end event it closes at its deadline."""
+    db = tmp_path / "db.sqlite"
+    clock = FakeClock()
+    rec = MoveRecorder(StoreWriter(db), _cfg(), clock=clock)
+    plan = {k: (13, "moving") for k in range(20, 40)}
+    _run(rec, range(0, 90), plan, {})  # ends at 40 (status idle), window to 48, samples to 89
+    r = StoreReader(db)
+    move = r.get_move("13")
+    assert move is not None and move.state == "running", move  # no outcome yet: still open
+    rec.on_event(_ev("move_aborted", 40, move_id=13, reason="abort"))
+    move = r.get_move("13")
+    assert move is not None and move.state == "aborted" and move.reason == "abort", move
+    assert move.recording == "complete" and move.rec_k_last == 48, move
+    # a move whose end event is lost closes at its deadline, from what the status showed
+    plan = {k: (14, "moving") for k in range(100, 120)}
+    _run(rec, range(90, 160), plan, {})
+    assert (r.get_move("14") or move).state == "running"
+    clock.t += 10.0
+    rec.tick()
+    move = r.get_move("14")
+    assert move is not None and move.state == "done" and move.recording == "complete", move

@@ -541,6 +541,7 @@ class MoveRecorder:
             k=k if k >= 0 else None,
             rig_id=self.cfg.rig_id,
         )
+        self._check_closing()  # an end event may be what a finished window waited for
 
     def _advance(self, move_id: str, to: MoveState, k: int, reason: str | None) -> bool:
         """Apply a transition to the move's life; False (logged, nothing stored) when it is
@@ -624,8 +625,13 @@ class MoveRecorder:
             self._flush()
 
     def _check_closing(self) -> None:
+        """Close the recordings whose window every stream has reached and whose outcome the
+        controller's end event (``move_done`` / ``move_aborted``) gave. Events and samples
+        travel on different keys, so the samples after an abort can arrive before its event:
+        closing then would store ``done`` for an aborted move. A recording whose end event
+        never comes is closed at its deadline (:meth:`tick`)."""
         for rec in list(self.active.values()):
-            if rec.close_at is None:
+            if rec.close_at is None or rec.outcome is None:
                 continue
             if self._streams_reached(rec.close_at):
                 self._close(rec)
