@@ -427,3 +427,82 @@ def test_auto_wait_spins_one_rig_per_loop_cpu() -> None:
             os.close(timing._SPIN_LOCKS.pop())
     assert timing._choose_wait("auto", cpu)[0] == "spin"  # released with the process (fd closed)
     os.close(timing._SPIN_LOCKS.pop())
+
+
+_THREADS_PROBE = r"""
+import json, os, sys, threading
+from vcmrig.runtime import timing
+
+if os.environ.get("PROBE_DEMOTE"):  # root: become an unprivileged user (modules are loaded)
+    os.setgid(65534)
+    os.setuid(65534)
+
+stop = threading.Event()
+def idle():
+    stop.wait()
+before = [threading.Thread(target=idle) for _ in range(2)]
+for t in before:
+    t.start()
+out = {}
+try:
+    out["reniced"] = timing.renice_all_threads(int(sys.argv[1]))
+except PermissionError as exc:
+    out["renice_error"] = str(exc)
+late = threading.Thread(target=idle)
+late.start()  # created after: inherits from its creator (the main thread)
+tids = [int(t) for t in os.listdir("/proc/self/task")]
+out["nices"] = sorted({os.getpriority(os.PRIO_PROCESS, t) for t in tids})
+out["threads"] = len(tids)
+if len(sys.argv) > 2:
+    try:
+        out["fifo"] = timing.fifo_all_threads(int(sys.argv[2]))
+        out["policies"] = sorted({os.sched_getscheduler(t) for t in
+                                  [int(t) for t in os.listdir("/proc/self/task")]})
+    except PermissionError as exc:
+        out["fifo_error"] = str(exc)
+stop.set()
+print(json.dumps(out))
+"""
+
+
+def _probe(*args: str, drop_root: bool = False) -> dict[str, object]:
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, **({"PROBE_DEMOTE": "1"} if drop_root else {})}
+    r = subprocess.run(
+        [sys.executable, "-c", _THREADS_PROBE, *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
+    assert r.returncode == 0, r.stderr
+    return dict(json.loads(r.stdout))
+
+
+def test_loop_threads_are_reniced_all_of_them_and_later_ones_inherit() -> None:
+    """runtime.loop_nice: every thread of the process takes the nice value (Linux nice is per
+    thread), and threads started afterwards inherit it (a child process: the test's own threads
+    keep theirs). Raising it is always permitted."""
+    out = _probe("7")
+    assert out["reniced"] == 3 and out["nices"] == [7], out  # main + 2 threads, then 1 more
+
+
+def test_fifo_or_a_clear_refusal_that_changes_nothing() -> None:
+    """runtime.realtime_priority: with CAP_SYS_NICE every thread goes SCHED_FIFO; without it the
+    first (main) thread is refused and nothing changes; the wait for a FIFO rig is sleep."""
+    import os
+
+    from vcmrig.runtime import timing
+
+    assert timing._choose_wait("auto", [4095], fifo=True) == ("sleep", " (auto: SCHED_FIFO)")
+    if os.geteuid() == 0:
+        out = _probe("0", "10")
+        assert out["fifo"] == 4 and out["policies"] == [os.SCHED_FIFO], out
+        refused = _probe("-5", "10", drop_root=True)
+    else:
+        refused = _probe("-5", "10")
+    assert "renice_error" in refused and "fifo_error" in refused, refused
+    assert refused["nices"] == [0], refused  # nothing changed

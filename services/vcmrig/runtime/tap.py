@@ -121,6 +121,13 @@ def main(
     """Subscribe to ``keyexpr`` (default ``vcmrig/<rig>/**``) and print or record every sample."""
     import signal
 
+    from vcmrig.runtime.timing import setup_process
+
+    # off the loop CPU like the stack's own subscribers: a full-rate logger decoding and writing
+    # every sample on the rig's CPU took it for milliseconds (traced)
+    report = setup_process("tap", settings.runtime, realtime=False)
+    if not quiet:
+        print(f"tap timing: {report.describe()}", file=sys.stderr)
     key = keyexpr or f"vcmrig/{settings.rig.id}/**"
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -2,6 +2,8 @@
 
 - CPU affinity: the loop pair (rig + controller) on one CPU, everything else on the others.
 - Timer slack 1 ns via ``prctl(PR_SET_TIMERSLACK)`` so that sleeps wake on time.
+- Nice -20 for every rig + controller thread where permitted (`runtime.loop_nice`): a process
+  nobody pinned that lands on the loop CPU is preempted at the loop's next wake-up.
 - Optional SCHED_FIFO (off by default: it needs CAP_SYS_NICE and can starve a shared machine).
 - :class:`DeadlineClock`: sleep with ``clock_nanosleep(TIMER_ABSTIME)`` until ``spin`` before the
   deadline, then spin with ``os.sched_yield()`` (never ``time.sleep(0)``; a pure-Python spin would
@@ -12,6 +14,7 @@ Every function falls back gracefully and says what was applied.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
@@ -105,6 +108,60 @@ def plan_cpus(rt: RuntimeSettings, group: Group, cpus: Sequence[int] | None = No
     return loop if group == "loop" else [c for c in cpus if c not in loop]
 
 
+def renice_all_threads(nice: int) -> int:
+    """Set the nice value of every thread of this process (Linux nice is per thread; threads
+    created later inherit their creator's); return how many threads took it.
+
+    Raises
+    ------
+    PermissionError
+        Lowering the nice value below the current one is not permitted (no CAP_SYS_NICE and
+        RLIMIT_NICE too low): nothing changed.
+    """
+    n = 0
+    for tid in _threads_main_first():
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+            n += 1
+        except PermissionError:
+            if n == 0:
+                raise
+        except (ProcessLookupError, OSError):
+            pass  # the thread ended meanwhile
+    return n
+
+
+def _threads_main_first() -> list[int]:
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
+    main = os.getpid()
+    return sorted(tids, key=lambda t: t != main)  # the main thread first: a refusal changes nothing
+
+
+def fifo_all_threads(priority: int) -> int:
+    """Put every thread of this process in ``SCHED_FIFO`` at ``priority`` (threads created later
+    inherit it); return how many threads took it.
+
+    Raises
+    ------
+    PermissionError
+        Not permitted (no CAP_SYS_NICE, RLIMIT_RTPRIO too low): nothing changed.
+    """
+    n = 0
+    for tid in _threads_main_first():
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            n += 1
+        except PermissionError:
+            if n == 0:
+                raise
+        except OSError:
+            pass  # the thread ended meanwhile
+    return n
+
+
 def pin_all_threads(cpus: Sequence[int]) -> int:
     """Set the affinity of every thread of this process (threads inherit it from their creator,
     and Zenoh starts some of its threads at import); return how many threads were pinned."""
@@ -130,11 +187,20 @@ class TimingReport:
     skipped: list[str] = field(default_factory=list)
     cpus: list[int] = field(default_factory=list)
     wait: str = "sleep"  # how the rig waits for its deadlines (runtime.wait resolved)
+    fifo: bool = False  # SCHED_FIFO was applied (at priority ``fifo_priority``)
+    fifo_priority: int = 0
+    nice: int = 0  # the nice value applied to every thread (0: none)
 
     def repin(self) -> None:
-        """Pin threads started since set-up (call once the Zenoh session is open)."""
+        """Pin (and renice / make real-time, as at set-up) the threads started since set-up
+        (call once the Zenoh session is open)."""
         if self.cpus:
             pin_all_threads(self.cpus)
+        with contextlib.suppress(OSError):
+            if self.nice:
+                renice_all_threads(self.nice)
+            if self.fifo:
+                fifo_all_threads(self.fifo_priority)
 
     def describe(self) -> str:
         text = "; ".join(self.applied) or "nothing"
@@ -163,14 +229,22 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
             rep.applied.append(f"timerslack={rt.timer_slack_ns}ns")
         else:
             rep.skipped.append("timer slack: prctl unavailable")
+        if rt.loop_nice != 0:
+            try:
+                n = renice_all_threads(rt.loop_nice)
+                rep.applied.append(f"nice {rt.loop_nice} ({n} threads)")
+                rep.nice = rt.loop_nice
+            except (AttributeError, OSError) as exc:
+                rep.skipped.append(f"nice {rt.loop_nice}: {exc}")
         if rt.realtime_priority > 0:
             try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt.realtime_priority))
-                rep.applied.append(f"SCHED_FIFO {rt.realtime_priority}")
+                n = fifo_all_threads(rt.realtime_priority)
+                rep.applied.append(f"SCHED_FIFO {rt.realtime_priority} ({n} threads)")
+                rep.fifo, rep.fifo_priority = True, rt.realtime_priority
             except (AttributeError, OSError) as exc:
                 rep.skipped.append(f"SCHED_FIFO: {exc}")
     if role == "rig" and realtime:
-        rep.wait, why = _choose_wait(rt.wait, rep.cpus)
+        rep.wait, why = _choose_wait(rt.wait, rep.cpus, fifo=rep.fifo)
         rep.applied.append(f"wait={rep.wait}{why}")
     if group == "loop":
         group_name = autogroup()
@@ -210,12 +284,23 @@ def autogroup() -> str:
 _SPIN_LOCKS: list[int] = []  # flock'ed file descriptors, held for the life of the process
 
 
-def _choose_wait(wanted: str, cpus: Sequence[int]) -> tuple[str, str]:
-    """Resolve ``runtime.wait``: ``auto`` spins only when the rig is pinned to loop CPUs that are
-    not all the CPUs there are, and no other rig already spins there (one lock file per CPU, in
-    the temporary directory, held while the process lives); otherwise it sleeps."""
+def _choose_wait(wanted: str, cpus: Sequence[int], *, fifo: bool = False) -> tuple[str, str]:
+    """Resolve ``runtime.wait``: ``auto`` sleeps under ``SCHED_FIFO`` (the wake-up preempts
+    whatever runs on the CPU; a real-time thread spinning would starve the kernel's own threads
+    there); otherwise it spins only when the rig is pinned to loop CPUs that are not all the CPUs
+    there are, and no other rig already spins there (one lock file per CPU, in the temporary
+    directory, held while the process lives), and sleeps otherwise.
+
+    A spinning rig yields (``sched_yield``) thousands of times per period; Linux's EEVDF
+    scheduler pushes a yielding task's virtual deadline back at every yield, so any other task
+    that lands on the loop CPU -- a shell, a compiler, a browser nobody pinned, whatever its nice
+    value -- runs its full slice, to the next scheduler tick (4 ms at HZ=250), before the rig
+    ticks again: 1-16 ms gaps of the rig's clock, traced with ``sched_switch`` on this machine
+    under load (README: Real time)."""
     if wanted != "auto":
         return wanted, ""
+    if fifo:
+        return "sleep", " (auto: SCHED_FIFO)"
     if not cpus or len(cpus) >= len(available_cpus()):
         return "sleep", " (auto: no loop CPU of its own)"
     import fcntl
@@ -237,6 +322,11 @@ def _choose_wait(wanted: str, cpus: Sequence[int]) -> tuple[str, str]:
     return "sleep", " (auto: another rig already spins on the loop CPU)"
 
 
+ANSWER_POLL_NS: Final = 20_000
+"""With ``wait = "sleep"``: how long the rig sleeps between two looks for the controller's
+answer [ns] (each look costs a wake-up; the answer is seen at most this late)."""
+
+
 class DeadlineClock:
     """Absolute deadlines ``t0 + k*period`` on CLOCK_MONOTONIC (nanoseconds).
 
@@ -248,8 +338,14 @@ class DeadlineClock:
       deadline and the controller's answer is never queued behind a sleeping timer. It costs one
       CPU (the loop CPU), as on a real-time host with a dedicated core.
     - ``"sleep"``: ``clock_nanosleep(TIMER_ABSTIME)`` until ``spin`` before the deadline, then the
-      same yield-spin. Cheaper, but every wake-up depends on the host's timer latency: measured
-      10x more late commands on a 2-vCPU VM (bench/bench_runtime.py).
+      same yield-spin; while it waits for the answer to the last sample it sleeps in steps of
+      :data:`ANSWER_POLL_NS` instead of yielding. Without ``SCHED_FIFO`` every wake-up depends on
+      the host's timer latency (measured 10x more late commands than spinning on a quiet 2-vCPU
+      VM); under ``SCHED_FIFO`` (the default where permitted) it is what keeps the loop on time
+      on a loaded host. A FIFO thread's ``sched_yield()`` only lets FIFO threads of its own
+      priority run, so a yield-spin waiting for the answer would hold off everything else that
+      answer may need on the loop CPU -- a Zenoh router in client mode, the kernel's softirq
+      thread -- until half the period is gone.
     """
 
     def __init__(self, period_s: float, spin_s: float, wait: str = "spin") -> None:
@@ -299,9 +395,15 @@ class DeadlineClock:
         now = clock()
         if work is not None:
             late_start = deadline_ns - self.period_ns // 2
-            while now < late_start and (ready is None or not ready()):
-                yield_()
-                now = clock()
+            if self.wait == "sleep":
+                poll = ANSWER_POLL_NS
+                while now < late_start and (ready is None or not ready()):
+                    self.sleep_until(min(now + poll, late_start))
+                    now = clock()
+            else:
+                while now < late_start and (ready is None or not ready()):
+                    yield_()
+                    now = clock()
             work()
         if self.wait == "sleep" and deadline_ns - clock() > self.spin_ns:
             self.sleep_until(deadline_ns - self.spin_ns)
