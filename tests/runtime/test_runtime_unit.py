@@ -473,6 +473,7 @@ def _probe(*args: str, drop_root: bool = False) -> dict[str, object]:
     env = {**os.environ, **({"PROBE_DEMOTE": "1"} if drop_root else {})}
     r = subprocess.run(
         [sys.executable, "-c", _THREADS_PROBE, *args],
+        check=False,
         capture_output=True,
         text=True,
         timeout=60,
