@@ -1,5 +1,9 @@
 r"""On-line identification of the voice-coil model: RLS and RIVE (paper eqs. 6-12).
 
+The design notes behind the options below and the figures measured on simulated experiments
+(bias and scatter of each option, the default's accuracy) are in ``docs/ESTIMATORS.md``; this
+docstring says what is computed, with which equations and units.
+
 The plant :math:`G(s) = K / (s (T_m s + 1))` sampled with a zero-order hold (see
 :mod:`vcmrig.core.model`) is the ARX-type difference equation
 
@@ -29,77 +33,52 @@ This is the matrix-inversion-lemma update of
 :math:`P(k)^{-1} = \lambda P(k-1)^{-1} + z(k)\phi^T(k)`, so after ``N`` samples
 :math:`\hat\theta = (\lambda^N P_0^{-1} + \sum \lambda^{N-k} z\phi^T)^{-1}
 (\lambda^N P_0^{-1}\theta_0 + \sum \lambda^{N-k} z\,y)` -- exactly the batch normal-equation
-(LS or IV) solution, which the test-suite checks to ~1e-9.
-
-**The paper's eq. 8 is misprinted.**  It divides the *whole* numerator by
-:math:`1 + \phi^T P z`: :math:`P(k) = (P - P z \phi^T P) / (1 + \phi^T P z)`.  That is not the
-inversion-lemma update (the correction term must be divided, not the whole matrix): it shrinks
-``P`` by an extra factor :math:`1/(1 + s)` per sample, :math:`s = \phi^T P z`, and for RLS the
-quadratic form in the regressor direction becomes :math:`\phi^T P(k) \phi = (s - s^2)/(1 + s)`,
-which is *negative* as soon as ``s > 1`` -- ``P`` goes indefinite on the very first samples of a
-large ``p0``.  The correct form gives :math:`s - s^2/(1+s) = s/(1+s) > 0`.
+(LS or IV) solution (checked by the test-suite).  The paper's eq. 8 divides the whole numerator by
+:math:`1 + \phi^T P z` instead: a misprint, not used here (why: ``docs/ESTIMATORS.md``).
 
 Scaling
 -------
 Inside the estimator positions are multiplied by ``scale`` (default 1e6, i.e. micrometres) so
-that ``a`` and ``b`` have similar magnitudes (``b`` ~ 10 um/V instead of 1e-5 m/V); with metres and
-``p0 = 1e6`` even noise-free RLS fails.  :attr:`RecursiveEstimator.theta` is always SI; ``P`` is in
-the internal (scaled) units.
+that ``a`` and ``b`` have similar magnitudes (``b`` ~ 10 um/V instead of 1e-5 m/V).
+:attr:`RecursiveEstimator.theta` is always SI; ``P`` is in the internal (scaled) units.
 
-Instruments and consistency
----------------------------
-Measurement noise ``n`` makes the equation error :math:`A(q) n` coloured, so RLS is biased.  RIVE
-replaces ``z`` by noise-free instruments (paper eqs. 9-10):
+Instruments and options
+-----------------------
+RIVE replaces ``z`` by noise-free instruments (paper eqs. 9-10):
 ``z(k) = [-x(k-1), -x(k-2), u(k-1), u(k-2)]`` with the auxiliary model output
 ``x(k) = z(k)^T theta`` (here with the a-priori estimate :math:`\hat\theta(k-1)`).
 
-* ``instrument="aux"``: the paper's u-driven auxiliary model.  Consistent in **open loop**.  In
-  closed loop the PID feeds the noise into ``u``, so ``u``-based instruments correlate with the
-  equation error; with the prefilter below this residual bias is far below the noise-induced
-  scatter at the servo's bandwidth (measured: ``tests/test_estimator_accuracy.py``).
+* ``instrument="aux"``: the paper's u-driven auxiliary model (consistent in open loop).
 * ``instrument="reference"``: the instruments are generated from the reference ``r`` by simulating
   the current model in closed loop with a *copy of the controller* (:class:`InstrumentController`,
-  built-in :class:`PIDInstrumentController`).  They depend on ``r`` only, hence are uncorrelated
-  with the noise: consistent in closed loop whatever the noise colour.  Without ``r``
+  built-in :class:`PIDInstrumentController`); they depend on ``r`` only.  Without ``r``
   (``update(y, u)``) the loop is taken to be open and the measured ``u`` drives the model.  The
-  copy simulates a smoothed, always-physical ``(K, Tm)`` model (``ref_model_gain``), because a
-  closed loop around a transiently wrong model oscillates and ruins the instruments.  Price: the
-  ``b1 - b2`` direction is excited only by the noise-driven part of ``u``, which these instruments
-  lack, so ``P`` is poorly conditioned and the scatter is ~5x that of ``"aux"`` on 1.2 s of data.
+  copy simulates a smoothed, always-physical ``(K, Tm)`` model (``ref_model_gain``).
 * ``integrator_preserving``: the auxiliary/instrument model uses :math:`a_1 = -(1 + a_2)` so its
-  integrator pole stays exactly at ``z = 1``; otherwise a root slightly above 1 makes ``x`` drift.
+  integrator pole stays exactly at ``z = 1``.
 * ``known_integrator``: regress in the velocity form
   :math:`\Delta y(k) = a_2 \Delta y(k-1) + b_1 u(k-1) + b_2 u(k-2)` (:math:`a_1 = -(1 + a_2)`
-  exactly).  The plant *is* an integrator; the constraint removes the nearly collinear
-  ``-y(k-1), -y(k-2)`` pair (position offsets and drift of ``y`` or of the auxiliary model drop
-  out) and one parameter.
-* ``prefilter_tau``: the first-order low-pass :math:`L(q) = (1-\alpha)/(1 - \alpha q^{-1})`,
-  :math:`\alpha = e^{-T/T_f}`, applied identically to ``y``, ``u`` (and the instruments).  Since
-  :math:`A (L y) = B (L u) + A L n`, the input-output model is unchanged while the noise above the
-  band of interest is attenuated.  The filter starts "at rest" (``y_f = y(0)``, ``u_f`` from 0),
-  and the first ``5 Tf/T`` samples after a (re)start are not regressed: a filter started from an
-  inconsistent state (e.g. ``u_f = u(0) != 0``) adds a transient equation error that biased ``m``
-  by +15 % in open loop.  Long filters smear the friction nonlinearity: ``Tf = 20 ms`` (4 Tm)
-  biases ``m`` by +1.5 % on the closed-loop test data, ``Tf = 5 ms`` (~Tm) does not.
+  exactly): one parameter fewer, position offsets and drift drop out.
+* ``prefilter_tau`` :math:`T_f` [s]: the first-order low-pass
+  :math:`L(q) = (1-\alpha)/(1 - \alpha q^{-1})`, :math:`\alpha = e^{-T/T_f}`, applied identically
+  to ``y``, ``u`` (and the instruments); :math:`A (L y) = B (L u) + A L n`, so the input-output
+  model is unchanged.  The filter starts "at rest" (``y_f = y(0)``, ``u_f`` from 0), and the first
+  ``5 Tf/T`` samples after a (re)start are not regressed.
 * ``coulomb``: the plant's Coulomb force ``Fc sign(v)`` is an input disturbance
-  :math:`-F_{cv} \operatorname{sign}(v)` in volts (:math:`F_{cv} = F_c/(K_a K_f)`).  It is
-  strongly correlated with ``u`` (both follow the velocity), so symmetric moves do **not** cancel
-  it: unmodelled it biases ``K`` by ~1 % and therefore ``b`` by ~20 %.  With ``coulomb=True`` a
-  fifth regressor :math:`-\tfrac12(s(k-1) + s(k-2))`, :math:`s = \operatorname{sign}(v)` with a
-  dead band, and parameter :math:`\theta_5 = (b_1 + b_2) F_{cv}` are added; ``s`` is taken from the
-  reference velocity when ``r`` is given (noise free), else from the auxiliary model (IV) or from
-  ``y`` (RLS).  :attr:`RecursiveEstimator.coulomb_volts` returns :math:`F_{cv}`.  (In the
-  known-integrator layout the Coulomb parameter is the fourth of four.)
-* ``motion_gate``: regress only when the velocity sign has been constant and non-zero for that
-  many samples, i.e. skip dwells, stiction and reversals where the sign model of the friction is
-  wrong.  It removes the remaining friction bias when tracking is poor, but it also discards the
-  move starts, which carry most of the information on ``Tm``: off by default.
+  :math:`-F_{cv} \operatorname{sign}(v)` [V] (:math:`F_{cv} = F_c/(K_a K_f)`).  A fifth regressor
+  :math:`-\tfrac12(s(k-1) + s(k-2))`, :math:`s = \operatorname{sign}(v)` with a dead band, and
+  parameter :math:`\theta_5 = (b_1 + b_2) F_{cv}` are added; ``s`` is taken from the reference
+  velocity when ``r`` is given and ``sign_source`` allows it, else from the auxiliary model (IV)
+  or from ``y`` (RLS).  :attr:`RecursiveEstimator.coulomb_volts` returns :math:`F_{cv}` [V].  (In
+  the known-integrator layout the Coulomb parameter is the fourth of four.)
+* ``motion_gate`` [samples]: regress only when the velocity sign has been constant and non-zero for
+  that many samples (skips dwells, stiction and reversals); off by default.
 
 Dual rate
 ---------
 ``decimation = N > 1`` runs the regression every ``N``-th sample (period ``Ts = N T``).
-``dual_rate_mode="mean"`` uses the block mean of ``u`` (small built-in bias, -0.4 % at
-``Ts/Tm = 0.21``, -11 % at ~1); ``"lifted"`` uses the exact lifted regression
+``dual_rate_mode="mean"`` uses the block mean of ``u`` (an approximation with a small bias that
+grows with ``Ts/Tm``); ``"lifted"`` uses the exact lifted regression
 
 .. math::
 
@@ -110,15 +89,11 @@ whose :math:`\sum h_i = K N T (1 - E)` gives ``K`` and ``Tm = -N T / ln E``.
 The default (:data:`DEFAULT_ESTIMATOR`)
 --------------------------------------
 RIVE, u-driven auxiliary model with integrator-preserving structure, known-integrator regression,
-Coulomb term, prefilter ``Tf = 5 ms`` (~Tm), ``lam = 0.999`` (memory ~1 s at 1 kHz), no gate.
-On 1.2 s of closed-loop cubic moves (servo gains, 1 um white / AR(1) noise or 1 um quantisation)
-it recovers ``m`` within ~0.6 % and ``b`` within ~1 % (``K`` within 0.05 %), where plain RLS and
-the paper's RIVE are off by +19..32 % in ``b`` (Coulomb friction) and RLS by -4..-21 % in ``m`` at
-3 um noise; open-loop PRBS gives ``m`` within 0.2 %.  With ``lam = 0.98`` it is back within 5 %
-of a new payload mass after 50-145 regression steps (< 3 memory lengths), with a +1..2.5 %
-friction bias at that short memory.  The reference-driven instruments are consistent in theory
-but, on the same data, scatter 5-10x more; the gate slows re-convergence after a payload change
-from ~100 to ~250+ updates (``lam = 0.98``).
+Coulomb term with the friction sign from its own model (``sign_source="model"``), prefilter
+``Tf = 5 ms`` (~Tm), ``lam = 0.999`` (memory ~1 s at 1 kHz), no gate, the excitation monitor on
+(:data:`EXCITATION_VELOCITY`).  Its accuracy on simulated experiments, against plain RLS and the
+paper's RIVE: ``docs/ESTIMATORS.md`` and ``tests/test_estimator_accuracy.py`` (which asserts the
+bounds).
 
 Health
 ------
@@ -134,8 +109,8 @@ Implementation
 --------------
 :meth:`RecursiveEstimator._update_generic` is the reference implementation of every option
 (numpy for the regression step).  Single-rate RLS / auxiliary-model RIVE with four parameters run
-in the hand-unrolled kernel of :mod:`vcmrig.core.estimators_fast` (the same arithmetic up to
-rounding: ~1e-8 relative after 1200 samples), and
+in the scalar kernels of :mod:`vcmrig.core.estimators_fast` (the same arithmetic up to rounding;
+``tests/test_estimator_kernels.py``), and
 :class:`~vcmrig.core.estimators_fast.BatchEstimator` runs many such estimators at once.
 """
 
