@@ -4,8 +4,9 @@
   ``simulate.py, identify.py, ...`` on one line) under its parent directory, and every file or
   directory its descriptions name (``keys.py`` of ``runtime/``, ``routes/<resource>.py`` as a
   glob, ``config/vcmrig.toml`` from the top of the checkout);
-- every top-level module and package of ``services/vcmrig`` and every module of the core is
-  named somewhere in the section, so a new one cannot be added without saying what it is.
+- every top-level module and package of ``services/vcmrig`` and every module of the core (its
+  sub-packages' modules included: ``core/control/pid.py``) is named somewhere in the section, so
+  a new one cannot be added without saying what it is.
 """
 
 from __future__ import annotations
@@ -113,7 +114,9 @@ def test_every_package_module_is_named_in_the_layout() -> None:
         for seg in token.rstrip(",;:.)").split("/")
     }
     skip = {"__init__.py", "__main__.py", "py.typed", "__pycache__"}
-    modules = [*PKG.iterdir(), *(PKG / "core").iterdir()]
+    core = PKG / "core"
+    core_packages = [core, *(d for d in core.rglob("*") if d.is_dir() and d.name not in skip)]
+    modules = [*PKG.iterdir(), *(p for d in core_packages for p in d.iterdir())]
     unnamed = sorted(
         str(p.relative_to(PKG))
         for p in modules
