@@ -1,5 +1,5 @@
 """The gated streams of one rig: trace blocks, truth and parameter sets, decoded on the recorder
-thread and handed to the :class:`~vcmrig.recorder.recorder.MoveRecorder` one sample at a time
+thread and handed to the :class:`~vcmrig.recorder.machine.MoveRecorder` one sample at a time
 in ``k`` order, with their holes recovered from the publishers' history where it still holds
 them (:mod:`vcmrig.recorder.recovery`).
 
