@@ -192,3 +192,30 @@ def test_purity_check_accepts_the_allowed_imports(tmp_path: Path) -> None:
     got = _imports(good, "vcmrig.core.control.good")
     assert {"vcmrig.core.control", "vcmrig.core.bounds"} <= got
     assert all(_allowed(n) for n in got), sorted(n for n in got if not _allowed(n))
+
+
+def test_the_allow_list_rejects_everything_the_old_deny_list_named() -> None:
+    """The deny-list this test used to be: every name on it is still refused."""
+    old_deny = [
+        "zenoh",
+        "fastapi",
+        "uvicorn",
+        "msgspec",
+        "pydantic",
+        "rerun",
+        "time",
+        "os",
+        "socket",
+        "subprocess",
+        "threading",
+        "asyncio",
+        "random",
+        "datetime",
+        "sqlite3",
+        "pathlib",
+        "scipy",
+        "vcmrig.runtime",
+        "vcmrig.api",
+        "vcmrig.settings",
+    ]
+    assert [n for n in old_deny if _allowed(n) or _allowed(n + ".sub")] == []
