@@ -236,7 +236,12 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
                 rep.nice = rt.loop_nice
             except (AttributeError, OSError) as exc:
                 rep.skipped.append(f"nice {rt.loop_nice}: {exc}")
-        if rt.realtime_priority > 0:
+        if rt.realtime_priority > 0 and role == "rig" and rt.wait == "spin":
+            rep.skipped.append(
+                "SCHED_FIFO: not with runtime.wait = spin (a FIFO thread that spins starves "
+                "every other task on its CPU)"
+            )
+        elif rt.realtime_priority > 0:
             try:
                 n = fifo_all_threads(rt.realtime_priority)
                 rep.applied.append(f"SCHED_FIFO {rt.realtime_priority} ({n} threads)")
