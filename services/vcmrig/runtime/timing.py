@@ -224,6 +224,14 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
             rep.skipped.append(f"affinity: {exc}")
     else:
         rep.skipped.append("affinity: runtime.pin_cores=false")
+    if role == "router" and rt.loop_nice != 0:
+        # in client mode every sample and command passes through the router (on the aux CPUs)
+        try:
+            n = renice_all_threads(rt.loop_nice)
+            rep.applied.append(f"nice {rt.loop_nice} ({n} threads)")
+            rep.nice = rt.loop_nice
+        except (AttributeError, OSError) as exc:
+            rep.skipped.append(f"nice {rt.loop_nice}: {exc}")
     if group == "loop" and realtime:
         if set_timer_slack(rt.timer_slack_ns):
             rep.applied.append(f"timerslack={rt.timer_slack_ns}ns")
