@@ -40,6 +40,11 @@ def main(argv: list[str] | None = None) -> int:
         default=30,
         help="seeds per cell for the coverage table (identify, default, rive_reference; 0 = off)",
     )
+    ap.add_argument(
+        "--cover-methods",
+        default=",".join(COVER_METHODS),
+        help="comma-separated methods of the coverage table",
+    )
     args = ap.parse_args(argv)
     cells = [c for c in CELLS if not args.cells or c.name in args.cells.split(",")]
     methods = [m for m in METHODS if not args.methods or m in args.methods.split(",")]
@@ -48,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     head = f"{'cell':28s} {'a_pk':>6s}  " + "  ".join(f"{m:>22s}" for m in methods)
     print(head)
     print(" " * 37 + "  ".join(f"{'m':>9s} {'b':>9s}   " for _ in methods))
-    for cell in cells:
+    for cell in cells if args.seeds > 0 else []:
         errs: dict[str, list[tuple[float, float]]] = {m: [] for m in methods}
         cover: dict[str, list[bool]] = {m: [] for m in methods}
         for seed in range(args.seeds):
@@ -72,30 +77,30 @@ def main(argv: list[str] | None = None) -> int:
         print("   " + ", ".join(cv), flush=True)
     print(f"({time.perf_counter() - t0:.0f} s)")
     if args.cover_seeds > 0:
-        coverage_table(cells, args.cover_seeds)
+        coverage_table(cells, args.cover_seeds, tuple(args.cover_methods.split(",")))
     return 0
 
 
 COVER_METHODS = ("identify", "default", "rive_reference")
 
 
-def coverage_table(cells: list[Cell], seeds: int) -> None:
+def coverage_table(cells: list[Cell], seeds: int, methods: tuple[str, ...] = COVER_METHODS) -> None:
     """Share of runs with the truth inside the reported +-2 sigma: m, b, both (per cell, all)."""
     t0 = time.perf_counter()
     print(
         f"\ncoverage: truth inside +-2 sigma, {seeds} seeds per cell, m / b / both [%] "
         "(a 95 % interval per parameter gives ~90 % for both)"
     )
-    print(f"{'cell':28s} " + "  ".join(f"{m:>16s}" for m in COVER_METHODS))
-    tot: dict[str, list[tuple[bool, bool]]] = {m: [] for m in COVER_METHODS}
+    print(f"{'cell':28s} " + "  ".join(f"{m:>16s}" for m in methods))
+    tot: dict[str, list[tuple[bool, bool]]] = {m: [] for m in methods}
     for cell in cells:
-        row: dict[str, list[tuple[bool, bool]]] = {m: [] for m in COVER_METHODS}
+        row: dict[str, list[tuple[bool, bool]]] = {m: [] for m in methods}
         for seed in range(seeds):
             rec = generate(cell, seed)
-            for m in COVER_METHODS:
+            for m in methods:
                 row[m].append(inside(cell, METHODS[m](cell, rec)))
         parts = []
-        for m in COVER_METHODS:
+        for m in methods:
             a = np.array(row[m], dtype=bool)
             parts.append(_cov(a))
             if cell.name not in UNINFORMATIVE:
@@ -103,7 +108,7 @@ def coverage_table(cells: list[Cell], seeds: int) -> None:
         print(f"{cell.name:28s} " + "  ".join(f"{p:>16s}" for p in parts), flush=True)
     print(
         f"{'all but ' + ','.join(UNINFORMATIVE):28s} "
-        + "  ".join(f"{_cov(np.array(tot[m], dtype=bool)):>16s}" for m in COVER_METHODS)
+        + "  ".join(f"{_cov(np.array(tot[m], dtype=bool)):>16s}" for m in methods)
     )
     print(f"({time.perf_counter() - t0:.0f} s)")
 

@@ -227,6 +227,8 @@ def _identify(cell: Cell, rec: Record) -> Estimate:
 METHODS: dict[str, Callable[[Cell, Record], Estimate]] = {
     "identify": _identify,
     "clriv": _batch(),
+    # clriv without the refined-IV prefilter (the offline default before it)
+    "clriv_plain": _batch(prefilter_model=False),
     "clriv_gate": _batch(gate=3),
     "default": _online("default"),
     # the on-line default with the friction sign from the reference (what it was before issue 12)

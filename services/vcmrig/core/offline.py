@@ -28,14 +28,26 @@ noise.  The method (``"clriv"``):
    and the result says so.
 4. **Estimate**: Gauss-Newton on the instrument-weighted criterion
    :math:`g^T Z (Z^T Z)^{-1} Z^T g` (non-linear two-stage least squares), then 2.-4. again with
-   the new model (``iterations`` times; the refined IV iteration).
+   the new model (``iterations`` times; the refined IV iteration).  The equation (target,
+   regressors and instruments alike) is first filtered by :math:`1/(1 - a_2 q^{-1})` of the
+   current model (``prefilter_model``): the velocity-form equation error of white position noise
+   is :math:`(1 - q^{-1})(1 - a_2 q^{-1}) n`, dominated by high frequencies, while K -- and with
+   it b, which is the small part :math:`K_a K_f / K - K_a K_f K_{bemf}` of the total damping
+   (b within 10 % needs K within 0.5 % on the default plant, 0.3 % on the heavy one) -- is
+   carried by the low-frequency, near-constant-velocity part of the moves.  Measured on the family
+   (bench_ident, 10-20 seeds per cell) the filter cuts the worst b error from 16.6 to 3.6 % at
+   2 um with doubled gains, 10.3 to 1.6 % at 3 um, 16.5 to 2.7 % on slow large moves, and the
+   median b error on the 1 um cells ~5x.
 5. **Uncertainty**: the sandwich covariance
    :math:`(A^T W A)^{-1} A^T W S W A (A^T W A)^{-1}`, :math:`A = Z^T \Phi J`, with ``S`` the
    Newey-West (Bartlett, ``hac_lags``) estimate of :math:`\mathrm{Cov}(Z^T g)`: the equation error
    of a noisy integrator is strongly autocorrelated, so "P times the residual variance" alone
    would understate it.  Propagated to ``K, Tm, m, b`` by the delta method.  Plus a
    friction-model term: the excess disagreement with the fit that leaves out the rows at rest and
-   at velocity reversals (:func:`_with_friction_term`).
+   at velocity reversals (:func:`_with_friction_term`).  With the prefilter each sigma is at
+   least the unfiltered fit's (:func:`_with_plain_sigma`): the filtered sandwich is right about
+   the scatter but blind to the friction-model bias the filter's low-frequency weighting brings
+   out.
 
 Pure numpy; no I/O.
 """
@@ -249,6 +261,9 @@ def identify_batch(
     p_init: tuple[float, float] | None = None,
     gate: int = 0,
     friction_check: bool = True,
+    prefilter_tau: float | None = None,
+    prefilter_model: bool = True,
+    unfiltered_check: bool = True,
 ) -> BatchResult:
     """Closed-loop refined-IV identification of ``K, Tm`` (and ``m, b``) from a whole record.
 
@@ -285,6 +300,16 @@ def identify_batch(
         With ``gate = 0``: also fit with ``gate = 1`` and add the excess of the two estimates'
         squared difference over the difference of their variances to each variance (see
         :func:`_with_friction_term`).
+    prefilter_tau : float or None
+        Time constant [s] of a first-order low-pass (leaky integrator) applied to the equation
+        (target, regressors and instruments alike); ``None`` = off.
+    prefilter_model : bool
+        Filter the equation by the current model's velocity pole, ``1/(1 - a2 q^-1)`` (the
+        refined-IV prefilter for white position noise; with ``prefilter_tau`` also by a leaky
+        integrator: measured worse, 20 ms-1 s, on the family).
+    unfiltered_check : bool
+        With a prefilter: also fit without it and report, per parameter, the larger of the two
+        sigmas (:func:`_with_plain_sigma`).
     """
     ya = np.asarray(y, dtype=float).reshape(-1)
     ua = np.asarray(u, dtype=float).reshape(-1)
@@ -362,9 +387,17 @@ def identify_batch(
             # keep rows whose model velocity sign is constant and non-zero over +-gate samples
             run = np.abs(np.convolve(s, np.ones(2 * gate + 1), mode="same"))
             rows = run[k] >= 2 * gate + 1 - 1e-9
-        Z = Zfull[rows][:, cols]
-        Pm = Phi[rows][:, cols]
-        Yr = Y[rows]
+        poles = _prefilter_poles(p, T, prefilter_tau, prefilter_model)
+        if poles:
+            # rows left out weigh 0 in the raw equation, then the whole equation is filtered
+            w = rows.astype(float)[:, None]
+            F = _filt(np.column_stack([Zfull[:, cols], Phi[:, cols], Y]) * w, poles)
+            nc = 5 if coulomb else 3
+            Z, Pm, Yr = F[:, :nc], F[:, nc : 2 * nc], F[:, 2 * nc]
+        else:
+            Z = Zfull[rows][:, cols]
+            Pm = Phi[rows][:, cols]
+            Yr = Y[rows]
         zn = np.linalg.norm(Z, axis=0)
         zn[zn == 0.0] = 1.0
         Zs = Z / zn
@@ -422,9 +455,82 @@ def identify_batch(
             p_init=p_init,
             gate=1,
             friction_check=False,
+            prefilter_tau=prefilter_tau,
+            prefilter_model=prefilter_model,
         )
         res = _with_friction_term(res, gated)
+    if unfiltered_check and gate == 0 and (prefilter_tau is not None or prefilter_model):
+        plain = identify_batch(
+            ya,
+            ua,
+            ra,
+            T,
+            Ka,
+            Kf,
+            Kbemf,
+            coulomb=coulomb,
+            iterations=iterations,
+            scale=scale,
+            deadband=deadband,
+            hac_lags=hac_lags,
+            p_init=p_init,
+            gate=0,
+            friction_check=friction_check,
+            prefilter_tau=None,
+            prefilter_model=False,
+            unfiltered_check=False,
+        )
+        res = _with_plain_sigma(res, plain)
     return res
+
+
+def _with_plain_sigma(res: BatchResult, plain: BatchResult) -> BatchResult:
+    """Per parameter, the larger of the prefiltered fit's sigma and the unfiltered fit's.
+
+    The prefilter ``1/(1 - a2 q^-1)`` (refined IV for white measurement noise) cuts the scatter
+    of b by ~5x on the family (bench_ident), but its sandwich sigma, right about the scatter, does
+    not see the friction-model bias (stiction, Coulomb at rest) that the heavier weighting of the
+    low frequencies brings out: alone it put the truth inside +-2 sigma for m in 70-95 % of the
+    runs per cell.  The unfiltered fit's sigma (wider) is kept as a floor.
+    """
+    if not plain.valid:
+        return res
+    upd: dict[str, float] = {}
+    for _, sname in _SIGMA_FIELDS:
+        sv, sp = float(getattr(res, sname)), float(getattr(plain, sname))
+        if math.isfinite(sp) and (not math.isfinite(sv) or sp > sv):
+            upd[sname] = sp
+    if not upd:
+        return res
+    notes = list(res.notes)
+    rel_m = upd.get("sigma_m", res.sigma_m) / res.m if res.m > 0.0 else math.inf
+    if not rel_m < POOR_REL_SIGMA and not any("poorly excited" in n for n in notes):
+        notes.append(
+            f"poorly excited record: sigma_m/m = {rel_m:.0%} (>= {POOR_REL_SIGMA:.0%}); "
+            "the estimate is not informative (longer, faster or larger moves help)"
+        )
+    return replace(res, notes=notes, **upd)  # type: ignore[arg-type]
+
+
+def _prefilter_poles(p: FloatArray, T: float, tau: float | None, model: bool) -> list[float]:
+    poles: list[float] = []
+    if tau is not None:
+        poles.append(math.exp(-T / tau))
+    if model:
+        poles.append(min(max(math.exp(-T / math.exp(float(p[1]))), 0.0), 0.999))
+    return poles
+
+
+def _filt(X: FloatArray, poles: list[float]) -> FloatArray:
+    """Cascade of unit-DC-gain first-order low-passes along axis 0, started at rest."""
+    out = np.array(X, dtype=float)
+    for a in poles:
+        acc = np.zeros(out.shape[1])
+        bb = 1.0 - a
+        for i in range(out.shape[0]):
+            acc = a * acc + bb * out[i]
+            out[i] = acc
+    return out
 
 
 _SIGMA_FIELDS = (
