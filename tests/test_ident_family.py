@@ -3,11 +3,12 @@
 A seeded subset of ``tests/ident_family.py`` (the full table with 10 seeds per cell is
 ``bench/bench_ident.py``).  Claims: on informative closed-loop records (peak acceleration
 >= 5 m/s^2, noise <= 2 um, feedforward off: the PID-only axis of the issue) m within 2 % and b
-within 10 % (20 % at 2 um with doubled gains); open loop m within 1 %; never worse than the
-baseline (RLS with a 4 Tm prefilter); the truth inside the reported +-2 sigma per parameter in
->= 90 % of the runs of a seeded subset (bench_ident, 30 seeds per cell: 99 % for m and for b,
-98 % for both), including the cells where the full fit is biased by the friction model
-(dwell_100ms, small or slow moves); ``rive_reference`` unbiased on PID-only records.
+within 10 %; open loop m within 1 %; never worse than the baseline (RLS with a 4 Tm prefilter);
+the refined-IV prefilter cuts the b scatter; the truth inside the reported +-2 sigma per
+parameter in >= 90 % of the runs of a seeded subset (bench_ident, 10 seeds per cell: 219 / 220 /
+219 of 220 runs for m / b / both), including the cells where the full fit is biased by the
+friction model (dwell_100ms, small or slow moves); ``rive_reference`` unbiased on PID-only
+records.
 """
 
 from __future__ import annotations
@@ -36,9 +37,9 @@ INFORMATIVE = [
     "heavy_fast_0.5um",
     "heavy_fast_2um_x2",
 ]
-#: b bound per cell: 10 % (the issue's goal) except at 2 um noise with doubled gains, where the
-#: scatter alone reaches ~17 % over 10 seeds (bench_ident) -- a measured shortfall, not a bias.
-B_BOUND = {"heavy_fast_2um_x2": 0.20}
+#: b bound per cell: 10 % (the issue's goal); before the refined-IV prefilter the scatter alone
+#: reached ~17 % at 2 um noise with doubled gains (bench_ident) and this cell had a 20 % bound.
+B_BOUND: dict[str, float] = {}
 OPEN_LOOP = ["prbs", "heavy_prbs", "chirp"]
 
 
@@ -84,6 +85,45 @@ def test_not_worse_than_prefiltered_rls_baseline(
     base = _run(cell, "rls_pf4Tm")
     assert np.median([abs(r[0]) for r in ours]) <= np.median([abs(r[0]) for r in base])
     assert np.median([abs(r[1]) for r in ours]) <= np.median([abs(r[1]) for r in base])
+
+
+@pytest.mark.parametrize(
+    "name", ["heavy_fast_2um_x2", "white_3um", "heavy_slow_2um_large_x0.5", "base", "gain_x0.5"]
+)
+def test_refined_prefilter_cuts_the_b_scatter(name: str) -> None:
+    """b is the small part of the total damping (b within 10 % needs K within 0.3-0.5 %): the
+    prefilter 1/(1 - a2 q^-1) weights the low-frequency rows that carry K.  With it b within 5 %
+    on these cells (bench_ident, 10 seeds: worst 3.6 % at 2 um with doubled gains, 1.6 % at 3 um,
+    2.7 % on slow large moves, 0.4-0.7 % on base and gain x0.5), without it up to 16.6 % and the
+    median |b error| over these seeds at least twice as large."""
+    cell = _BY_NAME[name]
+    new, plain = [], []
+    for seed in SEEDS:
+        rec = generate(cell, seed)
+        new.append(abs(errors(cell, METHODS["clriv"](cell, rec))[1]))
+        plain.append(abs(errors(cell, METHODS["clriv_plain"](cell, rec))[1]))
+    assert max(new) < 0.05, (name, new)
+    assert np.median(new) < 0.5 * np.median(plain), (name, new, plain)
+
+
+def test_prefiltered_sigma_is_floored_by_the_unfiltered_fit() -> None:
+    """The filtered fit's own sigma misses the friction-model bias of slow moves (dur_150ms: m
+    +0.8 % with truth inside +-2 sigma in 70 % of 20 runs); the reported one is never below the
+    unfiltered fit's and covers it."""
+    cell = _BY_NAME["dur_150ms"]
+    covered = tight = 0
+    for seed in SEEDS:
+        rec = generate(cell, seed)
+        res = identify_batch(rec.y, rec.u, rec.r, T, 1.0, 10.0, 10.0)
+        alone = identify_batch(rec.y, rec.u, rec.r, T, 1.0, 10.0, 10.0, unfiltered_check=False)
+        plain = identify_batch(rec.y, rec.u, rec.r, T, 1.0, 10.0, 10.0, prefilter_model=False)
+        assert (res.m, res.b) == (alone.m, alone.b)
+        assert res.sigma_m >= max(alone.sigma_m, plain.sigma_m)
+        assert res.sigma_b >= max(alone.sigma_b, plain.sigma_b)
+        covered += abs(res.m - cell.truth[0]) <= 2.0 * res.sigma_m
+        tight += abs(alone.m - cell.truth[0]) <= 2.0 * alone.sigma_m
+    assert covered == len(SEEDS), covered
+    assert tight < len(SEEDS), tight  # the mechanism: the filtered sigma alone is too tight
 
 
 def test_two_sigma_coverage(clriv_runs: dict[str, list[tuple[float, float, bool]]]) -> None:
@@ -193,7 +233,8 @@ COVER_SEEDS = range(6)
 
 def test_identify_two_sigma_coverage_per_parameter() -> None:
     """``vcmrig identify``'s default: truth inside +-2 sigma for m, for b and for both (measured on
-    this subset: 98 / 100 / 98 %; bench_ident with 30 seeds per cell is the reference figure)."""
+    this subset: 100 / 100 / 100 %, 98 / 100 / 98 % before the prefilter; bench_ident is the
+    reference figure)."""
     hits = np.array(
         [
             inside(_BY_NAME[n], METHODS["identify"](_BY_NAME[n], generate(_BY_NAME[n], seed)))
@@ -212,14 +253,16 @@ def test_identify_two_sigma_coverage_per_parameter() -> None:
 
 
 def test_friction_term_restores_coverage_on_long_dwells() -> None:
-    """dwell_100ms: the full fit's b is biased by the rows at rest (1.2 sigma low on average);
-    the friction term (difference to the fit without those rows) makes sigma say so."""
+    """dwell_100ms: the full (unfiltered) fit's b is biased by the rows at rest (1.2 sigma low on
+    average); the friction term (difference to the fit without those rows) makes sigma say so."""
     cell = _BY_NAME["dwell_100ms"]
     with_term = without = 0
     for seed in range(16):
         rec = generate(cell, seed)
         for check in (True, False):
-            res = identify_batch(rec.y, rec.u, rec.r, T, 1.0, 10.0, 10.0, friction_check=check)
+            res = identify_batch(
+                rec.y, rec.u, rec.r, T, 1.0, 10.0, 10.0, friction_check=check, prefilter_model=False
+            )
             ok = abs(res.b - cell.truth[1]) <= 2.0 * res.sigma_b
             if check:
                 with_term += ok
