@@ -5,8 +5,8 @@ A seeded subset of ``tests/ident_family.py`` (the full table with 10 seeds per c
 >= 5 m/s^2, noise <= 2 um, feedforward off: the PID-only axis of the issue) m within 2 % and b
 within 10 %; open loop m within 1 %; never worse than the baseline (RLS with a 4 Tm prefilter);
 the refined-IV prefilter cuts the b scatter; the truth inside the reported +-2 sigma per
-parameter in >= 90 % of the runs of a seeded subset (bench_ident, 10 seeds per cell: 219 / 220 /
-219 of 220 runs for m / b / both), including the cells where the full fit is biased by the
+parameter in >= 90 % of the runs of a seeded subset (bench_ident, 30 seeds per cell: 658 / 660 /
+658 of 660 runs for m / b / both), including the cells where the full fit is biased by the
 friction model (dwell_100ms, small or slow moves); ``rive_reference`` unbiased on PID-only
 records.
 """
