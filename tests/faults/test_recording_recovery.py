@@ -14,6 +14,7 @@ from collections.abc import Iterator
 
 import msgspec
 import pytest
+from apistack import wait_until
 from faultstack import FaultStack, small_buffer_zenoh
 from recovery_common import (
     DENSE,
@@ -75,7 +76,15 @@ def test_recorder_stopped_mid_move_records_every_sample(stack: FaultStack) -> No
     try:
         before = recorder_status(rc)
         move = move_with_stopped_recorder(stack, target=0.004)
-        after = recorder_status(rc)
+        # the move's window is complete once its own holes are filled; holes in samples after it
+        # (the stopped recorder's buffers overflowed later) may still be in recovery: wait for it
+        # to settle before reading the counters (read at once, 'recovered' was sometimes 0 with
+        # 980 samples pending)
+        after = wait_until(
+            lambda: (st := recorder_status(rc))["samples_pending"] == 0 and st,
+            30,
+            "the recorder's recovery to settle",
+        )
         rec = move["recording"]
         print(f"SIGSTOP recorder {STOP_S} s: {rec['status']}, recovery {after['streams']}")
         # the publishers dropped what the stopped recorder could not take, the history had it
