@@ -734,6 +734,20 @@ class VoiceCoilPlant:
         if k >= self._next_sched_k:
             self._apply_schedule()
 
+    def advance_traced(self, u: float) -> tuple[float, float, float, float, float, bool]:
+        """:meth:`advance` for a loop that records the truth of every sample (one call instead
+        of six property reads).
+
+        Returns
+        -------
+        tuple
+            ``(position, velocity, mass, viscous)`` at ``t_k`` (before the step), then
+            ``(applied_command, saturated)`` of the step.
+        """
+        x, v, m, b = self._x, self._v, self._m, self._b
+        self.advance(u)
+        return x, v, m, b, self._u_applied, self._saturated
+
     # ------------------------------------------------------------------ measurement
     def _normal(self) -> float:
         i = self._bufi
@@ -766,7 +780,15 @@ class VoiceCoilPlant:
         sigma = self._noise_sigma
         if code and sigma > 0.0:
             if code == 1:
-                y += sigma * self._normal()
+                # self._normal() written out (hot path: one call less per sample)
+                i = self._bufi
+                buf = self._buf
+                if i >= len(buf):
+                    buf = self._rng.standard_normal(_NORMAL_BLOCK).tolist()
+                    self._buf = buf
+                    i = 0
+                self._bufi = i + 1
+                y += sigma * buf[i]
             else:
                 d = k - self._noise_k
                 p = self._ar1_pole

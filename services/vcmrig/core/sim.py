@@ -26,6 +26,10 @@ import numpy as np
 from vcmrig.core.plant import VoiceCoilPlant
 from vcmrig.core.servo import MoveRequest, ServoController, ServoOutput
 
+_U = ServoOutput._fields.index("u")
+_R = ServoOutput._fields.index("r")
+_EVENTS = ServoOutput._fields.index("events")
+
 
 class OnlineEstimator(Protocol):
     """What the loop needs from an estimator (see :mod:`vcmrig.core.estimators`)."""
@@ -208,16 +212,15 @@ def run_closed_loop(
     us: list[float] = []  # u(k) as the estimators see it: the command computed at k - 1
     rs: list[float] = []  # r(k), also the estimators' input
     outs: list[ServoOutput] = []
-    applied: list[float] = []
-    sat: list[bool] = []
-    truth: list[tuple[float, float, float, float]] = []
+    # per step: true (x, v, m, b) at t_k, then the applied command and saturation flag of the step
+    plant_rec: list[tuple[float, float, float, float, float, bool]] = []
     events: list[dict[str, Any]] = []
     ptrace: dict[str, dict[str, list[Any]]] = {
         n: {"k": [], "K": [], "Tm": [], "m": [], "b": [], "valid": [], "theta": []} for n in names
     }
     y_ap, u_ap, r_ap, out_ap = ys.append, us.append, rs.append, outs.append
-    app_ap, sat_ap, truth_ap = applied.append, sat.append, truth.append
-    measure, advance, servo_step = plant.measure, plant.advance, servo.step
+    plant_ap = plant_rec.append
+    measure, advance, servo_step = plant.measure, plant.advance_traced, servo.step
     feeds = [est.update_many for est in estimators]
     fed = 0  # samples given to the estimators so far (they get them in blocks of params_every)
     u_next = 0.0
@@ -247,11 +250,12 @@ def run_closed_loop(
             k_move = plan[plan_i].k if plan_i < len(plan) else n_samples
         y = measure()
         out = servo_step(k, y)
-        if out.events:
-            events.extend(out.events)
+        # ServoOutput fields by index (cheaper than the NamedTuple's attribute descriptors)
+        if out[_EVENTS]:
+            events.extend(out[_EVENTS])
         y_ap(y)
         u_ap(u_next)
-        r_ap(out.r)
+        r_ap(out[_R])
         countdown -= 1
         if not countdown:
             countdown = params_every
@@ -276,13 +280,9 @@ def run_closed_loop(
                     if args is not None:
                         offers.append((k + 1 + params_delay, *args, k))
                         k_offer = offers[0][0]
-        if record_truth:
-            truth_ap((plant.position, plant.velocity, plant.mass, plant.viscous))
-        advance(u_next)
-        app_ap(plant.applied_command)
-        sat_ap(plant.saturated)
+        plant_ap(advance(u_next))
         out_ap(out)
-        u_next = out.u
+        u_next = out[_U]
     if fed < n_samples:
         for feed in feeds:
             feed(ys[fed:], us[fed:], rs[fed:])
@@ -305,13 +305,13 @@ def run_closed_loop(
             ("u_ff_coulomb", "u_ff_coulomb"),
         )
     }
+    pcols = list(zip(*plant_rec, strict=True)) if plant_rec else [()] * 6
     arr["y"] = np.asarray(ys, dtype=float)
-    arr["u"] = np.asarray(applied, dtype=float)
+    arr["u"] = np.asarray(pcols[4], dtype=float)
     arr["r"] = np.asarray(rs, dtype=float)
     if record_truth:
-        tt = np.asarray(truth, dtype=float).reshape(-1, 4)
         for i, key in enumerate(("x_true", "v_true", "m_true", "b_true")):
-            arr[key] = tt[:, i].copy()
+            arr[key] = np.asarray(pcols[i], dtype=float)
     else:
         for key in ("x_true", "v_true", "m_true", "b_true"):
             arr[key] = np.full(n_samples, np.nan)
@@ -334,7 +334,7 @@ def run_closed_loop(
         T=T,
         k=kk,
         t=kk * T,
-        saturated=np.asarray(sat, dtype=bool),
+        saturated=np.asarray(pcols[5], dtype=bool),
         state=states,
         move_id=move_ids,
         events=events,
