@@ -202,6 +202,8 @@ def _kernel_general(
     ethr = kp.exc_thr
     ehold = kp.exc_hold
     eb = kp.exc_beta
+    eb1 = 1.0 - eb  # loop constants, the same values the expressions computed each sample
+    lam2 = lam * lam
     inf = math.inf
     nup0 = nup
     xp = 0.0
@@ -285,7 +287,7 @@ def _kernel_general(
         filled += 1
         if excm and filled > 1:
             dv = yfa - yfb
-            ev = eb * ev + (1.0 - eb) * dv * dv
+            ev = eb * ev + eb1 * dv * dv
             if ev > ethr:
                 exc = ehold
             elif exc > 0.0:
@@ -333,7 +335,7 @@ def _kernel_general(
         g4 = p41 * z1 + p42 * z2 + p43 * f3 + p44 * f4
         d = lam + f1 * g1 + f2 * g2 + f3 * g3 + f4 * g4
         kind = ""
-        if not 1e-300 < abs(d) < inf:
+        if not (1e-300 < d < inf or -inf < d < -1e-300):  # |d| without abs()
             kind = "singular"
         else:
             if iv:  # phi^T P (RLS keeps P symmetric: phi^T P = (P phi)^T = g^T)
@@ -405,7 +407,7 @@ def _kernel_general(
                 nup += 1
                 ew = lam * ew + eps0 * eps0
                 wn = lam * wn + 1.0
-                w2 = lam * lam * w2 + 1.0
+                w2 = lam2 * w2 + 1.0
         if kind:
             okf = 0.0
             events.append((kind, _event_message(kind, d, nup)))
@@ -484,6 +486,8 @@ def _kernel_default(
     ethr = kp.exc_thr
     ehold = kp.exc_hold
     eb = kp.exc_beta
+    eb1 = 1.0 - eb  # loop constants, the same values the expressions computed each sample
+    lam2 = lam * lam
     inf = math.inf
     nup0 = nup
     if len(ys):
@@ -542,7 +546,7 @@ def _kernel_default(
         filled += 1
         if filled > 1:
             dv = yfa - yfb
-            ev = eb * ev + (1.0 - eb) * dv * dv
+            ev = eb * ev + eb1 * dv * dv
             if ev > ethr:
                 exc = ehold
             elif exc > 0.0:
@@ -568,7 +572,7 @@ def _kernel_default(
         g4 = p41 * z1 + p42 * ufb + p43 * f3 + p44 * f4
         d = lam + f1 * g1 + ufb * g2 + f3 * g3 + f4 * g4
         kind = ""
-        if not 1e-300 < abs(d) < inf:
+        if not (1e-300 < d < inf or -inf < d < -1e-300):  # |d| without abs()
             kind = "singular"
         else:
             h1 = f1 * p11 + ufb * p21 + f3 * p31 + f4 * p41
@@ -616,7 +620,7 @@ def _kernel_default(
                 nup += 1
                 ew = lam * ew + eps0 * eps0
                 wn = lam * wn + 1.0
-                w2 = lam * lam * w2 + 1.0
+                w2 = lam2 * w2 + 1.0
         if kind:
             okf = 0.0
             events.append((kind, _event_message(kind, d, nup)))

@@ -1124,7 +1124,7 @@ class ServoController:
         self._y_last = y
         self._steps += 1
         state = self._state
-        if state in (FAULT, ESTOP):
+        if state == FAULT or state == ESTOP:  # noqa: PLR1714, SIM109 - no tuple per sample
             ev = self._flush_events(k) if self._pending else _NO_EVENTS
             r = self._r
             return self._safe_output(r, 0.0, 0.0, r - y, state=state, events=ev)
@@ -1184,7 +1184,18 @@ class ServoController:
         r_prev = self._r
         self._r = r
         self._v_ref = v
-        ui, uv, uc = self._ff.compute(vff, aff)
+        # Feedforward.compute(vff, aff) written out (hot path: no call, no tuple per sample)
+        ff = self._ff
+        ui = ff._a_gain * aff if ff.enable_inertia else 0.0
+        uv = ff._v_gain * vff if ff.enable_viscous else 0.0
+        if ff.enable_coulomb and vff != 0.0:
+            eps = ff._eps
+            if eps > 0.0:  # noqa: SIM108
+                uc = ff._uc * math.tanh(vff / eps)
+            else:
+                uc = ff._uc if vff > 0.0 else -ff._uc
+        else:
+            uc = 0.0
         if self._discrete:
             if traj is not None:
                 ui, uv = self._zpetc(traj, k - self._k0)
