@@ -16,6 +16,7 @@ Pure: no clock, no I/O. Randomness lives in the plant (its generator is passed i
 from __future__ import annotations
 
 import math
+import struct
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -135,6 +136,12 @@ class SimResult:
         }
 
 
+def _floats(values: Sequence[float]) -> np.ndarray:
+    """A column of Python floats as a float64 array (packed with :mod:`struct`: about half the
+    cost of ``np.asarray(values, dtype=float)``, which inspects every element; same values)."""
+    return np.frombuffer(struct.pack(f"{len(values)}d", *values), dtype=float).copy()
+
+
 def offerable(
     valid: bool, K: float, Tm: float, updates: int, min_updates: int, coulomb_volts: float
 ) -> tuple[float, float, float | None] | None:
@@ -191,7 +198,7 @@ def run_closed_loop(
         Estimates are offered only after the source estimator has taken this many regression
         steps (its start-up transient never reaches the feedforward).
     record_truth
-        Record the emulator's true state (cheap; off only for benchmarks of the bare loop).
+        Record the emulator's true state (off: the truth columns are NaN).
     """
     if n_samples < 0:
         raise ValueError("n_samples must be >= 0")
@@ -291,7 +298,7 @@ def run_closed_loop(
     fcols = list(zip(*outs, strict=True)) if outs else [()] * len(ServoOutput._fields)
     col = dict(zip(ServoOutput._fields, fcols, strict=True))
     arr = {
-        key: np.asarray(col[field], dtype=float)
+        key: _floats(col[field])
         for key, field in (
             ("v_ref", "v_ref"),
             ("a_ref", "a_ref"),
@@ -306,12 +313,12 @@ def run_closed_loop(
         )
     }
     pcols = list(zip(*plant_rec, strict=True)) if plant_rec else [()] * 6
-    arr["y"] = np.asarray(ys, dtype=float)
-    arr["u"] = np.asarray(pcols[4], dtype=float)
-    arr["r"] = np.asarray(rs, dtype=float)
+    arr["y"] = _floats(ys)
+    arr["u"] = _floats(pcols[4])
+    arr["r"] = _floats(rs)
     if record_truth:
         for i, key in enumerate(("x_true", "v_true", "m_true", "b_true")):
-            arr[key] = np.asarray(pcols[i], dtype=float)
+            arr[key] = _floats(pcols[i])
     else:
         for key in ("x_true", "v_true", "m_true", "b_true"):
             arr[key] = np.full(n_samples, np.nan)
