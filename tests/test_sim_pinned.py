@@ -104,6 +104,14 @@ def test_cases_exercise_what_they_say() -> None:
     assert int(np.count_nonzero(np.abs(sat.u_cmd) == 1.5)) > 10  # the servo's command limit
 
 
+def test_loop_reads_servo_output_fields_by_the_right_index() -> None:
+    from vcmrig.core import sim
+    from vcmrig.core.servo import ServoOutput
+
+    fields = ServoOutput._fields
+    assert (fields[sim._U], fields[sim._R], fields[sim._EVENTS]) == ("u", "r", "events")
+
+
 if __name__ == "__main__":
     for case, scenario, overrides in CASES:
         print(f'    "{case}": "{digest(run_case(scenario, overrides))}",')

@@ -20,16 +20,17 @@ import struct
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Final, Protocol
 
 import numpy as np
 
 from vcmrig.core.plant import VoiceCoilPlant
 from vcmrig.core.servo import MoveRequest, ServoController, ServoOutput
 
-_U = ServoOutput._fields.index("u")
-_R = ServoOutput._fields.index("r")
-_EVENTS = ServoOutput._fields.index("events")
+# ServoOutput fields read by index in the loop (tests/test_sim_pinned.py checks the names)
+_U: Final = 0
+_R: Final = 1
+_EVENTS: Final = 15
 
 
 class OnlineEstimator(Protocol):
