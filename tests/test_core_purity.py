@@ -53,6 +53,7 @@ STDLIB: dict[str, str] = {
     "functools": "pure higher-order helpers (cache, reduce, partial)",
     "itertools": "iteration helpers",
     "operator": "operators as functions",
+    "struct": "packs floats into bytes (the simulation's sample columns: half the cost of asarray)",
 }
 
 #: built-ins that do I/O or execute code
