@@ -16,15 +16,21 @@ Pure: no clock, no I/O. Randomness lives in the plant (its generator is passed i
 from __future__ import annotations
 
 import math
+import struct
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Final, Protocol
 
 import numpy as np
 
 from vcmrig.core.plant import VoiceCoilPlant
 from vcmrig.core.servo import MoveRequest, ServoController, ServoOutput
+
+# ServoOutput fields read by index in the loop (tests/test_sim_pinned.py checks the names)
+_U: Final = 0
+_R: Final = 1
+_EVENTS: Final = 15
 
 
 class OnlineEstimator(Protocol):
@@ -131,6 +137,12 @@ class SimResult:
         }
 
 
+def _floats(values: Sequence[float]) -> np.ndarray:
+    """A column of Python floats as a float64 array (packed with :mod:`struct`: about half the
+    cost of ``np.asarray(values, dtype=float)``, which inspects every element; same values)."""
+    return np.frombuffer(struct.pack(f"{len(values)}d", *values), dtype=float).copy()
+
+
 def offerable(
     valid: bool, K: float, Tm: float, updates: int, min_updates: int, coulomb_volts: float
 ) -> tuple[float, float, float | None] | None:
@@ -187,7 +199,7 @@ def run_closed_loop(
         Estimates are offered only after the source estimator has taken this many regression
         steps (its start-up transient never reaches the feedforward).
     record_truth
-        Record the emulator's true state (cheap; off only for benchmarks of the bare loop).
+        Record the emulator's true state (off: the truth columns are NaN).
     """
     if n_samples < 0:
         raise ValueError("n_samples must be >= 0")
@@ -208,16 +220,15 @@ def run_closed_loop(
     us: list[float] = []  # u(k) as the estimators see it: the command computed at k - 1
     rs: list[float] = []  # r(k), also the estimators' input
     outs: list[ServoOutput] = []
-    applied: list[float] = []
-    sat: list[bool] = []
-    truth: list[tuple[float, float, float, float]] = []
+    # per step: true (x, v, m, b) at t_k, then the applied command and saturation flag of the step
+    plant_rec: list[tuple[float, float, float, float, float, bool]] = []
     events: list[dict[str, Any]] = []
     ptrace: dict[str, dict[str, list[Any]]] = {
         n: {"k": [], "K": [], "Tm": [], "m": [], "b": [], "valid": [], "theta": []} for n in names
     }
     y_ap, u_ap, r_ap, out_ap = ys.append, us.append, rs.append, outs.append
-    app_ap, sat_ap, truth_ap = applied.append, sat.append, truth.append
-    measure, advance, servo_step = plant.measure, plant.advance, servo.step
+    plant_ap = plant_rec.append
+    measure, advance, servo_step = plant.measure, plant.advance_traced, servo.step
     feeds = [est.update_many for est in estimators]
     fed = 0  # samples given to the estimators so far (they get them in blocks of params_every)
     u_next = 0.0
@@ -247,11 +258,12 @@ def run_closed_loop(
             k_move = plan[plan_i].k if plan_i < len(plan) else n_samples
         y = measure()
         out = servo_step(k, y)
-        if out.events:
-            events.extend(out.events)
+        # ServoOutput fields by index (cheaper than the NamedTuple's attribute descriptors)
+        if out[_EVENTS]:
+            events.extend(out[_EVENTS])
         y_ap(y)
         u_ap(u_next)
-        r_ap(out.r)
+        r_ap(out[_R])
         countdown -= 1
         if not countdown:
             countdown = params_every
@@ -276,13 +288,9 @@ def run_closed_loop(
                     if args is not None:
                         offers.append((k + 1 + params_delay, *args, k))
                         k_offer = offers[0][0]
-        if record_truth:
-            truth_ap((plant.position, plant.velocity, plant.mass, plant.viscous))
-        advance(u_next)
-        app_ap(plant.applied_command)
-        sat_ap(plant.saturated)
+        plant_ap(advance(u_next))
         out_ap(out)
-        u_next = out.u
+        u_next = out[_U]
     if fed < n_samples:
         for feed in feeds:
             feed(ys[fed:], us[fed:], rs[fed:])
@@ -291,7 +299,7 @@ def run_closed_loop(
     fcols = list(zip(*outs, strict=True)) if outs else [()] * len(ServoOutput._fields)
     col = dict(zip(ServoOutput._fields, fcols, strict=True))
     arr = {
-        key: np.asarray(col[field], dtype=float)
+        key: _floats(col[field])
         for key, field in (
             ("v_ref", "v_ref"),
             ("a_ref", "a_ref"),
@@ -305,13 +313,13 @@ def run_closed_loop(
             ("u_ff_coulomb", "u_ff_coulomb"),
         )
     }
-    arr["y"] = np.asarray(ys, dtype=float)
-    arr["u"] = np.asarray(applied, dtype=float)
-    arr["r"] = np.asarray(rs, dtype=float)
+    pcols = list(zip(*plant_rec, strict=True)) if plant_rec else [()] * 6
+    arr["y"] = _floats(ys)
+    arr["u"] = _floats(pcols[4])
+    arr["r"] = _floats(rs)
     if record_truth:
-        tt = np.asarray(truth, dtype=float).reshape(-1, 4)
         for i, key in enumerate(("x_true", "v_true", "m_true", "b_true")):
-            arr[key] = tt[:, i].copy()
+            arr[key] = _floats(pcols[i])
     else:
         for key in ("x_true", "v_true", "m_true", "b_true"):
             arr[key] = np.full(n_samples, np.nan)
@@ -334,7 +342,7 @@ def run_closed_loop(
         T=T,
         k=kk,
         t=kk * T,
-        saturated=np.asarray(sat, dtype=bool),
+        saturated=np.asarray(pcols[5], dtype=bool),
         state=states,
         move_id=move_ids,
         events=events,
