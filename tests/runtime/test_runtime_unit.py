@@ -487,8 +487,11 @@ def test_loop_threads_are_reniced_all_of_them_and_later_ones_inherit() -> None:
     """runtime.loop_nice: every thread of the process takes the nice value (Linux nice is per
     thread), and threads started afterwards inherit it (a child process: the test's own threads
     keep theirs). Raising it is always permitted."""
-    out = _probe("7")
-    assert out["reniced"] == 3 and out["nices"] == [7], out  # main + 2 threads, then 1 more
+    import os
+
+    nice = max(7, os.getpriority(os.PRIO_PROCESS, 0))  # a raise (the suite may run under nice)
+    out = _probe(str(nice))
+    assert out["reniced"] == 3 and out["nices"] == [nice], out  # main + 2 threads, then 1 more
 
 
 def test_fifo_or_a_clear_refusal_that_changes_nothing() -> None:
@@ -506,4 +509,4 @@ def test_fifo_or_a_clear_refusal_that_changes_nothing() -> None:
     else:
         refused = _probe("-5", "10")
     assert "renice_error" in refused and "fifo_error" in refused, refused
-    assert refused["nices"] == [0], refused  # nothing changed
+    assert refused["nices"] == [os.getpriority(os.PRIO_PROCESS, 0)], refused  # nothing changed
