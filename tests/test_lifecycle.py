@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from vcmrig.core.lifecycle import (
     MOVE_STATES,
     LifecycleError,
+    MoveIds,
     MoveLife,
     advance,
     allowed,
@@ -100,3 +101,37 @@ def test_reducer_invariants(seq: list[tuple[str, int, str | None]]) -> None:
             assert life.k_start is not None
         if life.state in ("queued", "running", "done"):
             assert life.reason is None
+
+
+# ------------------------------------------------------------------ the one move-id allocator
+def test_move_ids_count_across_kinds_and_never_repeat() -> None:
+    ids = MoveIds("rig1-abc-")
+    assert [ids.new("m"), ids.new("ol"), ids.new("m"), ids.new("x")] == [
+        "rig1-abc-m1", "rig1-abc-ol2", "rig1-abc-m3", "rig1-abc-x4",
+    ]  # fmt: skip
+    assert ids.used("rig1-abc-ol2") and not ids.used("rig1-abc-m2")
+    assert ids.claim("rig1-abc-m5") and not ids.claim("rig1-abc-m5")  # a caller's id, once
+    assert ids.new() == "rig1-abc-m6"  # skips the claimed one
+    assert not ids.claim("rig1-abc-m6") and ids.count == 6
+    assert MoveIds().new() == "m1"  # the in-process loop's ids
+
+
+def test_one_allocator_shared_by_the_servos_of_a_controller_process() -> None:
+    """A controller builds a new servo for every rig run: with the process's allocator the
+    numbering goes on and an id of the earlier run is still refused."""
+    from vcmrig.core.servo import MoveRequest, ServoConfig, ServoController
+
+    ids = MoveIds("rig1-0a1b2c3d4e-")
+    first = ServoController(ServoConfig(), 1e-3, ids=ids)
+    d1 = first.request_move(MoveRequest(0.001, duration=0.05), 0)
+    second = ServoController(ServoConfig(), 1e-3, initial_position=0.0, ids=ids)  # a new rig run
+    d2 = second.request_move(MoveRequest(0.001, duration=0.05), 0)
+    assert (d1.move_id, d2.move_id) == ("rig1-0a1b2c3d4e-m1", "rig1-0a1b2c3d4e-m2")
+    again = second.request_move(MoveRequest(0.0, duration=0.05, move_id=d1.move_id), 0)
+    assert not again.accepted and again.code == "invalid" and "already used" in again.reason
+    # two processes (two boots) never meet: their prefixes differ
+    other = ServoController(ServoConfig(), 1e-3, ids=MoveIds("rig1-ffeeddccbb-"))
+    assert other.request_move(MoveRequest(0.001, duration=0.05), 0).move_id == "rig1-ffeeddccbb-m1"
+    assert ServoController(ServoConfig(), 1e-3).request_move(
+        MoveRequest(0.001, duration=0.05), 0
+    ).move_id == "m1"  # fmt: skip

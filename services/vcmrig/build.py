@@ -18,6 +18,7 @@ from vcmrig.core.estimators import (
     preset_config,
 )
 from vcmrig.core.excitation import ExcitationSpec
+from vcmrig.core.lifecycle import MoveIds
 from vcmrig.core.plant import (
     Disturbance,
     FrictionRamp,
@@ -130,8 +131,9 @@ def servo_config(s: Settings) -> ServoConfig:
         raise ConfigError(f"controller: {exc}") from exc
 
 
-def build_servo(s: Settings) -> ServoController:
-    return ServoController(servo_config(s), s.rig.T)
+def build_servo(s: Settings, ids: MoveIds | None = None) -> ServoController:
+    """The servo of the settings (``ids``: the move-id allocator to share, default its own)."""
+    return ServoController(servo_config(s), s.rig.T, ids=ids)
 
 
 def estimator_configs(s: Settings) -> list[EstimatorConfig]:

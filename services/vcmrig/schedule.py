@@ -1,4 +1,4 @@
-"""A scenario's schedule: when each move is requested, what it is called, when the run ends.
+"""A scenario's schedule: when each move is requested and when the run ends.
 
 One rule for every runner of a scenario: ``vcmrig simulate`` (in-process), and the lock-step rig
 and controller processes, which must issue the same requests at the same samples and stop at the
@@ -67,11 +67,12 @@ def plan_moves(s: Settings, scenario: Scenario) -> list[MovePlanEntry]:
 
 
 def scheduled_moves(s: Settings, scenario: Scenario) -> list[ScheduledMove]:
-    """The scenario's move requests (ids ``m0001``, ``m0002``, ...) at their sample indices."""
+    """The scenario's move requests at their sample indices (unnamed: the servo's allocator
+    names them, as it names every other move)."""
     out = []
     for i, e in enumerate(plan_moves(s, scenario)):
         mv = scenario.moves[i % len(scenario.moves)]
-        req = build.move_request(mv.target, mv.profile, e.duration, move_id=f"m{i + 1:04d}")
+        req = build.move_request(mv.target, mv.profile, e.duration)
         out.append(ScheduledMove(e.k_request, req))
     return out
 

@@ -886,13 +886,13 @@ def test_recordings_survive_an_api_restart(stack: Stack) -> None:
         assert after["recording"] == before["recording"]
         assert after["metrics"] == before["metrics"]
         assert c.get(f"/api/moves/{mid}/data.csv").status_code == 200
-        # the API names moves itself, above every stored id: a restarted API (or controller,
-        # whose own numbering restarts) never reuses an id
-        stored = [
-            int(x["id"][1:].split(".")[0]) for x in c.get("/api/moves?limit=200").json()["items"]
-        ]
+        # the controller names every move (<rig>-<boot>-m<n>, its one allocator): the API
+        # passes no id, and a restarted API never reuses one
+        stored = {x["id"] for x in c.get("/api/moves?limit=200").json()["items"]}
         nxt = stack.move(c, target=0.0, duration=0.05)["id"]
-        assert nxt == f"m{max(stored) + 1}", (nxt, max(stored))
+        prefix = c.get("/api/controller").json()["status"]["move_id_prefix"]
+        assert prefix.startswith("rig1-") and mid.startswith(prefix), (prefix, mid)
+        assert nxt not in stored and nxt.startswith(prefix), (nxt, stored)
         stack.wait_move(c, nxt)
 
 

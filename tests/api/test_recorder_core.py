@@ -9,7 +9,7 @@ from vcmrig.recorder.store import OUTCOME_UNKNOWN, StoreReader, StoreWriter, enc
 from vcmrig.runtime import messages as m
 
 
-def _ev(kind: str, k: int, move_id: int | None = None, **fields: object) -> m.EventBase:
+def _ev(kind: str, k: int, move_id: int | str | None = None, **fields: object) -> m.EventBase:
     """The controller's event ``kind`` at sample ``k`` (ids as the strings they are)."""
     if move_id is not None:
         fields["move_id"] = str(move_id)
@@ -27,7 +27,7 @@ class FakeClock:
 
 
 def _tick(
-    rec: MoveRecorder, k: int, move_id: int, state: str, skip: set[str] | None = None
+    rec: MoveRecorder, k: int, move_id: int | str, state: str, skip: set[str] | None = None
 ) -> None:
     skip = skip or set()
     y = min(k, 60) * 1e-6
@@ -55,7 +55,10 @@ def _tick(
 
 
 def _run(
-    rec: MoveRecorder, ks: range, plan: dict[int, tuple[int, str]], drop: dict[int, set[str]]
+    rec: MoveRecorder,
+    ks: range,
+    plan: dict[int, tuple[int, str]] | dict[int, tuple[str, str]],
+    drop: dict[int, set[str]],
 ) -> None:
     for k in ks:
         mid, st = plan.get(k, (0, "idle"))
@@ -176,19 +179,33 @@ def test_restarted_recorder_resumes_the_running_move_and_reports_the_hole(tmp_pa
     assert move.rec_k_first == 15 and move.rec_k_last == 68
 
 
-def test_reused_move_id_after_a_controller_restart_is_a_new_move(tmp_path: Path) -> None:
+def test_a_restarted_controller_s_moves_are_new_rows_and_a_recorded_id_is_never_reopened(
+    tmp_path: Path,
+) -> None:
+    """The controller names its moves ``<rig>-<boot>-m<n>``: after a restart its counter starts
+    again under another boot, so the recorder stores every id as given (no ``<id>.<n>``
+    renaming). A recorded id seen starting again is not recorded into the stored move."""
     db = tmp_path / "db.sqlite"
     rec = MoveRecorder(StoreWriter(db), _cfg(), clock=FakeClock())
-    plan = {k: (1, "moving") for k in range(20, 30)} | {k: (1, "moving") for k in range(60, 70)}
+    first, second = "rig1-00aa11bb22-m1", "rig1-33cc44dd55-m1"  # the same counter, two boots
+    plan = {k: (first, "moving") for k in range(20, 30)}
+    plan |= {k: (second, "moving") for k in range(60, 70)}
     _run(rec, range(0, 50), plan, {})
-    rec.on_event(_ev("move_done", 30, move_id=1))
+    rec.on_event(_ev("move_done", 30, move_id=first))
     _run(rec, range(50, 100), plan, {})
-    rec.on_event(_ev("move_done", 70, move_id=1))
+    rec.on_event(_ev("move_done", 70, move_id=second))
     r = StoreReader(db)
-    first, second = r.get_move("1"), r.get_move("1.2")
-    assert first is not None and second is not None
-    assert (first.k_start, second.k_start) == (20, 60)
-    assert first.recording == second.recording == "complete"
+    a, b = r.get_move(first), r.get_move(second)
+    assert a is not None and b is not None
+    assert (a.k_start, b.k_start) == (20, 60)
+    assert a.recording == b.recording == "complete"
+    assert [mv.id for mv in r.list_moves()] == [second, first]
+    # the first id running again (a replay, a foreign publisher): its row is left as it was
+    _run(rec, range(100, 150), {k: (first, "moving") for k in range(110, 120)}, {})
+    rec._flush(force=True)
+    again = r.get_move(first)
+    assert again is not None and again.as_dict() == a.as_dict()
+    assert not rec.active and r.count_moves() == 2
 
 
 def test_sparse_stream_gaps_are_detected(tmp_path: Path) -> None:

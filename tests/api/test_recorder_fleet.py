@@ -72,36 +72,43 @@ def _cfg(rig: str) -> RecorderConfig:
     return RecorderConfig(rig_id=rig, T=1e-3, pre_n=5, post_n=8, params_history_every=1)
 
 
-def test_two_rigs_same_move_id_are_recorded_apart(tmp_path: Path) -> None:
+def test_two_rigs_moves_are_recorded_apart(tmp_path: Path) -> None:
+    """Two rigs' controllers at the same count (``m1``): their ids name the rig and the boot
+    (the controller's allocator), so one database keeps both as given, each with its own rig's
+    samples, events and parameter history."""
     db = tmp_path / "fleet.sqlite"
     w = StoreWriter(db)
     clock = FakeClock()
     a = MoveRecorder(w, _cfg("rigA"), metrics_fn=default_metrics, clock=clock)
     b = MoveRecorder(w, _cfg("rigB"), metrics_fn=default_metrics, clock=clock)
-    plan = {k: (1, "moving") for k in range(20, 50)} | {k: (1, "settling") for k in range(50, 60)}
-    plan |= {k: (1, "idle") for k in range(60, 100)}
-    for rec, target in ((a, 6e-5), (b, -6e-5)):
-        rec.on_event(_ev("move_queued", 10, move_id=1, profile="cubic", target=target))
-        rec.on_event(_ev("move_started", 20, move_id=1, profile="cubic", target=target))
+    ida, idb = "rigA-0123456789-m1", "rigB-0123456789-m1"
+    for rec, mid, target in ((a, ida, 6e-5), (b, idb, -6e-5)):
+        rec.on_event(_ev("move_queued", 10, move_id=mid, profile="cubic", target=target))
+        rec.on_event(_ev("move_started", 20, move_id=mid, profile="cubic", target=target))
+    plans = {}
+    for rec, mid in ((a, ida), (b, idb)):
+        plan = {k: (mid, "moving") for k in range(20, 50)}
+        plan |= {k: (mid, "settling") for k in range(50, 60)}
+        plans[id(rec)] = plan | {k: (mid, "idle") for k in range(60, 100)}
     # interleaved, sample by sample, as one recorder thread sees a fleet
     for k in range(100):
-        _run(a, range(k, k + 1), plan, {})
-        _run(b, range(k, k + 1), plan, {})
-    a.on_event(_ev("move_done", 60, move_id=1, settled=True))
-    b.on_event(_ev("move_done", 60, move_id=1, settled=True))
+        _run(a, range(k, k + 1), plans[id(a)], {})
+        _run(b, range(k, k + 1), plans[id(b)], {})
+    a.on_event(_ev("move_done", 60, move_id=ida, settled=True))
+    b.on_event(_ev("move_done", 60, move_id=idb, settled=True))
     a.shutdown()
     b.shutdown()  # flushes the parameter history still pending
     with StoreReader(db) as r:
         ma = r.list_moves(rig_id="rigA")
         mb = r.list_moves(rig_id="rigB")
-        assert [m.id for m in ma] == ["1"] and [m.id for m in mb] == ["1.2"]
+        assert [m.id for m in ma] == [ida] and [m.id for m in mb] == [idb]
         for rows, target in ((ma, 6e-5), (mb, -6e-5)):
             mv = rows[0]
             assert mv.state == "done" and mv.recording == "complete", mv
             assert mv.request["target"] == target
             assert mv.counts["state"] == 68 - 15 + 1  # one rig's samples, not two
         assert r.count_moves(rig_id="rigA") == 1 and r.count_moves() == 2
-        assert {e["move_id"] for e in r.events(rig_id="rigB")} == {"1.2"}
+        assert {e["move_id"] for e in r.events(rig_id="rigB")} == {idb}
         pa = r.params_history("default", rig_id="rigA")
         pb = r.params_history("default", rig_id="rigB")
         assert len(pa) == len(pb) == 10  # both rigs publish k = 0, 10, ...: kept apart

@@ -157,3 +157,30 @@ def test_rrd_export_readable(tmp_path: Path) -> None:
         [np.asarray(v, dtype=float) for v in batch.column(batch.schema.names[-1]).to_pylist()]
     )
     assert values.shape == (50,)
+
+
+def test_old_request_keys_read_as_today_s_spelling(tmp_path: Path) -> None:
+    """Rows recorded before the one spelling (v1 move requests: ``vmax``/``amax``/``jmax``, the
+    profile as ``kind``) read with today's keys (``MoveRow.from_sql``: every reader, the API
+    and the exports), and the file itself is left as it was (readers open it read-only)."""
+    db = tmp_path / "db.sqlite"
+    w = StoreWriter(db)
+    old = {"target": 0.01, "kind": "trapezoid", "vmax": 0.2, "amax": 20.0, "jmax": 900.0}
+    w.create_move("old", rig_id="rig1", request=old)
+    both = {"target": 0.0, "v_max": 0.3, "vmax": 0.1, "a_max": 5.0}
+    w.create_move("both", rig_id="rig1", request=both)
+    w.create_move("new", rig_id="rig1", request={"target": 0.0, "profile": "cubic"})
+    w._conn.commit()
+    w.close()
+    with StoreReader(db) as r:
+        row = r.get_move("old")
+        assert row is not None
+        assert row.request == {
+            "target": 0.01, "profile": "trapezoid", "v_max": 0.2, "a_max": 20.0, "j_max": 900.0,
+        }  # fmt: skip
+        assert [m.request for m in r.list_moves() if m.id == "both"] == [
+            {"target": 0.0, "v_max": 0.3, "a_max": 5.0}  # today's key wins over the old one
+        ]
+        assert r.get_move("new").request == {"target": 0.0, "profile": "cubic"}  # type: ignore[union-attr]
+    stored = sqlite3.connect(db).execute("SELECT request FROM moves WHERE id='old'").fetchone()[0]
+    assert '"vmax"' in stored  # not rewritten

@@ -125,10 +125,11 @@ def rig_ok(c: httpx.Client) -> dict[str, Any]:
     return rig
 
 
-def next_move_works(stack: FaultStack, c: httpx.Client) -> None:
+def next_move_works(stack: FaultStack, c: httpx.Client) -> dict[str, Any]:
     stack.wait_operational()
     nxt = stack.wait_move(c, stack.move(c, target=0.0, duration=0.1)["id"], timeout=30)
     assert nxt["state"] == "done" and nxt["recording"]["status"] in CLOSED, nxt
+    return nxt
 
 
 class FaultStack(Stack):

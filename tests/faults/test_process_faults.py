@@ -158,4 +158,13 @@ def test_controller_lost_mid_move_closes_it_with_the_reason(stack: FaultStack) -
         shown = get_move(c, mid)
         assert shown["state"] == "failed" and shown["reason"] == "controller lost", shown
         stack.restart("controller")
-        next_move_works(stack, c)
+        nxt = next_move_works(stack, c)
+        # the restarted controller numbers its moves under a new boot id: a new row, the lost
+        # move's row untouched (no id is reused, none renamed)
+        boot = mid.rsplit("-", 1)[0]
+        assert nxt["id"] != mid and not nxt["id"].startswith(boot + "-"), (mid, nxt["id"])
+        assert nxt["id"].startswith("rig1-"), nxt["id"]
+        assert (move_row(stack, mid).state, move_row(stack, mid).reason) == (
+            "failed",
+            "controller lost",
+        )

@@ -67,7 +67,7 @@ def test_fuzzed_requests_are_answered_and_kill_nothing(
     cls = OPS[(role, op)]
     names = [f for f in cls.__struct_fields__ if f != "v"] + ["bogus"]
     bodies = st.dictionaries(st.sampled_from(names), VALUES, max_size=4).map(
-        lambda d: {"v": 1, **d}
+        lambda d: {"v": cls.VERSION, **d}
     )
 
     def check(body: dict[str, Any]) -> None:

@@ -87,7 +87,7 @@ def test_realtime_moves_metrics_counters_and_independent_logger(
         c.watch_events()
         first = c.move(0.005, profile="quintic", duration=0.05)
         assert first.ok, first.reason
-        second = c.move(-0.002, profile="trapezoid", vmax=0.2, amax=20.0)
+        second = c.move(-0.002, profile="trapezoid", v_max=0.2, a_max=20.0)
         assert second.ok and second.reason == "queued", second
         done: dict[str, dict[str, Any]] = {}
         for reply, travel in ((first, 0.005), (second, 0.007)):

@@ -203,7 +203,8 @@ def test_roundtrip_is_a_versioned_msgpack_map(msg: m.Msg) -> None:
     data = CODEC.encode(msg)
     assert CODEC.decode(data, type(msg)) == msg
     plain = msgspec.msgpack.decode(data)
-    version = 2 if isinstance(msg, m.EventBase) else 1  # events: schema v2 (one struct per kind)
+    # events: schema v2 (one struct per kind); move requests: v2 (v_max spelling, no move_id)
+    version = 2 if isinstance(msg, m.EventBase | m.MoveRequest) else 1
     assert isinstance(plain, dict) and plain["v"] == version
     assert CODEC.encoding(type(msg)) == f"application/msgpack;vcmrig={type(msg).TYPE}/v{version}"
     if isinstance(msg, m.EventBase):
@@ -507,3 +508,21 @@ def test_fifo_or_a_clear_refusal_that_changes_nothing() -> None:
         refused = _probe("-5", "10")
     assert "renice_error" in refused and "fifo_error" in refused, refused
     assert refused["nices"] == [0], refused  # nothing changed
+
+
+def test_move_request_v2_spells_the_limits_as_everywhere_and_takes_no_id() -> None:
+    """v2: ``v_max``/``a_max``/``j_max`` (as profiles, the REST API, scenarios and the
+    ``move_queued`` event), and no caller-given ``move_id`` (the controller names moves); a v1
+    request -- old spelling or an id -- is malformed, so it is refused and nothing moves."""
+    req = m.MoveRequest(target=0.01, profile="scurve", v_max=0.2, a_max=20.0, j_max=2000.0)
+    plain = msgspec.msgpack.decode(CODEC.encode(req))
+    assert plain["v"] == 2 and {"v_max", "a_max", "j_max"} <= set(plain) and "move_id" not in plain
+    assert m.REQUEST_BOUNDS["move-request"]["v_max"] == "v_max"
+    v1 = {"v": 1, "target": 0.01, "profile": "trapezoid", "vmax": 0.2, "amax": 20.0}
+    with pytest.raises(MalformedPayloadError):
+        m.decode_request(msgspec.msgpack.encode(v1), m.MoveRequest)
+    for bad in ({**v1, "v": 2}, {"v": 2, "target": 0.0, "move_id": "mine"}):
+        with pytest.raises(MalformedPayloadError, match=r"vmax|move_id"):
+            m.decode_request(msgspec.msgpack.encode(bad), m.MoveRequest)
+    with pytest.raises(ValueError, match=r"v_max \(velocity limit\) must lie within"):
+        m.MoveRequest(target=0.0, v_max=1e9, a_max=1.0)  # the bound of v_max applies

@@ -11,8 +11,6 @@ import asyncio
 import contextlib
 import copy
 import logging
-import sqlite3
-import threading
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -22,7 +20,7 @@ from vcmrig.api.errors import ApiError
 from vcmrig.api.fleet import RigHandle, RigRegistry
 from vcmrig.api.hub import TelemetryHub
 from vcmrig.api.live import LiveState
-from vcmrig.recorder.store import StoreReader, default_db_path, move_number
+from vcmrig.recorder.store import StoreReader, default_db_path
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.ops import RigClient
@@ -43,14 +41,6 @@ class RigUnavailableError(ApiError):
 
     def __init__(self, detail: str) -> None:
         super().__init__(503, detail)
-
-
-class _MoveIds:
-    """The last move number handed out (one for every rig: ids are unique in the database)."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.last = 0
 
 
 class ApiContext:
@@ -75,7 +65,6 @@ class ApiContext:
         # attached by the app's lifespan (api/main.py): experiments use the context, not the
         # reverse, so the context never imports them
         self._experiments: ExperimentManager | None = None
-        self._ids = _MoveIds()  # shared by every bound copy: move ids unique across the fleet
         self._fleet_task: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ the bound rig
@@ -181,23 +170,6 @@ class ApiContext:
     # ------------------------------------------------------------------ storage
     def open_reader(self) -> StoreReader:
         return StoreReader(self.db_path)
-
-    def next_move_id(self) -> str:
-        """A move id ``m<N>`` not used before on this rig: N above every stored and live id.
-
-        The API names its moves itself (the controller's own numbering restarts with the
-        process), so ids stay unique across controller, recorder and API restarts."""
-        with self._ids.lock:
-            live = [mid for h in self.rigs.all() for mid in list(h.live.moves)]
-            n = max((move_number(mid) or 0 for mid in live), default=0)
-            n = max(n, self._ids.last)
-            try:
-                with self.open_reader() as reader:
-                    n = max(n, reader.max_move_number())
-            except (OSError, sqlite3.Error):
-                pass  # no database yet
-            self._ids.last = n + 1
-        return f"m{n + 1}"
 
     # ------------------------------------------------------------------ requests
     @property

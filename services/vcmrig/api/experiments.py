@@ -225,7 +225,7 @@ class ExperimentManager:
 class JobStack:
     """The running stack as one job's experiment sees it (:class:`vcmrig.experiments.stack.Stack`
     over the API's context): requests through the API's Zenoh client, samples and move ends from
-    its live state, move ids from :meth:`ApiContext.next_move_id`."""
+    its live state (the controller names the moves: the id comes with its reply)."""
 
     def __init__(self, manager: ExperimentManager, job: Job) -> None:
         self.manager = manager
@@ -273,8 +273,8 @@ class JobStack:
         *,
         profile: str,
         duration: float | None = None,
-        vmax: float | None = None,
-        amax: float | None = None,
+        v_max: float | None = None,
+        a_max: float | None = None,
         post_s: float = 0.0,
     ) -> MoveRun:
         """Run one move to its end and return (id, captured samples, controller end event)."""
@@ -282,7 +282,6 @@ class JobStack:
         cap = Capture()
         live = self.ctx.live
         live.status_listeners.append(cap)
-        new_id = self.ctx.next_move_id()
         try:
             reply = await self._call(
                 "controller",
@@ -290,18 +289,17 @@ class JobStack:
                     target,
                     profile=profile,
                     duration=duration,
-                    vmax=vmax,
-                    amax=amax,
-                    move_id=new_id,
+                    v_max=v_max,
+                    a_max=a_max,
                 ),
                 "move",
             )
             mid = str(reply.data.get("move_id"))
             live.register_move(mid, {"target": target, "profile": profile}, None, 0)
             expected = duration or 1.0
-            if vmax:
+            if v_max:
                 expected = abs(target - (live.latest_status.r if live.latest_status else 0.0))
-                expected = expected / vmax + vmax / (amax or 1.0)
+                expected = expected / v_max + v_max / (a_max or 1.0)
             T = self.ctx.settings.rig.T
             deadline = time.monotonic() + 30.0 + 20.0 * expected
             while True:
@@ -367,10 +365,9 @@ class JobStack:
         try:
             live.status_listeners.append(cap)
             live.state_listeners.append(rig)
-            new_id = self.ctx.next_move_id()
             reply = await self._call(
                 "controller",
-                lambda c: c.move(centre, profile="excitation", move_id=new_id, excitation=params),
+                lambda c: c.move(centre, profile="excitation", excitation=params),
                 "excitation",
             )
             mid = str(reply.data.get("move_id"))

@@ -534,9 +534,9 @@ class FrfExperimentCreate(Strict):
 class SequenceStep(Strict):
     target: float = Field(description="[m]")
     profile: ProfileKind | None = None
-    duration: float | None = Field(None, gt=0, le=60, description="[s] (or vmax + amax)")
-    vmax: float | None = Field(None, gt=0, le=10, description="[m/s]")
-    amax: float | None = Field(None, gt=0, le=1e4, description="[m/s²]")
+    duration: float | None = Field(None, gt=0, le=60, description="[s] (or v_max + a_max)")
+    v_max: float | None = Field(None, gt=0, le=10, description="[m/s]")
+    a_max: float | None = Field(None, gt=0, le=1e4, description="[m/s²]")
     dwell: float = Field(0.0, ge=0, le=60, description="Rest after the move is done [s].")
 
 

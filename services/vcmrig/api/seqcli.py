@@ -89,7 +89,7 @@ def request_body(args: argparse.Namespace) -> dict[str, Any]:
             raise ApiCallError(str(exc)) from exc
         body["steps"] = [
             {k: v for k, v in {"target": mv.target, "profile": mv.profile,
-                               "duration": mv.duration, "vmax": mv.v_max, "amax": mv.a_max,
+                               "duration": mv.duration, "v_max": mv.v_max, "a_max": mv.a_max,
                                "dwell": mv.dwell}.items() if v is not None}
             for mv in sc.moves
         ]  # fmt: skip

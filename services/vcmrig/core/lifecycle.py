@@ -17,6 +17,8 @@ events to transitions):
   fault ends the move it interrupts with ``move_aborted`` and then names it in ``fault``;
 * anything else is impossible and raises :class:`LifecycleError` (the state is unchanged).
 
+:class:`MoveIds` is the one allocator of move ids (the servo's, shared by a controller process).
+
 Pure Python (no I/O, no clock): the sample indices are the caller's.
 """
 
@@ -115,3 +117,51 @@ def _stamp(life: MoveLife, to: MoveState, k: int | None, reason: str | None) -> 
         return replace(life, k_start=k if life.k_start is None else life.k_start)
     end = life.k_end if life.k_end is not None else k
     return replace(life, k_end=end, reason=None if to == "done" else (reason or life.reason))
+
+
+class MoveIds:
+    """The one allocator of move (and ramp) ids: ``<prefix><kind><n>``, ``n`` counting up.
+
+    One instance per controller *process*, shared by every servo it builds for a rig run (the
+    counter and the ids in use outlive a rig restart). The controller's prefix names the rig and
+    the controller's boot (``<rig>-<boot>-``), so the ids of a restarted controller or of another
+    rig never meet the ones already stored: nobody downstream has to rename one. The in-process
+    loop (``vcmrig simulate``) uses no prefix (``m1``, ``ol2``, ...).
+
+    Parameters
+    ----------
+    prefix : str
+        Put in front of every generated id.
+    """
+
+    __slots__ = ("_n", "_used", "prefix")
+
+    def __init__(self, prefix: str = "") -> None:
+        self.prefix = prefix
+        self._n = 0
+        self._used: set[str] = set()
+
+    def new(self, kind: str = "m") -> str:
+        """A fresh id ``<prefix><kind><n>`` (never one in use), marked used."""
+        while True:
+            self._n += 1
+            mid = f"{self.prefix}{kind}{self._n}"
+            if mid not in self._used:
+                self._used.add(mid)
+                return mid
+
+    def claim(self, move_id: str) -> bool:
+        """Mark a caller's id used; False (nothing changes) when it already is."""
+        if move_id in self._used:
+            return False
+        self._used.add(move_id)
+        return True
+
+    def used(self, move_id: str) -> bool:
+        """Whether ``move_id`` was handed out or claimed."""
+        return move_id in self._used
+
+    @property
+    def count(self) -> int:
+        """Ids in use."""
+        return len(self._used)

@@ -60,6 +60,7 @@ from vcmrig.core.control import (
     discrete_inverse_coefficients,
 )
 from vcmrig.core.excitation import ExcitationSpec, excitation_signal
+from vcmrig.core.lifecycle import MoveIds
 from vcmrig.core.openloop import OpenLoopRamp, ramp_command, validate_ramp
 from vcmrig.core.profiles import make_profile
 
@@ -218,8 +219,9 @@ class MoveRequest:
     v_max, a_max, j_max : float, optional
         Limits [m/s], [m/s²], [m/s³].
     move_id : str, optional
-        Caller's id, refused when already used by this servo; generated (``'m1'``, ``'m2'``,
-        ...) when None.
+        An in-process caller's id, refused when already used by the servo's allocator
+        (:class:`~vcmrig.core.lifecycle.MoveIds`); generated (``'<prefix>m1'``, ...) when None.
+        The controller process passes none: its moves are named by the allocator only.
     excitation : ExcitationSpec, optional
         For ``kind='excitation'`` only: the signal (:mod:`vcmrig.core.excitation`) added to the
         reference or to the command while the axis holds ``target`` (which must be where the
@@ -400,9 +402,20 @@ class ServoController:
         Sample period [s].
     initial_position : float
         Initial reference [m] (normally the first measured position).
+    ids : MoveIds, optional
+        The move-id allocator (ids of moves ``m<n>``, ramps ``ol<n>``, excitations ``x<n>``
+        with its prefix); a controller process shares one across the servos of its rig runs.
+        Default: a fresh one without prefix.
     """
 
-    def __init__(self, cfg: ServoConfig, T: float, initial_position: float = 0.0) -> None:
+    def __init__(
+        self,
+        cfg: ServoConfig,
+        T: float,
+        initial_position: float = 0.0,
+        *,
+        ids: MoveIds | None = None,
+    ) -> None:
         if not (math.isfinite(T) and T > 0.0):
             raise ValueError(f"T must be > 0, got {T!r}")
         self.cfg = cfg
@@ -442,8 +455,7 @@ class ServoController:
         self._pending: list[Event] = []
         self._last_k = -1
         self._fault_reason = ""
-        self._next_id = 1
-        self._used_ids: set[str] = set()
+        self._ids = MoveIds() if ids is None else ids
         self._ol: _OpenLoop | None = None
         self._err_max = 0.0
         self._err_sq = 0.0
@@ -500,21 +512,13 @@ class ServoController:
             return self._traj.target
         return self._r_hold
 
-    def _new_id(self, prefix: str) -> str:
-        """``<prefix><n>`` for the next n not used by a caller-supplied id."""
-        while True:
-            mid = f"{prefix}{self._next_id}"
-            self._next_id += 1
-            if mid not in self._used_ids:
-                return mid
-
     def _refuse(self, reason: str, move_id: str | None, code: RefusalKind) -> MoveDecision:
         self._counters["moves_refused"] += 1
         return MoveDecision(False, reason, move_id, -1, code)
 
     def _refuse_unavailable(self, move_id: str | None) -> MoveDecision | None:
         """The refusal every new motion gets for a reused id or when faulted/e-stopped."""
-        if move_id is not None and move_id in self._used_ids:
+        if move_id is not None and self._ids.used(move_id):
             return self._refuse(f"move id {move_id!r} already used", move_id, "invalid")
         if self._state == ESTOP:
             return self._refuse("e-stop active: call reset_fault() first", move_id, "state")
@@ -631,9 +635,8 @@ class ServoController:
             planned = again
         assert planned.plan is not None
         traj, duration = planned.plan
-        if mid is None:
-            mid = self._new_id("m")
-        self._used_ids.add(mid)
+        mid = self._ids.new("m") if mid is None else mid
+        self._ids.claim(mid)
         move = _Move(
             mid, req.kind, start, traj.target, duration=duration, traj=traj, k_requested=int(k)
         )
@@ -674,9 +677,8 @@ class ServoController:
                 rid,
                 "invalid",
             )
-        if rid is None:
-            rid = self._new_id("ol")
-        self._used_ids.add(rid)
+        rid = self._ids.new("ol") if rid is None else rid
+        self._ids.claim(rid)
         self._ol = _OpenLoop(ramp, rid, k_requested=int(k))
         self._state = OPENLOOP
         self._counters["moves_accepted"] += 1
@@ -1078,9 +1080,8 @@ class ServoController:
                 mid,
                 "invalid",
             )
-        if mid is None:
-            mid = self._new_id("x")
-        self._used_ids.add(mid)
+        mid = self._ids.new("x") if mid is None else mid
+        self._ids.claim(mid)
         T = self.T
         x = np.concatenate([[0.0], sig])  # row i holds profile time (i - 1) T
         n = x.size

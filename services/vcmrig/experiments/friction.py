@@ -57,7 +57,7 @@ async def run_friction(stack: Stack, req: dict[str, Any]) -> dict[str, Any]:
         for seg in plan.segments:
             step(f"constant velocity {seg.velocity * 1e3:+.1f} mm/s")
             mid, data, ctl = await stack.run_move(
-                seg.end, profile="trapezoid", vmax=abs(seg.velocity), amax=seg.accel
+                seg.end, profile="trapezoid", v_max=abs(seg.velocity), a_max=seg.accel
             )
             note_disturbed(disturbed, {"speed": seg.velocity}, mid, ctl)
             vp = sweep_point(data, seg, T)

@@ -43,8 +43,8 @@ def plan_steps(req: dict[str, Any]) -> tuple[list[dict[str, Any]], int, list[str
                 "target": mv.target,
                 "profile": mv.profile,
                 "duration": mv.duration,
-                "vmax": mv.v_max,
-                "amax": mv.a_max,
+                "v_max": mv.v_max,
+                "a_max": mv.a_max,
                 "dwell": mv.dwell,
             }
             for mv in sc.moves
@@ -86,14 +86,14 @@ async def run_sequence(stack: Stack, req: dict[str, Any], sequence_id: str) -> d
             n = rep * len(steps) + i
             stack.report(f"move {n + 1}/{total} (step {i + 1}, repeat {rep + 1})", n / total)
             duration = st.get("duration")
-            if duration is None and st.get("vmax") is None:
+            if duration is None and st.get("v_max") is None:
                 duration = s.profile.duration
             mid, data, ctl = await stack.run_move(
                 float(st["target"]),
                 profile=st.get("profile") or s.profile.kind,
                 duration=duration,
-                vmax=st.get("vmax"),
-                amax=st.get("amax"),
+                v_max=st.get("v_max"),
+                a_max=st.get("a_max"),
             )
             rows.append(
                 {

@@ -67,8 +67,8 @@ class Stack(Protocol):
         *,
         profile: str,
         duration: float | None = None,
-        vmax: float | None = None,
-        amax: float | None = None,
+        v_max: float | None = None,
+        a_max: float | None = None,
         post_s: float = 0.0,
     ) -> MoveRun:
         """Run one move to its end (:class:`ExperimentError` unless it ends ``done``), with

@@ -10,6 +10,8 @@ Move life cycle
     whose ``move_id`` is new and whose state is ``moving``; it ends at the first sample where that
     move is no longer ``moving``/``settling``. Events (``move_started``/``move_done``/
     ``move_aborted``/``fault``/``estop``) add the request, outcome and the controller's metrics.
+    Move ids are stored as the controller gave them: its one allocator makes them unique across
+    its restarts and across rigs (``<rig>-<boot>-m<n>``), so no id is renamed here.
 
 Gaps and incompleteness (never hidden)
     At close, the dense streams are checked sample by sample over the window (``k`` must step by
@@ -163,7 +165,6 @@ class MoveRecorder:
         self.last_flush = clock()
         self.epoch: int | None = None
         self.move_info: dict[str, dict[str, Any]] = {}
-        self.aliases: dict[str, str] = {}  # controller id -> stored id (ids reused after restart)
         self.status_move: str | None = None
         self.status_state: str | None = None
         self.counters: dict[str, int] = {
@@ -320,12 +321,7 @@ class MoveRecorder:
             and raw_id is not None
             and (self.status_move != raw_id or self.status_state not in RUNNING_STATES)
         )
-        if starts and raw_id is not None and self.aliases.get(raw_id) not in self.active:
-            self.aliases.pop(raw_id, None)
-        if starts and raw_id is not None:
-            move_id: str | None = self._own_id(raw_id)
-        else:
-            move_id = None if raw_id is None else self.aliases.get(raw_id, raw_id)
+        move_id = raw_id  # the controller's ids are unique (rig, boot, counter): stored as given
         if state == "settling" and move_id is not None:
             cur = self.active.get(move_id)
             if cur is not None and cur.k_ref_end is None:
@@ -338,40 +334,27 @@ class MoveRecorder:
             self._start(move_id, k, data)
         self.status_move, self.status_state = raw_id, state
 
-    def _own_id(self, move_id: str) -> str:
-        """The stored id of this rig's ``move_id``: its alias, or a new alias ``<id>.<n>`` when
-        another rig's move already has that id (one database for a fleet: never mixed)."""
-        stored = self.aliases.get(move_id, move_id)
-        row = self.writer.get_move(stored)
-        if row is None or row.rig_id == self.cfg.rig_id:
-            return stored
-        n = 2
-        while (alias := self.writer.get_move(f"{move_id}.{n}")) is not None:
-            mine = alias.rig_id == self.cfg.rig_id
-            if mine and alias.state in ("queued", "running") and alias.recording == "pending":
-                break  # this rig's move, queued or started but not recorded yet
-            n += 1
-        self.aliases[move_id] = f"{move_id}.{n}"
-        log.info("rig %s: move %s is stored as %s", self.cfg.rig_id, move_id, f"{move_id}.{n}")
-        return self.aliases[move_id]
-
     def _start(self, move_id: str, k: int, status: Mapping[str, Any]) -> None:
         k_first = max(0, k - self.cfg.pre_n)
         resumed: str | None = None
         row = self.writer.get_move(move_id)
+        if row is not None and (row.recording == "complete" or row.rig_id != self.cfg.rig_id):
+            # ids are unique (the controller's allocator: rig, boot, counter), so this is no new
+            # move; recording it into the stored row would mix two moves' samples
+            log.error(
+                "move %s of rig %s is already recorded (rig %s, %s): not recorded again",
+                move_id,
+                self.cfg.rig_id,
+                row.rig_id,
+                row.recording,
+            )
+            return
         if row is not None and row.recording == "incomplete" and row.rec_k_first is not None:
             # this recorder restarted during the move: go on recording into the same move; the
             # hole is reported as gaps at close and the reason is kept
             resumed = row.incomplete_reason or "the recorder restarted during the move"
             k_first = row.rec_k_first
             k = row.k_start if row.k_start is not None else k
-        elif row is not None and row.recording == "complete":
-            # the same id again (the controller restarted and reuses ids): a new move
-            n = 2
-            while self.writer.get_move(f"{move_id}.{n}") is not None:
-                n += 1
-            self.aliases[move_id] = f"{move_id}.{n}"
-            move_id = self.aliases[move_id]
         rec = Recording(move_id=move_id, k_first=k_first, k_start=k, wall_open=time.time())
         rec.incomplete = resumed
         early = self.early.pop(move_id, None)
@@ -472,9 +455,7 @@ class MoveRecorder:
         kind = ev.kind
         k = ev.k
         raw_id = getattr(ev, "move_id", None) or None
-        if isinstance(ev, m.MoveQueued) and raw_id is not None:
-            self.aliases.pop(raw_id, None)  # a fresh move with that id
-        move_id = None if raw_id is None else self._own_id(raw_id)
+        move_id = raw_id  # unique across controller restarts and rigs: stored as given
         data = m.event_fields(ev)
         w = self.writer
         for tid, to, why in m.move_transitions(ev):

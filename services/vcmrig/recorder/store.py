@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import sqlite3
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -311,11 +310,31 @@ class MoveRow:
             value = row[name]
             if name in _JSON_COLUMNS and value is not None:
                 value = json.loads(value)
+            if name == "request" and isinstance(value, dict):
+                value = current_request_keys(value)
             values[name] = value
         return cls(**values)
 
     def as_dict(self) -> dict[str, Any]:
         return {name: getattr(self, name) for name in _MOVE_COLUMNS}
+
+
+#: request keys of rows recorded before one spelling held across layers (the v1 move request's
+#: ``vmax``/``amax``/``jmax``, the profile once stored as ``kind``) -> today's key
+_OLD_REQUEST_KEYS = {"vmax": "v_max", "amax": "a_max", "jmax": "j_max", "kind": "profile"}
+
+
+def current_request_keys(request: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored move request with today's keys (``v_max``, ``a_max``, ``j_max``, ``profile``):
+    the one read-time mapping of old rows (they are not rewritten; a reader may open a file
+    read-only). A row holding both spellings keeps today's value."""
+    out: dict[str, Any] = {}
+    for key, value in request.items():
+        new = _OLD_REQUEST_KEYS.get(key, key)
+        if new != key and new in request:
+            continue
+        out[new] = value
+    return out
 
 
 def _connect(path: Path, *, readonly: bool, timeout: float) -> sqlite3.Connection:
@@ -381,11 +400,6 @@ class _Base:
             f"SELECT * FROM moves {where} ORDER BY seq DESC LIMIT ?", args
         ).fetchall()
         return [MoveRow.from_sql(r) for r in rows]
-
-    def max_move_number(self) -> int:
-        """Largest N of the stored ids ``mN`` (and ``mN.j`` aliases); 0 if none."""
-        rows = self._conn.execute("SELECT id FROM moves WHERE id GLOB 'm[0-9]*'")
-        return max((move_number(mid) or 0 for (mid,) in rows), default=0)
 
     def count_moves(
         self, state: str | None = None, rig_id: str | None = None, config_hash: str | None = None
@@ -803,15 +817,6 @@ class StoreReader(_Base):
             self._conn.execute("SELECT 1 FROM moves LIMIT 1").fetchall()
         except sqlite3.Error as exc:
             raise StoreError(f"{self.path}: {exc}") from exc
-
-
-_MOVE_NUMBER = re.compile(r"^m(\d+)(?:\.\d+)?$")
-
-
-def move_number(move_id: str) -> int | None:
-    """N of an API/controller move id ``mN`` (or of a recorder alias ``mN.j``); None otherwise."""
-    hit = _MOVE_NUMBER.match(move_id)
-    return int(hit.group(1)) if hit else None
 
 
 def default_db_path(data_dir: Path, db_file: str) -> Path:

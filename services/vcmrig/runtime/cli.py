@@ -279,9 +279,9 @@ def _cmd_move(args: argparse.Namespace) -> int:
             args.target,
             profile=args.profile,
             duration=args.duration,
-            vmax=args.vmax,
-            amax=args.amax,
-            jmax=args.jmax,
+            v_max=args.v_max,
+            a_max=args.a_max,
+            j_max=args.j_max,
         )
         if not reply.ok or args.no_wait:
             return _print_reply(reply, args.json)
@@ -492,9 +492,10 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--target", type=float, required=True, help="target position [m]")
     p.add_argument("--profile", choices=("cubic", "quintic", "trapezoid", "scurve"))
     p.add_argument("--duration", type=float, help="move time [s]")
-    p.add_argument("--vmax", type=float, help="velocity limit [m/s] (instead of --duration)")
-    p.add_argument("--amax", type=float, help="acceleration limit [m/s^2]")
-    p.add_argument("--jmax", type=float, help="jerk limit [m/s^3] (scurve)")
+    # the limits as everywhere (wire, REST API, profiles, scenarios): v_max -> --v-max
+    p.add_argument("--v-max", type=float, help="velocity limit [m/s] (instead of --duration)")
+    p.add_argument("--a-max", type=float, help="acceleration limit [m/s^2]")
+    p.add_argument("--j-max", type=float, help="jerk limit [m/s^3] (scurve)")
     p.add_argument("--no-wait", action="store_true", help="return once the move is accepted")
     p.add_argument("--wait-timeout", type=float, default=30.0, help="wait for the end [s]")
     units.add_argument(p)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import secrets
 import threading
 import time
 from collections import deque
@@ -33,6 +34,7 @@ import zenoh
 
 from vcmrig import build
 from vcmrig.core.control import PIDGains
+from vcmrig.core.lifecycle import MoveIds
 from vcmrig.core.openloop import OpenLoopRamp
 from vcmrig.core.servo import (
     ESTOP,
@@ -59,6 +61,11 @@ PROFILES = ("cubic", "quintic", "trapezoid", "scurve")
 MOVE_PROFILES = (*PROFILES, "excitation")  # "excitation": vcmrig.core.excitation via MoveRequest
 PARAMS_WAIT_S = 0.5
 RIG_SILENT_S = 0.5
+
+
+def move_id_prefix(rig_id: str, boot: str) -> str:
+    """``<rig>-<boot>-``: what every move id of this controller process starts with."""
+    return f"{rig_id}-{boot}-"
 
 
 @dataclass(frozen=True)
@@ -92,6 +99,12 @@ class Controller:
         self.min_updates = settings.compensation.min_updates
         self._lock = threading.RLock()
         self._params_cv = threading.Condition()
+        # the one move-id allocator, for every servo of this process (rig runs restart the servo,
+        # not the numbering): <rig>-<boot>-m<n>. The boot id (40 random bits) differs per
+        # process, so a restarted controller, or another rig's, never hands out an id already
+        # stored (the recorder and the API take ids as they come)
+        self.boot = secrets.token_hex(5)
+        self.ids = MoveIds(move_id_prefix(node.keys.rig_id, self.boot))
         # lock-step: every estimator's sets by (name, k), so that a switch of the compensation
         # source finds the new source's sets already received (none is waited for in vain)
         self._params_by_k: dict[tuple[str, int], m.EstimatorParams] = {}
@@ -152,9 +165,11 @@ class Controller:
     def _new_servo(self, k: int, y: float) -> ServoController:
         """A fresh servo for a (new) rig run: exactly simulate's at k = 0, else bumpless at y."""
         if k == 0:
-            servo = build.build_servo(self.s)
+            servo = build.build_servo(self.s, ids=self.ids)
         else:
-            servo = ServoController(build.servo_config(self.s), self.T, initial_position=y)
+            servo = ServoController(
+                build.servo_config(self.s), self.T, initial_position=y, ids=self.ids
+            )
         if self._gains is not None:
             servo.set_gains(self._gains)
         if self._comp:
@@ -501,16 +516,15 @@ class Controller:
                 code="invalid",
             )
         duration = req.duration
-        if duration is None and req.vmax is None:
+        if duration is None and req.v_max is None:
             duration = self.profile_duration
         core_req = build.move_request(
             req.target,
             kind,
             duration,
-            req.vmax,
-            req.amax,
-            req.jmax,
-            move_id=req.move_id,
+            req.v_max,
+            req.a_max,
+            req.j_max,
             excitation=req.excitation,
         )
         servo, refusal = self._motion_servo("move")
@@ -542,7 +556,7 @@ class Controller:
                     queued_position=dec.queued_position,
                 )
                 fields = {f: getattr(plan, f) for f in plan.__struct_fields__}
-                limits = {"v_max": req.vmax, "a_max": req.amax, "j_max": req.jmax}
+                limits = {"v_max": req.v_max, "a_max": req.a_max, "j_max": req.j_max}
                 # in the outbox under the lock: published before the move's move_started
                 queued = {key: v for key, v in fields.items() if key != "k"}
                 self._outbox.append(("move_queued", dec.reason, "info", k, {**queued, **limits}))
@@ -675,6 +689,8 @@ class Controller:
             data.update(
                 k=self.last_k,
                 mode="lockstep" if self.lockstep else "realtime",
+                boot=self.boot,
+                move_id_prefix=self.ids.prefix,
                 rig_alive=self.rig_alive,
                 estimator_alive=self.estimator_alive,
                 degraded=self.degraded,

@@ -11,7 +11,6 @@ A payload that does not decode, has the wrong version or violates a field constr
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Callable
 from typing import Any, ClassVar, Final, Literal, TypeVar, get_args
 
@@ -60,9 +59,6 @@ class Msg(msgspec.Struct, kw_only=True):
     TYPE: ClassVar[str] = "msg"
     VERSION: ClassVar[int] = SCHEMA_VERSION
     v: Literal[1] = 1
-
-
-_MOVE_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 
 
 def _finite(**values: float) -> None:
@@ -541,15 +537,25 @@ class ExcitationParams(msgspec.Struct, kw_only=True):
     prbs_hold: int = 1  # samples per PRBS bit
 
 
-class MoveRequest(Request):
+MOVE_REQUEST_VERSION: Final = 2  # v2: v_max/a_max/j_max (v1: vmax/amax/jmax), no move_id
+
+
+class MoveRequest(Request, kw_only=True):
+    """A move for the controller to plan and queue (the reply's ``data`` is its
+    :class:`MovePlan`, whose ``move_id`` the controller chose: callers give none, so ids are
+    unique across controller restarts and rigs with no list kept elsewhere). The limits are
+    spelled as everywhere else (profiles, the REST API, the scenario files): ``v_max``,
+    ``a_max``, ``j_max``."""
+
     TYPE: ClassVar[str] = "move-request"
+    VERSION: ClassVar[int] = MOVE_REQUEST_VERSION
+    v: Literal[2] = 2  # type: ignore[assignment]  # move requests: their own version
     target: float  # [m]
     profile: str | None = None  # cubic | quintic | trapezoid | scurve; None = configured default
     duration: float | None = None  # [s]
-    vmax: float | None = None  # [m/s]
-    amax: float | None = None  # [m/s^2]
-    jmax: float | None = None  # [m/s^3] (scurve)
-    move_id: str | None = None  # caller's id (1-64 of A-Z a-z 0-9 _ - .); None = the controller's
+    v_max: float | None = None  # [m/s]
+    a_max: float | None = None  # [m/s^2]
+    j_max: float | None = None  # [m/s^3] (scurve)
     excitation: ExcitationParams | None = None  # profile "excitation" only: hold target, inject
 
     def __post_init__(self) -> None:
@@ -557,11 +563,9 @@ class MoveRequest(Request):
         if (self.excitation is not None) != (self.profile == "excitation"):
             raise ValueError("excitation parameters go with profile 'excitation' (and only there)")
         if self.excitation is not None and any(
-            x is not None for x in (self.duration, self.vmax, self.amax, self.jmax)
+            x is not None for x in (self.duration, self.v_max, self.a_max, self.j_max)
         ):
             raise ValueError("an excitation takes no duration or limits (its length is its own)")
-        if self.move_id is not None and not _MOVE_ID.match(self.move_id):
-            raise ValueError("move_id must be 1-64 letters, digits, '_', '-' or '.'")
         super().__post_init__()
 
 
@@ -652,9 +656,9 @@ REQUEST_BOUNDS: Final[dict[str, dict[str, str]]] = {
     "move-request": {
         "target": "position",
         "duration": "duration",
-        "vmax": "v_max",
-        "amax": "a_max",
-        "jmax": "j_max",
+        "v_max": "v_max",
+        "a_max": "a_max",
+        "j_max": "j_max",
     },
     "openloop-request": {
         "rate": "ramp_rate",

@@ -157,25 +157,24 @@ class RigClient:
         *,
         profile: str | None = None,
         duration: float | None = None,
-        vmax: float | None = None,
-        amax: float | None = None,
-        jmax: float | None = None,
-        move_id: str | None = None,
+        v_max: float | None = None,
+        a_max: float | None = None,
+        j_max: float | None = None,
         excitation: m.ExcitationParams | None = None,
     ) -> m.Reply:
-        """Start (or queue) a point-to-point move to ``target`` [m] (``move_id``: the caller's id,
-        refused if already used in this controller run); ``profile="excitation"`` with
-        ``excitation`` holds ``target`` (where the axis is) and injects the signal."""
+        """Start (or queue) a point-to-point move to ``target`` [m]; the reply's ``data`` is the
+        controller's :class:`~vcmrig.runtime.messages.MovePlan` (its ``move_id`` names the
+        move); ``profile="excitation"`` with ``excitation`` holds ``target`` (where the axis
+        is) and injects the signal."""
         return self._send(
             "move",
             m.MoveRequest,
             target=target,
             profile=profile,
             duration=duration,
-            vmax=vmax,
-            amax=amax,
-            jmax=jmax,
-            move_id=move_id,
+            v_max=v_max,
+            a_max=a_max,
+            j_max=j_max,
             excitation=excitation,
         )
 

@@ -190,19 +190,18 @@ async def create_move(body: MoveCreate, ctx: ContextDep) -> MoveAccepted:
     if s.api.busy_policy == "refuse" and st is not None and st.state in BUSY_STATES:
         raise ApiError(409, f"a move ({st.move_id}) is running and api.busy_policy is 'refuse'")
     t_posted = time.monotonic()
-    new_id = ctx.next_move_id()
-    # the controller plans the move (profile, limits, start from the end of its queue) and
-    # refuses what it cannot run (invalid profile parameters -> 422): the reply is its plan
+    # the controller names the move (its one allocator: ids unique across restarts and rigs),
+    # plans it (profile, limits, start from the end of its queue) and refuses what it cannot
+    # run (invalid profile parameters -> 422): the reply is its plan
     reply = await ctx.call(
         "controller",
         lambda c: c.move(
             body.target,
             profile=body.profile,
             duration=body.duration,
-            vmax=body.v_max,
-            amax=body.a_max,
-            jmax=body.j_max,
-            move_id=new_id,
+            v_max=body.v_max,
+            a_max=body.a_max,
+            j_max=body.j_max,
         ),
         what="move",
     )
