@@ -5,9 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from vcmrig.api.live import LiveState
-from vcmrig.api.routes.moves import move_out
-from vcmrig.recorder.store import OUTCOME_UNKNOWN, StoreReader, StoreWriter
+import pytest
+from vcmrig.api.live import LiveMove, LiveState
+from vcmrig.api.routes.moves import merged_state, move_out
+from vcmrig.recorder.store import OUTCOME_UNKNOWN, MoveRow, StoreReader, StoreWriter
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 
@@ -89,3 +90,90 @@ def test_outcome_unknown_to_the_recorder_is_taken_from_the_api_events(tmp_path: 
     live.on_event(m.CODEC.encode(done))
     out = move_out(row, live.moves["m5"])
     assert out.state == "done" and out.reason is None
+
+
+# ------------------------------------------------------------------ the one merge rule
+def _row(tmp: Path, move_id: str, state: str, reason: str | None = None) -> MoveRow:
+    """A recorder row of ``move_id`` in ``state`` (a database file of its own)."""
+    db = tmp / f"{state}-{len(list(tmp.glob('*.sqlite')))}.sqlite"
+    w = StoreWriter(db)
+    w.create_move(move_id, rig_id="rig1", state="queued")
+    w.update_move(move_id, state=state, reason=reason)
+    w._conn.commit()
+    w.close()
+    with StoreReader(db) as r:
+        row = r.get_move(move_id)
+    assert row is not None
+    return row
+
+
+def _live(move_id: str, *events: m.EventBase) -> LiveMove:
+    """The API's live state of a move after the controller's ``events`` (the real reducer)."""
+    live = LiveState(KEYS, 1000.0, 1.0)
+    for ev in events:
+        live.on_event(m.CODEC.encode(ev))
+    return live.moves[move_id]
+
+
+CTL = {"source": "controller"}
+
+
+def _queued(mid: str) -> m.MoveQueued:
+    return m.MoveQueued(**CTL, k=10, move_id=mid, target=0.001)
+
+
+def _started(mid: str) -> m.MoveStarted:
+    return m.MoveStarted(**CTL, k=12, move_id=mid)
+
+
+def _aborted(mid: str) -> m.MoveAborted:
+    return m.MoveAborted(**CTL, k=30, move_id=mid, reason="abort requested")
+
+
+def test_merge_rule_live_state_wins_over_an_open_row(tmp_path: Path) -> None:
+    mid = "rig1-0a0b0c0d0e-m1"
+    queued = _row(tmp_path, mid, "queued")
+    running = _row(tmp_path, mid, "running")
+    # an open row: the live end wins, with its reason
+    ended = _live(mid, _queued(mid), _started(mid), _aborted(mid))
+    assert merged_state(running, ended) == ("aborted", "abort requested")
+    assert move_out(running, ended).state == "aborted"
+    # both open: the later one (the reducer never moves a move back)
+    assert merged_state(queued, _live(mid, _queued(mid), _started(mid))) == ("running", None)
+    assert merged_state(running, _live(mid, _queued(mid))) == ("running", None)
+    # one side only
+    assert merged_state(queued, None) == ("queued", None)
+    assert merged_state(None, ended) == ("aborted", "abort requested")
+    with pytest.raises(ValueError, match="nothing known"):
+        merged_state(None, None)
+
+
+def test_merge_rule_a_final_row_wins_over_an_open_live_state(tmp_path: Path) -> None:
+    mid = "rig1-0a0b0c0d0e-m2"
+    done = _row(tmp_path, mid, "done")
+    still_running = _live(mid, _queued(mid), _started(mid))  # the API missed move_done
+    assert merged_state(done, still_running) == ("done", None)
+    out = move_out(done, still_running)
+    assert (out.state, out.reason) == ("done", None)
+
+
+def test_merge_rule_two_different_finals_the_event_fed_one_wins(tmp_path: Path) -> None:
+    """The recorder closed the row ``done`` at its deadline (no end event reached it), the API
+    saw ``move_aborted``: the event wins, state and reason. The same final state keeps the row's
+    reason, unless the row could not know it."""
+    mid = "rig1-0a0b0c0d0e-m3"
+    done = _row(tmp_path, mid, "done")
+    aborted = _live(mid, _queued(mid), _started(mid), _aborted(mid))
+    assert merged_state(done, aborted) == ("aborted", "abort requested")
+    out = move_out(done, aborted)
+    assert (out.state, out.reason) == ("aborted", "abort requested")
+    row_aborted = _row(tmp_path, mid, "aborted", "cleared from the queue by estop")
+    assert merged_state(row_aborted, aborted) == ("aborted", "cleared from the queue by estop")
+    failed_unknown = _row(tmp_path, mid, "failed", OUTCOME_UNKNOWN)
+    fault = m.Fault(**CTL, k=30, severity="fault", reason="following error", move_id=mid)
+    failed = _live(mid, _queued(mid), _started(mid), fault)
+    assert merged_state(failed_unknown, failed) == ("failed", "following error")
+    # aborted then failed at the same sample (a fault names the move it aborted): failed wins
+    refined = _live(mid, _queued(mid), _started(mid), _aborted(mid), fault)
+    assert refined.state == "failed"
+    assert merged_state(row_aborted, refined) == ("failed", refined.reason)

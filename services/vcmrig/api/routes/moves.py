@@ -34,6 +34,7 @@ from vcmrig.api.schemas import (
 )
 from vcmrig.configuration.contents import ConfigError
 from vcmrig.configuration.store import ConfigStore, Ref, store_path
+from vcmrig.core.lifecycle import FINAL_STATES, OPEN_STATES, allowed
 from vcmrig.recorder.export import MoveData, iter_csv_text, load_move_data, move_rrd
 from vcmrig.recorder.store import OUTCOME_UNKNOWN, MoveRow, StoreReader
 from vcmrig.runtime.messages import MovePlan
@@ -74,13 +75,51 @@ def _metrics(raw: dict[str, Any] | None, live: LiveMove | None) -> MoveMetrics |
     return None
 
 
+def merged_state(row: MoveRow | None, live: LiveMove | None) -> tuple[str, str | None]:
+    """The one rule for the state (and reason) a move is shown in, from the recorder's row and
+    the API's live state. Both follow the controller's events through the same reducer
+    (:func:`vcmrig.core.lifecycle.advance`); the live state has nothing else, while a row may
+    also be closed from the status stream, the liveliness, a deadline or a restart:
+
+    * one of them only: that one;
+    * an open row (queued, running): the live state wins -- its end when it has one, else the
+      later of the two open states (the reducer's order: a move never goes back);
+    * a final row and an open live state: the row (the API missed the end event);
+    * both final and the same: that state, the row's reason (the live one if the row's is
+      :data:`OUTCOME_UNKNOWN` or missing);
+    * both final and different: the live, event-fed one (the row's came from elsewhere, e.g. a
+      recorder restart that could not know the outcome).
+    """
+    if row is None and live is None:
+        raise ValueError("nothing known about the move")
+    if live is None:
+        assert row is not None
+        return row.state, row.reason
+    if row is None:
+        return live.state, live.reason
+    if row.state in OPEN_STATES:
+        if live.state in FINAL_STATES:
+            return live.state, live.reason
+        forward = allowed(row.state, live.state)  # type: ignore[arg-type]
+        return (live.state, live.reason) if forward else (row.state, row.reason)
+    if live.state not in FINAL_STATES:
+        return row.state, row.reason
+    if live.state != row.state:
+        return live.state, live.reason
+    if row.reason in (None, OUTCOME_UNKNOWN):
+        return row.state, live.reason or row.reason
+    return row.state, row.reason
+
+
 def move_out(
     row: MoveRow | None,
     live: LiveMove | None,
     verdict: tuple[str, str] | None = None,
     rig_id: str | None = None,
 ) -> MoveOut:
-    """Merge the recorder's row (authoritative once final) with the API's live knowledge.
+    """The move as shown: the recorder's row merged with the API's live state by
+    :func:`merged_state` (the one rule for state and reason; request, indices and metrics are
+    the row's where it has them).
 
     ``verdict``: ``(state, reason)`` for an open row nobody is left to close
     (:meth:`LiveState.open_move_verdict`): shown terminal with that reason."""
@@ -99,24 +138,7 @@ def move_out(
                 incomplete_reason=row.incomplete_reason
                 or (verdict[1] if rec_status != row.recording else None),
             )
-        if (
-            row.reason == OUTCOME_UNKNOWN
-            and live is not None
-            and live.state in ("done", "aborted", "failed")
-        ):
-            # a restarted recorder could not know how the move ended; this API saw its event
-            row = replace(row, state=live.state, reason=live.reason)
-        state = row.state
-        if (
-            live is not None
-            and state in ("queued", "running")
-            and live.state
-            not in (
-                "queued",
-                "running",
-            )
-        ):
-            state = live.state  # the recorder has not caught up (or missed the end)
+        state, reason = merged_state(row, live)
         recording = Recording(
             status=row.recording,
             complete=row.recording == "complete",
@@ -135,7 +157,7 @@ def move_out(
             k_start=row.k_start if row.k_start is not None else (live.k_start if live else None),
             k_end=row.k_end if row.k_end is not None else (live.k_end if live else None),
             period=row.period,
-            reason=row.reason or (live.reason if live else None),
+            reason=reason,
             metrics=_metrics(row.metrics, live),
             recording=recording,
             links=links(row.id),
@@ -143,7 +165,7 @@ def move_out(
             config_hash=row.config_hash,
         )
     assert live is not None
-    status = "pending" if live.state in ("queued", "running") else "not_recorded"
+    status = "pending" if live.state in OPEN_STATES else "not_recorded"
     return MoveOut(
         id=live.id,
         state=live.state,
