@@ -31,7 +31,7 @@ from vcmrig.experiments.capture import Capture, RigCapture, json_safe
 from vcmrig.experiments.frequency import run_frf
 from vcmrig.experiments.friction import run_friction
 from vcmrig.experiments.sequence import run_sequence
-from vcmrig.experiments.stack import Cancelled, ExperimentError, MoveRun
+from vcmrig.experiments.stack import Cancelled, ExperimentError, MoveRun, compensation_flags
 from vcmrig.runtime import messages as m
 from vcmrig.settings import Settings
 
@@ -398,16 +398,7 @@ class JobStack:
     async def compensation(self) -> dict[str, bool | str]:
         """The controller's compensation flags and source (to restore after an experiment)."""
         reply = await self._call("controller", lambda c: c.status("controller"), "status")
-        comp = reply.data.get("compensation") or {}
-        out: dict[str, bool | str] = {
-            k: bool(comp.get(k, True)) for k in ("inertia", "viscous", "coulomb", "adaptive")
-        }
-        for k in ("discrete", "integrator_release"):  # newer flags: restore only if reported
-            if k in comp:
-                out[k] = bool(comp[k])
-        if reply.data.get("adaptive_source"):
-            out["source"] = str(reply.data["adaptive_source"])
-        return out
+        return compensation_flags(reply.data)
 
     async def set_compensation(self, flags: Mapping[str, bool | str]) -> None:
         await self._call("controller", lambda c: c.set_compensation(**flags), "compensation")

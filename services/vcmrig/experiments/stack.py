@@ -1,8 +1,8 @@
 """What an experiment procedure needs from a running stack, and how it fails.
 
 The API implements :class:`Stack` over its Zenoh session and live state, one per job
-(:mod:`vcmrig.api.experiments`, which also keeps the job queue); another driver (a command-line
-tool over :class:`~vcmrig.runtime.ops.RigClient`) would implement the same methods.
+(:mod:`vcmrig.api.experiments`, which also keeps the job queue); the command line
+(``vcmrig experiment``) over plain Zenoh (:mod:`vcmrig.experiments.zenoh_stack`).
 """
 
 from __future__ import annotations
@@ -29,6 +29,21 @@ class ExperimentError(RuntimeError):
 
 class Cancelled(Exception):  # noqa: N818 -- a request, not an error
     """The experiment was cancelled (raised by :meth:`Stack.check`)."""
+
+
+def compensation_flags(status: Mapping[str, Any]) -> dict[str, bool | str]:
+    """The compensation flags and source in the controller's ``status`` reply ``data``, as
+    :meth:`Stack.set_compensation` takes them (what an experiment restores afterwards)."""
+    comp = status.get("compensation") or {}
+    out: dict[str, bool | str] = {
+        k: bool(comp.get(k, True)) for k in ("inertia", "viscous", "coulomb", "adaptive")
+    }
+    for k in ("discrete", "integrator_release"):  # newer flags: restore only if reported
+        if k in comp:
+            out[k] = bool(comp[k])
+    if status.get("adaptive_source"):
+        out["source"] = str(status["adaptive_source"])
+    return out
 
 
 class Stack(Protocol):

@@ -383,6 +383,227 @@ def _cmd_conformance(args: argparse.Namespace) -> int:
     return 0 if checks and all(c.ok for c in checks) else 1
 
 
+# ----------------------------------------------------------------------------- experiments
+def _json_arg(text: str) -> dict[str, Any]:
+    """``--request``: a JSON object, or ``@FILE`` holding one."""
+    raw = Path(text[1:]).read_text() if text.startswith("@") else text
+    try:
+        value = json.loads(raw)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--request: not JSON: {exc}") from exc
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError("--request wants a JSON object (the REST body)")
+    return value
+
+
+def _ab_move(text: str) -> dict[str, Any]:
+    """``--move TARGET[:DURATION[:PROFILE]]`` of an A/B run."""
+    parts = text.split(":")
+    if not 1 <= len(parts) <= 3:
+        raise argparse.ArgumentTypeError(f"--move wants target[:duration[:profile]], got {text!r}")
+    try:
+        out: dict[str, Any] = {"target": float(parts[0])}
+        if len(parts) > 1 and parts[1]:
+            out["duration"] = float(parts[1])
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--move {text!r}: {exc}") from exc
+    if len(parts) > 2:
+        out["profile"] = parts[2]
+    return out
+
+
+#: experiment flag -> field of the REST body it sets (None: not given)
+_EXPERIMENT_FIELDS: dict[str, tuple[str, ...]] = {
+    "friction": ("velocities", "distance", "accel", "ramp_rate", "ramp_u_max"),
+    "ab": ("compare", "estimator_a", "estimator_b", "repeats"),
+    "frf": ("min_coherence",),
+}
+_EXCITATION_FIELDS = (
+    "kind", "injection", "amplitude", "f_lo", "f_hi", "period_samples", "periods",
+    "settle_periods", "lines",
+)  # fmt: skip
+
+
+def experiment_request(args: argparse.Namespace) -> dict[str, Any]:
+    """The experiment's request from the command line: ``--request`` (the REST body of
+    ``POST /api/experiments/<kind>`` or ``/api/sequences``) with the flags given on top,
+    validated and completed by the same schema as the API's (one definition of a request)."""
+    from pydantic import ValidationError
+
+    from vcmrig.api import schemas
+
+    kind = args.experiment
+    body: dict[str, Any] = dict(args.request or {})
+    for name in _EXPERIMENT_FIELDS.get(kind, ()):
+        value = getattr(args, name, None)
+        if value is not None:
+            body[name] = value
+    if kind == "friction":
+        if args.no_breakaway:
+            body["breakaway"] = False
+        if args.keep_compensation:
+            body["compensation_off"] = False
+        model: Any = schemas.FrictionExperimentCreate
+    elif kind == "ab":
+        if args.moves:
+            body["moves"] = args.moves
+        if args.no_return:
+            body["return_to_start"] = False
+        model = schemas.ABExperimentCreate
+    elif kind == "frf":
+        exc = dict(body.get("excitation") or {})
+        for name in _EXCITATION_FIELDS:
+            value = getattr(args, name, None)
+            if value is not None:
+                exc[name] = value
+        if args.exc_seed is not None:
+            exc["seed"] = args.exc_seed
+        body["excitation"] = exc
+        if args.simulation:
+            body["source"] = "simulation"
+        if args.compensation:
+            body["compensation"] = True
+        model = schemas.FrfExperimentCreate
+    else:
+        from vcmrig.api.seqcli import ApiCallError, request_body
+
+        if args.steps or args.scenario:
+            try:
+                body.update(request_body(args))
+            except ApiCallError as exc:
+                raise ConfigError(str(exc)) from exc
+        elif args.repeats:
+            body["repeats"] = args.repeats
+        if args.limit:
+            body["limits"] = dict(args.limit)
+        model = schemas.SequenceCreate
+    try:
+        req: dict[str, Any] = model.model_validate(body).model_dump()
+    except ValidationError as exc:
+        why = "; ".join(
+            f"{'.'.join(str(x) for x in e['loc']) or 'request'}: {e['msg']}" for e in exc.errors()
+        )
+        raise ConfigError(f"{kind} request: {why}") from exc
+    if kind == "sequence":
+        from vcmrig.experiments.sequence import plan_steps
+
+        try:
+            plan_steps(req)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
+    return req
+
+
+async def _run_experiment(stack: Any, kind: str, req: dict[str, Any]) -> dict[str, Any]:
+    import asyncio
+    import signal
+    import time
+
+    from vcmrig.experiments.ab import run_ab
+    from vcmrig.experiments.frequency import run_frf
+    from vcmrig.experiments.friction import run_friction
+    from vcmrig.experiments.sequence import run_sequence
+
+    loop = asyncio.get_running_loop()
+    loop.add_signal_handler(signal.SIGINT, stack.cancel)  # Ctrl-C: cancel, clean up, abort
+    try:
+        if kind == "friction":
+            return await run_friction(stack, req)
+        if kind == "ab":
+            return await run_ab(stack, req)
+        if kind == "frf":
+            return await run_frf(stack, req)
+        return await run_sequence(stack, req, f"cli-{int(time.time())}")
+    finally:
+        loop.remove_signal_handler(signal.SIGINT)
+
+
+def _experiment_summary(kind: str, result: dict[str, Any], system: str) -> str:
+    """A few lines of the result (``--json`` prints all of it)."""
+    from vcmrig.units import show
+
+    lines: list[str] = []
+    if kind == "friction":
+        fit = result.get("fit") or {}
+        lines.append(
+            f"{len(result.get('points') or [])} sweep points; Coulomb "
+            f"+ {fit.get('coulomb_pos')} N, - {fit.get('coulomb_neg')} N; "
+            f"b {fit.get('b')} N s/m (r2 {fit.get('r2')})"
+        )
+        for side in ("pos", "neg"):
+            b = (result.get("breakaway") or {}).get(side)
+            if b:
+                lines.append(f"breakaway {side}: {b.get('force', b.get('error'))}")
+    elif kind == "ab":
+        for name, var in (result.get("variants") or {}).items():
+            mean = var.get("mean") or {}
+            lines.append(
+                f"{name}: {len(var.get('moves') or [])} moves, mean rms error "
+                f"{show(mean.get('rms_error'), 'error', system)}, max error "
+                f"{show(mean.get('max_error'), 'error', system)}"
+            )
+        lines.append(f"improvement A/B: {result.get('improvement')}")
+    elif kind == "frf":
+        pred, meas = result.get("predicted_metrics") or {}, result.get("measured_metrics") or {}
+        for key in ("bandwidth_hz", "phase_margin_deg", "gain_margin_db"):
+            lines.append(f"{key}: predicted {pred.get(key)}, measured {meas.get(key)}")
+    else:
+        from vcmrig.api.seqcli import format_statistics
+
+        lines.append(f"{len(result.get('moves') or [])} moves")
+        lines.append(format_statistics(result, system))
+    return "\n".join(lines)
+
+
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    """Run an experiment procedure (vcmrig.experiments) against the running stack over Zenoh,
+    without the API; print the result (``--json``: all of it)."""
+    import asyncio
+
+    from vcmrig.experiments.stack import Cancelled, ExperimentError
+    from vcmrig.experiments.zenoh_stack import ZenohStack
+    from vcmrig.units import chosen
+
+    kind = args.experiment
+    settings = settings_of(args)
+    req = experiment_request(args)
+
+    def progress(step: str, fraction: float | None) -> None:
+        if not args.json:
+            head = "      " if fraction is None else f"{100 * fraction:5.1f}%"
+            print(f"  {head} {step}", file=sys.stderr, flush=True)
+
+    with _client(args) as client, ZenohStack(client, settings, on_report=progress) as stack:
+        if not stack.wait_status(args.wait_status):
+            print(
+                f"vcmrig experiment {kind}: no controller/trace within {args.wait_status:g} s "
+                "(is the controller running? `vcmrig up`)",
+                file=sys.stderr,
+            )
+            return 1
+        try:
+            result = asyncio.run(_run_experiment(stack, kind, req))
+        except Cancelled:
+            client.abort()
+            print(f"vcmrig experiment {kind}: cancelled (move aborted)", file=sys.stderr)
+            return 130
+        except ExperimentError as exc:
+            if args.json:
+                print(json.dumps({"kind": kind, "ok": False, "error": str(exc), "request": req}))
+            print(f"vcmrig experiment {kind}: failed: {exc}", file=sys.stderr)
+            return 1
+    if args.out:
+        Path(args.out).write_text(json.dumps({"kind": kind, "request": req, "result": result}))
+    passed = result.get("passed") if kind == "sequence" else None
+    if args.json:
+        print(json.dumps({"kind": kind, "ok": passed is not False, "request": req,
+                          "result": result}))  # fmt: skip
+    else:
+        print(f"{kind}: done")
+        print(_experiment_summary(kind, result, chosen(args, settings.display.units)))
+    return 1 if passed is False else 0
+
+
 def _cmd_credentials(args: argparse.Namespace) -> int:
     """``vcmrig credentials init [DIR]`` / ``vcmrig credentials acl``: a secured deployment's
     passwords, the router's dictionary and access-control policy (passwords are never printed)."""
@@ -523,6 +744,8 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
         _op_common(p)
         p.set_defaults(func=_guard(_simple(op)))
 
+    _add_experiment_commands(sub)
+
     p = sub.add_parser("alive", help="exit 0 if the roles' liveliness tokens are visible")
     _op_common(p)
     roles = ("rig", "controller", "estimator", "api", "recorder", "rerun-logger")
@@ -543,3 +766,85 @@ def add_runtime_commands(sub: argparse._SubParsersAction) -> None:  # type: igno
         "--role", default="controller", choices=("controller", "rig", "estimator", "recorder")
     )
     p.set_defaults(func=_guard(_simple("status")))
+
+
+def _add_experiment_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
+    """``vcmrig experiment friction|ab|frf|sequence``: the API's experiments, run by this
+    process over Zenoh (no API needed); requests as the REST bodies (``--request``)."""
+    from vcmrig.api.seqcli import _limit, _step
+
+    p = sub.add_parser(
+        "experiment",
+        help="run an experiment (friction, ab, frf, sequence) on the running stack over Zenoh",
+    )
+    kinds = p.add_subparsers(dest="experiment", metavar="KIND", required=True)
+
+    def common(q: argparse.ArgumentParser) -> None:
+        _op_common(q)
+        q.add_argument("--request", type=_json_arg, metavar="JSON|@FILE",
+                       help="the REST body (POST /api/experiments/<kind>, /api/sequences); "
+                       "flags given override its fields")  # fmt: skip
+        q.add_argument("--out", help="also write {kind, request, result} as JSON to this file")
+        q.add_argument(
+            "--wait-status",
+            type=float,
+            default=10.0,
+            help="wait this long for the controller's first trace block [s]",
+        )
+        units.add_argument(q)
+        q.set_defaults(func=_guard(_cmd_experiment))
+
+    q = kinds.add_parser("friction", help="breakaway ramps both ways + constant-velocity sweep")
+    common(q)
+    q.add_argument("--velocities", type=float, nargs="+", metavar="V", help="sweep speeds [m/s]")
+    q.add_argument("--distance", type=float, help="travel of each sweep run [m]")
+    q.add_argument("--accel", type=float, help="acceleration of the sweep runs [m/s^2]")
+    q.add_argument("--no-breakaway", action="store_true", help="skip the open-loop ramps")
+    q.add_argument("--keep-compensation", action="store_true",
+                   help="leave the compensation on during the runs")  # fmt: skip
+    # dests not "rate": the shared settings code reads args.rate as the rig's sample rate
+    q.add_argument("--ramp-rate", dest="ramp_rate", type=float, help="breakaway ramp [V/s]")
+    q.add_argument("--ramp-u-max", dest="ramp_u_max", type=float, help="largest ramp command [V]")
+
+    q = kinds.add_parser("ab", help="the same moves twice: compensation, estimators, feedforward")
+    common(q)
+    q.add_argument(
+        "--move",
+        dest="moves",
+        action="append",
+        type=_ab_move,
+        metavar="TARGET[:DURATION[:PROFILE]]",
+        help="one move [m, s]; repeatable",
+    )
+    q.add_argument("--compare", choices=("compensation", "estimator", "feedforward"))
+    q.add_argument("--estimator-a", dest="estimator_a")
+    q.add_argument("--estimator-b", dest="estimator_b")
+    q.add_argument("--repeats", type=int, help="run the moves this many times per variant")
+    q.add_argument("--no-return", action="store_true", help="no move back to the start first")
+
+    q = kinds.add_parser("frf", help="frequency response: one excitation move, Bode of P, S, T")
+    common(q)
+    q.add_argument("--simulation", action="store_true", help="on the in-process loop instead")
+    q.add_argument("--kind", choices=("multisine", "sweep", "prbs"))
+    q.add_argument("--injection", choices=("reference", "command"))
+    q.add_argument("--amplitude", type=float, help="[m] (reference) or [V] (command)")
+    q.add_argument("--f-lo", dest="f_lo", type=float, help="[Hz]")
+    q.add_argument("--f-hi", dest="f_hi", type=float, help="[Hz]")
+    q.add_argument("--period", dest="period_samples", type=int, help="samples per period")
+    q.add_argument("--periods", type=int, help="measured periods")
+    q.add_argument("--settle-periods", dest="settle_periods", type=int)
+    q.add_argument("--lines", type=int, help="multisine lines (0 = every bin)")
+    # dest not "seed": the shared settings code reads args.seed as the rig's noise seed
+    q.add_argument("--seed", dest="exc_seed", type=int, help="seed of random phases")
+    q.add_argument("--compensation", action="store_true", help="keep the feedforward on")
+    q.add_argument("--min-coherence", dest="min_coherence", type=float)
+
+    q = kinds.add_parser("sequence", help="a live move sequence / cycle test (one row per move)")
+    common(q)
+    q.add_argument("--scenario", help="a shipped scenario's name, or a scenario .toml file")
+    q.add_argument("--step", dest="steps", action="append", type=_step,
+                   help="one move: target[:duration[:dwell]] [m, s, s]; repeatable")  # fmt: skip
+    q.add_argument("--repeats", type=int, help="repeat the steps N times")
+    q.add_argument("--limit", action="append", type=_limit,
+                   help="pass/fail limit METRIC=VALUE (rms_error, max_error, final_error, "
+                   "overshoot [m], settling_time [s]); repeatable")  # fmt: skip
