@@ -28,17 +28,19 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests" / "api"))
+sys.path.insert(0, str(ROOT))  # the tests package (tests.api.apistack)
 
 import httpx  # noqa: E402
 import websockets  # noqa: E402
 import zenoh  # noqa: E402
-from apistack import Stack, wait_until  # noqa: E402
 from vcmrig.runtime import messages as m  # noqa: E402
 from vcmrig.runtime.keys import Keys  # noqa: E402
 from vcmrig.runtime.messages import CODEC  # noqa: E402
 from vcmrig.runtime.session import open_session, plan_session  # noqa: E402
 from vcmrig.settings import load_settings  # noqa: E402
+
+from tests.api.apistack import Stack  # noqa: E402
+from tests.support.procs import wait_until  # noqa: E402
 
 
 class Tap:

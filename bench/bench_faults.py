@@ -25,17 +25,17 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests" / "faults"))
-sys.path.insert(0, str(ROOT / "tests" / "api"))
+sys.path.insert(0, str(ROOT))  # the tests package (tests.faults.faultstack)
 
 import zenoh  # noqa: E402
-from apistack import wait_until  # noqa: E402
 from benchout import print_rows  # noqa: E402
-from faultstack import FaultStack  # noqa: E402
 from vcmrig.runtime import messages as m  # noqa: E402
 from vcmrig.runtime.keys import Keys  # noqa: E402
 from vcmrig.runtime.ops import RigClient  # noqa: E402
 from vcmrig.settings import load_settings  # noqa: E402
+
+from tests.faults.faultstack import FaultStack  # noqa: E402
+from tests.support.procs import wait_until  # noqa: E402
 
 DENSE = ("state", "command", "status")  # per-sample streams; others: params/*, truth
 

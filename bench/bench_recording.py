@@ -38,19 +38,19 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests" / "faults"))
-sys.path.insert(0, str(ROOT / "tests" / "api"))
+sys.path.insert(0, str(ROOT))  # the tests package (tests.faults.faultstack)
 
 import httpx  # noqa: E402
 import zenoh  # noqa: E402
 import zenoh.ext  # noqa: E402
-from apistack import wait_until  # noqa: E402
 from benchout import print_rows  # noqa: E402
-from faultstack import FaultStack, small_buffer_zenoh  # noqa: E402
 from vcmrig.runtime import messages as m  # noqa: E402
 from vcmrig.runtime.history import History  # noqa: E402
 from vcmrig.runtime.ops import RigClient  # noqa: E402
 from vcmrig.settings import load_settings  # noqa: E402
+
+from tests.faults.faultstack import FaultStack, small_buffer_zenoh  # noqa: E402
+from tests.support.procs import wait_until  # noqa: E402
 
 HOG = "import os\nos.nice(19)\nwhile True:\n    pass\n"
 CACHE = 1500  # blocks: 30 s of trace at 1 kHz

@@ -21,12 +21,13 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests" / "api"))
+sys.path.insert(0, str(ROOT))  # the tests package (tests.api.apistack)
 
 import httpx  # noqa: E402
 import websockets  # noqa: E402
-from apistack import Stack  # noqa: E402
 from benchout import print_rows  # noqa: E402
+
+from tests.api.apistack import Stack  # noqa: E402
 
 HEAVY = (
     "/api/moves?limit=500",

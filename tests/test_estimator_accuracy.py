@@ -30,7 +30,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from _closed_loop import (
+from vcmrig.core.estimators import DEFAULT_ESTIMATOR, PRESETS, EstimatorConfig, make_estimator
+from vcmrig.core.model import physical_to_KTm
+from vcmrig.core.plant import MassStep
+
+from tests._closed_loop import (
     B_TRUE,
     KA,
     KBEMF,
@@ -43,9 +47,6 @@ from _closed_loop import (
     open_loop_prbs,
     plant_params,
 )
-from vcmrig.core.estimators import DEFAULT_ESTIMATOR, PRESETS, EstimatorConfig, make_estimator
-from vcmrig.core.model import physical_to_KTm
-from vcmrig.core.plant import MassStep
 
 pytestmark = pytest.mark.slow
 

@@ -16,7 +16,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from _closed_loop import LoopData, T, closed_loop, plant_params
 from vcmrig.core import estimators_fast
 from vcmrig.core.estimators import (
     DEFAULT_ESTIMATOR,
@@ -33,6 +32,8 @@ from vcmrig.core.estimators_fast import (
     run_kernel4,
     select_kernel,
 )
+
+from tests._closed_loop import LoopData, T, closed_loop, plant_params
 
 
 def _record() -> tuple[list[float], list[float], list[float]]:

@@ -7,16 +7,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from _closed_loop import (
-    KA,
-    KBEMF,
-    KF,
-    LoopData,
-    T,
-    closed_loop,
-    open_loop_prbs,
-    plant_params,
-)
 from vcmrig.core.control import PID
 from vcmrig.core.estimators import (
     DEFAULT_ESTIMATOR,
@@ -33,6 +23,17 @@ from vcmrig.core.estimators_fast import BatchEstimator
 from vcmrig.core.model import physical_to_KTm, zoh_theta
 from vcmrig.core.plant import PlantParams
 from vcmrig.core.servo import DEFAULT_GAINS
+
+from tests._closed_loop import (
+    KA,
+    KBEMF,
+    KF,
+    LoopData,
+    T,
+    closed_loop,
+    open_loop_prbs,
+    plant_params,
+)
 
 K_TRUE, TM_TRUE = physical_to_KTm(0.5, 5.0, KA, KF, KBEMF)
 

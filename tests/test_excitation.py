@@ -12,8 +12,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from ident_family import BASE, KA, KBEMF, KF, T, generate
 from vcmrig.core.estimators import PRESETS, make_estimator, preset_config
+
+from tests.ident_family import BASE, KA, KBEMF, KF, T, generate
 
 #: Moves of 60 ms separated by 3 s at rest (PID + feedforward, 1 um white noise).
 IDLE = replace(BASE, name="idle", dwell=3.0, record=10.0, ff=True)

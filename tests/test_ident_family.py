@@ -17,9 +17,10 @@ import math
 
 import numpy as np
 import pytest
-from ident_family import CELLS, METHODS, Cell, T, errors, generate, inside, within
 from vcmrig.core.offline import identify_batch
 from vcmrig.core.plant import PlantParams, VoiceCoilPlant
+
+from tests.ident_family import CELLS, METHODS, Cell, T, errors, generate, inside, within
 
 SEEDS = range(3)
 _BY_NAME = {c.name: c for c in CELLS}

@@ -11,10 +11,11 @@ from typing import Any
 
 import numpy as np
 import pytest
-from ident_family import BASE, T, generate
 from vcmrig.csvio import CsvFormatError, write_columns
 from vcmrig.identify import identify_file
 from vcmrig.recorder.export import MoveData, _columns_from_samples, write_csv
+
+from tests.ident_family import BASE, T, generate
 
 
 @pytest.fixture(scope="module")

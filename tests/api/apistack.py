@@ -1,122 +1,22 @@
 """Real-stack helpers for the API tests: rig + controller + estimator (``vcmrig up``), recorder and
 the API as separate processes on 127.0.0.1 with their own ports and a tmp data directory.
 
-Nothing is mocked; synchronisation is by READY lines and polling with deadlines.
+Nothing is mocked; synchronisation is by READY lines and polling with deadlines (ports, waits and
+processes are :mod:`tests.support.procs`'s).
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
-import signal
-import socket
-import subprocess
 import sys
-import threading
-import time
-from collections import deque
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import httpx
 
+from tests.support.procs import Proc, free_port, free_port_block, wait_until
+
 TOKEN = "test-token-0123456789"
-READY_TIMEOUT = 120.0
-
-
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_base_port(n: int = 4) -> int:
-    """A base port with ``n`` consecutive free ports (peer mode uses base + 0..3)."""
-    seed = (os.getpid() * 7919) % 20000
-    for i in range(400):
-        base = 21000 + (seed + i * 37) % 20000
-        if all(_port_free(base + j) for j in range(n)):
-            return base
-    raise RuntimeError("no free port range")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_until(fn: Callable[[], Any], timeout: float, what: str, interval: float = 0.02) -> Any:
-    """Poll ``fn`` until it returns a truthy value (returned) or fail after ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    last: Any = None
-    while time.monotonic() < deadline:
-        last = fn()
-        if last:
-            return last
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what} (last: {last!r})")
-
-
-class Proc:
-    """A child process whose output is collected; ``ready`` is set on its READY line."""
-
-    def __init__(self, name: str, argv: list[str], env: dict[str, str], ready_prefix: str) -> None:
-        self.name = name
-        self.argv = argv
-        self.env = env
-        self.ready_prefix = ready_prefix
-        self.lines: deque[str] = deque(maxlen=2000)
-        self.ready = threading.Event()
-        self.ready_line = ""
-        self.proc = subprocess.Popen(
-            argv,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            bufsize=1,
-            start_new_session=True,
-        )
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line)
-            if self.ready_prefix in line and not self.ready.is_set():
-                self.ready_line = line
-                self.ready.set()
-
-    def wait_ready(self, timeout: float = READY_TIMEOUT) -> None:
-        deadline = time.monotonic() + timeout
-        while not self.ready.wait(0.05):
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"{self.name} exited: {self.output()[-3000:]}")
-            if time.monotonic() > deadline:
-                raise RuntimeError(
-                    f"{self.name} not ready in {timeout:g} s: {self.output()[-3000:]}"
-                )
-
-    def output(self) -> str:
-        return "".join(self.lines)
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 15.0) -> int:
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.proc.pid, sig)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(10)
-        return int(self.proc.returncode)
 
 
 class Stack:
@@ -131,7 +31,7 @@ class Stack:
     ):
         self.tmp = tmp
         self.mode = mode
-        self.base = free_base_port()
+        self.base = free_port_block(4)
         self.api_port = free_port()
         self.data = tmp / "data"
         self.env = dict(os.environ)

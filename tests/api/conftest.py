@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from apistack import Stack
+
+from tests.api.apistack import Stack
 
 
 @pytest.fixture(scope="module")

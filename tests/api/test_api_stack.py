@@ -21,11 +21,13 @@ import numpy as np
 import pytest
 import schemathesis
 import websockets
-from apistack import TOKEN, Proc, Stack, wait_until
 from hypothesis import HealthCheck, Phase
 from vcmrig import frf
 from vcmrig.recorder.export import read_csv
 from vcmrig.recorder.store import StoreReader, decode_sample
+
+from tests.api.apistack import TOKEN, Stack
+from tests.support.procs import Proc, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -971,7 +973,7 @@ def test_zz_schemathesis_no_server_errors_anywhere(stack: Stack) -> None:
     # no request can kill a process: every one is still there (the 5e-324 kg scenario request
     # used to end the rig process with a ZeroDivisionError)
     for name, proc in fuzz_stack.procs.items():
-        assert proc.proc.poll() is None, f"{name} died during fuzzing:\n{proc.output()[-3000:]}"
+        assert proc.alive(), f"{name} died during fuzzing:\n{proc.output()[-3000:]}"
     with fuzz_stack.client() as c:
         alive = c.get("/api/rig").json()["processes"]
     assert all(alive[r]["alive"] for r in ("rig", "controller", "estimator", "recorder")), alive

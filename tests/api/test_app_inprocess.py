@@ -6,7 +6,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from apistack import free_base_port
 from fastapi.testclient import TestClient
 from vcmrig.api.auth import (
     AuthConfigError,
@@ -19,6 +18,8 @@ from vcmrig.api.auth import (
 from vcmrig.api.main import create_app
 from vcmrig.settings import load_settings
 
+from tests.support.procs import free_port_block
+
 TOKEN = "inprocess-token-123"
 
 
@@ -29,7 +30,7 @@ def client(tmp_path: Path) -> Iterator[TestClient]:
     (static / "index.html").write_text("<html><body>vcmrig dashboard</body></html>")
     settings = load_settings(
         environ={},
-        zenoh={"port": free_base_port()},
+        zenoh={"port": free_port_block()},
         recorder={"data_dir": str(tmp_path / "data")},
         api={"static_dir": str(static), "query_timeout": 0.3, "max_body_bytes": 2048},
     )
@@ -121,7 +122,7 @@ def test_websocket_hello_and_bad_channel(client: TestClient) -> None:
 def test_non_loopback_clients_need_the_token_for_reads(tmp_path: Path) -> None:
     settings = load_settings(
         environ={},
-        zenoh={"port": free_base_port()},
+        zenoh={"port": free_port_block()},
         recorder={"data_dir": str(tmp_path / "data")},
     )
     app = create_app(settings, token=TOKEN)

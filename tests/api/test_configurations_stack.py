@@ -14,8 +14,10 @@ from typing import Any
 
 import httpx
 import pytest
-from apistack import Stack, wait_until
-from oldschema import write_v2_file
+
+from tests.api.apistack import Stack
+from tests.api.oldschema import write_v2_file
+from tests.support.procs import wait_until
 
 pytestmark = pytest.mark.integration
 

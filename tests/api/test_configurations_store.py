@@ -11,14 +11,15 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from oldschema import write_v2_file
-from test_recorder_core import FakeClock, _run
 from vcmrig import build
 from vcmrig.configuration import contents as c
 from vcmrig.configuration.store import ConfigStore, Ref, resolve
 from vcmrig.recorder.recorder import MoveRecorder, RecorderConfig, default_metrics
 from vcmrig.recorder.store import SCHEMA_VERSION, StoreReader, StoreWriter
 from vcmrig.settings import load_settings
+
+from tests.api.oldschema import write_v2_file
+from tests.api.test_recorder_core import FakeClock, _run
 
 
 def _doc() -> dict[str, Any]:

@@ -13,7 +13,9 @@ from typing import Any
 import httpx
 import pytest
 import websockets
-from apistack import Stack, wait_until
+
+from tests.api.apistack import Stack
+from tests.support.procs import wait_until
 
 pytestmark = pytest.mark.integration
 

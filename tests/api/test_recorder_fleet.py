@@ -6,10 +6,11 @@ from __future__ import annotations
 import sqlite3
 from pathlib import Path
 
-from test_recorder_core import FakeClock, _ev, _run
 from vcmrig.recorder.recorder import MoveRecorder, RecorderConfig, default_metrics
 from vcmrig.recorder.store import SCHEMA_VERSION, StoreReader, StoreWriter, encode_sample
 from vcmrig.runtime.keys import ANY_RIG, Keys, rig_of
+
+from tests.api.test_recorder_core import FakeClock, _ev, _run
 
 _V1 = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);

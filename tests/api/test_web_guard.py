@@ -14,7 +14,8 @@ from collections.abc import Iterator
 import httpx
 import pytest
 import websockets
-from apistack import TOKEN, Stack
+
+from tests.api.apistack import TOKEN, Stack
 
 pytestmark = pytest.mark.integration
 

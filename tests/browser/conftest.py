@@ -12,17 +12,14 @@ import contextlib
 import os
 import shutil
 import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "api"))
-
-from apistack import TOKEN, Stack
-from browserkit import CHROMIUM, CHROMIUM_ARGS, REPO, VIEWPORT, in_ci, stack_mode
+from tests.api.apistack import TOKEN, Stack
+from tests.browser.browserkit import CHROMIUM, CHROMIUM_ARGS, REPO, VIEWPORT, in_ci, stack_mode
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -8,9 +8,10 @@ from typing import Any
 
 import httpx
 import pytest
-from apistack import TOKEN, Stack
-from browserkit import screenshot
 from playwright.sync_api import expect
+
+from tests.api.apistack import TOKEN, Stack
+from tests.browser.browserkit import screenshot
 
 pytestmark = pytest.mark.browser
 

@@ -13,10 +13,12 @@ from typing import Any
 
 import httpx
 import pytest
-from apistack import TOKEN, Stack, wait_until
-from browserkit import PROCESSES, REPO, screenshot, stack_mode
 from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 from playwright.sync_api import expect
+
+from tests.api.apistack import TOKEN, Stack
+from tests.browser.browserkit import PROCESSES, REPO, screenshot, stack_mode
+from tests.support.procs import wait_until
 
 pytestmark = pytest.mark.browser
 

@@ -12,9 +12,11 @@ from typing import Any
 
 import httpx
 import pytest
-from apistack import TOKEN, Stack, wait_until
-from browserkit import CHROMIUM, in_ci, screenshot
 from playwright.sync_api import expect
+
+from tests.api.apistack import TOKEN, Stack
+from tests.browser.browserkit import CHROMIUM, in_ci, screenshot
+from tests.support.procs import wait_until
 
 pytestmark = pytest.mark.browser
 

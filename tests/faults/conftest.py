@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from faultstack import FaultStack
+
+from tests.faults.faultstack import FaultStack
 
 
 @pytest.hookimpl(tryfirst=True, hookwrapper=True)

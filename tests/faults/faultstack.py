@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import re
 import shutil
 import signal
@@ -18,15 +17,13 @@ from typing import Any
 
 import httpx
 import zenoh
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "api"))
-
-from apistack import Proc, Stack, wait_until
 from vcmrig.recorder.store import StoreReader
 from vcmrig.runtime.session import ROLE_PORT_OFFSET
 
+from tests.api.apistack import Stack
+from tests.support.procs import ROOT, Proc, dump_logs, wait_until
+
 CORE = ("rig", "controller", "estimator")
-ROOT = Path(__file__).resolve().parents[2]
 SMALL_TCP_BUFFER = 16384  # bytes (the kernel doubles it)
 SMALL_DATA_QUEUE = 2  # batches per link
 
@@ -155,10 +152,10 @@ class FaultStack(Stack):
 
     def pause(self, role: str) -> None:
         """SIGSTOP the process (a stalled, not a dead, process: its sockets stay open)."""
-        os.killpg(self.procs[role].proc.pid, signal.SIGSTOP)
+        self.procs[role].signal(signal.SIGSTOP)
 
     def resume(self, role: str) -> None:
-        os.killpg(self.procs[role].proc.pid, signal.SIGCONT)
+        self.procs[role].signal(signal.SIGCONT)
 
     def cut_link(self, a: str, b: str) -> int:
         """Drop every TCP connection between processes ``a`` and ``b`` (``ss -K``: the kernel
@@ -167,7 +164,7 @@ class FaultStack(Stack):
         ss = shutil.which("ss")
         if ss is None:
             raise OSError("ss (iproute2) is not installed")
-        pids = {role: self.procs[role].proc.pid for role in (a, b)}
+        pids = {role: self.procs[role].pid for role in (a, b)}
         ports = {role: self.base + ROLE_PORT_OFFSET[role] for role in (a, b)}
         table = subprocess.run([ss, "-tnpH"], capture_output=True, text=True, check=True).stdout
         local: list[int] = []
@@ -234,4 +231,4 @@ class FaultStack(Stack):
                 p.stop()
 
     def dump(self) -> str:
-        return "\n".join(f"----- {n}\n{p.output()[-4000:]}" for n, p in self.procs.items())
+        return dump_logs(self.procs.values(), tail=4000)

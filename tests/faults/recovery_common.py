@@ -7,10 +7,11 @@ import sqlite3
 import time
 from typing import Any
 
-from apistack import wait_until
-from faultstack import FaultStack
 from vcmrig.runtime.ops import RigClient
 from vcmrig.settings import load_settings
+
+from tests.faults.faultstack import FaultStack
+from tests.support.procs import wait_until
 
 STOP_S = 2.5  # the recorder stays stopped this long (the fault's duration)
 DENSE = ("state", "command", "status")

@@ -26,7 +26,6 @@ from typing import Any
 import httpx
 import pytest
 import zenoh
-from apistack import TOKEN, Proc, free_port, wait_until
 from vcmrig.runtime import access
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
@@ -35,6 +34,9 @@ from vcmrig.runtime.node import encoding_of
 from vcmrig.runtime.ops import RigClient
 from vcmrig.runtime.session import open_session, plan_session
 from vcmrig.settings import Settings, load_settings
+
+from tests.api.apistack import TOKEN
+from tests.support.procs import Proc, dump_logs, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -106,9 +108,7 @@ class Router:
         return zenoh.open(conf)
 
     def dump(self) -> str:
-        return "\n".join(
-            f"----- {p.name}: {' '.join(p.argv)}\n{p.output()[-4000:]}" for p in self.procs
-        )
+        return dump_logs(self.procs, tail=4000)
 
     def close(self) -> None:
         for p in reversed(self.procs):

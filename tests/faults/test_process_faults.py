@@ -17,8 +17,13 @@ from __future__ import annotations
 import msgspec
 import pytest
 import zenoh
-from apistack import wait_until
-from faultstack import (
+from vcmrig.recorder.store import OUTCOME_UNKNOWN
+from vcmrig.runtime import messages as m
+from vcmrig.runtime.keys import Keys
+from vcmrig.runtime.ops import RigClient
+from vcmrig.settings import load_settings
+
+from tests.faults.faultstack import (
     CLOSED,
     FaultStack,
     get_move,
@@ -29,11 +34,7 @@ from faultstack import (
     rig_ok,
     wait_recording,
 )
-from vcmrig.recorder.store import OUTCOME_UNKNOWN
-from vcmrig.runtime import messages as m
-from vcmrig.runtime.keys import Keys
-from vcmrig.runtime.ops import RigClient
-from vcmrig.settings import load_settings
+from tests.support.procs import wait_until
 
 pytestmark = pytest.mark.integration
 

@@ -14,8 +14,9 @@ import time
 from collections.abc import Iterator
 
 import pytest
-from apistack import wait_until
-from faultstack import (
+from vcmrig.runtime import messages as m
+
+from tests.faults.faultstack import (
     CLOSED,
     FaultStack,
     loop_closed_again,
@@ -26,7 +27,7 @@ from faultstack import (
     wait_recording,
     watch_states,
 )
-from vcmrig.runtime import messages as m
+from tests.support.procs import wait_until
 
 pytestmark = pytest.mark.integration
 

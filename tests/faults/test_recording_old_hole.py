@@ -8,8 +8,15 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from faultstack import FaultStack, small_buffer_zenoh
-from recovery_common import DENSE, client, move_with_stopped_recorder, recorder_status, stored
+
+from tests.faults.faultstack import FaultStack, small_buffer_zenoh
+from tests.faults.recovery_common import (
+    DENSE,
+    client,
+    move_with_stopped_recorder,
+    recorder_status,
+    stored,
+)
 
 pytestmark = pytest.mark.integration
 

@@ -14,9 +14,12 @@ from collections.abc import Iterator
 
 import msgspec
 import pytest
-from apistack import wait_until
-from faultstack import FaultStack, small_buffer_zenoh
-from recovery_common import (
+from vcmrig.runtime import messages as m
+from vcmrig.runtime.keys import Keys
+from vcmrig.runtime.ops import RigClient
+
+from tests.faults.faultstack import FaultStack, small_buffer_zenoh
+from tests.faults.recovery_common import (
     DENSE,
     STOP_S,
     client,
@@ -24,9 +27,7 @@ from recovery_common import (
     recorder_status,
     stored,
 )
-from vcmrig.runtime import messages as m
-from vcmrig.runtime.keys import Keys
-from vcmrig.runtime.ops import RigClient
+from tests.support.procs import wait_until
 
 pytestmark = pytest.mark.integration
 

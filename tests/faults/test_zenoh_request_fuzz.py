@@ -10,13 +10,14 @@ from typing import Any
 
 import msgspec
 import pytest
-from faultstack import FaultStack
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.ops import RigClient
 from vcmrig.settings import load_settings
+
+from tests.faults.faultstack import FaultStack
 
 pytestmark = pytest.mark.integration
 
@@ -97,5 +98,5 @@ def test_fuzzed_requests_are_answered_and_kill_nothing(
 
     run()
     for name, proc in stack.procs.items():
-        assert proc.proc.poll() is None, f"{name} died:\n{proc.output()[-3000:]}"
+        assert proc.alive(), f"{name} died:\n{proc.output()[-3000:]}"
     stack.wait_operational()

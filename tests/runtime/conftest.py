@@ -8,8 +8,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from rtstack import Stack
 from vcmrig.settings import Settings
+
+from tests.runtime.rtstack import Stack
 
 
 @pytest.hookimpl(tryfirst=True, hookwrapper=True)

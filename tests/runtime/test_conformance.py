@@ -10,7 +10,8 @@ import sys
 from typing import Any
 
 import pytest
-from rtstack import Stack
+
+from tests.runtime.rtstack import Stack
 
 pytestmark = pytest.mark.integration
 

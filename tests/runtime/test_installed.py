@@ -20,8 +20,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rtstack import ROOT, Proc, Stack, wait_for
 from vcmrig.runtime import messages as m
+
+from tests.runtime.rtstack import Stack
+from tests.support.procs import ROOT, Proc, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -119,7 +121,7 @@ def test_wheel_in_a_fresh_venv_outside_the_checkout_runs_lockstep(
     rig = Proc("rig", [vcmrig, "rig", *net, "--lockstep", "--steps", str(STEPS),
                        "--record", str(record)], run_env, cwd=away)  # fmt: skip
     stack.procs.append(rig)
-    wait_for(lambda: not rig.alive(), 60, "the installed lock-step run to finish")
+    wait_until(lambda: not rig.alive(), 60, "the installed lock-step run to finish")
     assert rig.popen.returncode == 0, rig.output()
     rows = np.genfromtxt(record, delimiter=",", names=True)
     assert len(rows) == STEPS

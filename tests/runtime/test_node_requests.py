@@ -11,8 +11,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from rtstack import free_port_block
 from vcmrig.settings import load_settings
+
+from tests.support.procs import free_port_block
 
 pytestmark = pytest.mark.integration
 

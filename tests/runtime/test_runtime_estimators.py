@@ -11,10 +11,12 @@ import math
 from typing import Any
 
 import pytest
-from rtstack import Collector, Stack, wait_for
-from test_runtime_stack import wait_running
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
+
+from tests.runtime.rtstack import Collector, Stack
+from tests.runtime.test_runtime_stack import wait_running
+from tests.support.procs import wait_until
 
 pytestmark = pytest.mark.integration
 NAMES = ("default", "rls", "rive_paper")
@@ -34,7 +36,7 @@ def test_all_estimators_valid_after_moves_and_held_at_rest(stack: Stack, client_
     params = Collector(c.session, Keys(stack.rig_id).params_all, m.EstimatorParams)
     try:
         # idle first, as a new user's stack is: nothing learnt, nothing drifts
-        wait_for(lambda: all(_last(params, n) for n in NAMES), 10, "params of every estimator")
+        wait_until(lambda: all(_last(params, n) for n in NAMES), 10, "params of every estimator")
         for n in NAMES:
             p = _last(params, n)
             assert not p.excited and p.excitation.startswith("at rest"), p
@@ -51,7 +53,7 @@ def test_all_estimators_valid_after_moves_and_held_at_rest(stack: Stack, client_
             last = [_last(params, n) for n in NAMES]
             return all(p is not None and not p.excited for p in last)
 
-        wait_for(all_held, 10, "every estimator at rest after the moves")
+        wait_until(all_held, 10, "every estimator at rest after the moves")
         held = {n: _last(params, n) for n in NAMES}
         for n, p in held.items():
             assert p.valid, (n, p.reason, p.health)
@@ -59,7 +61,7 @@ def test_all_estimators_valid_after_moves_and_held_at_rest(stack: Stack, client_
             assert math.isfinite(p.sigma_m) and p.sigma_m > 0.0, (n, p.sigma_m)
             assert p.idle_k >= 0
         k0 = max(p.k for p in held.values())
-        wait_for(lambda: min(_last(params, n).k for n in NAMES) > k0 + 1000, 10, "1 s at rest")
+        wait_until(lambda: min(_last(params, n).k for n in NAMES) > k0 + 1000, 10, "1 s at rest")
         for n in NAMES:
             later = _last(params, n)
             assert not later.excited
@@ -110,10 +112,10 @@ def test_lockstep_estimates_stay_put_through_a_minute_at_rest(
     params = Collector(c.session, Keys(stack.rig_id).params_all, m.EstimatorParams)
     try:
         rig = stack.start("rig", "--lockstep", "--scenario", str(scen))
-        wait_for(lambda: not rig.alive(), 240, "62 s of lock-step samples")
+        wait_until(lambda: not rig.alive(), 240, "62 s of lock-step samples")
         assert rig.popen.returncode == 0
         n = 62_000
-        wait_for(
+        wait_until(
             lambda: all((p := _last(params, nm)) is not None and p.k > n - 200 for nm in NAMES),
             30,
             "the estimators' last parameters",

@@ -16,9 +16,11 @@ import msgspec
 import numpy as np
 import pytest
 import zenoh
-from rtstack import ROOT, Collector, Stack, free_port_block, wait_for
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.keys import Keys
+
+from tests.runtime.rtstack import Collector, Stack
+from tests.support.procs import ROOT, free_port_block, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -38,7 +40,7 @@ def wait_running(client: Any, timeout: float = 20.0, what: str = "rig armed") ->
         return bool(r.ok and r.data.get("state") == "running")
 
     try:
-        wait_for(check, timeout, what)
+        wait_until(check, timeout, what)
     except AssertionError as exc:
         raise AssertionError(f"{exc}; last rig status reply: {last[0] if last else None}") from exc
 
@@ -81,7 +83,7 @@ def test_realtime_moves_metrics_counters_and_independent_logger(
             raw.append(msgspec.msgpack.decode(s.payload.to_bytes()))
 
         sub = ind.declare_subscriber(f"vcmrig/{stack.rig_id}/rig/state", on_state)
-        wait_for(lambda: len(raw) > 10, 5, "first states at the independent logger")
+        wait_until(lambda: len(raw) > 10, 5, "first states at the independent logger")
         n0, t0 = len(raw), time.monotonic()
 
         c.watch_events()
@@ -102,7 +104,7 @@ def test_realtime_moves_metrics_counters_and_independent_logger(
                 # actuator can run off by millimetres: then the event must say so (below)
                 assert ev.max_abs_error < travel, ev
             done[reply.data["move_id"]] = m.event_fields(ev)
-        wait_for(lambda: time.monotonic() - t0 > 1.5, 5, "1.5 s of states")
+        wait_until(lambda: time.monotonic() - t0 > 1.5, 5, "1.5 s of states")
         sub.undeclare()
         got = raw[n0:]
     elapsed = time.monotonic() - t0
@@ -177,7 +179,7 @@ def test_lockstep_reproduces_simulate_bit_for_bit(stack: Stack, tmp_path: Path) 
     stack.start("estimator")
     record = tmp_path / "rig.csv"
     rig = stack.start("rig", "--lockstep", "--scenario", str(scen_path), "--record", str(record))
-    wait_for(lambda: not rig.alive(), 60, "the lock-step run to finish")
+    wait_until(lambda: not rig.alive(), 60, "the lock-step run to finish")
     assert rig.popen.returncode == 0
     got = np.genfromtxt(record, delimiter=",", names=True)
     assert len(got) == ref.n == 600
@@ -201,12 +203,12 @@ def test_controller_killed_mid_move_rig_goes_safe_then_rejoins(
     c.watch_events()
     reply = c.move(0.01, duration=1.0)
     assert reply.ok, reply.reason
-    wait_for(lambda: c.status().data.get("state") == "moving", 5, "move running")
+    wait_until(lambda: c.status().data.get("state") == "moving", 5, "move running")
     t_kill = time.time()
     procs["controller"].signal(signal.SIGKILL)
     ev = c.wait_event(lambda e: e.source == "rig" and e.severity == "fault", 3.0)
     assert ev is not None, "no fault event from the rig"
-    wait_for(lambda: states.last() and states.last().flags & m.FLAG_WATCHDOG, 3, "safe flag")
+    wait_until(lambda: states.last() and states.last().flags & m.FLAG_WATCHDOG, 3, "safe flag")
     st = list(states.items)
     i_safe = next(i for i, s in enumerate(st) if s.flags & m.FLAG_WATCHDOG)
     assert max(s.ck for s in st[:i_safe]) > 0, "no command applied before the fault"
@@ -219,7 +221,7 @@ def test_controller_killed_mid_move_rig_goes_safe_then_rejoins(
     # a restarted controller rejoins; the fault stays latched until reset
     stack.start("controller", name="controller-2")
     # until the restarted controller has heard the rig it answers "unavailable": wait for that
-    refused = wait_for(
+    refused = wait_until(
         lambda: (r := c.move(0.002)).code != "unavailable" and r, 10, "the controller hears the rig"
     )
     assert not refused.ok and refused.code == "state" and "reset" in refused.reason, refused
@@ -238,20 +240,20 @@ def test_estimator_killed_loop_continues_degraded(stack: Stack, client_of: Any) 
     keys = Keys(stack.rig_id)
     c = client_of()
     wait_running(c, what="rig armed")
-    wait_for(lambda: c.status().data.get("estimator_alive"), 10, "estimator seen by controller")
+    wait_until(lambda: c.status().data.get("estimator_alive"), 10, "estimator seen by controller")
     c.watch_events()
     status = Collector(c.session, keys.controller_status, m.ControllerStatus)
     procs["estimator"].signal(signal.SIGKILL)
     ev = c.wait_event(lambda e: e.kind == "degraded", 5)
     assert ev is not None and "estimator lost" in ev.message
-    wait_for(lambda: status.last() and status.last().degraded, 3, "degraded in controller/status")
+    wait_until(lambda: status.last() and status.last().degraded, 3, "degraded in controller/status")
     k0 = status.last().k
     reply = c.move(0.003, duration=0.05)
     assert reply.ok, reply.reason
     done = c.wait_move(reply.data["move_id"], 10)
     assert done is not None and done.kind == "move_done"
     # controller/status comes every 20 samples: wait for one 50 samples on
-    wait_for(lambda: status.last().k > k0 + 50, 5, "controller/status 50 samples later")
+    wait_until(lambda: status.last().k > k0 + 50, 5, "controller/status 50 samples later")
     assert status.last().degraded
     assert rig_running(c)
     status.close()
@@ -322,7 +324,7 @@ def test_router_client_mode_with_the_docker_compose_commands(
         assert check[0] == "CMD", check
         exe = [sys.executable, "-m", "vcmrig"] if check[1] == "vcmrig" else [sys.executable]
         env = {**stack.env, **env_of(role)}
-        ok = wait_for(
+        ok = wait_until(
             lambda check=check, exe=exe, env=env: subprocess.run(
                 [*exe, *check[2:]], cwd=ROOT, env=env, capture_output=True, timeout=60,
                 check=False,
@@ -350,8 +352,8 @@ def test_router_client_mode_with_the_docker_compose_commands(
     assert reply.ok, reply.reason
     done = c.wait_move(reply.data["move_id"], 10, reply.data["k"])
     assert done is not None and done.kind == "move_done"
-    wait_for(lambda: len(params.items) > 5, 5, "estimator params through the router")
-    wait_for(lambda: len(states.items) > 300, 10, "states through the router")
+    wait_until(lambda: len(params.items) > 5, 5, "estimator params through the router")
+    wait_until(lambda: len(states.items) > 300, 10, "states through the router")
     assert contiguous([s.k for s in states.items])
     states.close()
     params.close()
@@ -368,7 +370,7 @@ def test_router_client_mode_with_the_docker_compose_commands(
         return any(str(i["id"]) == str(reply.data["move_id"]) and i["state"] == "done"
                    for i in items)  # fmt: skip
 
-    wait_for(recorded, 20, "the move recorded and listed by the API")
+    wait_until(recorded, 20, "the move recorded and listed by the API")
     assert list(volume.glob("*.sqlite")), "the recorder's database is not on the volume"
 
 
@@ -433,7 +435,7 @@ def test_malformed_payloads_on_every_key_are_dropped(stack: Stack, client_of: An
             and c.status("estimator").data["malformed"] >= 2 * len(bad)
         )
 
-    wait_for(counted, 5, "malformed payloads counted by every process")
+    wait_until(counted, 5, "malformed payloads counted by every process")
     assert all(p.alive() for p in procs.values())
     assert rig_running(c)
     reply = c.move(0.002, duration=0.05)
@@ -541,9 +543,9 @@ def test_two_up_stacks_side_by_side_and_clean_shutdown(stack: Stack, client_of: 
         os.kill(children[2], signal.SIGKILL)
         ups[0].wait_line(r"estimator .* exited", 10)
         ups[0].signal(signal.SIGTERM)
-        wait_for(lambda: not ups[0].alive(), 15, "up to stop")
+        wait_until(lambda: not ups[0].alive(), 15, "up to stop")
         assert ups[0].popen.returncode == 0
-        wait_for(lambda: not any(_alive(pid) for pid in children), 5, "children gone")
+        wait_until(lambda: not any(_alive(pid) for pid in children), 5, "children gone")
         out = ups[0].output()
         assert "[up] stopped in" in out and "did not stop" not in out, out[-2000:]
     except BaseException:
@@ -609,10 +611,10 @@ def test_watchdog_counts_the_age_of_the_applied_command(stack: Stack, client_of:
     c = client_of()
     wait_running(c, what="rig armed")
     states = Collector(c.session, keys.state, m.RigState)
-    wait_for(lambda: len(states.items) > 50, 5, "states")
+    wait_until(lambda: len(states.items) > 50, 5, "states")
     procs["controller"].signal(signal.SIGSTOP)
     try:
-        wait_for(lambda: states.last().flags & m.FLAG_WATCHDOG, 5, "watchdog flag")
+        wait_until(lambda: states.last().flags & m.FLAG_WATCHDOG, 5, "watchdog flag")
     finally:
         procs["controller"].signal(signal.SIGCONT)
     st = list(states.items)
@@ -636,13 +638,13 @@ def test_estop_over_zenoh_forces_zero_output_at_the_next_tick(stack: Stack, clie
     states = Collector(c.session, keys.state, m.RigState)
     reply = c.move(0.01, duration=0.5)
     assert reply.ok, reply.reason
-    wait_for(lambda: states.last() is not None and abs(states.last().u) > 0.05, 5, "u != 0")
+    wait_until(lambda: states.last() is not None and abs(states.last().u) > 0.05, 5, "u != 0")
     t0 = time.monotonic()
     er = c.request("rig", "estop")
     t_reply = time.monotonic() - t0
     assert er.ok, er.reason
     k_latch = int(er.data["k"])
-    wait_for(lambda: states.last().k > k_latch + 5, 5, "states after the e-stop")
+    wait_until(lambda: states.last().k > k_latch + 5, 5, "states after the e-stop")
     by_k = {s.k: s for s in states.items}
     after = [s for k, s in sorted(by_k.items()) if k > k_latch]
     assert after[0].k == k_latch + 1, "the sample after the e-stop is missing"

@@ -1,0 +1,1 @@
+"""API and recorder tests (helpers in apistack.py)."""

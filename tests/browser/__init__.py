@@ -1,0 +1,1 @@
+"""Dashboard tests in chromium through Playwright (helpers in browserkit.py)."""

@@ -1,0 +1,1 @@
+"""Fault-injection tests (helpers in faultstack.py)."""
