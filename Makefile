@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: run test test-all test-fast pytest-fast lint typecheck pytest bench simulate paper clean install browser web
+.PHONY: run test test-all test-fast pytest-fast lint lint-js typecheck pytest bench simulate paper clean install browser web
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -41,6 +41,12 @@ lint: $(STAMP)
 
 typecheck: $(STAMP)
 	$(BIN)/mypy
+
+# The dashboard's JS (web/eslint.config.js). npx fetches the pinned eslint into npm's cache on its
+# first run, so this is not part of `make test`: CI would then depend on the registry for a tool.
+ESLINT ?= eslint@9.39.5
+lint-js:
+	cd web && npx --yes $(ESLINT) --max-warnings 0 .
 
 # `make test` (CI) runs everything: unit, CLI and in-process suites, the multi-process Zenoh stacks
 # (marker `integration`) and the real-browser dashboard suite (marker `browser`).

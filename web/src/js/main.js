@@ -202,7 +202,6 @@ class App {
     const r = f.reference?.r;
     if (r && r.length && r[r.length - 1] !== null) this.latestReference = r[r.length - 1];
     if (f.status) {
-      const prev = this.lastStatus;
       this.lastStatus = f.status;
       if (f.status.move_id) this.seenRunning.add(f.status.move_id);
       this.move.setActive(f.status);
