@@ -16,9 +16,11 @@ from typing import Any
 
 import numpy as np
 import pytest
-from rtstack import ROOT, Stack, wait_for
 from vcmrig import frf
 from vcmrig.runtime.ops import RigClient
+
+from tests.runtime.rtstack import Stack
+from tests.support.procs import ROOT, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -190,7 +192,7 @@ def test_ctrl_c_cancels_aborts_the_move_and_restores(stack: Stack, client: RigCl
         argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=stack.env
     )
     try:
-        wait_for(lambda: client.status().data.get("state") == "moving", 60, "the first move")
+        wait_until(lambda: client.status().data.get("state") == "moving", 60, "the first move")
         os.kill(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
@@ -199,7 +201,7 @@ def test_ctrl_c_cancels_aborts_the_move_and_restores(stack: Stack, client: RigCl
     assert proc.returncode == 130, err
     assert "cancelled" in err, err
     # the move was aborted at once (it had seconds to go), nothing queued after it
-    wait_for(lambda: client.status().data.get("state") == "idle", 10, "the abort")
+    wait_until(lambda: client.status().data.get("state") == "idle", 10, "the abort")
     st = client.status().data
     assert st["counters"]["moves_aborted"] >= 1 and not st["queued_ids"], st
     assert _compensation(client) == before
