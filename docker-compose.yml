@@ -13,13 +13,9 @@
 # the checkout's config/vcmrig.toml (mounted read-only, VCMRIG_CONFIG), so editing it and
 # restarting applies. VCMRIG_<SECTION>__<KEY> variables override single keys.
 #
-# Real time: the loop pair (rig, controller) runs on cpuset "1", everything else on "0". The two
-# get CAP_SYS_NICE (cap_add: SYS_NICE) so that they can run SCHED_FIFO (runtime.realtime_priority)
-# and nice -20: the rig then sleeps to its deadlines (runtime.wait = "auto") and its wake-up
-# preempts anything else on that CPU (README: Real time). Without the capability they fall back to
-# normal scheduling, and inside a 1-CPU cpuset "auto" resolves to "sleep" too (no CPU of its own
-# left over to spin on): set VCMRIG_RUNTIME__WAIT=spin there if the host has no SYS_NICE to give.
-# Scheduling groups: a spinning rig hands the CPU
+# Real time: the loop pair (rig, controller) runs on cpuset "1", everything else on "0". Inside a
+# 1-CPU cpuset runtime.wait = "auto" would resolve to "sleep" (no CPU of its own left over), so the
+# rig and controller set VCMRIG_RUNTIME__WAIT=spin. Scheduling groups: a spinning rig hands the CPU
 # to the controller with sched_yield() only within one scheduling group (Linux autogroups: one per
 # session, see vcmrig.runtime.timing.autogroup; in containers: one CPU cgroup per container).
 # Sharing a PID namespace (`pid: service:rig`) would not change that (it merges neither session nor
@@ -66,7 +62,7 @@ services:
     command: ["vcmrig", "rig", "--mode", "client", "--connect", "tcp/router:7447"]
     environment:
       <<: *env
-    cap_add: [SYS_NICE]                  # SCHED_FIFO + nice -20 (runtime.realtime_priority)
+      VCMRIG_RUNTIME__WAIT: spin
     cpuset: "1"
     healthcheck:
       <<: *health
@@ -77,7 +73,7 @@ services:
     command: ["vcmrig", "controller", "--mode", "client", "--connect", "tcp/router:7447"]
     environment:
       <<: *env
-    cap_add: [SYS_NICE]                  # SCHED_FIFO + nice -20 (runtime.realtime_priority)
+      VCMRIG_RUNTIME__WAIT: spin
     cpuset: "1"
     healthcheck:
       <<: *health

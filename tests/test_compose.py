@@ -56,9 +56,8 @@ def test_cpusets_wait_mode_health_checks_and_the_recordings_volume(
     for name, svc in services.items():
         assert svc.get("cpuset") == ("1" if name in LOOP else "0"), name
         env = svc.get("environment") or {}
-        if name in LOOP:  # SCHED_FIFO + nice -20 need CAP_SYS_NICE; then auto sleeps
-            assert "SYS_NICE" in svc.get("cap_add", []), name
-            assert env.get("VCMRIG_RUNTIME__WAIT", "auto") == "auto", name  # not spin under FIFO
+        if name in LOOP:  # auto would resolve to sleep inside a 1-CPU cpuset
+            assert env.get("VCMRIG_RUNTIME__WAIT") == "spin", name
         if _runs(svc) in up_roles():
             assert svc["healthcheck"]["test"][0] == "CMD", name
     volumes = compose["volumes"]

@@ -302,8 +302,8 @@ def test_router_client_mode_with_the_docker_compose_commands(
         "VCMRIG_API__HOST": "127.0.0.1",
         "VCMRIG_API__PORT": str(api_port),
         "VCMRIG_API_TOKEN": token,
-        # compose leaves the wait to auto (SCHED_FIFO with cap_add SYS_NICE: sleep; checked in
-        # tests/test_compose.py); here too, whatever the harness's own environment says
+        # compose sets spin for the loop pair (checked in tests/test_compose.py); on this shared
+        # development machine auto spins only when no other rig spins on the loop CPU
         "VCMRIG_RUNTIME__WAIT": "auto",
     }
 

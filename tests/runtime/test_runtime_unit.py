@@ -497,12 +497,9 @@ def test_loop_threads_are_reniced_all_of_them_and_later_ones_inherit() -> None:
 
 def test_fifo_or_a_clear_refusal_that_changes_nothing() -> None:
     """runtime.realtime_priority: with CAP_SYS_NICE every thread goes SCHED_FIFO; without it the
-    first (main) thread is refused and nothing changes; the wait for a FIFO rig is sleep."""
+    first (main) thread is refused and nothing changes."""
     import os
 
-    from vcmrig.runtime import timing
-
-    assert timing._choose_wait("auto", [4095], fifo=True) == ("sleep", " (auto: SCHED_FIFO)")
     if os.geteuid() == 0:
         out = _probe("0", "10")
         assert out["fifo"] == 4 and out["policies"] == [os.SCHED_FIFO], out
@@ -529,3 +526,38 @@ def test_move_request_v2_spells_the_limits_as_everywhere_and_takes_no_id() -> No
             m.decode_request(msgspec.msgpack.encode(bad), m.MoveRequest)
     with pytest.raises(ValueError, match=r"v_max \(velocity limit\) must lie within"):
         m.MoveRequest(target=0.0, v_max=1e9, a_max=1.0)  # the bound of v_max applies
+
+
+def test_a_fifo_spin_leaves_normal_tasks_a_window_each_period() -> None:
+    """Spinning under SCHED_FIFO (runtime.fifo_window_us): after the housekeeping the rig sleeps
+    the window once per period -- only when it ends WINDOW_GUARD_NS before the deadline -- and
+    spins (yields) the rest; without a window it never sleeps."""
+    import time
+
+    from vcmrig.runtime import timing
+
+    class Clock(timing.DeadlineClock):
+        slept: list[int]
+
+        def sleep_until(self, deadline_ns: int) -> None:
+            self.slept.append(deadline_ns - time.monotonic_ns())
+            super().sleep_until(deadline_ns)
+
+    for window in (0.0, 100e-6):
+        clock = Clock(5e-3, 80e-6, "spin", window)
+        clock.slept = []
+        clock.start()
+        done: list[int] = []
+        for k in range(1, 6):
+            lag = clock.wait_until(clock.deadline(k), lambda: done.append(1), lambda: True)
+            assert lag >= 0
+        assert len(done) == 5
+        if window:
+            assert len(clock.slept) == 5 and all(40_000 < s <= 100_000 for s in clock.slept)
+        else:
+            assert clock.slept == []
+    late = Clock(1e-3, 80e-6, "spin", 100e-6)
+    late.slept = []
+    late.start()
+    late.wait_until(late.deadline(0) + timing.WINDOW_GUARD_NS, lambda: None, lambda: True)
+    assert late.slept == []  # too close to the deadline: no window

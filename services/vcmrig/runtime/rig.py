@@ -64,6 +64,7 @@ class RigOptions:
     record: Path | None = None  # write every published sample as CSV at exit
     affinity: str = ""  # what timing.setup_process applied
     wait: str = "sleep"  # spin | sleep (runtime.wait resolved by timing.setup_process)
+    fifo: bool = False  # the loop threads run SCHED_FIFO (spin then leaves a window each period)
 
 
 class Rig:
@@ -511,7 +512,8 @@ class Rig:
     # ------------------------------------------------------------------ drivers
     def run_realtime(self) -> None:
         rt = self.s.runtime
-        clock = DeadlineClock(self.T, rt.spin_us * 1e-6, self.opts.wait)
+        window = rt.fifo_window_us * 1e-6 if self.opts.fifo and self.opts.wait == "spin" else 0.0
+        clock = DeadlineClock(self.T, rt.spin_us * 1e-6, self.opts.wait, window)
         period = clock.period_ns
         clock.start()
         k = 0
@@ -681,7 +683,8 @@ def main(
         node = Node(session, keys, "rig", settings.runtime.malformed_log_interval_s)
         node.install_signal_handlers()
         opts = RigOptions(
-            mode=mode, steps=steps, record=record, affinity=report.describe(), wait=report.wait
+            mode=mode, steps=steps, record=record, affinity=report.describe(), wait=report.wait,
+            fifo=report.fifo
         )
         rig = Rig(node, settings, plant, opts)
         node.announce()

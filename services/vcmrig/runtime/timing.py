@@ -244,12 +244,7 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
                 rep.nice = rt.loop_nice
             except (AttributeError, OSError) as exc:
                 rep.skipped.append(f"nice {rt.loop_nice}: {exc}")
-        if rt.realtime_priority > 0 and role == "rig" and rt.wait == "spin":
-            rep.skipped.append(
-                "SCHED_FIFO: not with runtime.wait = spin (a FIFO thread that spins starves "
-                "every other task on its CPU)"
-            )
-        elif rt.realtime_priority > 0:
+        if rt.realtime_priority > 0:
             try:
                 n = fifo_all_threads(rt.realtime_priority)
                 rep.applied.append(f"SCHED_FIFO {rt.realtime_priority} ({n} threads)")
@@ -257,7 +252,7 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
             except (AttributeError, OSError) as exc:
                 rep.skipped.append(f"SCHED_FIFO: {exc}")
     if role == "rig" and realtime:
-        rep.wait, why = _choose_wait(rt.wait, rep.cpus, fifo=rep.fifo)
+        rep.wait, why = _choose_wait(rt.wait, rep.cpus)
         rep.applied.append(f"wait={rep.wait}{why}")
     if group == "loop":
         group_name = autogroup()
@@ -297,23 +292,20 @@ def autogroup() -> str:
 _SPIN_LOCKS: list[int] = []  # flock'ed file descriptors, held for the life of the process
 
 
-def _choose_wait(wanted: str, cpus: Sequence[int], *, fifo: bool = False) -> tuple[str, str]:
-    """Resolve ``runtime.wait``: ``auto`` sleeps under ``SCHED_FIFO`` (the wake-up preempts
-    whatever runs on the CPU; a real-time thread spinning would starve the kernel's own threads
-    there); otherwise it spins only when the rig is pinned to loop CPUs that are not all the CPUs
-    there are, and no other rig already spins there (one lock file per CPU, in the temporary
-    directory, held while the process lives), and sleeps otherwise.
+def _choose_wait(wanted: str, cpus: Sequence[int]) -> tuple[str, str]:
+    """Resolve ``runtime.wait``: ``auto`` spins only when the rig is pinned to loop CPUs that are
+    not all the CPUs there are, and no other rig already spins there (one lock file per CPU, in
+    the temporary directory, held while the process lives); otherwise it sleeps.
 
     A spinning rig yields (``sched_yield``) thousands of times per period; Linux's EEVDF
     scheduler pushes a yielding task's virtual deadline back at every yield, so any other task
     that lands on the loop CPU -- a shell, a compiler, a browser nobody pinned, whatever its nice
     value -- runs its full slice, to the next scheduler tick (4 ms at HZ=250), before the rig
     ticks again: 1-16 ms gaps of the rig's clock, traced with ``sched_switch`` on this machine
-    under load (README: Real time)."""
+    under load (README: Real time). Under ``SCHED_FIFO`` it cannot: the loop spins with a
+    window for normal tasks (:class:`DeadlineClock`)."""
     if wanted != "auto":
         return wanted, ""
-    if fifo:
-        return "sleep", " (auto: SCHED_FIFO)"
     if not cpus or len(cpus) >= len(available_cpus()):
         return "sleep", " (auto: no loop CPU of its own)"
     import fcntl
@@ -335,9 +327,9 @@ def _choose_wait(wanted: str, cpus: Sequence[int], *, fifo: bool = False) -> tup
     return "sleep", " (auto: another rig already spins on the loop CPU)"
 
 
-ANSWER_POLL_NS: Final = 20_000
-"""With ``wait = "sleep"``: how long the rig sleeps between two looks for the controller's
-answer [ns] (each look costs a wake-up; the answer is seen at most this late)."""
+WINDOW_GUARD_NS: Final = 400_000
+"""The window (``fifo_window_us``) is slept only when it ends at least this long before the next
+deadline [ns]: waking an idle vCPU takes up to a few hundred microseconds."""
 
 
 class DeadlineClock:
@@ -351,21 +343,25 @@ class DeadlineClock:
       deadline and the controller's answer is never queued behind a sleeping timer. It costs one
       CPU (the loop CPU), as on a real-time host with a dedicated core.
     - ``"sleep"``: ``clock_nanosleep(TIMER_ABSTIME)`` until ``spin`` before the deadline, then the
-      same yield-spin; while it waits for the answer to the last sample it sleeps in steps of
-      :data:`ANSWER_POLL_NS` instead of yielding. Without ``SCHED_FIFO`` every wake-up depends on
-      the host's timer latency (measured 10x more late commands than spinning on a quiet 2-vCPU
-      VM); under ``SCHED_FIFO`` (the default where permitted) it is what keeps the loop on time
-      on a loaded host. A FIFO thread's ``sched_yield()`` only lets FIFO threads of its own
-      priority run, so a yield-spin waiting for the answer would hold off everything else that
-      answer may need on the loop CPU -- a Zenoh router in client mode, the kernel's softirq
-      thread -- until half the period is gone.
+      same yield-spin. Cheaper, but every wake-up depends on the host's timer latency: measured
+      10x more late commands on a 2-vCPU VM (bench/bench_runtime.py).
+
+    ``window_s`` (spin under ``SCHED_FIFO``, ``runtime.fifo_window_us``): once per period, after
+    the housekeeping, the rig sleeps this long. A FIFO thread's ``sched_yield()`` lets only FIFO
+    threads of its own priority run (the controller's, all FIFO too); without the window the
+    kernel's per-CPU threads (softirq, workqueues) would never run on the loop CPU, and RT
+    throttling would stop the loop for 50 ms every second. Nothing of normal priority can
+    delay the loop by more than the window.
     """
 
-    def __init__(self, period_s: float, spin_s: float, wait: str = "spin") -> None:
+    def __init__(
+        self, period_s: float, spin_s: float, wait: str = "spin", window_s: float = 0.0
+    ) -> None:
         if wait not in ("spin", "sleep"):
             raise ValueError(f"wait must be 'spin' or 'sleep', got {wait!r}")
         self.period_ns = round(period_s * 1e9)
         self.spin_ns = round(spin_s * 1e9)
+        self.window_ns = round(window_s * 1e9)
         self.wait = wait
         self.t0_ns = time.monotonic_ns()
         self._ts = _Timespec()
@@ -408,16 +404,12 @@ class DeadlineClock:
         now = clock()
         if work is not None:
             late_start = deadline_ns - self.period_ns // 2
-            if self.wait == "sleep":
-                poll = ANSWER_POLL_NS
-                while now < late_start and (ready is None or not ready()):
-                    self.sleep_until(min(now + poll, late_start))
-                    now = clock()
-            else:
-                while now < late_start and (ready is None or not ready()):
-                    yield_()
-                    now = clock()
+            while now < late_start and (ready is None or not ready()):
+                yield_()
+                now = clock()
             work()
+            if self.window_ns and deadline_ns - clock() > self.window_ns + WINDOW_GUARD_NS:
+                self.sleep_until(clock() + self.window_ns)  # normal tasks' share of the CPU
         if self.wait == "sleep" and deadline_ns - clock() > self.spin_ns:
             self.sleep_until(deadline_ns - self.spin_ns)
         now = clock()
