@@ -12,6 +12,8 @@ Rows (issue targets in brackets):
 
 - 1 kHz rig + controller [<= 0.1 % late, round trip p50 <= 100 us, p99 <= 600 us]
 - 2 kHz rig + controller [<= 0.5 %], 5 kHz reported
+- 1 kHz rig + controller beside three unpinned CPU hogs, normal scheduling vs
+  ``runtime.realtime_priority = 20`` (SCHED_FIFO where permitted) [reported]
 - 1 kHz whole stack: ``vcmrig up`` (three estimators, recorder, API) + 20 WebSocket clients +
   a full-rate ``vcmrig tap`` logger of every key [<= 0.3 %]
 - lock-step steps/s: floor, rig + controller [>= 15k], with estimator + adaptation [>= 8k]
@@ -277,6 +279,36 @@ def pair_run(rate: float, duration: float, env: dict[str, str], *, noop: bool) -
             p.stop()
     return {**summary(st, rate, duration), "moves": moves, "moves_done": done, "load": load,
             "what": "floor (no-op controller)" if noop else "rig + controller"}  # fmt: skip
+
+
+HOG = """
+import time
+end = time.monotonic() + {seconds}
+while time.monotonic() < end:
+    t = time.monotonic()
+    while time.monotonic() - t < 0.004 * {duty}:
+        pass
+    time.sleep(0.004 * (1 - {duty}))
+"""
+
+
+def loaded_pair_run(duration: float, env: dict[str, str], *, fifo: bool) -> dict[str, Any]:
+    """1 kHz rig + controller beside three unpinned CPU hogs (duty 70-90 %, nice 0: what a
+    browser, a build or a test run does to a host); ``fifo``: ``runtime.realtime_priority = 20``
+    (SCHED_FIFO with the window for normal tasks, README: Real time)."""
+    hogs = [
+        subprocess.Popen([sys.executable, "-c", HOG.format(seconds=duration + 60, duty=d)])
+        for d in (0.9, 0.8, 0.7)
+    ]
+    try:
+        env = {**env, "VCMRIG_RUNTIME__REALTIME_PRIORITY": "20" if fifo else "0"}
+        r = pair_run(1000.0, duration, env, noop=False)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    r["what"] = "rig + controller, 3 CPU hogs, " + ("SCHED_FIFO 20" if fifo else "normal")
+    return r
 
 
 async def _ws_client(url: str, until: float) -> int:
@@ -567,6 +599,8 @@ def main() -> int:
     ap.add_argument("--no-stack", action="store_true", help="skip the whole-stack and idle rows")
     ap.add_argument("--no-lockstep", action="store_true", help="skip the lock-step rows")
     ap.add_argument("--no-reference", action="store_true", help="skip ../shared/rtref")
+    ap.add_argument("--no-loaded", action="store_true",
+                    help="skip the rows beside three CPU hogs (normal vs SCHED_FIFO)")  # fmt: skip
     ap.add_argument("--json", help="write the results to this file")
     args = ap.parse_args()
     env = dict(os.environ)
@@ -580,6 +614,12 @@ def main() -> int:
             print(f"{rate:5.0f} Hz {r['what']}: late {r['late_pct']:.3f} % ({r['held']}/"
                   f"{r['ticks']}), rtt p50 {r['rtt_p50_us']:.0f} us p99 {r['rtt_p99_us']:.0f} us, "
                   f"stalls {r['stalls']}, load {r['load']}", flush=True)  # fmt: skip
+    if not args.no_loaded:
+        for fifo in (False, True):
+            r = loaded_pair_run(args.duration, env, fifo=fifo)
+            out["realtime"].append(r)
+            print(f"1000 Hz {r['what']}: late {r['late_pct']:.3f} % ({r['held']}/{r['ticks']}), "
+                  f"rtt p50 {r['rtt_p50_us']:.0f} us, load {r['load']}", flush=True)  # fmt: skip
     if not args.no_reference and RTREF.exists():
         out["reference"] = reference_run()
         for r in out["reference"]:
