@@ -532,6 +532,7 @@ def test_a_fifo_spin_leaves_normal_tasks_a_window_each_period() -> None:
     """Spinning under SCHED_FIFO (runtime.fifo_window_us): after the housekeeping the rig sleeps
     the window once per period -- only when it ends WINDOW_GUARD_NS before the deadline -- and
     spins (yields) the rest; without a window it never sleeps."""
+    import functools
     import time
 
     from vcmrig.runtime import timing
@@ -548,8 +549,9 @@ def test_a_fifo_spin_leaves_normal_tasks_a_window_each_period() -> None:
         clock.slept = []
         clock.start()
         done: list[int] = []
+        work = functools.partial(done.append, 1)
         for k in range(1, 6):
-            lag = clock.wait_until(clock.deadline(k), lambda: done.append(1), lambda: True)
+            lag = clock.wait_until(clock.deadline(k), work, lambda: True)
             assert lag >= 0
         assert len(done) == 5
         if window:

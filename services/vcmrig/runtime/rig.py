@@ -683,8 +683,12 @@ def main(
         node = Node(session, keys, "rig", settings.runtime.malformed_log_interval_s)
         node.install_signal_handlers()
         opts = RigOptions(
-            mode=mode, steps=steps, record=record, affinity=report.describe(), wait=report.wait,
-            fifo=report.fifo
+            mode=mode,
+            steps=steps,
+            record=record,
+            affinity=report.describe(),
+            wait=report.wait,
+            fifo=report.fifo,
         )
         rig = Rig(node, settings, plant, opts)
         node.announce()
