@@ -78,7 +78,7 @@ def test_fast_kernel_equals_reference_with_the_monitor(idle_record) -> None:  # 
 
 def test_sigma_covers_the_truth_in_open_loop() -> None:
     """The on-line default is consistent on open-loop PRBS: truth within 2 sigma."""
-    from ident_family import CELLS, METHODS, within
+    from tests.ident_family import CELLS, METHODS, within
 
     cell = next(c for c in CELLS if c.name == "prbs")
     inside = [within(cell, METHODS["default"](cell, generate(cell, s))) for s in range(4)]

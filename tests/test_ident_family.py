@@ -158,7 +158,7 @@ def test_bad_input_is_refused() -> None:
 
 def test_plant_params_of_family_are_physical() -> None:
     # the second plant really differs from the default one (the point of the family)
-    from ident_family import _params
+    from tests.ident_family import _params
 
     heavy = _params(_BY_NAME["heavy_fast_0.5um"])
     assert isinstance(heavy, PlantParams) and heavy.m == 0.8 and heavy.b == 3.0

@@ -118,7 +118,7 @@ def test_cli_json_with_columns_and_sigma(tmp_path: Path, record: Any) -> None:
 
 
 def test_feedforward_record_switches_to_the_online_default(tmp_path: Path) -> None:
-    from ident_family import CELLS
+    from tests.ident_family import CELLS
 
     cell = next(c for c in CELLS if c.name == "ff_on")
     path = _export(tmp_path / "ff.csv", generate(cell, 0))

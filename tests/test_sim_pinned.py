@@ -47,15 +47,19 @@ CASES: list[tuple[str, str, dict[str, Any]]] = [
     ("saturating", "default", {"estimators": ONE, "plant": {"u_max": 1.5}}),
 ]
 
+# Re-pinned 2026-12-20 after the one-allocator change (the schedule runner no longer names moves:
+# "m0001" became the servo's "m1", and a request refused after a fault carries no id): every
+# sample column, state, parameter trace and metric was checked equal, bit for bit, to the tree
+# before it (7fc6099), and the events equal once those ids are mapped.
 PINNED = {
-    "default": "ea2a5c30c3cce999130625e7bdf86db5fd55076bf7b7619acc44575e869a8256",
-    "default-one-estimator": "3dc2a1f01600761c93762ccc70658128f440b03503b4a43174bdcd4f39950654",
-    "discrete-wrong-model": "bac41b8ab249a6f274bb655ae72e83c1841c4683bc9c43945d0db799f69cf13f",
-    "payload-step": "7d12b89d827634e52a509375b6af1da77912689f1a21dc7a4d6cd9897c78d309",
-    "coloured-noise-scurve": "d8bd32e5e72291cef14860aad1f750d925e97dcd50a4a51d38c7b17c4a0ec7f0",
-    "pid-only": "957fcdd18a9171b5c2b3dbff559ff1dbd7ea028c72f531bf5b615f4583e24b81",
-    "fault": "efae568bcde8bb367060cbf023d07bf9712ede331becfd403be87c6e3e6e056f",
-    "saturating": "5b5de272d2d4b35177065939508bf1d66918fe5e862550e91ded80b31449874e",
+    "default": "e106f08ddd490ce846037b5b51d4ab2cd103e9deb5ffb1955a41dd9e5ccd100c",
+    "default-one-estimator": "b84541a63034e4c2030e0a8528f3f0ec855a5912ffdef7182bb7187660c9707f",
+    "discrete-wrong-model": "146bc8f05e12da1bde0ce3be2e78587a8df93b8057e5922355297071e318147d",
+    "payload-step": "6d2aa451c709830ebd28960670421715740384ac8b5ae6b5890dea008a6035b5",
+    "coloured-noise-scurve": "097b52cdedf23ae6b2c7a644536812758ec73679848fa039f2815e229ebe11ec",
+    "pid-only": "3c0f8b594444a2487172332ca38eb421a348450031304326217dcc6af6c7d9db",
+    "fault": "c614eabcb2739b1529e51c184a20ee20e182b4262443f90fa2230b3f5a625e1f",
+    "saturating": "b5212da45bf14d6fc3ac68d5e3603e510a09c971263e9340b4f3e88aa3b6f524",
 }
 
 
