@@ -314,6 +314,57 @@ def test_reset_restores_the_initial_state(cl_data: LoopData) -> None:
         np.testing.assert_array_equal(e.theta_internal, th)
 
 
+@pytest.mark.parametrize("fast", [True, False], ids=["fast", "generic"])
+@pytest.mark.parametrize("preset", ["default", "rls", "rive_paper", "dual_rate", "rive_reference"])
+def test_restart_is_a_non_finite_sample_that_is_not_counted(
+    cl_data: LoopData, preset: str, fast: bool
+) -> None:
+    """``restart()`` (a gap in the stream) restarts the histories exactly as a rejected sample
+    does, keeps theta and P, and counts nothing as rejected."""
+    cfg = replace(PRESETS[preset], fast=fast)
+    y, u, r = _cols(cl_data)
+    a, b = make_estimator(cfg, T), make_estimator(cfg, T)
+    for e in (a, b):
+        e.update_many(y[:700], u[:700], r[:700])
+    th, P = a.theta_internal, a.P
+    a.restart()
+    np.testing.assert_array_equal(a.theta_internal, th)
+    np.testing.assert_array_equal(a.P, P)
+    b.update(math.nan, 0.0, 0.0)
+    # samples 710.. after a gap of 10
+    na = a.update_many(y[710:], u[710:], r[710:])
+    nb = b.update_many(y[710:], u[710:], r[710:])
+    assert na == nb > 0
+    np.testing.assert_array_equal(a.theta_internal, b.theta_internal)
+    assert a.health.rejected_samples == 0 and b.health.rejected_samples == 1
+
+
+def test_a_gap_spanned_by_the_regression_biases_it_a_restart_does_not() -> None:
+    """Samples lost in the middle of a move (a dropped trace block): fed as if contiguous, one
+    regression row pairs y(k) with y(k-2) of 20 samples earlier; after ``restart()`` the
+    estimate is that of the data without the gap (to the noise)."""
+    d = closed_loop(1500, 5, plant_params("white", 1e-6, 1e-6))
+    y, u, r = _cols(d)
+    keep = np.ones(len(y), bool)
+    for g in range(300, len(y) - 100, 250):  # a 20-sample hole every 250 samples, mid-motion
+        keep[g : g + 20] = False
+    errs = {}
+    for how in ("spanned", "restart"):
+        e = make_estimator(DEFAULT_ESTIMATOR, T)
+        k0 = 0
+        for k in range(1, len(y) + 1):
+            if k == len(y) or keep[k] != keep[k - 1]:
+                if keep[k0]:
+                    if how == "restart":
+                        e.restart()
+                    e.update_many(y[k0:k], u[k0:k], r[k0:k])
+                k0 = k
+        est = e.estimate(KA, KF, KBEMF)
+        errs[how] = abs(est.m - 0.5) / 0.5
+    assert errs["restart"] < 0.05, errs
+    assert errs["spanned"] > 2 * errs["restart"], errs
+
+
 # -------------------------------------------------------------------------------- batch
 @pytest.mark.parametrize(
     "cfg", [PRESETS["rls"], PRESETS["rive_paper"], DEFAULT_ESTIMATOR], ids=["rls", "paper", "def"]

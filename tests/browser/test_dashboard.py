@@ -231,7 +231,11 @@ def test_parameter_charts_converge_to_the_truth(page: Any, operator_url: str, st
         page.wait_for_function(CONVERGED, timeout=30_000)
     except PlaywrightTimeoutError:
         screenshot(page, "06-parameters-NOT-converged")
-        raise AssertionError(f"estimates vs truth: {page.evaluate(LAST_PARAMS)}") from None
+        with httpx.Client(base_url=stack.url, timeout=15.0) as c:
+            est = c.get("/api/estimators", headers=AUTH).json().get("status")
+        raise AssertionError(
+            f"estimates vs truth: {page.evaluate(LAST_PARAMS)}; estimator: {est}"
+        ) from None
     legend = page.locator("#ch-m .u-legend")
     expect(legend).to_contain_text("truth")
     expect(legend).to_contain_text("0.5")

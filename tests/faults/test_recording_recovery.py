@@ -11,6 +11,7 @@ host's default ones hold seconds of telemetry, so a short stall would drop nothi
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import msgspec
 import pytest
@@ -78,14 +79,18 @@ def test_recorder_stopped_mid_move_records_every_sample(stack: FaultStack) -> No
         before = recorder_status(rc)
         move = move_with_stopped_recorder(stack, target=0.004)
         # the move's window is complete once its own holes are filled; holes in samples after it
-        # (the stopped recorder's buffers overflowed later) may still be in recovery: wait for it
-        # to settle before reading the counters (read at once, 'recovered' was sometimes 0 with
-        # 980 samples pending)
-        after = wait_until(
-            lambda: (st := recorder_status(rc))["samples_pending"] == 0 and st,
-            30,
-            "the recorder's recovery to settle",
-        )
+        # (the stopped recorder's buffers overflowed later) may still be in recovery. The status
+        # is a snapshot the recorder thread refreshes between inbox batches, so it can predate
+        # the closing the API already shows: wait for a snapshot that has the move recorded and
+        # nothing pending (one taken before the stall had no holes yet, hence nothing pending)
+        recorded = before["counters"]["moves_recorded"]
+
+        def settled() -> dict[str, Any] | None:
+            st = recorder_status(rc)
+            done = st["counters"]["moves_recorded"] > recorded and st["samples_pending"] == 0
+            return st if done else None
+
+        after = wait_until(settled, 30, "the recorder's recovery to settle")
         rec = move["recording"]
         print(f"SIGSTOP recorder {STOP_S} s: {rec['status']}, recovery {after['streams']}")
         # the publishers dropped what the stopped recorder could not take, the history had it

@@ -601,6 +601,8 @@ _I_GATED: Final = STATE_FIELDS.index("gated")
 _I_OK: Final = STATE_FIELDS.index("ok")
 _I_EW: Final = STATE_FIELDS.index("ew")
 _I_EV: Final = STATE_FIELDS.index("ev")
+_I_FILLED: Final = STATE_FIELDS.index("filled")
+_I_R1OK: Final = STATE_FIELDS.index("r1ok")
 
 
 def _floats(x: npt.ArrayLike) -> list[float]:
@@ -1074,6 +1076,23 @@ class RecursiveEstimator:
         if self._events:
             self._drain_events()
         return took != 0.0
+
+    def restart(self) -> None:
+        """Declare a discontinuity: the next sample does not follow the last one.
+
+        Call it when samples were lost (a gap in the stream): no regression may span the gap,
+        since ``y(k-1)``, ``y(k-2)`` and the filter and auxiliary-model states would belong to
+        samples before it. The signal histories restart on the next sample exactly as after a
+        non-finite sample (the prefilter and the auxiliary model start at rest there and
+        ``2 N + 5 Tf / T`` samples pass before the next step); ``theta``, ``P``, the residual
+        statistics, the excitation monitor and the counters are kept (nothing is counted as
+        rejected).
+        """
+        self._filled = 0
+        self._r1 = None
+        if self._fast is not None:
+            self._fs[_I_FILLED] = 0.0
+            self._fs[_I_R1OK] = 0.0
 
     def update_many(
         self, y: npt.ArrayLike, u: npt.ArrayLike, r: npt.ArrayLike | None = None

@@ -424,13 +424,16 @@ def _loop(fleet: FleetRecorder, inbox: _Inbox, stop: threading.Event) -> None:
             pass
         else:
             dispatch(rig, stream, payload)
-            # drain what is there without re-checking the clock each time
-            for _ in range(10_000):
+            # drain what is there, looking at the clock every 256 items only: a backlog (after
+            # a stall) does not hold back the tick (status snapshot, flushes, deadlines)
+            for i in range(1, 10_001):
                 try:
                     rig, stream, payload = q.get_nowait()
                 except queue.Empty:
                     break
                 dispatch(rig, stream, payload)
+                if not i & 255 and time.monotonic() >= next_tick:
+                    break
         if time.monotonic() >= next_tick:
             fleet.tick()
             next_tick = time.monotonic() + tick_every

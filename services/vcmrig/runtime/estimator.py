@@ -157,8 +157,11 @@ class EstimatorProcess:
                     self.last_k = k - 1
                 if k <= self.last_k:
                     continue  # duplicate (a lock-step re-offer)
-                if k != self.last_k + 1:
-                    self.gaps += 1
+                if k != self.last_k + 1:  # samples lost (a dropped block): no regression
+                    self.gaps += 1  # row may span the gap (tests/test_estimators.py: m +24 %)
+                    self._feed(ys, us, rs)
+                    for est in self.ests:
+                        est.restart()
                 self.last_k = k
                 if r is None:
                     r = self.last_r
