@@ -74,18 +74,28 @@ def watch_states(stack: FaultStack) -> Iterator[tuple[list[Any], int]]:
 
 def loop_closed_again(stack: FaultStack, samples: int = 200, timeout: float = 30.0) -> None:
     """After a fault on the real-time rig: reset to an operational, idle stack, then the rig
-    applies on-time commands again (``ck = k - 1``) with no safe flag, over ``samples`` samples
-    seen by an outside subscriber. (A move after it is what the lock-step suite checks: on a
-    host that stalls, a real-time move may trip the following-error limit by itself.)"""
+    applies the controller's commands again with no safe flag, over ``samples`` samples seen by
+    an outside subscriber. (A move after it is what the lock-step suite checks: on a host that
+    stalls, a real-time move may trip the following-error limit by itself.)
+
+    Behaviour, not timing: the loop is closed when the controller answers sample after sample
+    (``ck`` advances with ``k``) and the rig applies those answers within its watchdog, some of
+    them on time (``ck = k - 1``). The share on time is the benchmark's figure: on a host whose
+    wake-ups lag by milliseconds (a stalled VM) it falls well under half without anything being
+    wrong, while a loop still open (held or safe commands, ``ck = -1``) fails every clause."""
     from vcmrig.runtime import messages as m
 
     stack.wait_operational()
-    with watch_states(stack) as (got, _watchdog):
+    with watch_states(stack) as (got, watchdog):
         wait_until(lambda: len(got) >= samples, timeout, f"{samples} rig/state samples")
         seen = list(got)
-        on_time = [s for s in seen if s.ck == s.k - 1]
-        assert len(on_time) > samples // 2, f"{len(on_time)} of {len(seen)} commands on time"
-        assert not any(s.flags & m.FLAG_SAFE for s in on_time), "safe flag after the reset"
+        applied = [s for s in seen if s.ck >= 0 and s.k - 1 - s.ck <= watchdog]
+        on_time = [s for s in applied if s.ck == s.k - 1]
+        answered = {s.ck for s in applied}
+        why = f"{len(applied)} applied ({len(on_time)} on time) of {len(seen)} samples"
+        assert len(applied) > samples // 2 and on_time, why
+        assert len(answered) > samples // 4, f"{len(answered)} distinct answers: {why}"
+        assert not any(s.flags & m.FLAG_SAFE for s in applied), "safe flag after the reset"
 
 
 CLOSED = ("complete", "incomplete", "not_recorded")

@@ -22,7 +22,8 @@ liveliness the controller's liveliness token going away while armed puts the rig
 
 Timing on a loaded host makes commands late (held), never wrong: the checks are about what was
 applied, not about how fast. The excitation is small (``--amplitude``, default 0.02 V, and a
-6-sample +-u_max saturation burst with zero net impulse); the rig is left in its safe state.
++-2 u_max saturation burst of 3 + 3 applied samples with zero net impulse, its phases advanced
+on what the rig reports applying); the rig is left in its safe state.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ class _Answerer:
 
     pub: zenoh.Publisher
     law: Callable[[int], float] | None = None  # None: stay silent
+    observer: Callable[[m.RigState], None] | None = None  # sees each state before its answer
     sent: dict[int, float] = field(default_factory=dict)
     states: list[m.RigState] = field(default_factory=list)
     encodings: set[str] = field(default_factory=set)
@@ -68,6 +70,9 @@ class _Answerer:
             st = CODEC.decode(sample.payload.to_bytes(), m.RigState)
         except m.MalformedPayloadError:
             return
+        observer = self.observer
+        if observer is not None:
+            observer(st)
         law = self.law
         if law is not None:
             u = law(st.k)
@@ -84,6 +89,44 @@ class _Answerer:
     def count(self) -> int:
         with self.lock:
             return len(self.states)
+
+
+class _Burst:
+    """The saturation stimulus: ``+2 u_max`` until the rig has applied it for ``n`` samples,
+    then ``-2 u_max`` for as many applied samples, then 0 (zero net impulse, up to the commands
+    in flight at each switch).
+
+    The phases advance on what the rig reports applying (states whose ``ck`` was answered in
+    the phase, a held command counting once per sample it is held), not on a count of answers:
+    on a host that stalls, several answers arrive together and the rig applies only the newest,
+    so a fixed 3 + 3 sample burst could be skipped entirely. A phase gives up after
+    ``max_answers`` answers that the rig never applied (the check then fails: never saturated).
+    """
+
+    def __init__(self, u: float, n: int = 3, max_answers: int = 50) -> None:
+        self.u = u
+        self.n = n
+        self.max_answers = max_answers
+        self.phase = 0  # 0: +, 1: -, 2: done
+        self.answered: tuple[set[int], set[int]] = (set(), set())
+        self.applied = [0, 0]
+
+    def observe(self, st: m.RigState) -> None:
+        for p in (0, 1):
+            if st.ck in self.answered[p]:
+                self.applied[p] += 1
+        if self.phase == 0 and self.applied[0] >= self.n:
+            self.phase = 1
+            return
+        done = self.phase == 1 and self.applied[1] >= self.applied[0]
+        if done or (self.phase < 2 and len(self.answered[self.phase]) >= self.max_answers):
+            self.phase = 2
+
+    def __call__(self, k: int) -> float:
+        if self.phase >= 2:
+            return 0.0
+        self.answered[self.phase].add(k)
+        return 2.0 * self.u if self.phase == 0 else -2.0 * self.u
 
 
 class Conformance:
@@ -125,17 +168,6 @@ class Conformance:
 
     def _sine(self, k: int) -> float:
         return self.amplitude * math.sin(2 * math.pi * 5.0 * k / self.rate)
-
-    def _saturating(self, k0: int) -> Callable[[int], float]:
-        def law(k: int) -> float:
-            i = k - k0
-            if 0 <= i < 3:
-                return 2.0 * self.u_max
-            if 3 <= i < 6:
-                return -2.0 * self.u_max
-            return 0.0
-
-        return law
 
     def _applied_ok(self, states: list[m.RigState]) -> tuple[int, list[str]]:
         """(states checked, violations): every applied u is the sent command for ck, clipped."""
@@ -231,10 +263,11 @@ class Conformance:
         if not self._wait(lambda: any(s.ck >= 0 for s in self.ans.since(-50)), 5.0):
             return self._add("commands", False, "no command was ever applied (ck stays -1)")
         got = self._collect(1.0)
-        k0 = got[-1].k + 1 if got else 0
-        self.ans.law = self._saturating(k0)
+        burst = _Burst(self.u_max)
+        self.ans.observer, self.ans.law = burst.observe, burst
         got += self._collect(0.3)
         self.ans.law = lambda k: 0.0
+        self.ans.observer = None
         got += self._collect(0.1)
         n, bad = self._applied_ok(got)
         sat = [s for s in got if s.flags & m.FLAG_SATURATED]
