@@ -41,7 +41,7 @@ def test_a_broken_promise_fails_and_a_running_controller_is_refused(stack: Stack
     stack.start("rig")  # its watchdog: the stack's 250 ms
     rc, checks = _conformance(stack, {"VCMRIG_RUNTIME__WATCHDOG_MS": "20"})  # 20 ms checked
     by = {c["check"]: c for c in checks}
-    assert rc == 1 and not by["watchdog"]["ok"], checks
+    assert rc == 1 and "watchdog" in by and not by["watchdog"]["ok"], checks
     assert "watchdog 20 samples" in by["watchdog"]["detail"], by["watchdog"]
     assert "reset" not in by  # later checks are skipped after a failure
     stack.start("controller")
