@@ -16,7 +16,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from vcmrig.core import estimators_fast
 from vcmrig.core.estimators import (
     DEFAULT_ESTIMATOR,
     EXCITATION_VELOCITY,
@@ -25,7 +24,8 @@ from vcmrig.core.estimators import (
     RecursiveEstimator,
     make_estimator,
 )
-from vcmrig.core.estimators_fast import (
+from vcmrig.core.estimators import kernels as estimators_fast
+from vcmrig.core.estimators.kernels import (
     STATE_FIELDS,
     KernelParams,
     initial_state,

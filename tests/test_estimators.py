@@ -19,7 +19,7 @@ from vcmrig.core.estimators import (
     preset_config,
     regression_step,
 )
-from vcmrig.core.estimators_fast import BatchEstimator
+from vcmrig.core.estimators.kernels import BatchEstimator
 from vcmrig.core.model import physical_to_KTm, zoh_theta
 from vcmrig.core.plant import PlantParams
 from vcmrig.core.servo import DEFAULT_GAINS

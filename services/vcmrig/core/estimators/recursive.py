@@ -130,7 +130,7 @@ from vcmrig.core._checks import nonnegative as _nonneg
 from vcmrig.core._checks import positive as _positive
 from vcmrig.core.bounds import BOUNDS
 from vcmrig.core.control import DEFAULT_GAINS, PID, PIDGains
-from vcmrig.core.estimators_fast import (
+from vcmrig.core.estimators.kernels import (
     STATE_FIELDS,
     KernelFn,
     KernelParams,
