@@ -37,7 +37,7 @@ from vcmrig.core.estimators import (
     EstimatorConfig,
     make_estimator,
 )
-from vcmrig.core.estimators.kernels import BatchEstimator
+from vcmrig.core.estimators.batch import BatchEstimator
 
 
 def _best(fn: Callable[[], int], repeat: int) -> tuple[float, float]:

@@ -1,4 +1,5 @@
-"""The scalar estimator kernels (vcmrig.core.estimators_fast) against the reference implementation.
+"""The scalar estimator kernels (vcmrig.core.estimators.kernels) against the reference
+implementation.
 
 Every option set an ``EstimatorConfig`` can reach on the fast path is run through the general
 kernel and compared with ``RecursiveEstimator._update_generic`` (``fast=False``); the written-out
@@ -22,9 +23,9 @@ from vcmrig.core.estimators import (
     PRESETS,
     EstimatorConfig,
     RecursiveEstimator,
+    kernels,
     make_estimator,
 )
-from vcmrig.core.estimators import kernels as estimators_fast
 from vcmrig.core.estimators.kernels import (
     STATE_FIELDS,
     KernelParams,
@@ -120,16 +121,14 @@ def test_general_kernel_matches_reference_implementation(
     kp = fast._kp
     assert kp is not None
     chosen = make_estimator(cfg, T)  # with the kernel select_kernel picks
-    general = estimators_fast._kernel_general
+    general = kernels._kernel_general
     fast._fast = (kp, general, general)  # this one always runs the general kernel
     n_fast = fast.update_many(y, u, r)
     n_ref = ref.update_many(y, u, r)
     assert chosen.update_many(y, u, r) == n_fast
     assert _bits(chosen._fs) == _bits(fast._fs)
     # sign_source="model" drops r before the kernel
-    assert (select_kernel(kp, with_r) is general) != estimators_fast.default_kernel_applies(
-        kp, with_r
-    )
+    assert (select_kernel(kp, with_r) is general) != kernels.default_kernel_applies(kp, with_r)
     assert n_fast == n_ref == fast.n_updates > 50
     np.testing.assert_allclose(fast.theta_internal, ref.theta_internal, rtol=1e-6)
     np.testing.assert_allclose(fast.P, ref.P, rtol=1e-5, atol=1e-9 * np.abs(ref.P).max())
@@ -151,7 +150,7 @@ def _bits(st: list[float]) -> list[bytes]:
 
 
 def _run_blocks(
-    fn: estimators_fast.KernelFn,
+    fn: kernels.KernelFn,
     kp: KernelParams,
     y: list[float],
     u: list[float],
@@ -198,11 +197,11 @@ def test_default_kernel_equals_general_kernel_bit_for_bit(
     y, u = _with_trouble(*record[:2])
     kp = make_estimator(cfg, T)._kp
     assert kp is not None
-    assert select_kernel(kp, False) is estimators_fast._kernel_default
-    assert select_kernel(kp, True) is estimators_fast._kernel_general  # sign from r: general
+    assert select_kernel(kp, False) is kernels._kernel_default
+    assert select_kernel(kp, True) is kernels._kernel_general  # sign from r: general
     whole = [len(y)]
-    a = _run_blocks(estimators_fast._kernel_default, kp, y, u, None, whole)
-    b = _run_blocks(estimators_fast._kernel_general, kp, y, u, None, whole)
+    a = _run_blocks(kernels._kernel_default, kp, y, u, None, whole)
+    b = _run_blocks(kernels._kernel_general, kp, y, u, None, whole)
     assert _bits(a[0]) == _bits(b[0])
     assert a[1] == b[1] and a[2] == b[2]
     kinds = {kind for kind, _ in a[1]}
@@ -257,8 +256,8 @@ def test_estimator_update_paths_agree(record: tuple[list[float], list[float], li
 
 def test_no_generated_code() -> None:
     """The kernels are ordinary functions that ruff, mypy, coverage and a debugger read."""
-    src = inspect.getsource(estimators_fast)
+    src = inspect.getsource(kernels)
     assert "exec(" not in src and "compile(" not in src
-    for fn in (estimators_fast._kernel_general, estimators_fast._kernel_default):
-        assert inspect.getsourcefile(fn) == estimators_fast.__file__
+    for fn in (kernels._kernel_general, kernels._kernel_default):
+        assert inspect.getsourcefile(fn) == kernels.__file__
     assert RecursiveEstimator.fast_path_supported(DEFAULT_ESTIMATOR)

@@ -1,4 +1,4 @@
-"""Unit tests of vcmrig.core.estimators / estimators_fast (recursion, API, fast paths, health)."""
+"""Unit tests of vcmrig.core.estimators (recursion, API, fast paths, the batch, health)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from vcmrig.core.estimators import (
     preset_config,
     regression_step,
 )
-from vcmrig.core.estimators.kernels import BatchEstimator
+from vcmrig.core.estimators.batch import BatchEstimator
 from vcmrig.core.model import physical_to_KTm, zoh_theta
 from vcmrig.core.plant import PlantParams
 from vcmrig.core.servo import DEFAULT_GAINS
