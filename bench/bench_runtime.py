@@ -13,7 +13,8 @@ Rows (issue targets in brackets):
 - 1 kHz rig + controller [<= 0.1 % late, round trip p50 <= 100 us, p99 <= 600 us]
 - 2 kHz rig + controller [<= 0.5 %], 5 kHz reported
 - 1 kHz rig + controller beside three unpinned CPU hogs, normal scheduling vs
-  ``runtime.realtime_priority = 20`` (SCHED_FIFO where permitted) [reported]
+  ``runtime.realtime_priority = 20`` (SCHED_FIFO where permitted) from the start or once late
+  (``runtime.fifo_when = "late"``) [reported]
 - 1 kHz whole stack: ``vcmrig up`` (three estimators, recorder, API) + 20 WebSocket clients +
   a full-rate ``vcmrig tap`` logger of every key [<= 0.3 %]
 - lock-step steps/s: floor, rig + controller [>= 15k], with estimator + adaptation [>= 8k]
@@ -292,22 +293,33 @@ while time.monotonic() < end:
 """
 
 
-def loaded_pair_run(duration: float, env: dict[str, str], *, fifo: bool) -> dict[str, Any]:
+POLICIES: dict[str, tuple[dict[str, str], str]] = {
+    "normal": ({"VCMRIG_RUNTIME__REALTIME_PRIORITY": "0"}, "normal"),
+    "fifo": ({"VCMRIG_RUNTIME__REALTIME_PRIORITY": "20"}, "SCHED_FIFO 20"),
+    "fifo_late": (
+        {"VCMRIG_RUNTIME__REALTIME_PRIORITY": "20", "VCMRIG_RUNTIME__FIFO_WHEN": "late"},
+        "SCHED_FIFO 20 once late",
+    ),
+}
+
+
+def loaded_pair_run(duration: float, env: dict[str, str], *, policy: str) -> dict[str, Any]:
     """1 kHz rig + controller beside three unpinned CPU hogs (duty 70-90 %, nice 0: what a
-    browser, a build or a test run does to a host); ``fifo``: ``runtime.realtime_priority = 20``
-    (SCHED_FIFO with the window for normal tasks, README: Real time)."""
+    browser, a build or a test run does to a host); ``policy`` (:data:`POLICIES`): normal
+    scheduling, ``runtime.realtime_priority = 20`` (SCHED_FIFO with the window for normal tasks,
+    README: Real time) from the start, or from the first late second (``fifo_when = "late"``:
+    the figure includes the late second before the switch)."""
     hogs = [
         subprocess.Popen([sys.executable, "-c", HOG.format(seconds=duration + 60, duty=d)])
         for d in (0.9, 0.8, 0.7)
     ]
     try:
-        env = {**env, "VCMRIG_RUNTIME__REALTIME_PRIORITY": "20" if fifo else "0"}
-        r = pair_run(1000.0, duration, env, noop=False)
+        r = pair_run(1000.0, duration, {**env, **POLICIES[policy][0]}, noop=False)
     finally:
         for h in hogs:
             h.kill()
             h.wait()
-    r["what"] = "rig + controller, 3 CPU hogs, " + ("SCHED_FIFO 20" if fifo else "normal")
+    r["what"] = "rig + controller, 3 CPU hogs, " + POLICIES[policy][1]
     return r
 
 
@@ -615,8 +627,8 @@ def main() -> int:
                   f"{r['ticks']}), rtt p50 {r['rtt_p50_us']:.0f} us p99 {r['rtt_p99_us']:.0f} us, "
                   f"stalls {r['stalls']}, load {r['load']}", flush=True)  # fmt: skip
     if not args.no_loaded:
-        for fifo in (False, True):
-            r = loaded_pair_run(args.duration, env, fifo=fifo)
+        for policy in POLICIES:
+            r = loaded_pair_run(args.duration, env, policy=policy)
             out["realtime"].append(r)
             print(f"1000 Hz {r['what']}: late {r['late_pct']:.3f} % ({r['held']}/{r['ticks']}), "
                   f"rtt p50 {r['rtt_p50_us']:.0f} us, load {r['load']}", flush=True)  # fmt: skip

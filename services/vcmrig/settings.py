@@ -173,6 +173,8 @@ class RuntimeSettings(_Section):
     wait: Literal["auto", "spin", "sleep"]
     spin_us: float = Field(ge=0, le=100000)  # with wait = "sleep": the spin tail [us]
     realtime_priority: int = Field(ge=0, le=99)
+    # with realtime_priority > 0: SCHED_FIFO from the start, or only once the loop is late
+    fifo_when: Literal["start", "late"]
     fifo_window_us: float = Field(ge=20, le=500)  # spin under SCHED_FIFO: normal tasks' window
     loop_nice: int = Field(ge=-20, le=19)  # rig + controller threads' nice value (where permitted)
     gil_switch_us: float = Field(ge=10, le=10000)  # loop processes' GIL switch interval

@@ -510,6 +510,69 @@ def test_fifo_or_a_clear_refusal_that_changes_nothing() -> None:
     assert refused["nices"] == [os.getpriority(os.PRIO_PROCESS, 0)], refused  # nothing changed
 
 
+_SWITCH_PROBE = r"""
+import json, os, sys, threading
+from vcmrig.runtime import timing
+
+if os.environ.get("PROBE_DEMOTE"):
+    os.setgid(65534)
+    os.setuid(65534)
+stop = threading.Event()
+t = threading.Thread(target=stop.wait)
+t.start()
+rep = timing.TimingReport()
+sw = timing.FifoSwitch(rep, 10, window=1000, share=0.01)
+def policies():
+    return sorted({os.sched_getscheduler(int(x)) for x in os.listdir("/proc/self/task")})
+out = {"steps": []}
+# (samples, late) cumulative: a quiet window, a window cut short by a counter restart, a late one
+for samples, late in [(999, 50), (1000, 10), (1500, 10), (400, 300), (1399, 314), (2400, 330),
+                      (5000, 4000)]:
+    out["steps"].append([samples, late, sw.update(samples, late), policies()])
+out["fifo"], out["applied"], out["skipped"] = rep.fifo, rep.applied, rep.skipped
+stop.set()
+print(json.dumps(out))
+"""
+
+
+def test_fifo_switch_once_late_and_only_then() -> None:
+    """runtime.fifo_when = "late" (timing.FifoSwitch): normal scheduling while each window of
+    1000 samples has at most 1 % late; the first window over it puts every thread in SCHED_FIFO
+    (once: later windows change nothing), a restart of the counters starts a new window;
+    unprivileged, it says it was not permitted and nothing changes."""
+    import os
+    import subprocess
+    import sys
+
+    def run(demote: bool) -> dict[str, object]:
+        env = {**os.environ, **({"PROBE_DEMOTE": "1"} if demote else {})}
+        r = subprocess.run(
+            [sys.executable, "-c", _SWITCH_PROBE], check=False, capture_output=True, text=True,
+            timeout=60, env=env,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        return dict(json.loads(r.stdout))
+
+    other, fifo = os.SCHED_OTHER, os.SCHED_FIFO
+    runs = [(True, run(True))] + ([(False, run(False))] if os.geteuid() == 0 else [])
+    for demoted, out in runs:
+        steps = out["steps"]
+        assert isinstance(steps, list)
+        # 999 samples: no window yet; 1000 with 1.0 % late: not over; 500 more: window too short
+        assert [s[2] for s in steps[:3]] == [None, None, None] and steps[2][3] == [other]
+        assert steps[3][2] is None  # counters restarted (400 < 1500): a new window from there
+        assert steps[4][2] is None  # 999 samples since the restart: still no window
+        switched, msg = steps[5][2]  # 2000 samples since the restart, 30 late = 1.5 %
+        assert "1.5 % of 2000 samples late" in msg, msg
+        assert steps[6][2] is None  # once
+        if demoted:
+            assert not switched and "not permitted" in msg and steps[5][3] == [other], out
+            assert not out["fifo"] and out["skipped"], out
+        else:
+            assert switched and "switched to SCHED_FIFO 10" in msg and steps[5][3] == [fifo]
+            assert out["fifo"] and "SCHED_FIFO 10 since 1.5 %" in out["applied"][-1], out
+
+
 def test_move_request_v2_spells_the_limits_as_everywhere_and_takes_no_id() -> None:
     """v2: ``v_max``/``a_max``/``j_max`` (as profiles, the REST API, scenarios and the
     ``move_queued`` event), and no caller-given ``move_id`` (the controller names moves); a v1

@@ -51,7 +51,7 @@ from vcmrig.runtime.keys import Keys
 from vcmrig.runtime.messages import CODEC
 from vcmrig.runtime.node import HANDLER_ERRORS, Node, ready_line, setup_logging
 from vcmrig.runtime.session import open_session, plan_session
-from vcmrig.runtime.timing import setup_process
+from vcmrig.runtime.timing import FifoSwitch, setup_process
 from vcmrig.scenario import Scenario
 from vcmrig.schedule import scheduled_moves
 from vcmrig.settings import Settings
@@ -119,6 +119,8 @@ class Controller:
         self._last_cmd = b""
         self._last_state_t = 0.0
         self.rig_flags = 0
+        self.answered = self.held_seen = 0  # samples answered, of which the rig flagged held
+        self.fifo = False  # its threads run SCHED_FIFO (status: the rig switches only after it)
         self.rig_alive = False
         self.estimator_alive = False
         self.degraded = bool(self.source)
@@ -235,6 +237,9 @@ class Controller:
                 return
             self._last_state_t = time.monotonic()
             self.rig_flags = st.flags
+            self.answered += 1
+            if st.flags & m.FLAG_HOLD:
+                self.held_seen += 1
             self.lockstep = bool(st.flags & m.FLAG_LOCKSTEP)
             self._apply_params(servo, k)  # before the planned moves, as vcmrig simulate does
             planned = self._planned
@@ -702,6 +707,7 @@ class Controller:
                 params_rejected=self.params_rejected,
                 default_profile={"kind": self.profile_kind, "duration": self.profile_duration},
                 malformed=self.node.malformed.total,
+                fifo=self.fifo,
             )
         return m.ok("status", **data)
 
@@ -732,6 +738,7 @@ def main(
         node = Node(session, keys, "controller", settings.runtime.malformed_log_interval_s)
         node.install_signal_handlers()
         ctl = Controller(node, settings, planned)
+        ctl.fifo = report.fifo
         target = ctl.run_noop if noop else ctl.run
         # the loop answers from now on: before the token and READY, as callbacks used to
         loop = threading.Thread(target=target, name="controller-loop", daemon=True)
@@ -741,9 +748,22 @@ def main(
         log.info("controller %s: %s", keys.rig_id, plan.describe())
         log.info("timing: %s", report.describe())
         ready_line("controller", rig=keys.rig_id, pid=os.getpid())
+        rt = settings.runtime
+        switch = None
+        if not noop and rt.realtime_priority > 0 and rt.fifo_when == "late":
+            switch = FifoSwitch(report, rt.realtime_priority)
         try:
             while loop.is_alive() and not node.stop.is_set():
                 ctl.flush_events(0.2)
+                if switch is not None:  # off the loop's path: counts read every 0.2 s
+                    done = switch.update(ctl.answered, ctl.held_seen)
+                    if done is not None:
+                        switch = None
+                        ctl.fifo = done[0]
+                        node.event(
+                            "realtime", f"controller: {done[1]}", severity="warning", k=ctl.last_k
+                        )
+                        log.info("timing: %s", report.describe())
         finally:
             node.stop.set()
             ctl.wake()

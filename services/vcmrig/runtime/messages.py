@@ -413,7 +413,9 @@ class RigLost(EventBase, tag="rig_lost"):
 
 
 class Realtime(EventBase, tag="realtime"):
-    """The rig's host does not hold the rate (warning), or holds it again (info)."""
+    """The rig's host does not hold the rate (warning), or holds it again (info); or, with
+    ``runtime.fifo_when = "late"``, the rig or the controller switched to ``SCHED_FIFO`` (or was
+    not permitted to), the message giving the late share that decided it."""
 
     late_pct: float | None = None  # share of held ticks over 10 s [%]
 

@@ -44,7 +44,7 @@ from vcmrig.runtime.messages import CODEC
 from vcmrig.runtime.node import Node, ready_line, setup_logging
 from vcmrig.runtime.session import open_session, plan_session
 from vcmrig.runtime.stats import LatencyHistogram
-from vcmrig.runtime.timing import DeadlineClock, setup_process
+from vcmrig.runtime.timing import DeadlineClock, FifoSwitch, setup_process
 from vcmrig.scenario import Scenario
 from vcmrig.schedule import run_length
 from vcmrig.settings import Settings
@@ -106,6 +106,10 @@ class Rig:
         self.stalls = 0
         self._reoffer = False  # lock-step: the guard asks the loop to offer the sample again
         self.selftest = ""
+        self.affinity = opts.affinity  # what timing applied (updated when FifoSwitch switches)
+        self.fifo_switch: FifoSwitch | None = None  # runtime.fifo_when = "late"
+        self._fifo_asking = False  # a thread asks the controller whether it runs FIFO
+        self._fifo_go = ""  # set (the late window's reason) once it does: the loop switches
         self.realtime_ok = True
         self._window: deque[tuple[int, int]] = deque(
             maxlen=max(2, round(WINDOW_S * rt.rig_status_rate_hz) + 1)
@@ -386,7 +390,7 @@ class Rig:
             rtt_n=n,
             controller_alive=self.controller_alive,
             malformed=self.node.malformed.total,
-            affinity=self.opts.affinity,
+            affinity=self.affinity,
             ticks_10s=self.ticks - self._window[0][0] if self._window else 0,
             held_10s=held - self._window[0][1] if self._window else 0,
             stalls=self.stalls,
@@ -524,6 +528,7 @@ class Rig:
         lags: list[int] = []
         housekeep = self._housekeep
         answered = self._answered
+        switch = self.fifo_switch
         while not stop.is_set() and (steps is None or k < steps):
             lag = clock.wait_until(clock.deadline(k), housekeep, answered)
             self.max_lag_ns = max(self.max_lag_ns, lag)
@@ -544,6 +549,17 @@ class Rig:
             self._tick(k)
             plant.advance(self._u)
             k += 1
+            if switch is not None and not k & 255:
+                if self._fifo_go:  # the controller runs FIFO: the rig may spin under it too
+                    self._fifo_switched(*switch.apply(self._fifo_go), clock, k)
+                    switch = None
+                else:
+                    why = switch.late(self.ticks, self.held)
+                    if why is not None and not self._fifo_asking:
+                        self._fifo_asking = True
+                        threading.Thread(
+                            target=self._ask_controller_fifo, args=(why,), daemon=True
+                        ).start()
             if k <= SELFTEST_TICKS:
                 lags.append(lag)
                 if k == SELFTEST_TICKS:
@@ -551,6 +567,34 @@ class Rig:
         self._housekeep()
         self._flush_trace()
         self._publish_status()
+
+    def _ask_controller_fifo(self, why: str) -> None:
+        """Off the loop: ask the controller (``controller/request/status``) whether it already
+        runs SCHED_FIFO; only then may the rig spin under FIFO (see timing.FifoSwitch). A
+        controller that does not (yet) will switch on its own when late: the next late window
+        asks again."""
+        try:
+            key = self.node.keys.request("controller", "status")
+            timeout = self.s.runtime.request_timeout_s
+            for r in self.node.session.get(key, timeout=timeout):
+                if r.ok is None:
+                    continue
+                reply = CODEC.decode(r.ok.payload.to_bytes(), m.Reply)
+                if reply.ok and reply.data.get("fifo") is True:
+                    self._fifo_go = why
+        except (zenoh.ZError, m.MalformedPayloadError) as exc:
+            log.debug("cannot ask the controller about SCHED_FIFO: %s", exc)
+        finally:
+            self._fifo_asking = False
+
+    def _fifo_switched(self, ok: bool, msg: str, clock: DeadlineClock, k: int) -> None:
+        """FifoSwitch decided (runtime.fifo_when = "late"): spinning under FIFO leaves normal
+        tasks their window from now on; the event and rig/status say what happened."""
+        if ok and self.opts.wait == "spin":
+            clock.window_ns = round(self.s.runtime.fifo_window_us * 1e3)
+        if self.fifo_switch is not None:
+            self.affinity = self.fifo_switch.report.describe()
+        self.node.event("realtime", f"rig loop: {msg}", severity="warning", k=k)
 
     def _report_selftest(self, lags: list[int], period: int) -> None:
         """Judge the host from the first ticks' wake-up lag (before or while the loop arms)."""
@@ -691,6 +735,9 @@ def main(
             fifo=report.fifo,
         )
         rig = Rig(node, settings, plant, opts)
+        rt = settings.runtime
+        if mode == "realtime" and rt.realtime_priority > 0 and rt.fifo_when == "late":
+            rig.fifo_switch = FifoSwitch(report, rt.realtime_priority)
         node.announce()
         report.repin()
         log.info("rig %s: %s, %g Hz, %s", keys.rig_id, mode, settings.rig.rate_hz, plan.describe())

@@ -244,7 +244,12 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
                 rep.nice = rt.loop_nice
             except (AttributeError, OSError) as exc:
                 rep.skipped.append(f"nice {rt.loop_nice}: {exc}")
-        if rt.realtime_priority > 0:
+        if rt.realtime_priority > 0 and rt.fifo_when == "late":
+            rep.applied.append(
+                f"SCHED_FIFO {rt.realtime_priority} once late (> {LATE_SHARE:.0%} of "
+                f"{LATE_WINDOW} samples)"
+            )
+        elif rt.realtime_priority > 0:
             try:
                 n = fifo_all_threads(rt.realtime_priority)
                 rep.applied.append(f"SCHED_FIFO {rt.realtime_priority} ({n} threads)")
@@ -272,6 +277,75 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
         gc.disable()
         rep.applied.append("gc frozen+disabled")
     return rep
+
+
+LATE_WINDOW: Final = 1000
+"""Samples per window of :class:`FifoSwitch` (1 s at 1 kHz)."""
+LATE_SHARE: Final = 0.01
+"""Late (held) share of a window above which :class:`FifoSwitch` switches (the rig's own
+``realtime_ok`` threshold)."""
+
+
+class FifoSwitch:
+    """``runtime.fifo_when = "late"``: put this process's threads in ``SCHED_FIFO`` (at
+    ``runtime.realtime_priority``) once the loop is late, not at start-up.
+
+    On a quiet host normal scheduling of a spinning rig is the better one (README "Real time":
+    0.01-0.09 % late vs 0.1-0.5 % under FIFO on this 2-vCPU VM), under interference FIFO is
+    (three unpinned CPU hogs: 0.4 % vs 37 %). :meth:`late` says when a window of ``window``
+    samples had more than ``share`` of them late; :meth:`apply` switches (once: a host that
+    interfered once is kept from doing it again, no oscillation between policies). The rig feeds
+    its tick and held counters, the controller the samples it answered and those the rig flagged
+    as held. Order matters on a shared CPU: a rig spinning under FIFO leaves a normal-priority
+    controller only its ``fifo_window_us`` per period (measured: the watchdog tripped), so the
+    controller switches first and the rig only once the controller reports ``fifo``.
+    """
+
+    def __init__(
+        self,
+        report: TimingReport,
+        priority: int,
+        window: int = LATE_WINDOW,
+        share: float = LATE_SHARE,
+    ) -> None:
+        self.report = report
+        self.priority = priority
+        self.window = window
+        self.share = share
+        self.done = False
+        self._t0 = self._l0 = 0
+
+    def late(self, samples: int, late: int) -> str | None:
+        """Feed cumulative counts (restarting counters are followed); return why, when the
+        window just completed had too many late samples, else ``None``."""
+        if self.done:
+            return None
+        if samples < self._t0 or late < self._l0:  # the counters were restarted
+            self._t0, self._l0 = samples, late
+            return None
+        n = samples - self._t0
+        if n < self.window:
+            return None
+        frac = (late - self._l0) / n
+        self._t0, self._l0 = samples, late
+        return f"{100 * frac:.1f} % of {n} samples late" if frac > self.share else None
+
+    def apply(self, why: str) -> tuple[bool, str]:
+        """Switch every thread to SCHED_FIFO (once); ``(switched, message)``."""
+        self.done = True
+        try:
+            threads = fifo_all_threads(self.priority)
+        except (AttributeError, OSError) as exc:
+            self.report.skipped.append(f"SCHED_FIFO once late: {exc}")
+            return False, f"{why}: SCHED_FIFO {self.priority} not permitted ({exc})"
+        self.report.fifo, self.report.fifo_priority = True, self.priority
+        self.report.applied.append(f"SCHED_FIFO {self.priority} since {why}")
+        return True, f"{why}: switched to SCHED_FIFO {self.priority} ({threads} threads)"
+
+    def update(self, samples: int, late: int) -> tuple[bool, str] | None:
+        """:meth:`late`, then :meth:`apply` when it says so (the controller's use)."""
+        why = self.late(samples, late)
+        return None if why is None else self.apply(why)
 
 
 def autogroup() -> str:
