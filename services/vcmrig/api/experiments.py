@@ -23,20 +23,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-import numpy as np
-
 from vcmrig.api.errors import ApiError
 from vcmrig.experiments.ab import run_ab
-from vcmrig.experiments.capture import Capture, RigCapture, json_safe
+from vcmrig.experiments.capture import json_safe
 from vcmrig.experiments.frequency import run_frf
 from vcmrig.experiments.friction import run_friction
 from vcmrig.experiments.sequence import run_sequence
-from vcmrig.experiments.stack import Cancelled, ExperimentError, MoveRun, compensation_flags
+from vcmrig.experiments.stack import Cancelled, ExperimentError, Stack
 from vcmrig.runtime import messages as m
 from vcmrig.settings import Settings
 
 if TYPE_CHECKING:
     from vcmrig.api.context import ApiContext
+    from vcmrig.core.lifecycle import MoveLife
+    from vcmrig.runtime.ops import RigClient
 
 log = logging.getLogger("vcmrig.api.experiments")
 
@@ -222,10 +222,13 @@ class ExperimentManager:
             log.warning("cannot save experiment %s: %s", job.id, exc)
 
 
-class JobStack:
+class JobStack(Stack):
     """The running stack as one job's experiment sees it (:class:`vcmrig.experiments.stack.Stack`
     over the API's context): requests through the API's Zenoh client, samples and move ends from
-    its live state (the controller names the moves: the id comes with its reply)."""
+    its live state (the controller names the moves: the id comes with its reply; an accepted one
+    is listed among the live moves)."""
+
+    refused = (ApiError,)
 
     def __init__(self, manager: ExperimentManager, job: Job) -> None:
         self.manager = manager
@@ -264,145 +267,30 @@ class JobStack:
         result: R = await self.manager.compute(fn, *args, **kwargs)
         return result
 
-    async def _call(self, role: str, fn: Callable[[Any], m.Reply], what: str) -> m.Reply:
-        return await self.ctx.call(role, fn, what=what)
+    @property
+    def status_listeners(self) -> list[Callable[[m.ControllerStatus], None]]:
+        return self.ctx.live.status_listeners
 
-    async def run_move(
-        self,
-        target: float,
-        *,
-        profile: str,
-        duration: float | None = None,
-        v_max: float | None = None,
-        a_max: float | None = None,
-        post_s: float = 0.0,
-    ) -> MoveRun:
-        """Run one move to its end and return (id, captured samples, controller end event)."""
-        self.check()
-        cap = Capture()
-        live = self.ctx.live
-        live.status_listeners.append(cap)
-        try:
-            reply = await self._call(
-                "controller",
-                lambda c: c.move(
-                    target,
-                    profile=profile,
-                    duration=duration,
-                    v_max=v_max,
-                    a_max=a_max,
-                ),
-                "move",
-            )
-            mid = str(reply.data.get("move_id"))
-            live.register_move(mid, {"target": target, "profile": profile}, None, 0)
-            expected = duration or 1.0
-            if v_max:
-                expected = abs(target - (live.latest_status.r if live.latest_status else 0.0))
-                expected = expected / v_max + v_max / (a_max or 1.0)
-            T = self.ctx.settings.rig.T
-            deadline = time.monotonic() + 30.0 + 20.0 * expected
-            while True:
-                self.check()
-                mv = live.moves.get(mid)
-                if mv is not None and mv.state in ("done", "aborted", "failed"):
-                    break
-                if time.monotonic() > deadline:
-                    raise ExperimentError(f"move {mid} did not finish in time")
-                await asyncio.sleep(0.01)
-            if mv.state != "done":
-                raise ExperimentError(f"move {mid} {mv.state}: {mv.reason or 'no reason'}")
-            await cap.wait_through((mv.k_end or 0) + int(post_s / T), 5.0 + post_s * 20)
-        finally:
-            with contextlib.suppress(ValueError):
-                live.status_listeners.remove(cap)
-        data = cap.select(mid)
-        age = int(data["command_age"].max()) if data and data["command_age"].size else 0
-        return mid, data, {**mv.controller_metrics, "max_command_age": age}
+    @property
+    def state_listeners(self) -> list[Callable[[m.RigState], None]]:
+        return self.ctx.live.state_listeners
 
-    async def open_loop(
-        self, sign: int, rate: float, u_max: float, travel: float
-    ) -> tuple[str, dict[str, Any], Capture]:
-        """One open-loop ramp in direction ``sign`` to its ``openloop_done`` event."""
-        self.check()
-        live = self.ctx.live
-        cap = Capture()
-        live.status_listeners.append(cap)
-        try:
-            reply = await self._call(
-                "controller", lambda c: c.open_loop(sign, rate, u_max, travel), "breakaway ramp"
-            )
-            rid = str(reply.data.get("move_id"))
-            done = await self._wait_event("openloop_done", rid, reply.data)
-            # the event overtakes the trace block holding the ramp's last rows: wait for them
-            await cap.wait_through(int(done.get("k") or 0), 5.0)
-        finally:
-            with contextlib.suppress(ValueError):
-                live.status_listeners.remove(cap)
-        return rid, done, cap
+    async def _request(self, fn: Callable[[RigClient], m.Reply], what: str) -> m.Reply:
+        return await self.ctx.call("controller", fn, what=what)
 
-    async def _wait_event(self, kind: str, move_id: str, reply: dict[str, Any]) -> dict[str, Any]:
-        """Wait for the controller event ``kind`` of ``move_id``; its data and sample ``k``."""
-        live = self.ctx.live
-        deadline = time.monotonic() + 30.0 + 5.0 * float(reply.get("duration") or 1.0)
-        while True:
-            self.check()
-            for ev in reversed(live.events):
-                if ev["kind"] == kind and ev["data"].get("move_id") == move_id:
-                    return {**ev["data"], "k": ev["k"]}
-            if time.monotonic() > deadline:
-                raise ExperimentError(f"{move_id}: no {kind} event in time")
-            await asyncio.sleep(0.01)
+    def _accepted(self, plan: m.MovePlan, request: Mapping[str, Any]) -> None:
+        self.ctx.live.register_move(plan.move_id, request, None, 0)
 
-    async def excite(
-        self, centre: float, params: m.ExcitationParams, duration: float
-    ) -> tuple[str, dict[str, np.ndarray], dict[str, np.ndarray], int | None]:
-        """One ``excitation`` move around ``centre`` to its end, with its samples."""
-        live = self.ctx.live
-        T = self.ctx.settings.rig.T
-        cap = Capture()
-        rig = RigCapture()
-        try:
-            live.status_listeners.append(cap)
-            live.state_listeners.append(rig)
-            reply = await self._call(
-                "controller",
-                lambda c: c.move(centre, profile="excitation", excitation=params),
-                "excitation",
-            )
-            mid = str(reply.data.get("move_id"))
-            live.register_move(mid, {"target": centre, "profile": "excitation"}, None, 0)
-            deadline = time.monotonic() + 30.0 + 5.0 * duration
-            while True:
-                self.check()
-                mv = live.moves.get(mid)
-                if mv is not None and mv.state in ("done", "aborted", "failed"):
-                    break
-                if time.monotonic() > deadline:
-                    raise ExperimentError(f"excitation {mid} did not finish in time")
-                n = len(cap.k)
-                self.report(
-                    f"exciting ({n * T:.1f} / {duration:.1f} s)", min(0.95, n * T / duration)
-                )
-                await asyncio.sleep(0.05)
-            if mv.state != "done":
-                raise ExperimentError(f"excitation {mid} {mv.state}: {mv.reason or 'no reason'}")
-            await cap.wait_through(mv.k_end or 0, 5.0)
-        finally:
-            with contextlib.suppress(ValueError):
-                live.status_listeners.remove(cap)
-            with contextlib.suppress(ValueError):
-                live.state_listeners.remove(rig)
-        return mid, cap.select(mid), rig.arrays(), mv.k_start
+    def _move_life(self, move_id: str) -> MoveLife | None:
+        mv = self.ctx.live.moves.get(move_id)
+        return None if mv is None else mv.life
 
-    async def compensation(self) -> dict[str, bool | str]:
-        """The controller's compensation flags and source (to restore after an experiment)."""
-        reply = await self._call("controller", lambda c: c.status("controller"), "status")
-        return compensation_flags(reply.data)
+    def _move_metrics(self, move_id: str) -> dict[str, Any]:
+        mv = self.ctx.live.moves.get(move_id)
+        return {} if mv is None else mv.controller_metrics
 
-    async def set_compensation(self, flags: Mapping[str, bool | str]) -> None:
-        await self._call("controller", lambda c: c.set_compensation(**flags), "compensation")
-
-    async def restore_compensation(self, flags: Mapping[str, bool | str]) -> None:
-        with contextlib.suppress(ApiError):
-            await self.set_compensation(flags)
+    def _ramp_end(self, ramp_id: str) -> dict[str, Any] | None:
+        for ev in reversed(self.ctx.live.events):
+            if ev["kind"] == "openloop_done" and ev["data"].get("move_id") == ramp_id:
+                return {**ev["data"], "k": ev["k"]}
+        return None

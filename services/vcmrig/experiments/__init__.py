@@ -2,10 +2,11 @@
 
 The procedures talk to the stack through :class:`~vcmrig.experiments.stack.Stack` (run a move and
 capture its samples, an open-loop ramp, an excitation, the compensation flags, a worker process
-for heavy computation); the API implements it over its Zenoh session and live state and keeps
-the job queue (:mod:`vcmrig.api.experiments`), the command line (``vcmrig experiment``) over
-plain Zenoh (:mod:`~vcmrig.experiments.zenoh_stack`). The analysis is pure (numpy, the core,
-:mod:`vcmrig.frf`) and runs as well on records from elsewhere.
+for heavy computation), whose move procedures are written once; the API drives it over its
+Zenoh session and live state and keeps the job queue (:mod:`vcmrig.api.experiments`), the
+command line (``vcmrig experiment``) over plain Zenoh (:mod:`~vcmrig.experiments.zenoh_stack`).
+The analysis is pure (numpy, the core, :mod:`vcmrig.frf`) and runs as well on records from
+elsewhere.
 
 :mod:`~vcmrig.experiments.friction`
     The paper's friction characterisation (§II, Fig. 2), planned and analysed by

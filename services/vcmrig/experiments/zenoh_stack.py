@@ -1,5 +1,6 @@
 """The running stack over plain Zenoh: the :class:`~vcmrig.experiments.stack.Stack` the procedures
-need, without the API (``vcmrig experiment friction|ab|frf|sequence``).
+need, without the API (``vcmrig experiment friction|ab|frf|sequence``). The move procedures are
+the Stack's; this driver gives them its requests, samples and move ends.
 
 Requests go to the controller's queryables through a :class:`~vcmrig.runtime.ops.RigClient`
 (a refusal raises :class:`~vcmrig.experiments.stack.ExperimentError` with its reason); samples
@@ -19,21 +20,12 @@ import asyncio
 import contextlib
 import logging
 import threading
-import time
 from collections.abc import Callable, Mapping
 from types import TracebackType
 from typing import Any, TypeVar
 
-import numpy as np
-
 from vcmrig.core.lifecycle import LifecycleError, MoveLife, advance
-from vcmrig.experiments.capture import Capture, RigCapture
-from vcmrig.experiments.stack import (
-    Cancelled,
-    ExperimentError,
-    MoveRun,
-    compensation_flags,
-)
+from vcmrig.experiments.stack import Cancelled, ExperimentError, Stack
 from vcmrig.runtime import messages as m
 from vcmrig.runtime.messages import CODEC, MalformedPayloadError
 from vcmrig.runtime.ops import RigClient
@@ -43,11 +35,8 @@ log = logging.getLogger("vcmrig.experiments.zenoh")
 
 R = TypeVar("R")
 
-#: how often a waiting procedure looks at the move's state and the cancel flag [s]
-POLL_S = 0.01
 
-
-class ZenohStack:
+class ZenohStack(Stack):
     """A running stack as one experiment sees it, over ``client``'s Zenoh session.
 
     Use as a context manager (subscriptions declared on entry, undeclared on exit).
@@ -75,8 +64,8 @@ class ZenohStack:
         self._lives: dict[str, MoveLife] = {}
         self._metrics: dict[str, dict[str, Any]] = {}  # move_done fields per move
         self._ramps: dict[str, dict[str, Any]] = {}  # openloop_done fields (and k) per ramp
-        self.status_listeners: list[Callable[[m.ControllerStatus], None]] = []
-        self.state_listeners: list[Callable[[m.RigState], None]] = []
+        self._status_listeners: list[Callable[[m.ControllerStatus], None]] = []
+        self._state_listeners: list[Callable[[m.RigState], None]] = []
         self.malformed = 0
         self._subs: list[Any] = []
 
@@ -194,6 +183,14 @@ class ZenohStack:
     def latest_truth(self) -> m.RigTruth | None:
         return self._truth
 
+    @property
+    def status_listeners(self) -> list[Callable[[m.ControllerStatus], None]]:
+        return self._status_listeners
+
+    @property
+    def state_listeners(self) -> list[Callable[[m.RigState], None]]:
+        return self._state_listeners
+
     def check(self) -> None:
         if self.cancelled:
             raise Cancelled
@@ -213,133 +210,21 @@ class ZenohStack:
         that its other clients are not starved)."""
         return await asyncio.to_thread(fn, *args, **kwargs)
 
-    # ------------------------------------------------------------------ Stack: requests
+    # ------------------------------------------------------------------ Stack: primitives
     async def _request(self, fn: Callable[[RigClient], m.Reply], what: str) -> m.Reply:
         reply = await asyncio.to_thread(fn, self.client)
         if not reply.ok:
             raise ExperimentError(f"{what} refused: {reply.reason}")
         return reply
 
-    async def _wait_end(self, move_id: str, timeout: float, what: str) -> MoveLife:
-        """The move's life once it has ended (done, aborted or failed: its events)."""
-        deadline = time.monotonic() + timeout
-        while True:
-            self.check()
-            life = self._lives.get(move_id)
-            if life is not None and life.final:
-                return life
-            if time.monotonic() > deadline:
-                raise ExperimentError(f"{what} {move_id} did not finish in {timeout:.0f} s")
-            await asyncio.sleep(POLL_S)
+    def _accepted(self, plan: m.MovePlan, request: Mapping[str, Any]) -> None:
+        """Nothing to keep: the move's life comes from its events."""
 
-    async def run_move(
-        self,
-        target: float,
-        *,
-        profile: str,
-        duration: float | None = None,
-        v_max: float | None = None,
-        a_max: float | None = None,
-        post_s: float = 0.0,
-    ) -> MoveRun:
-        """Run one move to its end and return (id, captured samples, controller end event)."""
-        self.check()
-        cap = Capture()
-        self.status_listeners.append(cap)
-        try:
-            reply = await self._request(
-                lambda c: c.move(
-                    target, profile=profile, duration=duration, v_max=v_max, a_max=a_max
-                ),
-                "move",
-            )
-            plan = m.MovePlan.of(reply.data)
-            mid = plan.move_id
-            life = await self._wait_end(mid, 30.0 + 20.0 * plan.duration, "move")
-            if life.state != "done":
-                raise ExperimentError(f"move {mid} {life.state}: {life.reason or 'no reason'}")
-            T = self.settings.rig.T
-            await cap.wait_through((life.k_end or 0) + int(post_s / T), 5.0 + post_s * 20)
-        finally:
-            with contextlib.suppress(ValueError):
-                self.status_listeners.remove(cap)
-        data = cap.select(mid)
-        age = int(data["command_age"].max()) if data and data["command_age"].size else 0
-        return mid, data, {**self._metrics.get(mid, {}), "max_command_age": age}
+    def _move_life(self, move_id: str) -> MoveLife | None:
+        return self._lives.get(move_id)
 
-    async def open_loop(
-        self, sign: int, rate: float, u_max: float, travel: float
-    ) -> tuple[str, dict[str, Any], Capture]:
-        """One open-loop ramp in direction ``sign`` to its ``openloop_done`` event."""
-        self.check()
-        cap = Capture()
-        self.status_listeners.append(cap)
-        try:
-            reply = await self._request(
-                lambda c: c.open_loop(sign, rate, u_max, travel), "breakaway ramp"
-            )
-            rid = str(reply.data.get("move_id"))
-            deadline = time.monotonic() + 30.0 + 5.0 * float(reply.data.get("duration") or 1.0)
-            while (done := self._ramps.get(rid)) is None:
-                self.check()
-                if time.monotonic() > deadline:
-                    raise ExperimentError(f"{rid}: no openloop_done event in time")
-                await asyncio.sleep(POLL_S)
-            # the event overtakes the trace block holding the ramp's last rows: wait for them
-            await cap.wait_through(int(done.get("k") or 0), 5.0)
-        finally:
-            with contextlib.suppress(ValueError):
-                self.status_listeners.remove(cap)
-        return rid, done, cap
+    def _move_metrics(self, move_id: str) -> dict[str, Any]:
+        return self._metrics.get(move_id, {})
 
-    async def excite(
-        self, centre: float, params: m.ExcitationParams, duration: float
-    ) -> tuple[str, dict[str, np.ndarray], dict[str, np.ndarray], int | None]:
-        """One ``excitation`` move around ``centre`` to its end, with its samples."""
-        self.check()
-        T = self.settings.rig.T
-        cap = Capture()
-        rig = RigCapture()
-        self.status_listeners.append(cap)
-        self.state_listeners.append(rig)
-        try:
-            reply = await self._request(
-                lambda c: c.move(centre, profile="excitation", excitation=params), "excitation"
-            )
-            mid = m.MovePlan.of(reply.data).move_id
-            deadline = time.monotonic() + 30.0 + 5.0 * duration
-            while True:
-                self.check()
-                life = self._lives.get(mid)
-                if life is not None and life.final:
-                    break
-                if time.monotonic() > deadline:
-                    raise ExperimentError(f"excitation {mid} did not finish in time")
-                n = len(cap.k)
-                self.report(
-                    f"exciting ({n * T:.1f} / {duration:.1f} s)", min(0.95, n * T / duration)
-                )
-                await asyncio.sleep(0.05)
-            if life.state != "done":
-                raise ExperimentError(f"excitation {mid} {life.state}: {life.reason or '-'}")
-            await cap.wait_through(life.k_end or 0, 5.0)
-        finally:
-            with contextlib.suppress(ValueError):
-                self.status_listeners.remove(cap)
-            with contextlib.suppress(ValueError):
-                self.state_listeners.remove(rig)
-        return mid, cap.select(mid), rig.arrays(), life.k_start
-
-    async def compensation(self) -> dict[str, bool | str]:
-        """The controller's compensation flags and source (to restore after an experiment)."""
-        reply = await self._request(lambda c: c.status("controller"), "status")
-        return compensation_flags(reply.data)
-
-    async def set_compensation(self, flags: Mapping[str, bool | str]) -> None:
-        await self._request(lambda c: c.set_compensation(**flags), "compensation")
-
-    async def restore_compensation(self, flags: Mapping[str, bool | str]) -> None:
-        try:
-            await self.set_compensation(flags)
-        except ExperimentError as exc:  # a clean-up never raises: say it
-            log.warning("compensation not restored: %s", exc)
+    def _ramp_end(self, ramp_id: str) -> dict[str, Any] | None:
+        return self._ramps.get(ramp_id)
