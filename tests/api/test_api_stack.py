@@ -17,16 +17,15 @@ from typing import Any
 
 import httpx
 import hypothesis
-import numpy as np
 import pytest
 import schemathesis
 import websockets
 from hypothesis import HealthCheck, Phase
-from vcmrig import frf
 from vcmrig.recorder.export import read_csv
 from vcmrig.recorder.store import StoreReader, decode_sample
 
 from tests.api.apistack import TOKEN, Stack
+from tests.support.experiments import assert_frf_matches_truth, assert_friction_matches_truth
 from tests.support.procs import Proc, wait_until
 
 pytestmark = pytest.mark.integration
@@ -488,16 +487,7 @@ def test_friction_characterisation_recovers_coulomb_and_b(stack: Stack) -> None:
         job = wait_until(done, 120, "the friction experiment", interval=0.2)
     assert job["state"] == "done", job["error"]
     res = job["result"]
-    fit, truth = res["fit"], res["truth"]
-    why = {"fit": fit, "points": res["points"], "disturbed": res["disturbed"]}
-    assert fit["coulomb_pos"] == pytest.approx(truth["coulomb_pos"], rel=0.10), why
-    assert fit["coulomb_neg"] == pytest.approx(truth["coulomb_neg"], rel=0.10), why
-    assert fit["b"] == pytest.approx(truth["b"], rel=0.10), why
-    # the paper's breakaway test: open-loop ramps each way (controller state "openloop")
-    ba = res["breakaway"]
-    assert ba["method"] == "open-loop ramp", ba
-    assert ba["pos"]["force"] == pytest.approx(truth["breakaway_pos"], rel=0.10), ba
-    assert ba["neg"]["force"] == pytest.approx(truth["breakaway_neg"], rel=0.10), ba
+    assert_friction_matches_truth(res)
     assert len(res["fig2"]["velocity"]) == len(res["points"]) == 8
     assert progress == sorted(progress)
     ctl = stack.client().get("/api/controller").json()
@@ -802,15 +792,7 @@ def test_frf_live_job_on_the_stack(stack: Stack) -> None:
         assert job["state"] == "done", job["error"]
         res = job["result"]
         assert res["source"] == "live" and res["move_id"]
-        f = np.asarray(res["measured"]["f"])
-        coh = np.asarray(res["measured"]["P"]["coherence"])
-        truth = res["truth"]
-        G = frf.plant_tf(truth["K"], truth["Tm"], res["T"])
-        h = frf.model_response(G, f)
-        dmag = np.asarray(res["measured"]["P"]["mag_db"]) - 20 * np.log10(np.abs(h))
-        ok = (coh > 0.9) & (f >= 10.0)
-        assert ok.sum() >= 20
-        assert np.abs(dmag[ok]).max() < 1.0
+        assert_frf_matches_truth(res)
         assert c.get("/api/controller").json()["compensation"]["inertia"] is True
         assert c.get(f"/api/moves/{res['move_id']}").status_code == 200
 

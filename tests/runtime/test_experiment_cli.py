@@ -14,12 +14,11 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
-from vcmrig import frf
 from vcmrig.runtime.ops import RigClient
 
 from tests.runtime.rtstack import Stack
+from tests.support.experiments import assert_frf_matches_truth, assert_friction_matches_truth
 from tests.support.procs import ROOT, wait_until
 
 pytestmark = pytest.mark.integration
@@ -143,14 +142,7 @@ def test_friction_recovers_coulomb_b_and_breakaway(stack: Stack, client: RigClie
     )  # fmt: skip
     assert p.returncode == 0, p.stderr
     res = _json(p)["result"]
-    fit, truth = res["fit"], res["truth"]
-    why = {"fit": fit, "points": res["points"], "disturbed": res["disturbed"]}
-    assert fit["coulomb_pos"] == pytest.approx(truth["coulomb_pos"], rel=0.10), why
-    assert fit["coulomb_neg"] == pytest.approx(truth["coulomb_neg"], rel=0.10), why
-    assert fit["b"] == pytest.approx(truth["b"], rel=0.10), why
-    ba = res["breakaway"]
-    assert ba["pos"]["force"] == pytest.approx(truth["breakaway_pos"], rel=0.10), ba
-    assert ba["neg"]["force"] == pytest.approx(truth["breakaway_neg"], rel=0.10), ba
+    assert_friction_matches_truth(res)
     assert len(res["points"]) == 8
     assert _compensation(client) == before
     # the progress went to stderr, in order
@@ -172,15 +164,7 @@ def test_frf_live_matches_the_true_plant(stack: Stack, client: RigClient, tmp_pa
     res = _json(p)["result"]
     assert json.loads(out_file.read_text())["result"] == res
     assert res["source"] == "live" and res["move_id"].startswith(_prefix(client))
-    f = np.asarray(res["measured"]["f"])
-    coh = np.asarray(res["measured"]["P"]["coherence"])
-    truth = res["truth"]
-    G = frf.plant_tf(truth["K"], truth["Tm"], res["T"])
-    h = frf.model_response(G, f)
-    dmag = np.asarray(res["measured"]["P"]["mag_db"]) - 20 * np.log10(np.abs(h))
-    ok = (coh > 0.9) & (f >= 10.0)
-    assert ok.sum() >= 20
-    assert np.abs(dmag[ok]).max() < 1.0
+    assert_frf_matches_truth(res)
     assert _compensation(client)["inertia"] is True  # restored
 
 
