@@ -438,8 +438,19 @@ def identify_batch(
         den = 1.0 - float(ctrl[0]) - float(ctrl[1])
         cs = float(np.sum(ctrl[5 + nr : 5 + nr + ns]))
         res = replace(res, coulomb_feedforward=cs / den if abs(den) > 1e-9 else cs)
-    if friction_check and gate == 0:
-        gated = identify_batch(
+
+    def check_fit(
+        *, gate: int, friction_check: bool, prefilter_tau: float | None, prefilter_model: bool
+    ) -> BatchResult:
+        """This fit again on the same record, model and settings but for the gate, friction
+        check and prefilter given (a check fit: no unfiltered check of its own).
+
+        Parameters
+        ----------
+        gate, friction_check, prefilter_tau, prefilter_model
+            As for :func:`identify_batch` (``prefilter_tau`` in s).
+        """
+        return identify_batch(
             ya,
             ua,
             ra,
@@ -453,6 +464,15 @@ def identify_batch(
             deadband=deadband,
             hac_lags=hac_lags,
             p_init=p_init,
+            gate=gate,
+            friction_check=friction_check,
+            prefilter_tau=prefilter_tau,
+            prefilter_model=prefilter_model,
+            unfiltered_check=False,
+        )
+
+    if friction_check and gate == 0:
+        gated = check_fit(
             gate=1,
             friction_check=False,
             prefilter_tau=prefilter_tau,
@@ -460,25 +480,8 @@ def identify_batch(
         )
         res = _with_friction_term(res, gated)
     if unfiltered_check and gate == 0 and (prefilter_tau is not None or prefilter_model):
-        plain = identify_batch(
-            ya,
-            ua,
-            ra,
-            T,
-            Ka,
-            Kf,
-            Kbemf,
-            coulomb=coulomb,
-            iterations=iterations,
-            scale=scale,
-            deadband=deadband,
-            hac_lags=hac_lags,
-            p_init=p_init,
-            gate=0,
-            friction_check=friction_check,
-            prefilter_tau=None,
-            prefilter_model=False,
-            unfiltered_check=False,
+        plain = check_fit(
+            gate=0, friction_check=friction_check, prefilter_tau=None, prefilter_model=False
         )
         res = _with_plain_sigma(res, plain)
     return res
