@@ -487,6 +487,27 @@ def identify_batch(
     return res
 
 
+def _poorly_excited(notes: list[str], sigma_m: float, m: float) -> list[str]:
+    """``notes`` and, once, the note that the record is poorly excited when the relative sigma
+    of the mass is :data:`POOR_REL_SIGMA` or more (or not a number).
+
+    Parameters
+    ----------
+    notes : list of str
+        The fit's notes so far (not changed).
+    sigma_m, m : float
+        One-sigma of the mass and the mass [kg].
+    """
+    rel_m = sigma_m / m if m > 0.0 else math.inf
+    if rel_m < POOR_REL_SIGMA or any("poorly excited" in n for n in notes):
+        return notes
+    return [
+        *notes,
+        f"poorly excited record: sigma_m/m = {rel_m:.0%} (>= {POOR_REL_SIGMA:.0%}); "
+        "the estimate is not informative (longer, faster or larger moves help)",
+    ]
+
+
 def _with_plain_sigma(res: BatchResult, plain: BatchResult) -> BatchResult:
     """Per parameter, the larger of the prefiltered fit's sigma and the unfiltered fit's.
 
@@ -506,12 +527,7 @@ def _with_plain_sigma(res: BatchResult, plain: BatchResult) -> BatchResult:
     if not upd:
         return res
     notes = list(res.notes)
-    rel_m = upd.get("sigma_m", res.sigma_m) / res.m if res.m > 0.0 else math.inf
-    if not rel_m < POOR_REL_SIGMA and not any("poorly excited" in n for n in notes):
-        notes.append(
-            f"poorly excited record: sigma_m/m = {rel_m:.0%} (>= {POOR_REL_SIGMA:.0%}); "
-            "the estimate is not informative (longer, faster or larger moves help)"
-        )
+    notes = _poorly_excited(notes, upd.get("sigma_m", res.sigma_m), res.m)
     return replace(res, notes=notes, **upd)  # type: ignore[arg-type]
 
 
@@ -580,12 +596,7 @@ def _with_friction_term(res: BatchResult, gated: BatchResult) -> BatchResult:
             "the fit without the rows at rest / velocity reversals differs beyond its scatter "
             "(friction model): sigma includes that difference (" + ", ".join(grown) + ")"
         )
-    rel_m = upd.get("sigma_m", res.sigma_m) / res.m if res.m > 0.0 else math.inf
-    if not rel_m < POOR_REL_SIGMA and not any("poorly excited" in n for n in notes):
-        notes.append(
-            f"poorly excited record: sigma_m/m = {rel_m:.0%} (>= {POOR_REL_SIGMA:.0%}); "
-            "the estimate is not informative (longer, faster or larger moves help)"
-        )
+    notes = _poorly_excited(notes, upd.get("sigma_m", res.sigma_m), res.m)
     return replace(res, notes=notes, **upd)  # type: ignore[arg-type]
 
 
@@ -661,13 +672,7 @@ def _result(
         else math.nan
     )
     th4 = zoh_theta(K, Tm, T)
-    rel_m = float(sd[2]) / m if m > 0.0 else math.inf
-    if not rel_m < POOR_REL_SIGMA:
-        notes = [
-            *notes,
-            f"poorly excited record: sigma_m/m = {rel_m:.0%} (>= {POOR_REL_SIGMA:.0%}); "
-            "the estimate is not informative (longer, faster or larger moves help)",
-        ]
+    notes = _poorly_excited(notes, float(sd[2]), m)
     valid, reason = True, ""
     if not (math.isfinite(K) and math.isfinite(Tm) and K > 0 and Tm > 0):
         valid, reason = False, "no physical model (K or Tm not positive finite)"
