@@ -209,6 +209,16 @@ class TimingReport:
         return text
 
 
+def _renice(rep: TimingReport, nice: int) -> None:
+    """Renice every thread of the process to ``nice``; what happened noted in ``rep``."""
+    try:
+        n = renice_all_threads(nice)
+        rep.applied.append(f"nice {nice} ({n} threads)")
+        rep.nice = nice
+    except (AttributeError, OSError) as exc:
+        rep.skipped.append(f"nice {nice}: {exc}")
+
+
 def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> TimingReport:
     """Apply affinity, timer slack, scheduler and GC settings for ``role``."""
     rep = TimingReport()
@@ -226,24 +236,14 @@ def setup_process(role: str, rt: RuntimeSettings, *, realtime: bool = True) -> T
         rep.skipped.append("affinity: runtime.pin_cores=false")
     if role == "router" and rt.loop_nice != 0:
         # in client mode every sample and command passes through the router (on the aux CPUs)
-        try:
-            n = renice_all_threads(rt.loop_nice)
-            rep.applied.append(f"nice {rt.loop_nice} ({n} threads)")
-            rep.nice = rt.loop_nice
-        except (AttributeError, OSError) as exc:
-            rep.skipped.append(f"nice {rt.loop_nice}: {exc}")
+        _renice(rep, rt.loop_nice)
     if group == "loop" and realtime:
         if set_timer_slack(rt.timer_slack_ns):
             rep.applied.append(f"timerslack={rt.timer_slack_ns}ns")
         else:
             rep.skipped.append("timer slack: prctl unavailable")
         if rt.loop_nice != 0:
-            try:
-                n = renice_all_threads(rt.loop_nice)
-                rep.applied.append(f"nice {rt.loop_nice} ({n} threads)")
-                rep.nice = rt.loop_nice
-            except (AttributeError, OSError) as exc:
-                rep.skipped.append(f"nice {rt.loop_nice}: {exc}")
+            _renice(rep, rt.loop_nice)
         if rt.realtime_priority > 0:
             try:
                 n = fifo_all_threads(rt.realtime_priority)
