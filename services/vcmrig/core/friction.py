@@ -58,7 +58,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -406,13 +406,8 @@ def detect_breakaway(
     # period). A staircase ramp starting at a boundary acts like a continuous ramp starting half
     # a period later, a stiction step right at it: take the boundary at or just before t0.
     j0 = int(np.clip(math.floor((t0 - float(ta[0])) / dt + 0.25), 0, ua.size - 1))
-    return BreakawayOnset(
-        direction=s,
-        index_detect=i_det,
-        index_rest=i_rest,
-        y0=y0,
-        u_detect=float(ua[i_det]),
-        u_rest=u_rest,
+    return replace(
+        result,
         t_onset=t0,
         u_onset=float(ua[j0]),
         refined=True,
