@@ -411,7 +411,37 @@ class _SymmetricProfile(Profile):
         t \\ge T/2:\\ p = p_1 - s\\,h(T-t),\\ v = s\\,h'(T-t),\\ a = -s\\,h''(T-t)
 
     This keeps both ends exact to rounding.
+
+    Both kinds accelerate over ``t_a`` (field ``t_accel`` [s], ``0 <= 2 t_a <= T``), cruise
+    at ``v_p`` for ``T - 2 t_a`` and decelerate over ``t_a``; the velocity ramp is
+    point-symmetric, so it covers ``v_p t_a / 2`` and ``D = v_p (T - t_a)``.
     """
+
+    t_accel: float = 0.0
+
+    def _validate(self) -> None:
+        super()._validate()
+        ta = _as_finite("t_accel", self.t_accel)
+        object.__setattr__(self, "t_accel", ta)
+        if ta < 0.0 or 2.0 * ta > self.duration:
+            raise ValueError(f"t_accel must satisfy 0 <= 2*t_accel <= duration, got {ta!r}")
+
+    @property
+    def t_cruise(self) -> float:
+        """Cruise time ``T - 2 t_a`` [s]."""
+        return self.duration - 2.0 * self.t_accel
+
+    @property
+    def peak_velocity(self) -> float:
+        """``v_p = D / (T - t_a)`` [m/s]."""
+        if self.duration == 0.0:
+            return 0.0
+        return abs(self.distance) / (self.duration - self.t_accel)
+
+    def to_dict(self) -> dict[str, float | str]:
+        out = super().to_dict()
+        out["t_accel"] = self.t_accel
+        return out
 
     @abstractmethod
     def _half(self, tau: float, second: bool) -> tuple[float, float, float]:
@@ -476,16 +506,11 @@ class TrapezoidProfile(_SymmetricProfile):
     ``h = a_p t_a**2 / 2 + v_p (tau - t_a)``.
     """
 
-    t_accel: float = 0.0
     kind: ClassVar[str] = "trapezoid"
 
     def _validate(self) -> None:
         super()._validate()
-        ta = _as_finite("t_accel", self.t_accel)
-        object.__setattr__(self, "t_accel", ta)
-        if ta < 0.0 or 2.0 * ta > self.duration:
-            raise ValueError(f"t_accel must satisfy 0 <= 2*t_accel <= duration, got {ta!r}")
-        if ta == 0.0 and self.distance != 0.0:
+        if self.t_accel == 0.0 and self.distance != 0.0:
             raise ValueError("t_accel must be > 0 for a move of non-zero distance")
 
     @classmethod
@@ -536,18 +561,6 @@ class TrapezoidProfile(_SymmetricProfile):
         return cls(start, target, 2.0 * ta + tc, t_accel=ta)
 
     @property
-    def t_cruise(self) -> float:
-        """Cruise time ``T - 2 t_a`` [s]."""
-        return self.duration - 2.0 * self.t_accel
-
-    @property
-    def peak_velocity(self) -> float:
-        """``D / (T - t_a)`` [m/s]."""
-        if self.duration == 0.0:
-            return 0.0
-        return abs(self.distance) / (self.duration - self.t_accel)
-
-    @property
     def peak_acceleration(self) -> float:
         """``v_p / t_a`` [m/s²]."""
         if self.t_accel == 0.0:
@@ -591,11 +604,6 @@ class TrapezoidProfile(_SymmetricProfile):
         hdd = np.where(ramp, ap, 0.0)
         return h, hd, hdd
 
-    def to_dict(self) -> dict[str, float | str]:
-        out = super().to_dict()
-        out["t_accel"] = self.t_accel
-        return out
-
 
 # ====================================================================== S-curve
 @dataclass(frozen=True)
@@ -632,18 +640,14 @@ class SCurveProfile(_SymmetricProfile):
     * ``tau >= T_a``: ``h = v_p T_a/2 + v_p (tau - T_a)``
     """
 
-    t_accel: float = 0.0
     t_jerk: float = 0.0
     kind: ClassVar[str] = "scurve"
 
     def _validate(self) -> None:
         super()._validate()
-        ta = _as_finite("t_accel", self.t_accel)
+        ta = self.t_accel
         tj = _as_finite("t_jerk", self.t_jerk)
-        object.__setattr__(self, "t_accel", ta)
         object.__setattr__(self, "t_jerk", tj)
-        if ta < 0.0 or 2.0 * ta > self.duration:
-            raise ValueError(f"t_accel must satisfy 0 <= 2*t_accel <= duration, got {ta!r}")
         if tj < 0.0 or 2.0 * tj > ta:
             raise ValueError(f"t_jerk must satisfy 0 <= 2*t_jerk <= t_accel, got {tj!r}")
         if tj == 0.0 and self.distance != 0.0:
@@ -738,18 +742,6 @@ class SCurveProfile(_SymmetricProfile):
         return self.t_accel - 2.0 * self.t_jerk
 
     @property
-    def t_cruise(self) -> float:
-        """Cruise time ``T - 2 T_a`` [s]."""
-        return self.duration - 2.0 * self.t_accel
-
-    @property
-    def peak_velocity(self) -> float:
-        """``v_p = D / (T - T_a)`` [m/s]."""
-        if self.duration == 0.0:
-            return 0.0
-        return abs(self.distance) / (self.duration - self.t_accel)
-
-    @property
     def peak_acceleration(self) -> float:
         """``a_p = v_p / (T_a - t_j)`` [m/s²]."""
         if self.t_accel == 0.0:
@@ -806,7 +798,6 @@ class SCurveProfile(_SymmetricProfile):
 
     def to_dict(self) -> dict[str, float | str]:
         out = super().to_dict()
-        out["t_accel"] = self.t_accel
         out["t_jerk"] = self.t_jerk
         return out
 
