@@ -494,21 +494,18 @@ def test_friction_characterisation_recovers_coulomb_and_b(stack: Stack) -> None:
     assert ctl["compensation"]["inertia"] is True  # restored
 
 
-def _ab_job(c: httpx.Client, stack: Stack, body: dict[str, Any]) -> dict[str, Any]:
-    """Submit an A/B experiment (202) and wait for it to end; the final job."""
-    r = c.post("/api/experiments/ab", json=body, headers=stack.auth)
+def _experiment_job(
+    c: httpx.Client, stack: Stack, kind: str, body: dict[str, Any], timeout: float
+) -> dict[str, Any]:
+    """Submit an experiment of ``kind`` (202) and wait (``timeout`` s) for it to end; the final
+    job."""
+    r = c.post(f"/api/experiments/{kind}", json=body, headers=stack.auth)
     assert r.status_code == 202, r.text
-    jid = r.json()["id"]
-    return dict(
-        wait_until(
-            lambda: (
-                (j := c.get(f"/api/experiments/{jid}").json())["state"] in ("done", "failed") and j
-            ),
-            60,
-            f"the A/B experiment {jid}",
-            interval=0.1,
-        )
-    )
+    return _wait_job(c, f"/api/experiments/{r.json()['id']}", timeout)
+
+
+def _ab_job(c: httpx.Client, stack: Stack, body: dict[str, Any]) -> dict[str, Any]:
+    return _experiment_job(c, stack, "ab", body, 60)
 
 
 def test_ab_experiment_returns_both_metric_sets(stack: Stack) -> None:
@@ -739,19 +736,7 @@ def test_sequence_abort_stops_the_running_move(stack: Stack) -> None:
 
 
 def _frf_job(c: httpx.Client, stack: Stack, body: dict[str, Any]) -> dict[str, Any]:
-    r = c.post("/api/experiments/frf", json=body, headers=stack.auth)
-    assert r.status_code == 202, r.text
-    jid = r.json()["id"]
-    return dict(
-        wait_until(
-            lambda: (
-                (j := c.get(f"/api/experiments/{jid}").json())["state"] in ("done", "failed") and j
-            ),
-            90,
-            f"the FRF experiment {jid}",
-            interval=0.2,
-        )
-    )
+    return _experiment_job(c, stack, "frf", body, 90)
 
 
 def test_frf_bad_excitation_is_422_and_nothing_runs(stack: Stack) -> None:
