@@ -438,8 +438,19 @@ def identify_batch(
         den = 1.0 - float(ctrl[0]) - float(ctrl[1])
         cs = float(np.sum(ctrl[5 + nr : 5 + nr + ns]))
         res = replace(res, coulomb_feedforward=cs / den if abs(den) > 1e-9 else cs)
-    if friction_check and gate == 0:
-        gated = identify_batch(
+
+    def check_fit(
+        *, gate: int, friction_check: bool, prefilter_tau: float | None, prefilter_model: bool
+    ) -> BatchResult:
+        """This fit again on the same record, model and settings but for the gate, friction
+        check and prefilter given (a check fit: no unfiltered check of its own).
+
+        Parameters
+        ----------
+        gate, friction_check, prefilter_tau, prefilter_model
+            As for :func:`identify_batch` (``prefilter_tau`` in s).
+        """
+        return identify_batch(
             ya,
             ua,
             ra,
@@ -453,6 +464,15 @@ def identify_batch(
             deadband=deadband,
             hac_lags=hac_lags,
             p_init=p_init,
+            gate=gate,
+            friction_check=friction_check,
+            prefilter_tau=prefilter_tau,
+            prefilter_model=prefilter_model,
+            unfiltered_check=False,
+        )
+
+    if friction_check and gate == 0:
+        gated = check_fit(
             gate=1,
             friction_check=False,
             prefilter_tau=prefilter_tau,
@@ -460,28 +480,32 @@ def identify_batch(
         )
         res = _with_friction_term(res, gated)
     if unfiltered_check and gate == 0 and (prefilter_tau is not None or prefilter_model):
-        plain = identify_batch(
-            ya,
-            ua,
-            ra,
-            T,
-            Ka,
-            Kf,
-            Kbemf,
-            coulomb=coulomb,
-            iterations=iterations,
-            scale=scale,
-            deadband=deadband,
-            hac_lags=hac_lags,
-            p_init=p_init,
-            gate=0,
-            friction_check=friction_check,
-            prefilter_tau=None,
-            prefilter_model=False,
-            unfiltered_check=False,
+        plain = check_fit(
+            gate=0, friction_check=friction_check, prefilter_tau=None, prefilter_model=False
         )
         res = _with_plain_sigma(res, plain)
     return res
+
+
+def _poorly_excited(notes: list[str], sigma_m: float, m: float) -> list[str]:
+    """``notes`` and, once, the note that the record is poorly excited when the relative sigma
+    of the mass is :data:`POOR_REL_SIGMA` or more (or not a number).
+
+    Parameters
+    ----------
+    notes : list of str
+        The fit's notes so far (not changed).
+    sigma_m, m : float
+        One-sigma of the mass and the mass [kg].
+    """
+    rel_m = sigma_m / m if m > 0.0 else math.inf
+    if rel_m < POOR_REL_SIGMA or any("poorly excited" in n for n in notes):
+        return notes
+    return [
+        *notes,
+        f"poorly excited record: sigma_m/m = {rel_m:.0%} (>= {POOR_REL_SIGMA:.0%}); "
+        "the estimate is not informative (longer, faster or larger moves help)",
+    ]
 
 
 def _with_plain_sigma(res: BatchResult, plain: BatchResult) -> BatchResult:
@@ -503,12 +527,7 @@ def _with_plain_sigma(res: BatchResult, plain: BatchResult) -> BatchResult:
     if not upd:
         return res
     notes = list(res.notes)
-    rel_m = upd.get("sigma_m", res.sigma_m) / res.m if res.m > 0.0 else math.inf
-    if not rel_m < POOR_REL_SIGMA and not any("poorly excited" in n for n in notes):
-        notes.append(
-            f"poorly excited record: sigma_m/m = {rel_m:.0%} (>= {POOR_REL_SIGMA:.0%}); "
-            "the estimate is not informative (longer, faster or larger moves help)"
-        )
+    notes = _poorly_excited(notes, upd.get("sigma_m", res.sigma_m), res.m)
     return replace(res, notes=notes, **upd)  # type: ignore[arg-type]
 
 
@@ -577,12 +596,7 @@ def _with_friction_term(res: BatchResult, gated: BatchResult) -> BatchResult:
             "the fit without the rows at rest / velocity reversals differs beyond its scatter "
             "(friction model): sigma includes that difference (" + ", ".join(grown) + ")"
         )
-    rel_m = upd.get("sigma_m", res.sigma_m) / res.m if res.m > 0.0 else math.inf
-    if not rel_m < POOR_REL_SIGMA and not any("poorly excited" in n for n in notes):
-        notes.append(
-            f"poorly excited record: sigma_m/m = {rel_m:.0%} (>= {POOR_REL_SIGMA:.0%}); "
-            "the estimate is not informative (longer, faster or larger moves help)"
-        )
+    notes = _poorly_excited(notes, upd.get("sigma_m", res.sigma_m), res.m)
     return replace(res, notes=notes, **upd)  # type: ignore[arg-type]
 
 
@@ -658,13 +672,7 @@ def _result(
         else math.nan
     )
     th4 = zoh_theta(K, Tm, T)
-    rel_m = float(sd[2]) / m if m > 0.0 else math.inf
-    if not rel_m < POOR_REL_SIGMA:
-        notes = [
-            *notes,
-            f"poorly excited record: sigma_m/m = {rel_m:.0%} (>= {POOR_REL_SIGMA:.0%}); "
-            "the estimate is not informative (longer, faster or larger moves help)",
-        ]
+    notes = _poorly_excited(notes, float(sd[2]), m)
     valid, reason = True, ""
     if not (math.isfinite(K) and math.isfinite(Tm) and K > 0 and Tm > 0):
         valid, reason = False, "no physical model (K or Tm not positive finite)"
