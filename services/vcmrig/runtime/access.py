@@ -18,7 +18,8 @@ as its own user (Zenoh's ``transport/auth/usrpwd``: ``user``/``password`` on the
   ``recorder/request/*`` and the recorder and the Rerun logger declare their tokens;
 - the operator's tools and the API may send every request; the recorder only
   ``controller/request/status`` (each move's configuration) and the history queries (what it
-  missed); the read-only ``logger``
+  missed); the rig only ``controller/request/status`` (``runtime.fifo_when = "late"``: it
+  switches to SCHED_FIFO once the controller has); the read-only ``logger``
   identity may only subscribe and query liveliness; ``conformance`` (``vcmrig conformance``, in
   the controller's place) puts commands, declares the controller's token and queries the rig.
 
@@ -97,6 +98,8 @@ def grants() -> dict[str, Grant]:
         "rig": Grant(
             put=(k.state, k.rig_trace, k.rig_status, k.truth, k.events),
             serve=(k.requests("rig"), *k.histories("rig")),
+            # runtime.fifo_when = "late": whether the controller already runs SCHED_FIFO
+            query=(k.requests("controller", "status"),),
             token=(k.alive("rig"),),
         ),
         "controller": Grant(
