@@ -186,10 +186,13 @@ def _with_trouble(y: list[float], u: list[float]) -> tuple[list[float], list[flo
     "cfg",
     [
         DEFAULT_ESTIMATOR,
+        replace(DEFAULT_ESTIMATOR, motion_gate=0),
         replace(DEFAULT_ESTIMATOR, lam=1.0, warmup=0),
-        replace(DEFAULT_ESTIMATOR, lam=0.9, trace_limit=4e6 * 1.05),  # covariance blow-ups
+        # covariance blow-ups: with the gate P never grows past p0 I on this record (the steps
+        # are taken in motion only), so they are provoked without it
+        replace(DEFAULT_ESTIMATOR, lam=0.9, trace_limit=4e6 * 1.05, motion_gate=0),
     ],
-    ids=["default", "lam1_no_warmup", "blowup"],
+    ids=["default", "no_gate", "lam1_no_warmup", "blowup"],
 )
 def test_default_kernel_equals_general_kernel_bit_for_bit(
     cfg: EstimatorConfig, record: tuple[list[float], list[float], list[float]]
@@ -210,6 +213,7 @@ def test_default_kernel_equals_general_kernel_bit_for_bit(
         assert "blowup" in kinds
     st = dict(zip(STATE_FIELDS, a[0], strict=True))
     assert st["rejected"] == 1 and st["idle"] > 0 and st["gen"] == 1.0
+    assert (st["gated"] > 0) == (cfg.motion_gate > 0)
 
 
 @pytest.mark.parametrize("preset", ["default", "rls", "rive_paper"])

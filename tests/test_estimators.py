@@ -269,6 +269,21 @@ def test_fast_kernel_matches_reference_implementation(
     assert fast.health.rejected_samples == 1
 
 
+@pytest.mark.parametrize("fast", [True, False], ids=["fast", "generic"])
+def test_warmup_waits_for_a_physical_auxiliary_model(cl_data: LoopData, fast: bool) -> None:
+    """With ``warmup = 0`` the integrator-preserving auxiliary model is still the zero model
+    (``theta0`` = 0) after the first step: switched on then, its output would stay constant, its
+    velocity sign 0, and the motion gate would never let a step through again (1 step in 1200
+    samples before the warm-up waited).  It takes over once it is physical."""
+    cfg = replace(DEFAULT_ESTIMATOR, warmup=0, fast=fast)
+    assert cfg.motion_gate > 0
+    e = make_estimator(cfg, T)
+    n = e.update_many(cl_data.y, cl_data.u, cl_data.r)
+    assert n == e.n_updates > 800
+    assert e.health.gated_samples > 0 and not e.health.warming_up
+    assert e.estimate(KA, KF, KBEMF).m == pytest.approx(0.5, rel=0.02)
+
+
 def test_per_sample_update_equals_update_many(cl_data: LoopData) -> None:
     a = make_estimator(DEFAULT_ESTIMATOR, T)
     b = make_estimator(DEFAULT_ESTIMATOR, T)
@@ -367,7 +382,16 @@ def test_a_gap_spanned_by_the_regression_biases_it_a_restart_does_not() -> None:
 
 # -------------------------------------------------------------------------------- batch
 @pytest.mark.parametrize(
-    "cfg", [PRESETS["rls"], PRESETS["rive_paper"], DEFAULT_ESTIMATOR], ids=["rls", "paper", "def"]
+    "cfg",
+    [
+        PRESETS["rls"],
+        PRESETS["rive_paper"],
+        DEFAULT_ESTIMATOR,
+        replace(DEFAULT_ESTIMATOR, motion_gate=0),
+        replace(DEFAULT_ESTIMATOR, motion_gate=6, excitation_velocity=0.0),
+        replace(PRESETS["rls"], known_integrator=True, coulomb=True, motion_gate=4),
+    ],
+    ids=["rls", "paper", "def", "def_no_gate", "def_gate6_no_monitor", "rls_gate"],
 )
 def test_batch_rows_equal_single_estimators_shared_stream(
     cfg: EstimatorConfig, cl_data: LoopData
@@ -392,6 +416,9 @@ def test_batch_rows_equal_single_estimators_shared_stream(
         np.testing.assert_allclose(batch.P[i], single.P, rtol=1e-5, atol=1e-9 * single.P.max())
         assert batch.n_updates[i] == single.n_updates
         assert batch.rejected[i] == 1
+        assert batch.gated[i] == single.health.gated_samples
+        assert batch.idle[i] == single.idle_samples
+    assert (batch.gated > 0).all() == (cfg.motion_gate > 0)
 
 
 def test_batch_rows_equal_single_estimators_separate_streams(ol_data: LoopData) -> None:
@@ -409,6 +436,8 @@ def test_batch_rows_equal_single_estimators_separate_streams(ol_data: LoopData) 
         single.update_many(Y[:, i], U[:, i])
         np.testing.assert_allclose(batch.theta[i], single.theta_internal, rtol=1e-8)
         assert batch.rejected[i] == single.health.rejected_samples == i
+        assert batch.gated[i] == single.health.gated_samples > 0  # the default's gate
+        assert batch.n_updates[i] == single.n_updates
 
 
 def test_batch_rejects_bad_arguments() -> None:
@@ -418,10 +447,6 @@ def test_batch_rejects_bad_arguments() -> None:
         BatchEstimator(kp, 0)
     with pytest.raises(ValueError, match="lam"):
         BatchEstimator(kp, 3, lam=[1.0, 1.1, 0.9])
-    gated = make_estimator(replace(DEFAULT_ESTIMATOR, motion_gate=5), T)._kp
-    assert gated is not None
-    with pytest.raises(ValueError, match="motion_gate"):
-        BatchEstimator(gated, 2)
 
 
 # ------------------------------------------------------------------------------- health

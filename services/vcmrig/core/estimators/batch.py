@@ -3,7 +3,7 @@ r"""Many estimators at once: :class:`BatchEstimator`, the numpy batch of the sca
 ``n`` estimators updated at once with numpy arrays of shape ``(n, 4)`` and ``(n, 4, 4)``: ``n``
 streams, or one stream shared by estimators that differ in ``lam``/``p0``.  Same recursion as the
 scalar path (:mod:`.kernels`: RLS or auxiliary-model RIVE, prefilter, Coulomb term,
-integrator-preserving auxiliary model, health resets per row).
+integrator-preserving auxiliary model, motion gate, excitation monitor, health resets per row).
 
 It implements the standard covariance update
 :math:`d = \lambda + \phi^T P z`, :math:`\theta \mathrel{+}= P z \varepsilon / d`,
@@ -29,13 +29,14 @@ class BatchEstimator:
 
     Same recursion and signal chain as the scalar fast path (:func:`run_kernel4`): RLS or RIVE
     with the u-driven auxiliary model, single rate, ``free`` or ``int`` (+ Coulomb) layout,
-    prefilter, integrator-preserving auxiliary model, RLS warm-up and per-row health resets.
+    prefilter, integrator-preserving auxiliary model, RLS warm-up, motion gate (a run length
+    of the friction sign per row), excitation monitor and per-row health resets.
     The rows may differ in ``lam`` and ``p0``.
 
     Parameters
     ----------
     kp : KernelParams
-        Common constants (``gate_window`` must be 0: the motion gate is not vectorised).
+        Common constants.
     n : int
         Number of estimators.
     lam, p0 : array_like, optional
@@ -55,7 +56,7 @@ class BatchEstimator:
     _STATE = (
         "_th", "_P", "yfa", "yfb", "yfc", "ufa", "ufb", "ufc", "sfa", "sfb", "xfa", "xfb",
         "xfc", "y1", "y2", "u1", "u2", "xr1", "xr2", "ur1", "ur2", "s1", "_fth", "r1", "r1ok",
-        "filled", "n_updates", "gen_on", "resets", "ev", "exc", "idle",
+        "filled", "n_updates", "gen_on", "resets", "ev", "exc", "idle", "run", "gated",
     )  # fmt: skip
 
     def __init__(
@@ -66,8 +67,6 @@ class BatchEstimator:
         p0: npt.ArrayLike | None = None,
         theta0: npt.ArrayLike | None = None,
     ) -> None:
-        if kp.gate_window:
-            raise ValueError("motion_gate: the batch estimator does not implement the gate")
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
         self.kp = kp
@@ -110,6 +109,8 @@ class BatchEstimator:
         self.ev = z(n)
         self.exc = z(n)
         self.idle = np.zeros(n, dtype=np.int64)
+        self.run = np.zeros(n, dtype=np.int64)  # samples the friction sign has kept its value
+        self.gated = np.zeros(n, dtype=np.int64)  # regression steps skipped by the motion gate
         self._zeros = np.zeros(n)
         # Python-level summaries of the row masks (avoid mask work in the steady state)
         self._any_first = True
@@ -226,6 +227,9 @@ class BatchEstimator:
             else:
                 xf = self._zeros
             self.xfc, self.xfb, self.xfa = self.xfb, self.xfa, xf
+        gate = kp.gate_window > 0
+        if gate:  # run length of the sign: 0 at rest, 1 at a change (first samples: sk = 0)
+            self.run = np.where(sk == 0.0, 0, np.where(sk == self.s1, self.run + 1, 1))
         self.s1 = sk
         self.yfc, self.yfb, self.yfa = self.yfb, self.yfa, yf
         self.ufc, self.ufb, self.ufa = self.ufb, self.ufa, uf
@@ -237,8 +241,19 @@ class BatchEstimator:
         self.r1ok = np.full(n, R is not None)
         self.filled += 1
         self._any_first = False
-        if kp.exc_thr > 0.0:
-            self._excitation_step()
+        if gate:
+            do = self.filled > kp.min_fill
+            held = do & (self.run < kp.gate_window)
+            self.gated += held
+            do &= ~held
+            if kp.exc_thr > 0.0:
+                self._excitation_step(do)
+            elif bool(do.all()):
+                self._regress(None)
+            elif bool(do.any()):
+                self._regress(do)
+        elif kp.exc_thr > 0.0:
+            self._excitation_step(self.filled > kp.min_fill)
         elif self._all_do:
             self._regress(None)
         else:
@@ -262,8 +277,11 @@ class BatchEstimator:
             self._gen_any = bool(self.gen_on.any())
             self._gen_all = bool(self.gen_on.all())
 
-    def _excitation_step(self) -> None:
-        """Excitation monitor (as the scalar kernel): regress only the excited rows."""
+    def _excitation_step(self, do: npt.NDArray[np.bool_]) -> None:
+        """Excitation monitor (as the scalar kernel): regress only the excited rows of ``do``.
+
+        ``do``: the rows past the start-up fill and not held by the motion gate.
+        """
         kp = self.kp
         more = self.filled > 1
         dv = self.yfa - self.yfb
@@ -272,7 +290,6 @@ class BatchEstimator:
         hot = more & (self.ev > kp.exc_thr)
         cool = more & ~hot & (self.exc > 0.0)
         self.exc = np.where(hot, kp.exc_hold, np.where(cool, self.exc - 1.0, self.exc))
-        do = self.filled > kp.min_fill
         rest = do & (self.exc <= 0.0)
         if bool(rest.any()):
             self.idle[rest] += 1
@@ -366,6 +383,8 @@ class BatchEstimator:
             if self._gen_all:
                 return
             sw = ~self.gen_on & (self.n_updates >= kp.warmup)
+            if kp.preserving:  # the auxiliary model must be physical (see the scalar kernel)
+                sw &= self._fth[2] + self._fth[3] > 0.0
             if do is not None:
                 sw &= do
             if bool(sw.any()):

@@ -118,7 +118,9 @@ class EstimatorConfig:
         Initial ``[a1, a2, b1, b2]`` (SI, at ``Ts``); ``None`` = zeros (the paper's advice).
     warmup : int
         Number of initial regression steps run as RLS to bootstrap the instrument model (RIVE);
-        at the switch ``P`` is reset to ``p0 I`` keeping ``theta``.
+        with ``integrator_preserving`` the warm-up lasts until that model is also physical
+        (``0 < a2 < 1``, ``b1 + b2 > 0``).  At the switch ``theta`` and ``P`` are kept and the
+        instrument model is anchored on the data.
     trace_limit : float or None
         Covariance blow-up limit on ``trace(P)``; ``None`` = ``100 * n * p0``.
     ref_kp, ref_ki, ref_kd : float
@@ -270,6 +272,7 @@ DEFAULT_ESTIMATOR: Final = EstimatorConfig(
     prefilter_tau=0.005,
     excitation_velocity=EXCITATION_VELOCITY,
     sign_source="model",
+    motion_gate=3,
 )
 
 #: Named presets (``config/vcmrig.toml`` ``[[estimators]] preset = ...``).
@@ -288,15 +291,20 @@ PRESETS: Final[dict[str, EstimatorConfig]] = {
         integrator_preserving=False,
         excitation_velocity=EXCITATION_VELOCITY,
     ),
-    # closed-loop instruments from the reference through a copy of the servo's PID
-    "rive_reference": replace(DEFAULT_ESTIMATOR, name="rive_reference", instrument="reference"),
-    # exact lifted dual-rate regression, Ts = 5 T
+    # closed-loop instruments from the reference through a copy of the servo's PID (no motion
+    # gate: the default's gate was measured on the default only)
+    "rive_reference": replace(
+        DEFAULT_ESTIMATOR, name="rive_reference", instrument="reference", motion_gate=0
+    ),
+    # exact lifted dual-rate regression, Ts = 5 T (no motion gate: at N = 5 it would be an
+    # 11-sample window, never measured)
     "dual_rate": replace(
         DEFAULT_ESTIMATOR,
         name="dual_rate",
         decimation=5,
         dual_rate_mode="lifted",
         known_integrator=False,
+        motion_gate=0,
     ),
 }
 

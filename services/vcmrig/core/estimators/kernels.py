@@ -419,7 +419,9 @@ def _kernel_general(
                 fa2 = t2
                 fb1 = t3
                 fb2 = t4
-            if not gen_on and nup >= warmup:  # end of the RLS warm-up: anchor on the data
+            # end of the RLS warm-up: anchor on the data, once the (preserving) auxiliary model
+            # is physical (a model that never was, e.g. theta0 = 0, would output a constant)
+            if not gen_on and nup >= warmup and (not pres or fb1 + fb2 > 0.0):
                 gen_on = 1.0
                 xr1 = y1
                 xr2 = y2
@@ -449,7 +451,8 @@ def _kernel_default(
     """:func:`_kernel_general` for the default's options only (see :func:`select_kernel`).
 
     No ``r``, prefilter, velocity sign from the auxiliary model, RIVE, ``int`` layout with the
-    Coulomb term, integrator-preserving auxiliary model, excitation monitor, no motion gate.
+    Coulomb term, integrator-preserving auxiliary model, excitation monitor; the motion gate on
+    (the default's ``motion_gate = 3``) or off.
     """
     (
         t1, t2, t3, t4,
@@ -460,6 +463,7 @@ def _kernel_default(
         r1, r1ok, filled, nup, gen_on, rejected, gated, okf,
         ew, wn, w2, ev, exc, idle,
     ) = st  # fmt: skip
+    gate = kp.gate_window > 0  # motion gate
     lam = kp.lam
     il = 1.0 / lam
     p0 = kp.p0
@@ -467,6 +471,7 @@ def _kernel_default(
     bb = 1.0 - al
     sc = kp.scale
     db = kp.db
+    gw = kp.gate_window
     min_fill = kp.min_fill
     warmup = kp.warmup
     tlim = kp.trace_limit
@@ -514,6 +519,13 @@ def _kernel_default(
                 sk = 1.0 if v > db else (-1.0 if v < -db else 0.0)
                 xf = 0.0
             sf = al * sfa + bb * sk
+        if gate:
+            if sk == 0.0:
+                run = 0
+            elif sk == s1:
+                run += 1
+            else:
+                run = 1
         s1 = sk
         yfc = yfb
         yfb = yfa
@@ -539,6 +551,9 @@ def _kernel_default(
             elif exc > 0.0:
                 exc -= 1.0
         if filled <= min_fill:
+            continue
+        if gate and run < gw:
+            gated += 1
             continue
         if exc <= 0.0:
             idle += 1
@@ -619,7 +634,7 @@ def _kernel_default(
             fb1 = t2
             fb2 = t3
             fc = t4
-        if not gen_on and nup >= warmup:
+        if not gen_on and nup >= warmup and fb1 + fb2 > 0.0:
             gen_on = 1.0
             xr1 = y1
             xr2 = y2
@@ -647,7 +662,6 @@ def default_kernel_applies(kp: KernelParams, has_r: bool) -> bool:
         and kp.iv
         and kp.integrator_layout
         and kp.coulomb
-        and kp.gate_window == 0
         and kp.preserving
         and kp.exc_thr > 0.0
     )

@@ -866,11 +866,24 @@ class RecursiveEstimator:
             self._n_updates += 1
         self._update_theta_fast()
         if self._iv:
-            if not self._gen_on and self._n_updates >= cfg.warmup:
+            if not self._gen_on and self._n_updates >= cfg.warmup and self._model_ready():
                 self._start_generator()
             if self._ref and self.controller is not None and ok:
                 self._push_model_to_controller()
         return ok
+
+    def _model_ready(self) -> bool:
+        """The instrument model can take over from the RLS warm-up.
+
+        An integrator-preserving (or reference-driven, or dual-rate) instrument model is only
+        ever set from a physical estimate (or ``theta0``); until one was seen it is the zero model,
+        whose output is constant: its instruments are zero and its velocity sign is 0, so with
+        the motion gate no regression step would ever be taken again (a deadlock seen with
+        ``warmup = 0``).  The warm-up then goes on until the model is physical.  (The free
+        auxiliary model of the paper is the raw estimate and takes over after ``warmup`` steps.)
+        """
+        tf = self._theta_fast
+        return not self.cfg.integrator_preserving or float(tf[2] + tf[3]) > 0.0
 
     def _push_model_to_controller(self) -> None:
         if self.controller is None:
