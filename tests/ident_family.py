@@ -231,8 +231,9 @@ METHODS: dict[str, Callable[[Cell, Record], Estimate]] = {
     "clriv_plain": _batch(prefilter_model=False),
     "clriv_gate": _batch(gate=3),
     "default": _online("default"),
-    # the on-line default with the friction sign from the reference (what it was before issue 12)
-    "default_rsign": _online("default", sign_source="reference"),
+    # the on-line default with the friction sign from the reference and without the motion gate
+    # (what it was before issue 12)
+    "default_rsign": _online("default", sign_source="reference", motion_gate=0),
     "rls": _online("rls"),
     "rive_paper": _online("rive_paper"),
     "rive_reference": _online("rive_reference"),

@@ -20,7 +20,7 @@ import pytest
 from vcmrig.core.offline import identify_batch
 from vcmrig.core.plant import PlantParams, VoiceCoilPlant
 
-from tests.ident_family import CELLS, METHODS, Cell, T, errors, generate, inside, within
+from tests.ident_family import CELLS, METHODS, Cell, T, _online, errors, generate, inside, within
 
 SEEDS = range(3)
 _BY_NAME = {c.name: c for c in CELLS}
@@ -209,11 +209,16 @@ def test_online_default_on_pid_only_records(name: str) -> None:
 
 
 def test_reference_sign_was_the_closed_loop_bias() -> None:
+    """Without the motion gate the reference sign put m > 4 % high on a PID-only record, the
+    model sign not.  The default's gate (issue 12) skips the rows where the two differ (the move
+    ends, where the axis lags r): with it the reference sign gives m -0.9 % on this record."""
     cell = _BY_NAME["base"]
     rec = generate(cell, 0)
-    em_ref, _ = errors(cell, METHODS["default_rsign"](cell, rec))
+    em_ref, _ = errors(cell, METHODS["default_rsign"](cell, rec))  # no gate
     em_model, _ = errors(cell, METHODS["default"](cell, rec))
     assert em_ref > 0.04 and abs(em_model) < 0.01
+    em_ref_gated, _ = errors(cell, _online("default", sign_source="reference")(cell, rec))
+    assert abs(em_ref_gated) < 0.02
 
 
 #: Coverage subset: the cells where the full fit's friction-model bias showed (dwell_100ms,
