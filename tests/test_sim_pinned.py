@@ -51,15 +51,18 @@ CASES: list[tuple[str, str, dict[str, Any]]] = [
 # "m0001" became the servo's "m1", and a request refused after a fault carries no id): every
 # sample column, state, parameter trace and metric was checked equal, bit for bit, to the tree
 # before it (7fc6099), and the events equal once those ids are mapped.
+# Re-pinned 2026-12-25 when the default estimator got motion_gate = 3 (issue 12): the tree with
+# the gate forced back to 0 on the default preset gave the previous eight digests unchanged, and
+# the new ones are the same with the general kernel forced in place of the written-out one.
 PINNED = {
-    "default": "e106f08ddd490ce846037b5b51d4ab2cd103e9deb5ffb1955a41dd9e5ccd100c",
-    "default-one-estimator": "b84541a63034e4c2030e0a8528f3f0ec855a5912ffdef7182bb7187660c9707f",
-    "discrete-wrong-model": "146bc8f05e12da1bde0ce3be2e78587a8df93b8057e5922355297071e318147d",
-    "payload-step": "6d2aa451c709830ebd28960670421715740384ac8b5ae6b5890dea008a6035b5",
-    "coloured-noise-scurve": "097b52cdedf23ae6b2c7a644536812758ec73679848fa039f2815e229ebe11ec",
-    "pid-only": "3c0f8b594444a2487172332ca38eb421a348450031304326217dcc6af6c7d9db",
-    "fault": "c614eabcb2739b1529e51c184a20ee20e182b4262443f90fa2230b3f5a625e1f",
-    "saturating": "b5212da45bf14d6fc3ac68d5e3603e510a09c971263e9340b4f3e88aa3b6f524",
+    "default": "ee0fbeb3fc471b5151603b3e75f463b31a4eb62b633c97b5d2ca2e9ec1a17eac",
+    "default-one-estimator": "9792af8affa09af8789d541595073000ba0b0435f8a36021c5c9bda35f3ec904",
+    "discrete-wrong-model": "3e6fd713218d6e10acca3aa4fe4cd68c84af35f3cc0a6efdd8b59c9a785b688e",
+    "payload-step": "cdd412c94333e9895db176e8fbac6c981a3d645d874fa886acd046e6be2ac60f",
+    "coloured-noise-scurve": "b311ef479cac27856af1c84d7f6b1b35e9d64e5274e738471bc46825539caa95",
+    "pid-only": "3eff705692c2299797bc46dab7d2b75f5e6ae30d6ac9313cf8baba4fbfef995c",
+    "fault": "ce5547b59e771873ae15a3002b9fcef37313c965d84117385066fd9e13e520a2",
+    "saturating": "8d1759acf24b1e00b6518f6c894fa668a036a3c6a21377bca3d47dfa3fea25a5",
 }
 
 
