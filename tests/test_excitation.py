@@ -63,6 +63,9 @@ def test_without_the_monitor_they_drift(idle_record) -> None:  # type: ignore[no
 
 
 def test_fast_kernel_equals_reference_with_the_monitor(idle_record) -> None:  # type: ignore[no-untyped-def]
+    """The rest (3 s after the first move) is seen in both paths.  The default's motion gate
+    comes before the monitor: at rest the friction sign is 0, so the steps there count as gated
+    (3854 gated, 3 idle in these 4000 samples; without the gate 3551 idle)."""
     rec = idle_record
     for preset in ("default", "rls", "rive_paper"):
         fast = make_estimator(PRESETS[preset], T)
@@ -71,8 +74,11 @@ def test_fast_kernel_equals_reference_with_the_monitor(idle_record) -> None:  # 
         fast.update_many(rec.y[:4000], rec.u[:4000], rec.r[:4000])
         slow.update_many(rec.y[:4000], rec.u[:4000], rec.r[:4000])
         np.testing.assert_allclose(fast.theta_internal, slow.theta_internal, rtol=1e-6)
-        assert fast.idle_samples == slow.idle_samples > 1000
-        assert fast.excited == slow.excited
+        assert fast.idle_samples == slow.idle_samples
+        assert fast.health.gated_samples == slow.health.gated_samples
+        held = fast.health.gated_samples if PRESETS[preset].motion_gate else fast.idle_samples
+        assert held > 1000
+        assert not fast.excited and fast.excited == slow.excited
         assert fast.residual_variance == pytest.approx(slow.residual_variance, rel=1e-6)
 
 
