@@ -34,17 +34,21 @@ RIVE replaces ``z`` by noise-free instruments (paper eqs. 9-10):
   velocity when ``r`` is given and ``sign_source`` allows it, else from the auxiliary model (IV)
   or from ``y`` (RLS).  :attr:`RecursiveEstimator.coulomb_volts` returns :math:`F_{cv}` [V].  (In
   the known-integrator layout the Coulomb parameter is the fourth of four.)
-* ``motion_gate`` [samples]: regress only when the velocity sign has been constant and non-zero for
-  that many samples (skips dwells, stiction and reversals); off by default.
+* ``motion_gate`` [samples]: regress only when the velocity sign (the Coulomb regressor's, from
+  the same source) has been constant and non-zero for that many samples (at least ``2 N + 1``):
+  skips dwells, settling, stick-slip and reversals, where the sign model of the friction is
+  wrong.  It is tested before the excitation monitor, so at rest (sign 0) the skipped steps count
+  as gated, not idle.  0 (off) in :class:`EstimatorConfig`, 3 in the default.
 
 The default (:data:`DEFAULT_ESTIMATOR`)
 --------------------------------------
 RIVE, u-driven auxiliary model with integrator-preserving structure, known-integrator regression,
 Coulomb term with the friction sign from its own model (``sign_source="model"``), prefilter
-``Tf = 5 ms`` (~Tm), ``lam = 0.999`` (memory ~1 s at 1 kHz), no gate, the excitation monitor on
-(:data:`EXCITATION_VELOCITY`).  Its accuracy on simulated experiments, against plain RLS and the
-paper's RIVE: ``docs/ESTIMATORS.md`` and ``tests/test_estimator_accuracy.py`` (which asserts the
-bounds).
+``Tf = 5 ms`` (~Tm), ``lam = 0.999`` (memory ~1 s at 1 kHz), motion gate of 3 samples
+(``motion_gate = 3``), the excitation monitor on (:data:`EXCITATION_VELOCITY`).  Its accuracy on
+simulated experiments, against plain RLS and the paper's RIVE: ``docs/ESTIMATORS.md`` and
+``tests/test_estimator_accuracy.py`` (which asserts the bounds).  The presets derived from it
+(``rive_reference``, ``dual_rate``) have no gate.
 """
 
 from __future__ import annotations
@@ -260,7 +264,13 @@ EXCITATION_VELOCITY: Final = 5e-3
 
 #: The chosen default (see "The default" in the module docstring and
 #: ``tests/test_estimator_accuracy.py``): RIVE with the integrator-preserving auxiliary model,
-#: known-integrator regression, Coulomb term and a 5 ms prefilter; runs in the fast kernel.
+#: known-integrator regression, Coulomb term with the friction sign from its model, a 5 ms
+#: prefilter, the excitation monitor and a 3-sample motion gate; runs in the written-out fast
+#: kernel.  The gate (issue 12) takes out the rows around stops and reversals (settling,
+#: stick-slip), where the Coulomb sign model is wrong: on the family of ``tests/ident_family.py``
+#: (10 seeds per cell) b on ``dwell_100ms`` went from 14.6 / 17.3 % median / worst off (truth
+#: inside +-2 sigma in 0 of 10 runs) to 0.3 / 0.7 % (10 of 10), at some cost elsewhere (b worst
+#: 5.9 % instead of 2.3 % on ``heavy_fast_2um_x2``; ``docs/ESTIMATORS.md``).
 DEFAULT_ESTIMATOR: Final = EstimatorConfig(
     name="default",
     method="rive",

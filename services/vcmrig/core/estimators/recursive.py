@@ -421,9 +421,10 @@ class RecursiveEstimator:
         equation error, which the prefiltered noise is not, so it is a scale, not a confidence
         interval: measured on ``bench/bench_ident.py`` (the on-line default, 50 seeds per cell)
         the standardised error's RMS is 0.03-0.5 on most cells (sigma 2-30x too wide), yet
-        the biases are not seen (``dwell_100ms``: b -15 %, truth inside +-2 sigma in 0 % of the
-        runs).  A calibrated on-line sigma would need the kernel to carry the a-posteriori
-        residual and lagged instrument-residual sums (a Newey-West sandwich, as ``clriv``).
+        the biases are not seen (``dwell_100ms`` before the default's motion gate: b -15 %,
+        truth inside +-2 sigma in 0 % of the runs; with it 0.3 %, 10 of 10 runs).  A calibrated
+        on-line sigma would need the kernel to carry the a-posteriori residual and lagged
+        instrument-residual sums (a Newey-West sandwich, as ``clriv``).
         """
         self._sync()
         if not self._wn > 0.0:
