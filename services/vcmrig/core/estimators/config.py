@@ -34,17 +34,21 @@ RIVE replaces ``z`` by noise-free instruments (paper eqs. 9-10):
   velocity when ``r`` is given and ``sign_source`` allows it, else from the auxiliary model (IV)
   or from ``y`` (RLS).  :attr:`RecursiveEstimator.coulomb_volts` returns :math:`F_{cv}` [V].  (In
   the known-integrator layout the Coulomb parameter is the fourth of four.)
-* ``motion_gate`` [samples]: regress only when the velocity sign has been constant and non-zero for
-  that many samples (skips dwells, stiction and reversals); off by default.
+* ``motion_gate`` [samples]: regress only when the velocity sign (the Coulomb regressor's, from
+  the same source) has been constant and non-zero for that many samples (at least ``2 N + 1``):
+  skips dwells, settling, stick-slip and reversals, where the sign model of the friction is
+  wrong.  It is tested before the excitation monitor, so at rest (sign 0) the skipped steps count
+  as gated, not idle.  0 (off) in :class:`EstimatorConfig`, 3 in the default.
 
 The default (:data:`DEFAULT_ESTIMATOR`)
 --------------------------------------
 RIVE, u-driven auxiliary model with integrator-preserving structure, known-integrator regression,
 Coulomb term with the friction sign from its own model (``sign_source="model"``), prefilter
-``Tf = 5 ms`` (~Tm), ``lam = 0.999`` (memory ~1 s at 1 kHz), no gate, the excitation monitor on
-(:data:`EXCITATION_VELOCITY`).  Its accuracy on simulated experiments, against plain RLS and the
-paper's RIVE: ``docs/ESTIMATORS.md`` and ``tests/test_estimator_accuracy.py`` (which asserts the
-bounds).
+``Tf = 5 ms`` (~Tm), ``lam = 0.999`` (memory ~1 s at 1 kHz), motion gate of 3 samples
+(``motion_gate = 3``), the excitation monitor on (:data:`EXCITATION_VELOCITY`).  Its accuracy on
+simulated experiments, against plain RLS and the paper's RIVE: ``docs/ESTIMATORS.md`` and
+``tests/test_estimator_accuracy.py`` (which asserts the bounds).  The presets derived from it
+(``rive_reference``, ``dual_rate``) have no gate.
 """
 
 from __future__ import annotations
@@ -118,7 +122,9 @@ class EstimatorConfig:
         Initial ``[a1, a2, b1, b2]`` (SI, at ``Ts``); ``None`` = zeros (the paper's advice).
     warmup : int
         Number of initial regression steps run as RLS to bootstrap the instrument model (RIVE);
-        at the switch ``P`` is reset to ``p0 I`` keeping ``theta``.
+        with ``integrator_preserving`` the warm-up lasts until that model is also physical
+        (``0 < a2 < 1``, ``b1 + b2 > 0``).  At the switch ``theta`` and ``P`` are kept and the
+        instrument model is anchored on the data.
     trace_limit : float or None
         Covariance blow-up limit on ``trace(P)``; ``None`` = ``100 * n * p0``.
     ref_kp, ref_ki, ref_kd : float
@@ -258,7 +264,13 @@ EXCITATION_VELOCITY: Final = 5e-3
 
 #: The chosen default (see "The default" in the module docstring and
 #: ``tests/test_estimator_accuracy.py``): RIVE with the integrator-preserving auxiliary model,
-#: known-integrator regression, Coulomb term and a 5 ms prefilter; runs in the fast kernel.
+#: known-integrator regression, Coulomb term with the friction sign from its model, a 5 ms
+#: prefilter, the excitation monitor and a 3-sample motion gate; runs in the written-out fast
+#: kernel.  The gate (issue 12) takes out the rows around stops and reversals (settling,
+#: stick-slip), where the Coulomb sign model is wrong: on the family of ``tests/ident_family.py``
+#: (10 seeds per cell) b on ``dwell_100ms`` went from 14.6 / 17.3 % median / worst off (truth
+#: inside +-2 sigma in 0 of 10 runs) to 0.3 / 0.7 % (10 of 10), at some cost elsewhere (b worst
+#: 5.9 % instead of 2.3 % on ``heavy_fast_2um_x2``; ``docs/ESTIMATORS.md``).
 DEFAULT_ESTIMATOR: Final = EstimatorConfig(
     name="default",
     method="rive",
@@ -270,6 +282,7 @@ DEFAULT_ESTIMATOR: Final = EstimatorConfig(
     prefilter_tau=0.005,
     excitation_velocity=EXCITATION_VELOCITY,
     sign_source="model",
+    motion_gate=3,
 )
 
 #: Named presets (``config/vcmrig.toml`` ``[[estimators]] preset = ...``).
@@ -288,15 +301,20 @@ PRESETS: Final[dict[str, EstimatorConfig]] = {
         integrator_preserving=False,
         excitation_velocity=EXCITATION_VELOCITY,
     ),
-    # closed-loop instruments from the reference through a copy of the servo's PID
-    "rive_reference": replace(DEFAULT_ESTIMATOR, name="rive_reference", instrument="reference"),
-    # exact lifted dual-rate regression, Ts = 5 T
+    # closed-loop instruments from the reference through a copy of the servo's PID (no motion
+    # gate: the default's gate was measured on the default only)
+    "rive_reference": replace(
+        DEFAULT_ESTIMATOR, name="rive_reference", instrument="reference", motion_gate=0
+    ),
+    # exact lifted dual-rate regression, Ts = 5 T (no motion gate: at N = 5 it would be an
+    # 11-sample window, never measured)
     "dual_rate": replace(
         DEFAULT_ESTIMATOR,
         name="dual_rate",
         decimation=5,
         dual_rate_mode="lifted",
         known_integrator=False,
+        motion_gate=0,
     ),
 }
 

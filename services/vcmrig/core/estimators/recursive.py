@@ -421,9 +421,10 @@ class RecursiveEstimator:
         equation error, which the prefiltered noise is not, so it is a scale, not a confidence
         interval: measured on ``bench/bench_ident.py`` (the on-line default, 50 seeds per cell)
         the standardised error's RMS is 0.03-0.5 on most cells (sigma 2-30x too wide), yet
-        the biases are not seen (``dwell_100ms``: b -15 %, truth inside +-2 sigma in 0 % of the
-        runs).  A calibrated on-line sigma would need the kernel to carry the a-posteriori
-        residual and lagged instrument-residual sums (a Newey-West sandwich, as ``clriv``).
+        the biases are not seen (``dwell_100ms`` before the default's motion gate: b -15 %,
+        truth inside +-2 sigma in 0 % of the runs; with it 0.3 %, 10 of 10 runs).  A calibrated
+        on-line sigma would need the kernel to carry the a-posteriori residual and lagged
+        instrument-residual sums (a Newey-West sandwich, as ``clriv``).
         """
         self._sync()
         if not self._wn > 0.0:
@@ -866,11 +867,24 @@ class RecursiveEstimator:
             self._n_updates += 1
         self._update_theta_fast()
         if self._iv:
-            if not self._gen_on and self._n_updates >= cfg.warmup:
+            if not self._gen_on and self._n_updates >= cfg.warmup and self._model_ready():
                 self._start_generator()
             if self._ref and self.controller is not None and ok:
                 self._push_model_to_controller()
         return ok
+
+    def _model_ready(self) -> bool:
+        """The instrument model can take over from the RLS warm-up.
+
+        An integrator-preserving (or reference-driven, or dual-rate) instrument model is only
+        ever set from a physical estimate (or ``theta0``); until one was seen it is the zero model,
+        whose output is constant: its instruments are zero and its velocity sign is 0, so with
+        the motion gate no regression step would ever be taken again (a deadlock seen with
+        ``warmup = 0``).  The warm-up then goes on until the model is physical.  (The free
+        auxiliary model of the paper is the raw estimate and takes over after ``warmup`` steps.)
+        """
+        tf = self._theta_fast
+        return not self.cfg.integrator_preserving or float(tf[2] + tf[3]) > 0.0
 
     def _push_model_to_controller(self) -> None:
         if self.controller is None:
