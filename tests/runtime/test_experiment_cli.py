@@ -47,6 +47,11 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
 def client(stack: Stack) -> Iterator[RigClient]:
     c = RigClient.connect(stack.settings())
     try:
+        # READY controller comes before it has seen the rig (its status is then "no rig", without
+        # the servo's counters): the tests start once it drives the rig
+        wait_until(
+            lambda: (r := c.status()).ok and "counters" in r.data, 30, "the controller's servo"
+        )
         yield c
     finally:
         c.close()

@@ -30,6 +30,20 @@ def rig_running(client: Any) -> bool:
     return bool(r.ok and r.data.get("state") == "running")
 
 
+def arm(client: Any, timeout: float = 30.0) -> None:
+    """Wait until the rig runs, resetting a fault it latched before the test began (with the
+    shipped 20 ms watchdog a host stall at start-up trips it, as it should: the test's own
+    fault comes later)."""
+
+    def running() -> bool:
+        r = client.status("rig")
+        if r.ok and r.data.get("state") == "fault":
+            client.reset()
+        return bool(r.ok and r.data.get("state") == "running")
+
+    wait_until(running, timeout, "rig armed (a start-up fault reset)")
+
+
 def wait_running(client: Any, timeout: float = 20.0, what: str = "rig armed") -> None:
     """Wait until the rig reports 'running' (armed by the controller); say why if it does not."""
     last: list[Any] = []
@@ -198,7 +212,7 @@ def test_controller_killed_mid_move_rig_goes_safe_then_rejoins(
     procs = stack.services(estimator=False)
     keys = Keys(stack.rig_id)
     c = client_of()
-    wait_running(c, what="rig armed")
+    arm(c)
     states = Collector(c.session, keys.state, m.RigState)
     c.watch_events()
     reply = c.move(0.01, duration=1.0)
@@ -581,7 +595,7 @@ def test_host_stall_pauses_emulated_time_and_a_parked_axis_does_not_trip(
     stack.env["VCMRIG_CONTROLLER__FOLLOWING_ERROR_LIMIT"] = "0.001"
     procs = stack.services(estimator=False)
     c = client_of()
-    wait_running(c, what="rig armed")
+    arm(c)
     c.watch_events()
     stalls0 = c.status("rig").data["stalls"]
     for role in ("rig", "controller"):
@@ -609,7 +623,7 @@ def test_watchdog_counts_the_age_of_the_applied_command(stack: Stack, client_of:
     procs = stack.services(estimator=False)
     keys = Keys(stack.rig_id)
     c = client_of()
-    wait_running(c, what="rig armed")
+    arm(c)
     states = Collector(c.session, keys.state, m.RigState)
     wait_until(lambda: len(states.items) > 50, 5, "states")
     procs["controller"].signal(signal.SIGSTOP)
