@@ -110,6 +110,7 @@ class Rig:
         self.fifo_switch: FifoSwitch | None = None  # runtime.fifo_when = "late"
         self._fifo_asking = False  # a thread asks the controller whether it runs FIFO
         self._fifo_go = ""  # set (the late window's reason) once it does: the loop switches
+        self._fifo_due = ""  # a window was late (its reason): keep asking until it does
         self.realtime_ok = True
         self._window: deque[tuple[int, int]] = deque(
             maxlen=max(2, round(WINDOW_S * rt.rig_status_rate_hz) + 1)
@@ -554,11 +555,14 @@ class Rig:
                     self._fifo_switched(*switch.apply(self._fifo_go), clock, k)
                     switch = None
                 else:
-                    why = switch.late(self.ticks, self.held)
-                    if why is not None and not self._fifo_asking:
+                    # once a window was late, ask every 256 ticks (one question at a time)
+                    # until the controller has switched: it decides on its own window
+                    due = switch.late(self.ticks, self.held) or self._fifo_due
+                    if due and not self._fifo_asking:
+                        self._fifo_due = due
                         self._fifo_asking = True
                         threading.Thread(
-                            target=self._ask_controller_fifo, args=(why,), daemon=True
+                            target=self._ask_controller_fifo, args=(due,), daemon=True
                         ).start()
             if k <= SELFTEST_TICKS:
                 lags.append(lag)
