@@ -138,7 +138,9 @@ def main(argv: list[str] | None = None) -> int:
         sm.RecursiveLS(target, X).fit()
         return target.size
 
-    sm_rate = _best(sm_run, 1)
+    # best of --repeat like the other rows: a single run included its first-call costs and
+    # made the peer look 2-3x slower than it is (42-66k vs 135k updates/s measured 2026-12-25)
+    sm_rate = _best(sm_run, args.repeat)
     rows.append(("statsmodels RecursiveLS.fit()", sm_rate))
 
     ours = make_estimator(EstimatorConfig(method="rls"), T)
