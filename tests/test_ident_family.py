@@ -258,6 +258,28 @@ def test_identify_two_sigma_coverage_per_parameter() -> None:
     assert est.sm / cell.truth[0] < 0.01 and est.sb / cell.truth[1] < 0.05, est
 
 
+def test_online_default_two_sigma_coverage_per_parameter() -> None:
+    """The on-line default's reported +-2 sigma holds the truth for m and for b on the coverage
+    subset, ``dwell_100ms`` included: before the default's motion gate its b there was ~15 %
+    low and inside +-2 sigma in 0 of 10 runs (bench_ident: now 30 of 30 in every cell). The
+    sigma is wide rather than calibrated (README), so it is also checked to stay informative
+    where the record is: sigma_m under 2 % and sigma_b under 10 % of the truth on ``base``."""
+    hits = {
+        n: [
+            inside(_BY_NAME[n], METHODS["default"](_BY_NAME[n], generate(_BY_NAME[n], s)))
+            for s in COVER_SEEDS
+        ]
+        for n in COVER_CELLS
+    }
+    flat = np.array([h for v in hits.values() for h in v])
+    cov_m, cov_b = flat.mean(axis=0)
+    assert cov_m >= 0.90 and cov_b >= 0.90, (cov_m, cov_b, hits)
+    assert all(b for _, b in hits["dwell_100ms"]), hits["dwell_100ms"]
+    cell = _BY_NAME["base"]
+    est = METHODS["default"](cell, generate(cell, 0))
+    assert est.sm / cell.truth[0] < 0.02 and est.sb / cell.truth[1] < 0.10, est
+
+
 def test_friction_term_restores_coverage_on_long_dwells() -> None:
     """dwell_100ms: the full (unfiltered) fit's b is biased by the rows at rest (1.2 sigma low on
     average); the friction term (difference to the fit without those rows) makes sigma say so."""
