@@ -755,7 +755,8 @@ def main(
         try:
             while loop.is_alive() and not node.stop.is_set():
                 ctl.flush_events(0.2)
-                if switch is not None:  # off the loop's path: counts read every 0.2 s
+                # off the loop's path: counts read every 0.2 s; in lock-step nothing is late
+                if switch is not None and not ctl.lockstep:
                     done = switch.update(ctl.answered, ctl.held_seen)
                     if done is not None:
                         switch = None
