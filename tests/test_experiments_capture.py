@@ -10,7 +10,7 @@ import pytest
 from vcmrig.core import friction as fr
 from vcmrig.experiments.capture import STALL_AGE, Capture, capture_metrics, mean_metrics
 from vcmrig.experiments.friction import note_disturbed, sweep_point
-from vcmrig.experiments.stack import ExperimentError
+from vcmrig.experiments.stack import AtRest, ExperimentError
 from vcmrig.runtime import messages as m
 
 T = 1e-3
@@ -88,3 +88,22 @@ def test_a_sweep_point_with_rows_missing_is_refused() -> None:
         sweep_point({}, seg, T)
     data = cap.select("m1")
     assert np.diff(data["k"]).max() == 4
+
+
+def test_at_rest_needs_the_servo_idle_and_the_axis_still_for_the_whole_window() -> None:
+    """The breakaway ramps start from rest (Stack.wait_at_rest): an axis coasting back after the
+    previous ramp, or a servo not idle, restarts the window; noise within the band does not."""
+    rest = AtRest(band=6e-6, samples=50)
+    k = 0
+    for y in np.linspace(36e-6, 0.0, 40):  # coasting back, idle: 0.9 um per sample ...
+        rest(_status(k, "idle", "", r=float(y)))
+        k += 1
+    assert not rest.done and rest.n < 10  # ... re-anchors every few samples
+    rest(_status(k, "openloop", "ol1", r=0.0))  # not idle: the window starts again
+    k += 1
+    rng = np.random.default_rng(0)
+    for _ in range(50):  # idle and still (1 um noise, band 6 um): done at the 50th sample
+        assert not rest.done
+        rest(_status(k, "idle", "", r=float(rng.normal(0.0, 1e-6))))
+        k += 1
+    assert rest.done

@@ -177,6 +177,7 @@ async def run_breakaway(
     for sign, name in ((1, "pos"), (-1, "neg")):
         step(f"breakaway {'+' if sign > 0 else '-'} (open-loop ramp)")
         stack.check()
+        await stack.wait_at_rest(2.0 * threshold)  # the breakaway is measured from rest
         rid, done, cap = await stack.open_loop(sign, rate, u_max, travel)
         out[name] = breakaway_result(stack, rid, done, cap, u_max, threshold)
     return out

@@ -42,6 +42,26 @@ POLL_S = 0.01
 EXCITE_POLL_S = 0.05
 
 
+class AtRest:
+    """Listens to ``controller/status`` rows: done once the servo has been idle with the axis
+    within ``band`` [m] of one position for ``samples`` consecutive samples."""
+
+    def __init__(self, band: float, samples: int) -> None:
+        self.band = band
+        self.samples = samples
+        self.n = 0
+        self.y0 = float("nan")
+        self.done = False
+
+    def __call__(self, st: m.ControllerStatus) -> None:
+        if st.state != "idle" or not abs(st.y - self.y0) <= self.band:
+            self.y0, self.n = st.y, 0  # moving (or not idle): anchor again here
+            return
+        self.n += 1
+        if self.n >= self.samples:
+            self.done = True
+
+
 class ExperimentError(RuntimeError):
     """An experiment step failed (the message says which and why)."""
 
@@ -207,6 +227,29 @@ class Stack(abc.ABC):
         data = cap.select(mid)
         age = int(data["command_age"].max()) if data and data["command_age"].size else 0
         return mid, data, {**self._move_metrics(mid), "max_command_age": age}
+
+    async def wait_at_rest(self, band: float, samples: int = 50, timeout: float = 10.0) -> None:
+        """Wait until the servo is idle and the axis has stayed within ``band`` [m] of one
+        position for ``samples`` consecutive samples (:class:`ExperimentError` after
+        ``timeout`` s). The servo takes an open-loop ramp whenever it is idle, but after a ramp
+        it holds, in closed loop, the position where the ramp stopped, so the axis, still
+        moving then, coasts back: a ramp the other way started at once found the kinetic
+        Coulomb level (0.31 N) instead of the breakaway (0.36 N)."""
+        rest = AtRest(band, samples)
+        self.status_listeners.append(rest)
+        try:
+            deadline = time.monotonic() + timeout
+            while not rest.done:
+                self.check()
+                if time.monotonic() > deadline:
+                    raise ExperimentError(
+                        f"the axis did not come to rest (within {band * 1e6:g} um for "
+                        f"{samples} samples) in {timeout:g} s"
+                    )
+                await asyncio.sleep(POLL_S)
+        finally:
+            with contextlib.suppress(ValueError):
+                self.status_listeners.remove(rest)
 
     async def open_loop(
         self, sign: int, rate: float, u_max: float, travel: float
